@@ -1,0 +1,15 @@
+"""tiltalloc: control allocation inside feedback-linearisation loops of a tilt vehicle."""
+
+from .allocators import Allocator, AllocationProblem, AllocationResult, make_allocator, register
+from .errors import ConfigError, SimulationError, TiltallocError, UnknownAllocatorError
+from .reference import CircleReference
+from .scenario import Scenario, load_scenario
+from .simulator import SimulationResult, simulate
+from .vehicle import Vehicle
+
+__version__ = "0.1.0"
+
+__all__ = ["simulate", "SimulationResult", "load_scenario", "Scenario", "Vehicle",
+           "CircleReference", "Allocator", "AllocationProblem", "AllocationResult",
+           "make_allocator", "register", "ConfigError", "SimulationError", "TiltallocError",
+           "UnknownAllocatorError", "__version__"]

@@ -1,0 +1,279 @@
+"""Scenarios: the built-in TOML files, their validation and ``--set KEY=VALUE`` overrides.
+
+Every default of design section 3 lives in ``alloc/scenarios/*.toml``; this module is the
+one place that loads, checks and turns them into the flat vectors the compiled loop reads.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import loops as L
+from .errors import ConfigError
+from .loops import Loop, get_loop
+from .reference import CircleReference
+from .vehicle import Vehicle
+
+__all__ = ["Scenario", "load_scenario", "builtin_scenarios", "SCENARIO_KEYS"]
+
+
+@dataclass(frozen=True)
+class _Field:
+    kind: str                 # float, int, bool, str, floats
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False     # lo itself not accepted
+    length: int | None = None  # for floats; None = the loop's number of gains
+    choices: tuple[str, ...] = ()
+    allow_inf: bool = False
+
+    def describe(self) -> str:
+        if self.kind == "str" and self.choices:
+            return "one of " + ", ".join(self.choices)
+        if self.kind == "bool":
+            return "true or false"
+        rng = ""
+        if self.lo > -math.inf:
+            rng = f" {'>' if self.lo_open else '>='} {self.lo:g}"
+        if self.hi < math.inf:
+            rng += f"{' and' if rng else ''} <= {self.hi:g}"
+        if self.kind == "floats":
+            n = "the loop's number of" if self.length is None else str(self.length)
+            return f"{n} comma-separated numbers{',' if rng else ''}{' each' + rng if rng else ''}"
+        what = "an integer" if self.kind == "int" else "a number"
+        return what + rng
+
+
+POS = dict(lo=0.0, lo_open=True)
+SCENARIO_KEYS: dict[str, _Field] = {
+    "vehicle.mass": _Field("float", **POS),
+    "vehicle.k_f": _Field("float", **POS),
+    "vehicle.inertia_top": _Field("float", **POS),
+    "vehicle.inertia_bottom": _Field("float", **POS),
+    "vehicle.theta": _Field("float", lo=0.0, lo_open=True, hi=math.pi / 2 - 1e-9),
+    "reference.radius": _Field("float", **POS),
+    "reference.speed": _Field("float", **POS),
+    "controller.gains": _Field("floats", length=None),
+    "controller.effectiveness": _Field("str", choices=("exact", "paper_eq27")),
+    "controller.hold_gain": _Field("float", lo=0.0),
+    "controller.hold_gain2": _Field("float", lo=0.0),
+    "controller.sampled": _Field("bool"),
+    "plant.saturation": _Field("str", choices=tuple(L.SATURATION_MODELS)),
+    "limits.omega_min": _Field("float", lo=0.0),
+    "limits.omega_max": _Field("float", lo=0.0, lo_open=True, allow_inf=True),
+    "limits.rate_gain": _Field("float", **POS),
+    "limits.tilt_rate": _Field("float", lo=0.0, lo_open=True, allow_inf=True),
+    "initial.position": _Field("floats", length=2),
+    "initial.velocity": _Field("floats", length=2),
+    "initial.omega": _Field("floats", length=2),
+    "initial.alpha": _Field("float"),
+    "initial.domega": _Field("floats", length=2),
+    "initial.dalpha": _Field("float"),
+    "sim.dt": _Field("float", lo=0.0, lo_open=True, hi=1.0),
+    "sim.duration": _Field("float", lo=0.0, lo_open=True),
+    "sim.every": _Field("int", lo=0),
+    "allocator.name": _Field("str"),
+    "allocator.epsilon": _Field("float", lo=0.0, lo_open=True),
+    "allocator.weights": _Field("floats", length=3, lo=0.0, lo_open=True),
+    "allocator.output_weights": _Field("floats", length=2, lo=0.0, lo_open=True),
+    "allocator.use_preference": _Field("bool"),
+    "allocator.max_iter": _Field("int", lo=1),
+}
+
+
+def _parse(key: str, f: _Field, raw: Any, n_gains: int) -> Any:
+    """Turn a TOML value or a --set string into the field's type, checking its range."""
+    bad = f"{key}={raw!r} is not valid: expected {f.describe()}"
+    if f.kind == "str":
+        if not isinstance(raw, str) or (f.choices and raw not in f.choices):
+            raise ConfigError(bad)
+        return raw
+    if f.kind == "bool":
+        if isinstance(raw, bool):
+            return raw
+        if isinstance(raw, str) and raw.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return raw.lower() in ("true", "1", "yes")
+        raise ConfigError(bad)
+
+    def number(x: Any) -> float:
+        if isinstance(x, bool):
+            raise ConfigError(bad)
+        try:
+            v = float(x)
+        except (TypeError, ValueError):
+            raise ConfigError(bad) from None
+        if math.isnan(v) or (math.isinf(v) and not f.allow_inf):
+            raise ConfigError(bad)
+        if v < f.lo or (f.lo_open and v == f.lo) or v > f.hi:
+            raise ConfigError(bad)
+        return v
+
+    if f.kind == "floats":
+        items = raw.split(",") if isinstance(raw, str) else raw
+        if not isinstance(items, (list, tuple)):
+            raise ConfigError(bad)
+        want = n_gains if f.length is None else f.length
+        if len(items) != want:
+            raise ConfigError(f"{key}={raw!r} is not valid: expected {want} comma-separated "
+                              f"numbers, got {len(items)}")
+        return [number(x) for x in items]
+    v = number(raw)
+    if f.kind == "int":
+        if v != int(v):
+            raise ConfigError(bad)
+        return int(v)
+    return v
+
+
+def builtin_scenarios() -> dict[str, Path]:
+    """Names and files of the scenarios shipped with the package."""
+    root = resources.files("alloc.scenarios")
+    return {Path(str(p)).stem: Path(str(p)) for p in sorted(root.iterdir(), key=str)
+            if str(p).endswith(".toml")}
+
+
+@dataclass
+class Scenario:
+    """A validated scenario: nested dict ``data`` plus the objects it describes."""
+
+    data: dict[str, Any]
+    overrides: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    # -- access --------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self.data["name"]
+
+    @property
+    def loop(self) -> Loop:
+        return get_loop(self.data["loop"])
+
+    def get(self, key: str) -> Any:
+        sec, _, k = key.partition(".")
+        return self.data[sec][k]
+
+    @property
+    def vehicle(self) -> Vehicle:
+        v = self.data["vehicle"]
+        return Vehicle(v["mass"], v["k_f"], v["inertia_top"], v["inertia_bottom"], v["theta"])
+
+    @property
+    def reference(self) -> CircleReference:
+        r = self.data["reference"]
+        return CircleReference(r["radius"], r["speed"])
+
+    @property
+    def allocator_name(self) -> str:
+        return self.data["allocator"]["name"]
+
+    def allocator_options(self) -> dict[str, Any]:
+        return {k: v for k, v in self.data["allocator"].items() if k != "name"}
+
+    # -- validation and overrides --------------------------------------------------------
+    def validate(self) -> None:
+        loop = get_loop(self.data.get("loop", ""))
+        for key, f in SCENARIO_KEYS.items():
+            sec, _, k = key.partition(".")
+            if sec not in self.data or k not in self.data[sec]:
+                raise ConfigError(f"scenario {self.data.get('name')!r} lacks the key {key}")
+            self.data[sec][k] = _parse(key, f, self.data[sec][k], loop.n_gains)
+        lim = self.data["limits"]
+        if lim["omega_max"] <= lim["omega_min"]:
+            raise ConfigError(f"limits.omega_max={lim['omega_max']:g} must exceed "
+                              f"limits.omega_min={lim['omega_min']:g}")
+        v = self.data["vehicle"]
+        if math.isclose(v["inertia_top"], v["inertia_bottom"]):
+            raise ConfigError("vehicle.inertia_top must differ from vehicle.inertia_bottom "
+                              "(r = 1 leaves the tilt no effect on the thrust direction)")
+
+    def with_overrides(self, assignments: list[str] | dict[str, Any]) -> Scenario:
+        """A copy with ``KEY=VALUE`` assignments applied and validated."""
+        data = copy.deepcopy(self.data)
+        items = (assignments.items() if isinstance(assignments, dict)
+                 else [_split_assignment(a) for a in assignments])
+        done = list(self.overrides)
+        for key, value in items:
+            if key not in SCENARIO_KEYS:
+                close = difflib.get_close_matches(key, SCENARIO_KEYS, n=1)
+                hint = f" (did you mean {close[0]}?)" if close else ""
+                raise ConfigError(f"unknown key {key!r}{hint}; accepted: "
+                                  + ", ".join(SCENARIO_KEYS))
+            sec, _, k = key.partition(".")
+            data[sec][k] = value
+            done.append(f"{key}={value}")
+        return Scenario(data, done)
+
+    # -- what the compiled loop reads ----------------------------------------------------
+    def parameter_vector(self) -> np.ndarray:
+        d = self.data
+        veh, ref = self.vehicle, self.reference
+        P = np.zeros(L.N_PARAMS)
+        P[L.P_MASS], P[L.P_KF], P[L.P_THETA], P[L.P_R] = veh.mass, veh.k_f, veh.theta, veh.r
+        P[L.P_RADIUS], P[L.P_OMEGA] = ref.radius, ref.omega
+        gains = d["controller"]["gains"]
+        P[L.P_K1:L.P_K1 + len(gains)] = gains
+        lim = d["limits"]
+        P[L.P_WMIN], P[L.P_WMAX] = lim["omega_min"], lim["omega_max"]
+        P[L.P_GAMMA], P[L.P_TILT_RATE] = lim["rate_gain"], lim["tilt_rate"]
+        P[L.P_SAT] = L.SATURATION_MODELS[d["plant"]["saturation"]]
+        P[L.P_EQ27] = 1.0 if d["controller"]["effectiveness"] == "paper_eq27" else 0.0
+        P[L.P_HOLD1] = d["controller"]["hold_gain"]
+        P[L.P_HOLD2] = d["controller"]["hold_gain2"]
+        P[L.P_CTH], P[L.P_STH] = math.cos(veh.theta), math.sin(veh.theta)
+        return P
+
+    def initial_state(self) -> np.ndarray:
+        i = self.data["initial"]
+        base = [*i["position"], *i["velocity"]]
+        code = self.loop.code
+        if code == L.GAIT:
+            return np.array(base, dtype=float)
+        if code == L.FL3:
+            return np.array(base + [*i["omega"], i["alpha"]], dtype=float)
+        return np.array(base + [*i["omega"], *i["domega"], i["alpha"], i["dalpha"]], dtype=float)
+
+    def flat(self) -> dict[str, Any]:
+        """Every parameter as ``section.key -> value`` (for reports and JSON)."""
+        return {k: self.get(k) for k in SCENARIO_KEYS}
+
+
+def _split_assignment(text: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set takes KEY=VALUE, got {text!r}")
+    return key.strip(), value.strip()
+
+
+def load_scenario(name_or_path: str | Path | Scenario, overrides: list[str] | None = None
+                  ) -> Scenario:
+    """Load a built-in scenario by name (``fl3``, ``gait``, ``fl4``) or a TOML file by path."""
+    if isinstance(name_or_path, Scenario):
+        sc = name_or_path
+    else:
+        files = builtin_scenarios()
+        path = files.get(str(name_or_path))
+        if path is None:
+            p = Path(name_or_path)
+            if p.suffix == ".toml" and p.is_file():
+                path = p
+            else:
+                raise ConfigError(f"unknown scenario {str(name_or_path)!r}; accepted: "
+                                  f"{', '.join(files)} or a path to a .toml file")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"scenario file {path} is not valid TOML: {exc}") from None
+        sc = Scenario(data)
+    return sc.with_overrides(overrides) if overrides else sc
