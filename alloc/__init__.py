@@ -1,6 +1,6 @@
 """tiltalloc: control allocation inside feedback-linearisation loops of a tilt vehicle."""
 
-from .allocators import Allocator, AllocationProblem, AllocationResult, make_allocator, register
+from .allocators import AllocationProblem, AllocationResult, Allocator, make_allocator, register
 from .errors import ConfigError, SimulationError, TiltallocError, UnknownAllocatorError
 from .reference import CircleReference
 from .scenario import Scenario, load_scenario

@@ -8,12 +8,12 @@ loop never solves anything itself.  The plant then integrates the allocated inpu
 of the saturation models of design section 4.
 
 =====  ===================  ===============================================  ==============
-loop   inputs u             relation                                         state
+=====  ===================  ===============================================  =========
 =====  ===================  ===============================================  ==============
 fl3    (w1', w2', alpha')   jerk = B u (eq. 9-14)                            x y vx vy w1 w2 alpha
 gait   (w1^2, w2^2)         a = (1/m) R(phi) J q, phi = Omega t (eq. 18-20)  x y vx vy
-fl4    (w1'', w2'', alpha'') snap = M + B u (eq. 21-29)                      x y vx vy w1 w2 w1' w2' alpha alpha'
-=====  ===================  ===============================================  ==============
+fl4    (w1'', w2'', alpha'') snap = M + B u (eq. 21-29)                      ... w1' w2' alpha'
+=====  ===================  ===============================================  =========
 
 Bounds from the limits ``omega_min <= omega <= omega_max`` (``gamma`` = ``limits.rate_gain``):
 
@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from ._jit import hot
 
 __all__ = ["Loop", "LOOPS", "get_loop", "FL3", "GAIT", "FL4", "SATURATION_MODELS"]

@@ -21,9 +21,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from ._jit import hot
 
 from . import loops as L
+from ._jit import hot
 from .allocators import kernel as K
 from .allocators.base import AllocationProblem, Allocator, make_allocator
 from .errors import ConfigError, SimulationError
@@ -496,6 +496,7 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     finally:
         if bar is not None:
             bar.close()
+    wall = time.perf_counter() - t0
     stop = int(info[I_STOP])
     if stop == 0:
         t_end = n_steps * h
@@ -508,7 +509,6 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
         steps_done = n_steps
     else:
         steps_done = int(round(info[I_STOP_T] / h))
-    wall = time.perf_counter() - t0
 
     status, stop_time, message = "ok", None, ""
     if stop != 0:

@@ -62,7 +62,7 @@ class Vehicle:
         return self.effectiveness(phi) @ np.asarray(q, dtype=float)
 
     def split_angle(self, q) -> np.ndarray:
-        """Angle delta of the net thrust from the mid line: tan delta = tan theta (q1-q2)/(q1+q2)."""
+        """Angle of the net thrust from the mid line: tan d = tan theta (q1 - q2)/(q1 + q2)."""
         q = np.asarray(q, dtype=float)
         return np.arctan2(math.sin(self.theta) * (q[..., 0] - q[..., 1]),
                           math.cos(self.theta) * (q[..., 0] + q[..., 1]))

@@ -1,8 +1,21 @@
 """Allocation methods: one problem form, a registry, compiled kernels and library references."""
 
-from .base import (AT_BOUND, FALLBACK, NONFINITE, OK, SINGULAR, STATUS_NAMES, AllocationProblem,
-                   AllocationResult, Allocator, CompiledAllocator, available_allocators,
-                   describe_allocators, make_allocator, register)
+from .base import (
+                   AT_BOUND,
+                   FALLBACK,
+                   NONFINITE,
+                   OK,
+                   SINGULAR,
+                   STATUS_NAMES,
+                   AllocationProblem,
+                   AllocationResult,
+                   Allocator,
+                   CompiledAllocator,
+                   available_allocators,
+                   describe_allocators,
+                   make_allocator,
+                   register,
+)
 
 __all__ = ["AllocationProblem", "AllocationResult", "Allocator", "CompiledAllocator",
            "register", "available_allocators", "describe_allocators", "make_allocator",

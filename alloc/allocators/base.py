@@ -19,8 +19,9 @@ To add a method, subclass :class:`Allocator` in one file and decorate it with
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
@@ -79,7 +80,7 @@ class Allocator(ABC):
     def __init__(self, **options):
         self.options = dict(options)
 
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 - optional hook, most methods keep no state
         """Forget any warm-start state (called at the start of every run)."""
 
     @abstractmethod

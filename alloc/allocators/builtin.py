@@ -5,7 +5,7 @@ from __future__ import annotations
 from . import kernel
 from .base import CompiledAllocator, register
 
-__all__ = ["Pinv", "WeightedPinv", "NullSpace", "GaitSchedule"]
+__all__ = ["Pinv", "WeightedPinv", "NullSpace", "GaitSchedule", "ActiveSetQP", "RedistributedPinv"]
 
 
 @register("pinv")
@@ -51,3 +51,39 @@ class GaitSchedule(CompiledAllocator):
     description = "gait scheduling: alpha rate prescribed, square system in omega"
     kernel_id = kernel.GAIT
     loops = ("fl3", "fl4")
+
+
+@register("qp")
+class ActiveSetQP(CompiledAllocator):
+    """The bounded problem, solved exactly in the compiled loop by the project's active-set
+    solver (QCAT's ``wls_alloc`` family), warm-started from the last working set.
+
+    minimise ||W_v (B u - nu)||^2 + eps ||W_u (u - u_p)||^2 subject to lo <= u <= hi, with
+    the bounds the loop derives from ``limits.*``.  ``u_p`` = 0 unless
+    ``allocator.use_preference`` is set.  Cross-checked against OSQP, daqp and cvxpy.
+    """
+
+    description = "bounded least squares under the omega limits, native active-set solver"
+    kernel_id = kernel.QP
+
+    def reset(self) -> None:
+        super().reset()
+        self._ws[:] = 0.0
+
+
+@register("rpi")
+class RedistributedPinv(CompiledAllocator):
+    """Redistributed pseudo-inverse: saturated inputs fixed at their limit, the rest
+    re-allocated (QCAT's cascaded generalised inverse)."""
+
+    description = "redistributed pseudo-inverse: saturated inputs fixed, rest re-allocated"
+    kernel_id = kernel.RPI
+
+
+# The library-backed references (qp-osqp, qp-<qpsolvers backend>, qp-cvxpy) register
+# themselves where their imports succeed.
+try:
+    from . import external  # noqa: F401,E402
+except ModuleNotFoundError as exc:  # pragma: no cover - only while the module is absent
+    if exc.name != f"{__package__}.external":
+        raise

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from .._jit import hot
 
 # method ids (the registry maps names to these)
@@ -35,6 +36,14 @@ N_APARAMS = 9
 # integer workspace: the qp working set (0 free, -1 at lo, +1 at hi) per input
 IW_SET = 0
 N_IWORK = 4
+
+# float workspace offsets (ws has 64 entries)
+W_UPREV = 8        # previous solution, warm start of qp (3)
+W_HAVE_PREV = 11   # 1.0 once W_UPREV holds a solution
+W_UBAR = 12        # equality-constrained minimiser on the current working set (3)
+W_U = 16           # current feasible iterate (3)
+W_LO = 20          # sanitised bounds (3)
+W_HI = 24          # (3)
 
 
 @hot
@@ -102,9 +111,247 @@ def gait_schedule(n, B, nu, up, tol, u):
 
 
 @hot
+def _eqp(n, B, nu, AP, p, fixed, vals, out):
+    """Minimise ||W_v (B u - nu)||^2 + eps ||W_u (u - p)||^2 over the free u (fixed[j] == 0),
+    the others held at vals[j]; write the whole u into out.
+
+    Two or more free inputs: the 2 x 2 "push-through" form
+    u_F = p_F + W_F^-2 B_F^T (B_F W_F^-2 B_F^T + eps W_v^-2)^-1 (r - B_F p_F), which is
+    well conditioned whenever B_F has full row rank, and symmetric positive definite for any
+    B_F since eps > 0.  One free input: the scalar normal equation.
+    """
+    eps = AP[A_EPS]
+    r0 = nu[0]
+    r1 = nu[1]
+    nf = 0
+    jf = 0
+    for j in range(n):
+        if fixed[j] != 0:
+            out[j] = vals[j]
+            r0 -= B[0, j] * vals[j]
+            r1 -= B[1, j] * vals[j]
+        else:
+            nf += 1
+            jf = j
+    if nf == 0:
+        return
+    v0 = AP[A_WV] * AP[A_WV]
+    v1 = AP[A_WV + 1] * AP[A_WV + 1]
+    if nf == 1:
+        w2 = AP[A_WU + jf] * AP[A_WU + jf]
+        b0 = B[0, jf]
+        b1 = B[1, jf]
+        num = b0 * v0 * r0 + b1 * v1 * r1 + eps * w2 * p[jf]
+        den = b0 * v0 * b0 + b1 * v1 * b1 + eps * w2
+        out[jf] = num / den
+        return
+    g00 = eps / v0
+    g11 = eps / v1
+    g01 = 0.0
+    for j in range(n):
+        if fixed[j] == 0:
+            iw = 1.0 / (AP[A_WU + j] * AP[A_WU + j])
+            r0 -= B[0, j] * p[j]
+            r1 -= B[1, j] * p[j]
+            g00 += B[0, j] * B[0, j] * iw
+            g01 += B[0, j] * B[1, j] * iw
+            g11 += B[1, j] * B[1, j] * iw
+    det = g00 * g11 - g01 * g01
+    y0 = (g11 * r0 - g01 * r1) / det
+    y1 = (g00 * r1 - g01 * r0) / det
+    for j in range(n):
+        if fixed[j] == 0:
+            iw = 1.0 / (AP[A_WU + j] * AP[A_WU + j])
+            out[j] = p[j] + (B[0, j] * y0 + B[1, j] * y1) * iw
+
+
+@hot
+def _gradient(n, B, nu, AP, p, u, j):
+    """Half the gradient of the cost, component j: B^T W_v^2 (B u - nu) + eps W_u^2 (u - p)."""
+    e0 = -nu[0]
+    e1 = -nu[1]
+    for k in range(n):
+        e0 += B[0, k] * u[k]
+        e1 += B[1, k] * u[k]
+    v0 = AP[A_WV] * AP[A_WV]
+    v1 = AP[A_WV + 1] * AP[A_WV + 1]
+    return (B[0, j] * v0 * e0 + B[1, j] * v1 * e1
+            + AP[A_EPS] * AP[A_WU + j] * AP[A_WU + j] * (u[j] - p[j]))
+
+
+@hot
+def _sanitise_bounds(n, lo, hi, ws):
+    """Copy the bounds into ws; an empty interval (lo > hi) or a NaN bound cannot be met:
+    such an input is held at the interval's midpoint (or its finite end) -- the documented
+    fallback.  Returns True when that happened."""
+    bad = False
+    for j in range(n):
+        a = lo[j]
+        b = hi[j]
+        if a != a:
+            a = -np.inf
+            bad = True
+        if b != b:
+            b = np.inf
+            bad = True
+        if a > b:
+            m = 0.5 * (a + b)
+            if not math.isfinite(m):
+                m = a if math.isfinite(a) else b
+            a = m
+            b = m
+            bad = True
+        ws[W_LO + j] = a
+        ws[W_HI + j] = b
+    return bad
+
+
+@hot
+def active_set_qp(n, B, nu, lo_in, hi_in, AP, p, ws, iws, u):
+    """The bounded problem, solved exactly by a primal active-set method (QCAT's wls_alloc).
+
+    Warm start: the working set ``iws[IW_SET:]`` and the solution of the previous call.
+    From a feasible point, each iteration solves the problem with the working set held at
+    its bounds (:func:`_eqp`); if that point is feasible, inputs whose multiplier has the
+    wrong sign are released, otherwise the step is cut at the first bound met, which joins
+    the working set.  Strictly convex (eps > 0), so it ends at the unique KKT point; the
+    iteration cap ``A_MAX_ITER`` ends it otherwise with a feasible iterate and FALLBACK.
+    """
+    bad = _sanitise_bounds(n, lo_in, hi_in, ws)
+    lo = ws[W_LO:W_LO + 3]
+    hi = ws[W_HI:W_HI + 3]
+    x = ws[W_U:W_U + 3]
+    ub = ws[W_UBAR:W_UBAR + 3]
+    ws_set = iws[IW_SET:IW_SET + 3]
+    have = ws[W_HAVE_PREV] != 0.0
+    # feasible start consistent with the working set
+    for j in range(n):
+        if lo[j] == hi[j]:
+            ws_set[j] = -1
+        elif ws_set[j] == -1 and not math.isfinite(lo[j]):
+            ws_set[j] = 0
+        elif ws_set[j] == 1 and not math.isfinite(hi[j]):
+            ws_set[j] = 0
+        if ws_set[j] == -1:
+            x[j] = lo[j]
+        elif ws_set[j] == 1:
+            x[j] = hi[j]
+        else:
+            x0 = ws[W_UPREV + j] if have else p[j]
+            x[j] = min(max(x0, lo[j]), hi[j])
+    scale = 1.0 + abs(nu[0]) + abs(nu[1])
+    max_iter = int(AP[A_MAX_ITER])
+    for _ in range(max_iter):
+        _eqp(n, B, nu, AP, p, ws_set, x, ub)
+        # largest feasible step from x towards ub
+        alpha = 1.0
+        block = -1
+        for j in range(n):
+            if ws_set[j] != 0:
+                continue
+            d = ub[j] - x[j]
+            if ub[j] < lo[j] and d < 0.0:
+                a = (lo[j] - x[j]) / d
+                if a < alpha:
+                    alpha = a
+                    block = j
+            elif ub[j] > hi[j] and d > 0.0:
+                a = (hi[j] - x[j]) / d
+                if a < alpha:
+                    alpha = a
+                    block = j
+        if block >= 0:
+            for j in range(n):
+                if ws_set[j] == 0:
+                    x[j] += alpha * (ub[j] - x[j])
+            if ub[block] < lo[block]:
+                ws_set[block] = -1
+                x[block] = lo[block]
+            else:
+                ws_set[block] = 1
+                x[block] = hi[block]
+            continue
+        for j in range(n):
+            x[j] = ub[j]
+        # multipliers of the working set: release the most wrong-signed one
+        worst = 0.0
+        jw = -1
+        for j in range(n):
+            if ws_set[j] == 0 or lo[j] == hi[j]:
+                continue
+            g = _gradient(n, B, nu, AP, p, x, j)
+            lam = g if ws_set[j] == -1 else -g  # >= 0 at the optimum
+            if lam < worst - 1e-13 * scale:
+                worst = lam
+                jw = j
+        if jw < 0:
+            active = False
+            for j in range(n):
+                u[j] = x[j]
+                ws[W_UPREV + j] = x[j]
+                if ws_set[j] != 0:
+                    active = True
+            ws[W_HAVE_PREV] = 1.0
+            if bad:
+                return FALLBACK
+            return AT_BOUND if active else OK
+        ws_set[jw] = 0
+    for j in range(n):
+        u[j] = x[j]
+        ws[W_UPREV + j] = x[j]
+    ws[W_HAVE_PREV] = 1.0
+    return FALLBACK
+
+
+@hot
+def redistributed_pinv(n, B, nu, lo_in, hi_in, AP, p, ws, iws, u):
+    """Redistributed pseudo-inverse (QCAT's cascaded generalised inverse).
+
+    Allocate with the (weighted, eps-regularised) pseudo-inverse; inputs beyond a bound are
+    fixed there and the rest re-allocated to what is left of nu, until none is beyond.
+    Not optimal in general (a fixed input is never released) -- that is the method.
+    """
+    bad = _sanitise_bounds(n, lo_in, hi_in, ws)
+    lo = ws[W_LO:W_LO + 3]
+    hi = ws[W_HI:W_HI + 3]
+    fixed = iws[IW_SET:IW_SET + 3]
+    vals = ws[W_U:W_U + 3]
+    for j in range(n):
+        fixed[j] = 0
+        if lo[j] == hi[j]:
+            fixed[j] = -1
+            vals[j] = lo[j]
+    any_fixed = False
+    for _ in range(n + 1):
+        _eqp(n, B, nu, AP, p, fixed, vals, u)
+        more = False
+        for j in range(n):
+            if fixed[j] == 0 and u[j] < lo[j]:
+                fixed[j] = -1
+                vals[j] = lo[j]
+                more = True
+            elif fixed[j] == 0 and u[j] > hi[j]:
+                fixed[j] = 1
+                vals[j] = hi[j]
+                more = True
+        if not more:
+            break
+        any_fixed = True
+    for j in range(n):
+        u[j] = min(max(u[j], lo[j]), hi[j])
+    if bad:
+        return FALLBACK
+    return AT_BOUND if any_fixed else OK
+
+
+@hot
 def allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u):
     """Dispatch to the method's kernel; fill u[:n] and return a status code."""
-    if not _finite2(nu):
+    finite = _finite2(nu)
+    for j in range(n):
+        if not (math.isfinite(B[0, j]) and math.isfinite(B[1, j])):
+            finite = False
+    if not finite:
         for j in range(n):
             u[j] = min(max(0.0, lo[j]), hi[j]) if lo[j] <= hi[j] else 0.0
         return NONFINITE
@@ -112,6 +359,13 @@ def allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u):
     use_pref = AP[A_PREF] != 0.0 or method == NULLSPACE
     if method == PINV or method == WPINV or method == NULLSPACE:
         return weighted_pinv(n, B, nu, AP, method != PINV, up, use_pref, tol, u)
+    p = ws[0:3]
+    for j in range(n):
+        p[j] = up[j] if use_pref else 0.0
+    if method == QP:
+        return active_set_qp(n, B, nu, lo, hi, AP, p, ws, iws, u)
+    if method == RPI:
+        return redistributed_pinv(n, B, nu, lo, hi, AP, p, ws, iws, u)
     if method == GAIT:
         st = gait_schedule(n, B, nu, up, tol, u)
         ok = st == OK
