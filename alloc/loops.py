@@ -7,13 +7,13 @@ preferred input ``u_pref`` that holds the thrust split -- and hands it to an all
 loop never solves anything itself.  The plant then integrates the allocated inputs under one
 of the saturation models of design section 4.
 
-=====  ===================  ===============================================  ==============
-=====  ===================  ===============================================  =========
-=====  ===================  ===============================================  ==============
-fl3    (w1', w2', alpha')   jerk = B u (eq. 9-14)                            x y vx vy w1 w2 alpha
-gait   (w1^2, w2^2)         a = (1/m) R(phi) J q, phi = Omega t (eq. 18-20)  x y vx vy
-fl4    (w1'', w2'', alpha'') snap = M + B u (eq. 21-29)                      ... w1' w2' alpha'
-=====  ===================  ===============================================  =========
+====  =======================  ===========================  =============================
+loop  inputs u                 relation                     state
+====  =======================  ===========================  =============================
+fl3   (w1', w2', alpha')       jerk = B u (eq. 9-14)        x y vx vy w1 w2 alpha
+gait  q = (w1^2, w2^2)         a = (1/m) R(Omega t) J q     x y vx vy (eq. 18-20)
+fl4   (w1'', w2'', alpha'')    snap = M + B u (eq. 21-29)   x y vx vy w1 w2 w1' w2' a a'
+====  =======================  ===========================  =============================
 
 Bounds from the limits ``omega_min <= omega <= omega_max`` (``gamma`` = ``limits.rate_gain``):
 
