@@ -44,8 +44,11 @@ class GaitSchedule(CompiledAllocator):
     """Gait scheduling inside FL3/FL4: tilt rate prescribed, square 2 x 2 system in omega.
 
     The prescribed alpha' (alpha'') keeps the mid line pointing at the circle's centre (the
-    loop's ``u_pref``); the propellers solve what is left.  If a propeller stops (the 2 x 2
-    part singular) it falls back to the ``nullspace`` solution and says so (status fallback).
+    loop's ``u_pref``); the propellers solve what is left.  The square solve is done as the
+    bounded problem with the tilt input pinned (``qp`` with lo = hi = u_pref on the tilt), so
+    that where the schedule would push a propeller past its bound -- the transient from the
+    paper's initial state -- the propellers stay inside and the status says ``at_bound``.
+    In the gait loop itself (already scheduled) it is the square inverse.
     """
 
     description = "gait scheduling: alpha rate prescribed, square system in omega"

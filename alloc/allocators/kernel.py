@@ -44,6 +44,8 @@ W_UBAR = 12        # equality-constrained minimiser on the current working set (
 W_U = 16           # current feasible iterate (3)
 W_LO = 20          # sanitised bounds (3)
 W_HI = 24          # (3)
+W_GLO = 28         # gait scheduling: bounds with the tilt input pinned (3)
+W_GHI = 32         # (3)
 
 
 @hot
@@ -367,16 +369,25 @@ def allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u):
     if method == RPI:
         return redistributed_pinv(n, B, nu, lo, hi, AP, p, ws, iws, u)
     if method == GAIT:
-        st = gait_schedule(n, B, nu, up, tol, u)
-        ok = st == OK
+        if n == 2:  # the gait loop is scheduled already: a square inverse
+            return gait_schedule(n, B, nu, up, tol, u)
+        # Tilt rate held at the schedule, propellers by the bounded problem: an exact square
+        # solve while it stays inside the limits, the best bounded one when it cannot (the
+        # transient from the paper's initial state); at a bound the status says so.
+        glo = ws[W_GLO:W_GLO + 3]
+        ghi = ws[W_GHI:W_GHI + 3]
         for j in range(2):
-            if ok and (u[j] < lo[j] or u[j] > hi[j]):
-                ok = False
-        if not ok:
-            # The scheduled tilt would need a propeller past its limit (or one has stopped):
-            # free the tilt for this call -- the null-space solution -- and say so.
-            st2 = weighted_pinv(n, B, nu, AP, False, up, True, tol, u)
-            return SINGULAR if st2 == SINGULAR else FALLBACK
+            glo[j] = lo[j]
+            ghi[j] = hi[j]
+        glo[2] = up[2]
+        ghi[2] = up[2]
+        st = active_set_qp(n, B, nu, glo, ghi, AP, p, ws, iws, u)
+        if st == AT_BOUND:
+            at = False
+            for j in range(2):
+                if iws[IW_SET + j] != 0:
+                    at = True
+            return AT_BOUND if at else OK
         return st
     return SINGULAR  # unknown method id: refuse rather than guess
 

@@ -1,0 +1,69 @@
+"""The command-line contract of design section 9."""
+
+import csv
+import subprocess
+import sys
+
+import pytest
+
+from alloc.cli import main
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "alloc.cli", *args], capture_output=True,
+                          text=True)
+
+
+@pytest.mark.parametrize("args, what", [
+    (["simulate", "nope"], "unknown scenario"),
+    (["simulate", "fl3", "--allocator", "zzz"], "unknown allocator"),
+    (["simulate", "fl3", "--set", "foo.bar=1"], "unknown key"),
+    (["simulate", "fl3", "--set", "vehicle.mass=0"], "vehicle.mass"),
+    (["simulate", "fl3", "--set", "vehicle.mass=-1"], "vehicle.mass"),
+    (["simulate", "fl3", "--dt", "0"], "--dt"),
+    (["simulate", "fl3", "--set", "sim.dt=0"], "sim.dt"),
+    (["simulate", "fl3", "--set", "controller.gains=3,x,1"], "controller.gains"),
+    (["simulate", "fl3", "--set", "controller.gains=3,3"], "controller.gains"),
+    (["simulate", "fl3", "--set", "plant.saturation=soft"], "plant.saturation"),
+    (["simulate", "fl3", "--set", "novalue"], "KEY=VALUE"),
+])
+def test_bad_input_exits_2_with_one_line(args, what):
+    p = run(*args)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and what in lines[0], p.stderr
+    assert "accepted" in lines[0] or "expected" in lines[0] or "must" in lines[0] \
+        or "available" in lines[0] or "takes" in lines[0]
+
+
+def test_unknown_allocator_lists_available():
+    p = run("simulate", "fl3", "--allocator", "zzz")
+    assert "pinv" in p.stderr and "qp" in p.stderr
+
+
+def test_simulate_writes_csv_in_contract_order(tmp_path, capsys):
+    out = tmp_path / "run.csv"
+    assert main(["simulate", "fl3", "--duration", "1", "--csv", str(out), "--no-progress",
+                 "--set", "vehicle.mass=1.0", "--set", "controller.gains=3,3,1"]) == 0
+    with out.open() as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0][:11] == "t,x,y,vx,vy,omega1,omega2,alpha,x_ref,y_ref,err".split(",")
+    assert len(rows) == 102
+    text = capsys.readouterr().out
+    assert "final error" in text and "steps/s" in text
+
+
+def test_singular_run_reports_and_keeps_csv(tmp_path):
+    out = tmp_path / "sing.csv"
+    p = run("simulate", "fl3", "--set", "initial.omega=0,0", "--csv", str(out))
+    assert p.returncode == 1
+    assert "t = 0 s" in p.stderr and "singular" in p.stderr
+    rows = list(csv.reader(out.open()))
+    assert len(rows) == 2 and rows[0][0] == "t"
+
+
+def test_scenarios_lists_everything():
+    p = run("scenarios")
+    assert p.returncode == 0
+    for word in ("fl3", "gait", "fl4", "pinv", "nullspace", "qp", "vehicle.mass", "sim.dt"):
+        assert word in p.stdout
