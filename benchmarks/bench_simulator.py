@@ -1,0 +1,107 @@
+"""Speed of the compiled ode3 loop, as ratios measured side by side in one run.
+
+    python benchmarks/bench_simulator.py
+
+1. FL3 + pinv, compiled, against a plain numpy loop of the same computation (same reference,
+   effectiveness, pseudo-inverse, plant and ode3 stages; checked to give the same state).
+2. FL3 + qp (native active set, warm-started) against FL3 + pinv, with omega_min = 20 so
+   that bounds become active.
+3. Long runs: 2000 s and 100 000 s of simulated time.
+Each figure is the best of a few repeats (the machine is shared; the best is the least noisy).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from alloc import load_scenario, simulate
+
+
+def numpy_fl3(sc, n_steps: int) -> np.ndarray:
+    """FL3 + pinv written as a user would with numpy, stage by stage."""
+    veh, ref = sc.vehicle, sc.reference
+    k1, k2, k3 = sc.get("controller.gains")
+    m, kf, th, r = veh.mass, veh.k_f, veh.theta, veh.r
+    J = np.diag([math.cos(th), math.sin(th)]) @ np.array([[kf, kf], [kf, -kf]])
+    h = sc.get("sim.dt")
+
+    def rot(p):
+        return np.array([[math.cos(p), -math.sin(p)], [math.sin(p), math.cos(p)]])
+
+    def f(t, s):
+        p, v, w, al = s[0:2], s[2:4], s[4:6], s[6]
+        phi = (1 - r) * al
+        R = rot(phi)
+        dR = rot(phi + math.pi / 2)
+        q = w**2
+        a = R @ J @ q / m
+        B = np.hstack([R @ J @ np.diag(2 * w) / m, ((1 - r) * dR @ J @ q / m)[:, None]])
+        d = ref.evaluate(t)
+        nu = d[3] + k1 * (d[2] - a) + k2 * (d[1] - v) + k3 * (d[0] - p)
+        u = B.T @ np.linalg.solve(B @ B.T, nu)
+        return np.concatenate([v, a, u])
+
+    s = sc.initial_state()
+    for k in range(n_steps):
+        t = k * h
+        f1 = f(t, s)
+        f2 = f(t + h / 2, s + h / 2 * f1)
+        f3 = f(t + 3 * h / 4, s + 3 * h / 4 * f2)
+        s = s + h * (2 / 9 * f1 + 1 / 3 * f2 + 4 / 9 * f3)
+    return s
+
+
+def best(fn, repeats: int = 3) -> tuple[float, object]:
+    out, tmin = None, math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        tmin = min(tmin, time.perf_counter() - t0)
+    return tmin, out
+
+
+def main() -> None:
+    sc = load_scenario("fl3")
+    simulate("fl3", "pinv", duration=1.0)  # load the cached kernels
+    simulate("fl3", "qp", duration=1.0)
+
+    n_np = 2000
+    t_np, s_np = best(lambda: numpy_fl3(sc, n_np), repeats=2)
+    res_short = simulate("fl3", "pinv", duration=n_np * 0.01, every=n_np)
+    s_c = np.array([res_short[c][-1] for c in sc.loop.state_names])
+    dev = np.max(np.abs(s_np - s_c) / (1 + np.abs(s_c)))
+
+    def run(alloc, dur, **kw):
+        return lambda: simulate("fl3", alloc, duration=dur, **kw)
+
+    t_pinv, r_pinv = best(run("pinv", 2000.0))
+    t_pinv_rec, _ = best(run("pinv", 2000.0, every=1000))
+    lim = {"limits.omega_min": 20.0}
+    t_qp, r_qp = best(run("qp", 6000.0, overrides=lim, every=1000))
+    t_pinv6, _ = best(run("pinv", 6000.0, overrides=lim, every=1000))
+    t_long, r_long = best(run("pinv", 100_000.0), repeats=1)
+
+    sps_np = n_np / t_np
+    sps_pinv = r_pinv.n_steps / t_pinv
+    print(f"{'what':52s} {'steps/s':>12s} {'ratio':>9s}")
+    print(f"{'numpy loop, FL3 + pinv (' + str(n_np) + ' steps)':52s} {sps_np:12.4g} {1.0:9.1f}")
+    print(f"{'compiled FL3 + pinv, 2000 s, every step recorded':52s} {sps_pinv:12.4g} "
+          f"{sps_pinv / sps_np:9.1f}")
+    print(f"{'compiled FL3 + pinv, 2000 s, every 1000th recorded':52s} "
+          f"{r_pinv.n_steps / t_pinv_rec:12.4g} {r_pinv.n_steps / t_pinv_rec / sps_np:9.1f}")
+    sps_qp, sps_p6 = r_qp.n_steps / t_qp, r_qp.n_steps / t_pinv6
+    print(f"{'compiled FL3 + qp, 6000 s, omega_min = 20':52s} {sps_qp:12.4g} "
+          f"{sps_qp / sps_np:9.1f}")
+    print(f"{'compiled FL3 + pinv, same 6000 s run':52s} {sps_p6:12.4g} {sps_p6 / sps_np:9.1f}")
+    print(f"qp / pinv speed: {sps_qp / sps_p6:.2f}   (qp at a bound in "
+          f"{r_qp.counters['at_bound']} of {r_qp.counters['allocations']} calls)")
+    print(f"numpy vs compiled state after {n_np} steps: max relative deviation {dev:.2e}")
+    print(f"wall time: 2000 s simulated in {t_pinv:.3f} s; 100 000 s in {t_long:.2f} s "
+          f"({r_long.n_steps / t_long:.4g} steps/s, {len(r_long.data)} rows kept)")
+
+
+if __name__ == "__main__":
+    main()
