@@ -299,7 +299,15 @@ def plant(loop, t, s, u, P, ds):
 
 @hot
 def project(loop, s, P):
-    """After a step, put a clamped propeller back on its limit (a limited integrator)."""
+    """After a step, put a clamped propeller back on its limit (a limited integrator).
+
+    Also flushes sub-1e-150 values to zero: a state decaying onto a bound (qp's rate bound
+    approaches omega_min exponentially) would otherwise sink into denormal numbers, which
+    slow every operation on them by two orders of magnitude.
+    """
+    for j in range(s.shape[0]):
+        if abs(s[j]) < 1e-150:
+            s[j] = 0.0
     if loop == GAIT or P[P_SAT] != SAT_CLAMP:
         return
     for i in range(2):

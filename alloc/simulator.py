@@ -30,7 +30,7 @@ from .errors import ConfigError, SimulationError
 from .loops import build_problem, plant, project
 from .scenario import Scenario, load_scenario
 
-__all__ = ["simulate", "SimulationResult", "COMMON_COLUMNS", "columns_for"]
+__all__ = ["simulate", "SimulationResult", "COMMON_COLUMNS", "columns_for", "json_safe"]
 
 COMMON_COLUMNS = ("t", "x", "y", "vx", "vy", "omega1", "omega2", "alpha", "x_ref", "y_ref",
                   "err")
@@ -39,8 +39,8 @@ CHUNK_STEPS = 200_000
 
 # info vector written by the kernels
 I_NALLOC, I_NFALLBACK, I_FIRST_FALLBACK, I_NLIMITED, I_FIRST_LIMIT = 0, 1, 2, 3, 4
-I_STOP, I_STOP_T, I_NBOUND = 5, 6, 7
-N_INFO = 8
+I_STOP, I_STOP_T, I_NBOUND, I_MIN_OMEGA = 5, 6, 7, 8
+N_INFO = 9
 STOP_NAMES = {0: "ok", K.SINGULAR: "singular", K.NONFINITE: "nonfinite"}
 
 
@@ -111,6 +111,20 @@ def _at_limit(loop, s, u, status, P):
 
 
 @hot
+def _track_min_omega(loop, s, u, P, info):
+    """Smallest propeller speed over every step (recorded rows may be decimated); for the
+    gait loop the root of the omega^2 the plant realises (signed under ``none``)."""
+    for i in range(2):
+        if loop == L.GAIT:
+            q = u[i] if P[L.P_SAT] == L.SAT_NONE else max(u[i], 0.0)
+            w = math.copysign(math.sqrt(abs(q)), q)
+        else:
+            w = s[4 + i]
+        if w < info[I_MIN_OMEGA]:
+            info[I_MIN_OMEGA] = w
+
+
+@hot
 def _count(status, t, info):
     info[I_NALLOC] += 1
     if status == K.FALLBACK:
@@ -153,6 +167,7 @@ def run_compiled(loop, method, P, AP, s, t0, dt, step0, n_steps, every, sampled,
             info[I_NLIMITED] += 1
             if info[I_FIRST_LIMIT] < 0.0:
                 info[I_FIRST_LIMIT] = t
+        _track_min_omega(loop, s, u, P, info)
         plant(loop, t, s, u, P, k1)
         for j in range(ns):
             y[j] = s[j] + 0.5 * h * k1[j]
@@ -255,6 +270,7 @@ class _PythonStepper:
                 info[I_NLIMITED] += 1
                 if info[I_FIRST_LIMIT] < 0:
                     info[I_FIRST_LIMIT] = t
+            _track_min_omega(loop, s, u, P, info)
             plant(loop, t, s, u, P, k1)
             for c, kin, kout in ((0.5, k1, k2), (0.75, k2, k3)):
                 y = s + c * h * kin
@@ -358,7 +374,8 @@ class SimulationResult:
             "final_q2": float(q2),
             "final_split_ratio": float(abs(q1 - q2) / (q1 + q2)) if q1 + q2 > 0 else 0.0,
             "final_split_angle": float(col["split"]),
-            "min_omega": float(min(np.min(self["omega1"]), np.min(self["omega2"]))),
+            "min_omega": (c["min_omega"] if c.get("min_omega") is not None
+                          else float(min(np.min(self["omega1"]), np.min(self["omega2"])))),
             "time_at_limit": c.get("time_at_limit", 0.0),
             "first_limit_time": c.get("first_limit_time"),
             "allocations": c.get("allocations", 0),
@@ -385,8 +402,9 @@ class SimulationResult:
                "overrides": self.scenario.overrides, "columns": list(self.columns)}
         if series:
             out["data"] = {c: self.data[:, i].tolist() for i, c in enumerate(self.columns)}
+        out = json_safe(out)
         if path is not None:
-            Path(path).write_text(json.dumps(out, indent=1, allow_nan=False, default=_jsonable))
+            Path(path).write_text(json.dumps(out, indent=1, allow_nan=False))
         return out
 
     def plot(self, fig=None):
@@ -396,10 +414,20 @@ class SimulationResult:
         return plot_result(self, fig=fig)
 
 
-def _jsonable(x):
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    raise TypeError(type(x))
+def json_safe(x):
+    """Plain JSON types throughout; infinite parameters become the strings "inf"/"-inf"
+    (a limit that is not set), NaN becomes None -- JSON has neither."""
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return [json_safe(v) for v in x.tolist()]
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
+    return x
 
 
 # --- driver -------------------------------------------------------------------------------
@@ -459,6 +487,7 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     out = np.zeros((n_rows + 1, len(cols)))
     info = np.zeros(N_INFO)
     info[I_FIRST_FALLBACK] = info[I_FIRST_LIMIT] = -1.0
+    info[I_MIN_OMEGA] = np.inf
     P = sc.parameter_vector()
     s = sc.initial_state()
     sampled_flag = bool(sc.get("controller.sampled"))
@@ -528,9 +557,11 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
         "at_bound": int(info[I_NBOUND]),
         "time_at_limit": float(info[I_NLIMITED] * h),
         "first_limit_time": None if info[I_FIRST_LIMIT] < 0 else float(info[I_FIRST_LIMIT]),
+        "min_omega": float(info[I_MIN_OMEGA]) if math.isfinite(info[I_MIN_OMEGA]) else None,
     }
-    return SimulationResult(sc, alloc.name, cols, out[:rows].copy(), h, ev, n_steps, steps_done,
-                            wall, status, stop_time, message, counters, use_kernel)
+    return SimulationResult(sc, alloc.name or type(alloc).__name__, cols, out[:rows].copy(), h,
+                            ev, n_steps, steps_done, wall, status, stop_time, message, counters,
+                            use_kernel)
 
 
 def _progress(total: int, enabled: bool, desc: str):

@@ -67,3 +67,18 @@ def test_scenarios_lists_everything():
     assert p.returncode == 0
     for word in ("fl3", "gait", "fl4", "pinv", "nullspace", "qp", "vehicle.mass", "sim.dt"):
         assert word in p.stdout
+
+
+def test_simulate_json_is_strict_json(tmp_path):
+    import json
+
+    out = tmp_path / "run.json"
+    assert main(["simulate", "gait", "--duration", "2", "--json", str(out), "--no-progress"]) == 0
+    d = json.loads(out.read_text())  # would fail on NaN / Infinity tokens
+    assert d["summary"]["scenario"] == "gait" and d["parameters"]["limits.omega_max"] == "inf"
+    assert len(d["data"]["t"]) == 201 and d["columns"][:2] == ["t", "x"]
+
+
+def test_unwritable_output_fails_before_running(tmp_path):
+    p = run("simulate", "fl3", "--csv", str(tmp_path / "missing" / "x.csv"))
+    assert p.returncode == 2 and "cannot write" in p.stderr and "steps" not in p.stdout

@@ -282,8 +282,9 @@ if _osqp is not None:
         active, so solution polishing (an exact KKT solve on the detected active set) always
         runs.  The sparse pattern is fixed at setup; each call updates ``q``, ``l``, ``u``,
         ``Px`` and ``Ax``, warm-starts from the previous solution and solves with
-        ``eps_abs = eps_rel = 1e-10``.  Infinite bounds are passed as they are (OSQP maps
-        them to its ``OSQP_INFTY``).  Any status other than solved counts as a failure.
+        ``eps_abs = eps_rel = 1e-10``; if ADMM stalls, once more from a cold start at 1e-8,
+        accepted only when polishing succeeds.  Infinite bounds are passed as they are
+        (OSQP maps them to its ``OSQP_INFTY``).  Otherwise the call counts as a failure.
 
         Extra option: ``osqp_settings`` (dict) overrides the settings.
         """
@@ -294,10 +295,12 @@ if _osqp is not None:
             "eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True,
             "warm_starting": True, "max_iter": 20_000, "verbose": False,
             "eps_prim_inf": 1e-12, "eps_dual_inf": 1e-12,
-            # polishing's KKT regularisation must sit well below 2 eps, or its refinement
-            # does not converge: delta = 1e-6 (OSQP's default) leaves errors of ~1e-6
-            "delta": 1e-9, "polish_refine_iter": 30,
+            # ADMM's and polishing's regularisations must sit well below the smallest
+            # curvature 2 eps w_u^2 (down to ~1e-8 here); OSQP's defaults (sigma = delta =
+            # 1e-6) leave errors of 1e-6 .. 1e-4 or stall ADMM until max_iter
+            "sigma": 1e-12, "delta": 1e-12, "polish_refine_iter": 50,
         }
+        retry_tolerance: ClassVar[float] = 1e-8
 
         def __init__(self, **options):
             super().__init__(**options)
@@ -350,7 +353,18 @@ if _osqp is not None:
                 s.update(q=q, l=lo_x, u=hi_x, Px=Px, Ax=Ax)
             res = s.solve(raise_error=False)
             if res.info.status_val != _osqp.SolverStatus.OSQP_SOLVED:
-                return None
+                # ADMM stalled short of 1e-10 (curvature ratios reach ~1e11 with eps = 1e-6
+                # and small weights): once more from a cold start with a looser ADMM
+                # tolerance, accepted only if OSQP's polishing (the exact KKT solve on the
+                # detected active set) succeeds -- that, not ADMM, gives the accuracy
+                s.update_settings(eps_abs=self.retry_tolerance, eps_rel=self.retry_tolerance)
+                s.warm_start(x=np.zeros(n + 2), y=np.zeros(n + 2))
+                res = s.solve(raise_error=False)
+                s.update_settings(eps_abs=self._settings["eps_abs"],
+                                  eps_rel=self._settings["eps_rel"])
+                if (res.info.status_val != _osqp.SolverStatus.OSQP_SOLVED
+                        or res.info.status_polish != 1):
+                    return None
             return np.array(res.x[:n], dtype=float)
 
     BACKENDS["qp-osqp"] = "osqp"
@@ -482,8 +496,8 @@ if _cp is not None:
                           "tol_ktratio": 1e-8, "max_iter": 200},
                          {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10,
                           "max_iter": 200}),
-            "OSQP": ({"eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "delta": 1e-9,
-                      "polish_refine_iter": 30, "max_iter": 20_000},),
+            "OSQP": ({"eps_abs": 1e-10, "eps_rel": 1e-10, "sigma": 1e-12, "delta": 1e-12,
+                      "polish_refine_iter": 50, "max_iter": 20_000},),
             "SCS": ({"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 100_000},),
         }
 
