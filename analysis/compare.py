@@ -1,0 +1,315 @@
+"""Run one scenario with several allocators, in parallel, and tabulate the metrics.
+
+``tiltalloc compare SCENARIO --allocators A,B,...`` is :func:`run_cli`; the report builds
+its tables (and gets its time series) through :func:`run_many`.  Runs go to a process pool
+over the machine's cores (the compiled kernels come from numba's on-disk cache in each
+worker); a run that raises becomes a table row saying so, never a crash.  Every number is
+computed by :mod:`analysis.metrics`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import metrics as M
+
+__all__ = ["RunSpec", "RunOutcome", "Comparison", "run_many", "compare", "check_allocators",
+           "run_cli", "default_workers"]
+
+
+@dataclass
+class RunSpec:
+    """One run to do: a scenario, an allocator and what to keep of it.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        Built-in name, TOML path or a loaded scenario.
+    allocator : str
+        Registered allocator name.
+    duration : float, optional
+        Simulated time; default the scenario's ``sim.duration``.
+    overrides : dict or list of ``"KEY=VALUE"``, optional
+        Scenario overrides applied before the run.
+    label : str, optional
+        Row name in tables (default the allocator name).
+    keep : int
+        0: drop the time series; N > 0: return the result with its rows thinned to at most
+        about N (every k-th row and the last one), enough to plot.
+    timing_samples : int
+        Problems timed for the allocation time per call (0: no timing).
+    """
+
+    scenario: Any
+    allocator: str
+    duration: float | None = None
+    overrides: dict | list | None = None
+    label: str | None = None
+    keep: int = 0
+    timing_samples: int = M.TIMING_SAMPLES
+
+    @property
+    def name(self) -> str:
+        return self.label or self.allocator
+
+
+@dataclass
+class RunOutcome:
+    """What a worker sends back: the spec, its metrics and (if kept) the thinned result."""
+
+    spec: RunSpec
+    metrics: M.RunMetrics
+    result: Any = None
+
+
+def default_workers(n_jobs: int) -> int:
+    """Worker processes for ``n_jobs`` runs: one per core, at most one per run."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, n_jobs))
+
+
+def _thin(result, keep: int):
+    n = len(result.data)
+    if n <= keep:
+        return result
+    k = math.ceil(n / keep)
+    idx = np.arange(0, n, k)
+    if idx[-1] != n - 1:
+        idx = np.append(idx, n - 1)
+    return dataclasses.replace(result, data=result.data[idx].copy())
+
+
+def _run_one(spec: RunSpec) -> RunOutcome:
+    """Do one run (in a worker process); any exception becomes a failed row."""
+    from alloc import load_scenario, simulate
+
+    duration = spec.duration
+    try:
+        sc = load_scenario(spec.scenario)
+        if spec.overrides:
+            sc = sc.with_overrides(spec.overrides)
+        if duration is None:
+            duration = float(sc.get("sim.duration"))
+        res = simulate(sc, spec.allocator, duration=duration)
+        timing = (M.time_allocation(res, n_samples=spec.timing_samples)
+                  if spec.timing_samples > 0 else None)
+        m = M.compute_metrics(res, timing)
+    except Exception as exc:  # noqa: BLE001 - a failing method is a row, not a crash
+        name = getattr(spec.scenario, "name", str(spec.scenario))
+        m = M.failed_metrics(name, spec.name, float(duration or math.nan),
+                             f"{type(exc).__name__}: {exc}")
+        return RunOutcome(spec, m, None)
+    m.allocator = spec.name
+    return RunOutcome(spec, m, _thin(res, spec.keep) if spec.keep > 0 else None)
+
+
+def run_many(specs: Sequence[RunSpec], workers: int | None = None, progress: bool = False,
+             desc: str = "runs", meanwhile: Callable[[], Any] | None = None
+             ) -> list[RunOutcome]:
+    """Do every run, in parallel over the cores, and return the outcomes in ``specs`` order.
+
+    Parameters
+    ----------
+    specs : sequence of RunSpec
+    workers : int, optional
+        Worker processes; default :func:`default_workers`.  1 runs in this process.
+    progress : bool
+        A tqdm bar (on stderr) counting finished runs.
+    desc : str
+        The bar's label.
+    meanwhile : callable, optional
+        Called in this process once the runs are submitted (other work overlapped with
+        the pool, e.g. the report's analyses); its exceptions propagate.
+
+    Returns
+    -------
+    list of RunOutcome
+    """
+    from tqdm import tqdm
+
+    specs = list(specs)
+    workers = default_workers(len(specs)) if workers is None else max(1, int(workers))
+    out: list[RunOutcome | None] = [None] * len(specs)
+    # longest runs first, so that the pool finishes together
+    order = sorted(range(len(specs)), key=lambda i: -(specs[i].duration or 0.0))
+    if workers == 1 or len(specs) <= 1:
+        if meanwhile is not None:
+            meanwhile()
+        with tqdm(total=len(specs), desc=desc, unit="run", disable=not progress,
+                  leave=False) as bar:
+            for i in order:
+                out[i] = _run_one(specs[i])
+                bar.update(1)
+        return out  # type: ignore[return-value]
+
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    methods = mp.get_all_start_methods()
+    ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    try:
+        futures = {pool.submit(_run_one, specs[i]): i for i in order}
+        if meanwhile is not None:
+            meanwhile()
+        with tqdm(total=len(specs), desc=desc, unit="run", disable=not progress,
+                  leave=False) as bar:
+            for fut in as_completed(futures):
+                i = futures[fut]
+                try:
+                    out[i] = fut.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. a worker killed
+                    sp = specs[i]
+                    name = getattr(sp.scenario, "name", str(sp.scenario))
+                    out[i] = RunOutcome(sp, M.failed_metrics(
+                        name, sp.name, float(sp.duration or math.nan),
+                        f"{type(exc).__name__}: {exc}"))
+                bar.update(1)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return out  # type: ignore[return-value]
+
+
+def check_allocators(scenario, names: Sequence[str]) -> list[str]:
+    """Validate allocator names for a scenario's loop before anything runs.
+
+    Raises
+    ------
+    alloc.errors.UnknownAllocatorError
+        For an unregistered name (the message lists the available ones).
+    alloc.errors.ConfigError
+        For an empty list or a method that does not apply to the loop.
+    """
+    from alloc import load_scenario
+    from alloc.allocators import available_allocators, make_allocator
+    from alloc.errors import ConfigError
+
+    sc = load_scenario(scenario)
+    clean: list[str] = []
+    for n in names:
+        n = n.strip()
+        if n and n not in clean:
+            clean.append(n)
+    if not clean:
+        raise ConfigError("--allocators needs at least one name; available: "
+                          + ", ".join(available_allocators(sc.loop.name)))
+    for n in clean:
+        make_allocator(n, loop=sc.loop.name, **sc.allocator_options())
+    return clean
+
+
+@dataclass
+class Comparison:
+    """The comparison of several allocators on one scenario."""
+
+    scenario: str
+    duration: float
+    dt: float
+    overrides: list[str]
+    rows: list[M.RunMetrics]
+    results: dict[str, Any] = field(default_factory=dict)
+    workers: int = 1
+
+    def table(self, timings: bool = True) -> str:
+        """The table as text (see :func:`analysis.metrics.format_table`)."""
+        title = (f"{self.scenario}: {self.duration:g} s at dt = {self.dt:g} s"
+                 + (f", {' '.join(self.overrides)}" if self.overrides else "")
+                 + f"; {len(self.rows)} runs on {self.workers} worker process"
+                 + ("es" if self.workers != 1 else ""))
+        notes = [f"tail = t >= {M._tail_start(self.duration):g} s; split = angle of the net "
+                 "thrust from the mid line; at limit = time with a propeller at a limit"]
+        if timings:
+            notes.append(f"alloc med/worst = Python allocate() timed on {M.TIMING_SAMPLES} "
+                         "states sampled from the run, best of "
+                         f"{M.TIMING_REPEATS} calls each (includes call overhead); speed = "
+                         "simulation steps per second of wall time in its worker")
+        return (M.format_table(self.rows, timings=timings, title=title) + "\n"
+                + "\n".join(notes))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"scenario": self.scenario, "duration": self.duration, "dt": self.dt,
+                "overrides": self.overrides, "thresholds": M.thresholds(),
+                "rows": [r.to_dict() for r in self.rows]}
+
+
+def compare(scenario, allocators: Sequence[str], duration: float | None = None,
+            overrides: dict | list | None = None, workers: int | None = None,
+            progress: bool = False, keep: int = 0,
+            timing_samples: int = M.TIMING_SAMPLES) -> Comparison:
+    """Run ``scenario`` with each allocator and collect the metrics.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+    allocators : sequence of str
+        Registered names (validated first, see :func:`check_allocators`).
+    duration : float, optional
+        Simulated time; default the scenario's.
+    overrides : dict or list of ``"KEY=VALUE"``, optional
+    workers : int, optional
+        Worker processes (default one per core, at most one per allocator).
+    progress : bool
+        Show a progress bar.
+    keep : int
+        Keep thinned results (see :class:`RunSpec`) in ``Comparison.results``.
+    timing_samples : int
+        Problems timed per run for the allocation time per call.
+
+    Returns
+    -------
+    Comparison
+    """
+    from alloc import load_scenario
+
+    sc = load_scenario(scenario)
+    if overrides:
+        sc = sc.with_overrides(overrides)
+    names = check_allocators(sc, allocators)
+    dur = float(duration if duration is not None else sc.get("sim.duration"))
+    specs = [RunSpec(sc, n, dur, keep=keep, timing_samples=timing_samples) for n in names]
+    w = default_workers(len(specs)) if workers is None else workers
+    outs = run_many(specs, workers=w, progress=progress, desc=f"compare {sc.name}")
+    return Comparison(sc.name, dur, float(sc.get("sim.dt")), list(sc.overrides),
+                      [o.metrics for o in outs],
+                      {o.metrics.allocator: o.result for o in outs if o.result is not None},
+                      workers=w)
+
+
+def run_cli(args) -> int:
+    """``tiltalloc compare``: validate everything, run, print the table, write JSON.
+
+    Returns 0 when every run completed (whatever its verdict), 1 when a run failed.
+    """
+    from alloc import load_scenario
+    from alloc.cli import _check_writable
+
+    sc = load_scenario(args.scenario, args.sets)
+    names = check_allocators(sc, args.allocators.split(","))
+    if args.json:
+        _check_writable(args.json)
+    cmp = compare(sc, names, duration=args.duration, progress=not args.no_progress)
+    print(cmp.table())
+    if args.json:
+        Path(args.json).write_text(json.dumps(cmp.to_dict(), indent=1, allow_nan=False))
+        print(f"wrote {args.json}")
+    failed = [r for r in cmp.rows if r.error]
+    if failed:
+        print(f"tiltalloc: {len(failed)} run(s) failed: "
+              + "; ".join(f"{r.allocator}: {r.error}" for r in failed), file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,387 @@
+"""Metrics of one simulation run and the verdict computed from them.
+
+Every number of the ``tiltalloc compare`` table (and of the report's tables) comes from
+:func:`compute_metrics`; the verdict comes from :func:`verdict`, a fixed rule over those
+numbers with the thresholds below (module constants, so that a test or a user can read
+them; the README explains them).
+
+The verdict is the first rule that matches, in this order:
+
+=============  ============================================================================
+verdict        rule (T = simulated time, t_tr = start of the tail, e = position error)
+=============  ============================================================================
+``diverges``   the run stopped (singular / non-finite), or e(T) > ``DIVERGE_ERROR``
+               (1 m), or e grows in the tail: e(T) > ``GROWTH_FACTOR`` (100) times the
+               smallest e after t_tr and e(T) > ``GROWTH_FLOOR`` (1 mm)
+``saturates``  a propeller sat at a limit (omega_min, omega_max or an allocation bound)
+               for at least ``SATURATE_FRACTION`` (1 %) of T
+``drifts``     the thrust split at the end is far from symmetric, |delta(T)| >
+               ``DRIFT_ANGLE`` (0.1 rad, about a fifth of theta = pi/6), or still moving,
+               |d delta/dt| > ``DRIFT_RATE`` (1e-3 rad/s) over the last
+               ``DRIFT_WINDOW`` (10 %) of the run
+``tracks``     none of the above: bounded error, inputs inside their limits, split held
+=============  ============================================================================
+
+The tail starts at ``t_tr = min(TRANSIENT_TIME, TRANSIENT_FRACTION * T)`` (10 s, or half
+of a shorter run): "RMS after the transient" is the RMS of the recorded error over
+``t >= t_tr``.  The split angle delta is the angle of the net thrust from the mid line of
+the two propellers (``split`` column; 0 when omega1 = omega2, +-theta when one propeller
+carries everything).
+
+Allocation time per call is measured outside the compiled loop (which does not time its
+calls): the allocator's Python ``allocate()`` is timed on ``TIMING_SAMPLES`` problems
+built with :func:`alloc.loops.build_problem` from states recorded along the run, after
+one untimed warm-up call; each problem counts the fastest of ``TIMING_REPEATS`` calls, so
+that "worst" is the hardest problem, not an operating-system hiccup.  For compiled methods
+this includes the Python call overhead (a few microseconds); it ranks methods, it is not
+the in-loop cost.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["RunMetrics", "compute_metrics", "verdict", "time_allocation", "format_table",
+           "failed_metrics", "table_cells", "TABLE_COLUMNS", "VERDICTS", "TRANSIENT_TIME",
+           "TRANSIENT_FRACTION", "DIVERGE_ERROR", "GROWTH_FACTOR", "GROWTH_FLOOR",
+           "SATURATE_FRACTION", "DRIFT_ANGLE", "DRIFT_RATE", "DRIFT_WINDOW",
+           "TIMING_SAMPLES", "TIMING_REPEATS", "thresholds"]
+
+# --- verdict thresholds (see the module docstring's table) ---------------------------------
+TRANSIENT_TIME = 10.0       # s: the tail starts here ...
+TRANSIENT_FRACTION = 0.5    # ... or at this fraction of a shorter run
+DIVERGE_ERROR = 1.0         # m: final position error above which a run diverges
+GROWTH_FACTOR = 100.0       # final error / smallest tail error above which the error grows
+GROWTH_FLOOR = 1e-3         # m: ... provided the final error exceeds this
+SATURATE_FRACTION = 0.01    # fraction of the run at a limit above which a run saturates
+DRIFT_ANGLE = 0.1           # rad: |split angle| at the end above which the split drifted
+DRIFT_RATE = 1e-3           # rad/s: |split rate| at the end above which it still drifts
+DRIFT_WINDOW = 0.1          # fraction of the run over which the split rate is fitted
+TIMING_SAMPLES = 200        # problems timed per run for the allocation time per call
+TIMING_REPEATS = 3          # calls per problem; the fastest counts
+
+VERDICTS = ("tracks", "drifts", "saturates", "diverges")
+
+
+def thresholds() -> dict[str, float]:
+    """The verdict thresholds by name (written into JSON output and the report)."""
+    return {name: globals()[name] for name in (
+        "TRANSIENT_TIME", "TRANSIENT_FRACTION", "DIVERGE_ERROR", "GROWTH_FACTOR",
+        "GROWTH_FLOOR", "SATURATE_FRACTION", "DRIFT_ANGLE", "DRIFT_RATE", "DRIFT_WINDOW",
+        "TIMING_SAMPLES")}
+
+
+@dataclass
+class RunMetrics:
+    """The numbers of one run (one row of the comparison table).
+
+    Times are in seconds, errors in metres, omega in rad/s, omega^2 in rad^2/s^2, angles in
+    rad.  ``error`` is set (and the numbers are NaN) when the run could not be done.
+    """
+
+    scenario: str
+    allocator: str
+    duration: float
+    status: str = "ok"
+    stop_time: float | None = None
+    # tracking
+    rms_error: float = math.nan
+    max_error: float = math.nan
+    final_error: float = math.nan
+    min_tail_error: float = math.nan
+    tail_start: float = math.nan
+    # drift
+    final_split: float = math.nan
+    split_rate: float = math.nan
+    final_dq: float = math.nan
+    final_q1: float = math.nan
+    final_q2: float = math.nan
+    # limits
+    first_limit_time: float | None = None
+    time_at_limit: float = math.nan
+    min_omega: float = math.nan
+    # effort
+    mean_effort: float = math.nan
+    # numerics
+    alloc_median_us: float = math.nan
+    alloc_worst_us: float = math.nan
+    steps_per_second: float = math.nan
+    fallbacks: int = 0
+    compiled: bool = True
+    # outcome
+    verdict: str = ""
+    reason: str = ""
+    error: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (JSON-ready: NaN becomes None)."""
+        d = asdict(self)
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in d.items()}
+
+
+def _tail_start(duration: float) -> float:
+    return min(TRANSIENT_TIME, TRANSIENT_FRACTION * duration)
+
+
+def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMetrics:
+    """All table numbers of one :class:`~alloc.simulator.SimulationResult`.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A finished (or stopped) run.
+    timing : (median, worst) in seconds, optional
+        Allocation time per call from :func:`time_allocation`; NaN when not given.
+
+    Returns
+    -------
+    RunMetrics
+        With ``verdict`` and ``reason`` filled by :func:`verdict`.
+    """
+    s = result.summary()
+    t = result["t"]
+    err = result["err"]
+    duration = float(result.n_steps * result.dt)
+    t_tr = _tail_start(duration)
+    tail = t >= t_tr
+    if not np.any(tail):
+        tail = np.zeros_like(t, dtype=bool)
+        tail[-1] = True
+    q1, q2 = result.q1, result.q2
+    split = result["split"]
+    win = t >= t[-1] - DRIFT_WINDOW * max(t[-1], 0.0)
+    if np.count_nonzero(win) >= 3 and np.ptp(t[win]) > 0:
+        rate = float(np.polyfit(t[win] - t[win][0], split[win], 1)[0])
+    else:
+        rate = math.nan
+    with np.errstate(invalid="ignore", over="ignore"):
+        effort = q1 + q2
+        mean_effort = (float(np.trapezoid(effort, t) / (t[-1] - t[0])) if t[-1] > t[0]
+                       else float(effort[-1]))
+    m = RunMetrics(
+        scenario=s["scenario"], allocator=s["allocator"], duration=duration,
+        status=s["status"], stop_time=s["stop_time"],
+        rms_error=float(np.sqrt(np.mean(err[tail] ** 2))),
+        max_error=float(np.max(err)), final_error=float(err[-1]),
+        min_tail_error=float(np.min(err[tail])), tail_start=t_tr,
+        final_split=float(split[-1]), split_rate=rate,
+        final_dq=float(abs(q1[-1] - q2[-1])), final_q1=float(q1[-1]), final_q2=float(q2[-1]),
+        first_limit_time=s["first_limit_time"], time_at_limit=float(s["time_at_limit"]),
+        min_omega=float(s["min_omega"]), mean_effort=mean_effort,
+        steps_per_second=float(s["steps_per_second"]), fallbacks=int(s["fallbacks"]),
+        compiled=bool(s["compiled"]),
+    )
+    if timing is not None:
+        m.alloc_median_us, m.alloc_worst_us = timing[0] * 1e6, timing[1] * 1e6
+    m.verdict, m.reason = verdict(m)
+    return m
+
+
+def failed_metrics(scenario: str, allocator: str, duration: float, error: str) -> RunMetrics:
+    """The row of a run that raised: every number NaN, ``verdict`` ``"failed"``."""
+    return RunMetrics(scenario=scenario, allocator=allocator, duration=duration,
+                      status="failed", verdict="failed", reason=error, error=error)
+
+
+def verdict(m: RunMetrics) -> tuple[str, str]:
+    """The verdict of one run and the rule that gave it (see the module docstring).
+
+    Parameters
+    ----------
+    m : RunMetrics
+
+    Returns
+    -------
+    (verdict, reason) : (str, str)
+        ``verdict`` is one of :data:`VERDICTS`; ``reason`` names the numbers that decided.
+    """
+    if m.error:
+        return "failed", m.error
+    if m.status != "ok":
+        return "diverges", f"run stopped ({m.status}) at t = {m.stop_time:.4g} s"
+    if not math.isfinite(m.final_error) or m.final_error > DIVERGE_ERROR:
+        return "diverges", f"final error {m.final_error:.3g} m > {DIVERGE_ERROR:g} m"
+    if m.final_error > GROWTH_FLOOR and m.final_error > GROWTH_FACTOR * m.min_tail_error:
+        return "diverges", (f"error grows: final {m.final_error:.3g} m > {GROWTH_FACTOR:g} x "
+                            f"tail minimum {m.min_tail_error:.3g} m")
+    if m.time_at_limit >= SATURATE_FRACTION * m.duration:
+        return "saturates", (f"at a limit for {m.time_at_limit:.4g} s "
+                             f"({100 * m.time_at_limit / m.duration:.3g} % of the run)")
+    if abs(m.final_split) > DRIFT_ANGLE:
+        return "drifts", f"split angle {m.final_split:+.3g} rad, |.| > {DRIFT_ANGLE:g} rad"
+    if math.isfinite(m.split_rate) and abs(m.split_rate) > DRIFT_RATE:
+        return "drifts", (f"split rate {m.split_rate:+.2e} rad/s, |.| > "
+                          f"{DRIFT_RATE:g} rad/s")
+    return "tracks", (f"final error {m.final_error:.2g} m, split {m.final_split:+.2g} rad, "
+                      f"at a limit {m.time_at_limit:.3g} s")
+
+
+def time_allocation(result, n_samples: int = TIMING_SAMPLES, seed: int = 0,
+                    allocator=None) -> tuple[float, float]:
+    """Median and worst wall time of one ``allocate()`` call on states of a run.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run whose recorded states are sampled.
+    n_samples : int
+        Number of problems timed (rows drawn without replacement, fixed seed).
+    seed : int
+        Seed of the row choice.
+    allocator : Allocator, optional
+        The instance to time; default a fresh one built from the result's scenario.
+
+    Returns
+    -------
+    (median, worst) : (float, float)
+        Seconds per call.
+    """
+    from alloc.allocators import AllocationProblem, make_allocator
+    from alloc.loops import FL3, FL4, GAIT, build_problem
+
+    sc = result.scenario
+    loop = sc.loop
+    if allocator is None:
+        allocator = make_allocator(result.allocator, loop=loop.name, **sc.allocator_options())
+    allocator.reset()
+    P = sc.parameter_vector()
+    names = {FL3: ("x", "y", "vx", "vy", "omega1", "omega2", "alpha"),
+             GAIT: ("x", "y", "vx", "vy"),
+             FL4: ("x", "y", "vx", "vy", "omega1", "omega2", "domega1", "domega2", "alpha",
+                   "dalpha")}[loop.code]
+    states = np.column_stack([result[c] for c in names])
+    t = result["t"]
+    ok = np.all(np.isfinite(states), axis=1)
+    rows = np.flatnonzero(ok)
+    if rows.size == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    pick = np.sort(rng.choice(rows, size=min(n_samples, rows.size), replace=False))
+    ref, B = np.zeros((5, 2)), np.zeros((2, 3))
+    nu, lo, hi, up = np.zeros(2), np.zeros(3), np.zeros(3), np.zeros(3)
+    problems = []
+    for i in pick:
+        s = np.ascontiguousarray(states[i])
+        n = build_problem(loop.code, float(t[i]), s, P, ref, B, nu, lo, hi, up)
+        problems.append(AllocationProblem(B[:, :n].copy(), nu.copy(), lo[:n].copy(),
+                                          hi[:n].copy(), up[:n].copy(), float(t[i])))
+    allocator.allocate(problems[0])  # warm-up (compilation, caches)
+    times = np.full(len(problems), np.inf)
+    clock = time.perf_counter
+    for _ in range(TIMING_REPEATS):  # best of a few calls per problem: OS jitter out
+        for k, prob in enumerate(problems):
+            t0 = clock()
+            allocator.allocate(prob)
+            times[k] = min(times[k], clock() - t0)
+    return float(np.median(times)), float(np.max(times))
+
+
+# --- the table ----------------------------------------------------------------------------
+
+def _g(v: float | None, digits: int = 3) -> str:
+    if v is None:
+        return "never"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "-"
+    return f"{v:.{digits}g}"
+
+
+def _time(v: float | None) -> str:
+    return "never" if v is None else f"{v:.4g}"
+
+
+#: (group, header, unit, key, formatter) of each column, shared by terminal and PDF tables;
+#: ``timing`` marks the wall-clock columns a deterministic report leaves out.
+TABLE_COLUMNS: tuple[tuple[str, str, str, str, Any, bool], ...] = (
+    ("tracking", "RMS tail", "m", "rms_error", _g, False),
+    ("tracking", "max", "m", "max_error", _g, False),
+    ("tracking", "final", "m", "final_error", _g, False),
+    ("drift", "split end", "rad", "final_split", lambda v: _g(v, 3), False),
+    ("drift", "split rate", "rad/s", "split_rate", lambda v: _g(v, 2), False),
+    ("drift", "|ω1²-ω2²|", "rad²/s²", "final_dq", lambda v: _g(v, 4), False),
+    ("limits", "first hit", "s", "first_limit_time", _time, False),
+    ("limits", "at limit", "s", "time_at_limit", _g, False),
+    ("limits", "min ω", "rad/s", "min_omega", lambda v: _g(v, 4), False),
+    ("effort", "mean ω1²+ω2²", "rad²/s²", "mean_effort", lambda v: _g(v, 4), False),
+    ("numerics", "alloc med", "us", "alloc_median_us", lambda v: _g(v, 2), True),
+    ("numerics", "alloc worst", "us", "alloc_worst_us", lambda v: _g(v, 2), True),
+    ("numerics", "speed", "M steps/s", "steps_per_second",
+     lambda v: "-" if not math.isfinite(v) else f"{v / 1e6:.2f}", True),
+    ("numerics", "fallbacks", "", "fallbacks", lambda v: str(v), False),
+    ("", "verdict", "", "verdict", str, False),
+)
+
+
+def table_cells(rows: list[RunMetrics], timings: bool = True
+                ) -> tuple[list[str], list[str], list[list[str]]]:
+    """Group header, column headers (with units) and formatted cells of a table."""
+    cols = [c for c in TABLE_COLUMNS if timings or not c[5]]
+    groups = [c[0] for c in cols]
+    heads = [c[1] + (f" [{c[2]}]" if c[2] else "") for c in cols]
+    cells = []
+    for r in rows:
+        d = asdict(r)
+        line = []
+        for c in cols:
+            if r.error and c[3] != "verdict":
+                line.append("-")
+            else:
+                line.append(c[4](d[c[3]]))
+        cells.append(line)
+    return groups, heads, cells
+
+
+def format_table(rows: list[RunMetrics], timings: bool = True, title: str = "") -> str:
+    """The comparison table as monospace text (what ``tiltalloc compare`` prints).
+
+    Parameters
+    ----------
+    rows : list of RunMetrics
+    timings : bool
+        Include the wall-clock columns (allocation time, steps/s).
+    title : str
+        A first line.
+
+    Returns
+    -------
+    str
+    """
+    groups, heads, cells = table_cells(rows, timings)
+    names = ["allocator"] + [r.allocator for r in rows]
+    # split each header in two lines: name / unit
+    h1 = [h.split(" [")[0] for h in heads]
+    h2 = [("[" + h.split(" [")[1]) if " [" in h else "" for h in heads]
+    width = [max(len(a), len(b), *(len(c[i]) for c in cells)) for i, (a, b) in
+             enumerate(zip(h1, h2, strict=True))]
+    wn = max(len(n) for n in names)
+    out = [title] if title else []
+    # group line: each group's label centred over its columns
+    line = " " * wn
+    i = 0
+    while i < len(groups):
+        j = i
+        while j < len(groups) and groups[j] == groups[i]:
+            j += 1
+        span = sum(width[i:j]) + 2 * (j - i)
+        label = groups[i]
+        line += "  " + (f" {label} ".center(span - 2, "-") if label else " " * (span - 2))
+        i = j
+    out.append(line.rstrip())
+    out.append(" " * wn + "".join(f"  {h:>{w}}" for h, w in zip(h1, width, strict=True)))
+    out.append(" " * wn + "".join(f"  {h:>{w}}" for h, w in zip(h2, width, strict=True)))
+    for r, c in zip(rows, cells, strict=True):
+        out.append(f"{r.allocator:<{wn}}" + "".join(f"  {v:>{w}}" for v, w in
+                                                     zip(c, width, strict=True)))
+    for r in rows:
+        if r.error:
+            out.append(f"  {r.allocator}: failed: {r.error}")
+        elif r.status != "ok":
+            out.append(f"  {r.allocator}: {r.reason}")
+    return "\n".join(out)

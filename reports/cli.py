@@ -1,0 +1,38 @@
+"""``tiltalloc report [--out FILE] [--quick]``: check the output path, build, say what was done."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+__all__ = ["run_cli"]
+
+
+def run_cli(args) -> int:
+    """Write the PDF report; exit status 0, or raise ConfigError before any run on bad input.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        With ``out`` (path) and ``quick`` (bool); ``no_progress`` optional.
+
+    Returns
+    -------
+    int
+    """
+    from alloc.cli import _check_writable
+    from alloc.errors import ConfigError
+
+    from .report import build_report, source_date
+
+    out = args.out
+    if os.path.isdir(out):
+        raise ConfigError(f"cannot write {out}: it is a directory; give a file name "
+                          "such as report.pdf")
+    _check_writable(out)
+    source_date()  # a bad SOURCE_DATE_EPOCH fails here, before any simulation
+    info = build_report(out, quick=bool(args.quick),
+                        progress=not getattr(args, "no_progress", False) and sys.stderr.isatty(),
+                        log=print)
+    print(f"{len(info.pages)} pages: " + "; ".join(info.pages))
+    return 0
