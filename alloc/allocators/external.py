@@ -53,6 +53,7 @@ comparisons, not meant for long runs.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any, ClassVar
 
 import numpy as np
@@ -282,9 +283,10 @@ if _osqp is not None:
         active, so solution polishing (an exact KKT solve on the detected active set) always
         runs.  The sparse pattern is fixed at setup; each call updates ``q``, ``l``, ``u``,
         ``Px`` and ``Ax``, warm-starts from the previous solution and solves with
-        ``eps_abs = eps_rel = 1e-10``; if ADMM stalls, once more from a cold start at 1e-8,
-        accepted only when polishing succeeds.  Infinite bounds are passed as they are
-        (OSQP maps them to its ``OSQP_INFTY``).  Otherwise the call counts as a failure.
+        ``eps_abs = eps_rel = 1e-10``; if ADMM stalls, once more from a cold start at 1e-8
+        without over-relaxation, accepted only when polishing succeeds.  Infinite bounds
+        are passed as they are (OSQP maps them to its ``OSQP_INFTY``).  Otherwise the call
+        counts as a failure.
 
         Extra option: ``osqp_settings`` (dict) overrides the settings.
         """
@@ -357,11 +359,14 @@ if _osqp is not None:
                 # and small weights): once more from a cold start with a looser ADMM
                 # tolerance, accepted only if OSQP's polishing (the exact KKT solve on the
                 # detected active set) succeeds -- that, not ADMM, gives the accuracy
-                s.update_settings(eps_abs=self.retry_tolerance, eps_rel=self.retry_tolerance)
+                # and without over-relaxation (alpha = 1), which un-stalls the cases seen
+                s.update_settings(eps_abs=self.retry_tolerance, eps_rel=self.retry_tolerance,
+                                  alpha=1.0)
                 s.warm_start(x=np.zeros(n + 2), y=np.zeros(n + 2))
                 res = s.solve(raise_error=False)
                 s.update_settings(eps_abs=self._settings["eps_abs"],
-                                  eps_rel=self._settings["eps_rel"])
+                                  eps_rel=self._settings["eps_rel"],
+                                  alpha=self._settings.get("alpha", 1.6))
                 if (res.info.status_val != _osqp.SolverStatus.OSQP_SOLVED
                         or res.info.status_polish != 1):
                     return None
@@ -482,31 +487,37 @@ if _cp is not None:
         every instance);
         parameters ``A = W_v B``, ``b = W_v nu``, ``r = sqrt(eps) w_u``, ``c = r u_p`` and
         the finite bounds.  Solved by CLARABEL (``tol_gap_abs = tol_gap_rel = tol_feas =
-        1e-12``, retried at 1e-10 if that stalls).  Options: ``cvxpy_solver`` (a name in
-        ``cvxpy.installed_solvers()``) and ``cvxpy_settings`` (dict of solver keyword
-        arguments, replacing the defaults).  Costs about a millisecond a call.
+        1e-12``, retried at 1e-10 if that stalls, then by OSQP; see :attr:`attempts`).
+        Options: ``cvxpy_solver`` (a name in ``cvxpy.installed_solvers()``: only that
+        solver) and ``cvxpy_settings`` (dict of its keyword arguments, replacing the
+        defaults).  Costs about a millisecond a call.
         """
 
         description = "bounded QP as a DPP CVXPY problem (CLARABEL), Python loop, slow"
         library = "cvxpy"
-        #: solver settings, tried in turn until one reports optimal: CLARABEL at 1e-12
-        #: stops on "insufficient progress" for ~1 % of FL3 problems; 1e-10 then succeeds
-        settings: ClassVar[dict[str, tuple[dict[str, Any], ...]]] = {
-            "CLARABEL": ({"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12,
-                          "tol_ktratio": 1e-8, "max_iter": 200},
-                         {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10,
+        #: (solver, settings) tried in turn until one reports optimal.  CLARABEL at 1e-12
+        #: stops on "insufficient progress" for ~1 % of FL3 problems, where 1e-10 succeeds;
+        #: on rare narrow intervals it hits its iteration limit at any tolerance, and
+        #: cvxpy's OSQP (polished) takes over.
+        attempts: ClassVar[tuple[tuple[str, dict[str, Any]], ...]] = (
+            ("CLARABEL", {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12,
+                          "tol_ktratio": 1e-8, "max_iter": 200}),
+            ("CLARABEL", {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10,
                           "max_iter": 200}),
-            "OSQP": ({"eps_abs": 1e-10, "eps_rel": 1e-10, "sigma": 1e-12, "delta": 1e-12,
-                      "polish_refine_iter": 50, "max_iter": 20_000},),
-            "SCS": ({"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 100_000},),
-        }
+            ("OSQP", {"eps_abs": 1e-10, "eps_rel": 1e-10, "sigma": 1e-12, "delta": 1e-12,
+                      "polish_refine_iter": 50, "max_iter": 20_000}),
+        )
 
         def __init__(self, **options):
             super().__init__(**options)
-            self.cvxpy_solver = str(self.options.get("cvxpy_solver", "CLARABEL")).upper()
+            solver = self.options.get("cvxpy_solver")
             user = self.options.get("cvxpy_settings")
-            self._attempts = ((dict(user),) if user is not None
-                              else self.settings.get(self.cvxpy_solver, ({},)))
+            if solver is None and user is None:
+                self._attempts = self.attempts
+            else:
+                solver = str(solver or "CLARABEL").upper()
+                defaults = [kw for name, kw in self.attempts if name == solver][:1] or [{}]
+                self._attempts = ((solver, dict(user) if user is not None else defaults[0]),)
 
         @staticmethod
         def _model(n: int, lo: np.ndarray, hi: np.ndarray) -> _CvxpyModel:
@@ -531,9 +542,11 @@ if _cp is not None:
                 m.lo.value = lo[m.lo_idx]
             if m.hi is not None:
                 m.hi.value = hi[m.hi_idx]
-            for kwargs in self._attempts:
+            for solver, kwargs in self._attempts:
                 try:
-                    m.problem.solve(solver=self.cvxpy_solver, warm_start=True, **kwargs)
+                    with warnings.catch_warnings():  # "may be inaccurate": status says so
+                        warnings.simplefilter("ignore", UserWarning)
+                        m.problem.solve(solver=solver, warm_start=True, **kwargs)
                 except _cp.SolverError:
                     continue
                 if m.problem.status == _cp.OPTIMAL and m.u.value is not None:
