@@ -44,8 +44,8 @@ class RunSpec:
     label : str, optional
         Row name in tables (default the allocator name).
     keep : int
-        0: drop the time series; N > 0: return the result with its rows thinned to at most
-        about N (every k-th row and the last one), enough to plot.
+        0: drop the time series; N > 0: return the result with its rows thinned to about N
+        (every row of the first 20 s and the last 10 s, every k-th row between), to plot.
     timing_samples : int
         Problems timed for the allocation time per call (0: no timing).
     """
@@ -81,14 +81,17 @@ def default_workers(n_jobs: int) -> int:
     return max(1, min(cores, n_jobs))
 
 
-def _thin(result, keep: int):
+def _thin(result, keep: int, head: float = 20.0, tail: float = 10.0):
+    """The result with about ``keep`` rows: every row of the first ``head`` and the last
+    ``tail`` seconds (transient, end window), every k-th row between, and the last row."""
     n = len(result.data)
     if n <= keep:
         return result
-    k = math.ceil(n / keep)
-    idx = np.arange(0, n, k)
-    if idx[-1] != n - 1:
-        idx = np.append(idx, n - 1)
+    t = result["t"]
+    edge = (t <= t[0] + head) | (t >= t[-1] - tail)
+    middle = np.flatnonzero(~edge)
+    k = max(1, math.ceil(middle.size / max(keep - int(edge.sum()), keep // 4)))
+    idx = np.union1d(np.flatnonzero(edge), middle[::k])
     return dataclasses.replace(result, data=result.data[idx].copy())
 
 

@@ -142,7 +142,7 @@ PANELS: dict[str, tuple[str, Any]] = {
 
 def experiment_page(title: str, subtitle: str, columns: Sequence[tuple[str, Any]],
                     rows: Sequence[tuple[str, str]], window: tuple[float, float] | None = None,
-                    verdicts: dict[str, str] | None = None):
+                    verdicts: dict[str, str] | None = None, note: str = ""):
     """One paper experiment: a row per paper figure, a column per allocator.
 
     Parameters
@@ -157,6 +157,8 @@ def experiment_page(title: str, subtitle: str, columns: Sequence[tuple[str, Any]
         Time window of the thrust-direction panel (the paper's Fig. 15 shows 1990-2000 s).
     verdicts : dict, optional
         Column label -> verdict, shown in the column title.
+    note : str
+        A remark printed at the foot of the page.
 
     Returns
     -------
@@ -165,8 +167,12 @@ def experiment_page(title: str, subtitle: str, columns: Sequence[tuple[str, Any]
     fig = new_page(title, subtitle)
     nr, nc = len(rows), len(columns)
     axs = fig.subplots(nr, nc, squeeze=False,
-                       gridspec_kw=dict(left=0.07, right=0.985, top=0.885, bottom=0.06,
+                       gridspec_kw=dict(left=0.07, right=0.985, top=0.885,
+                                        bottom=0.085 if note else 0.06,
                                         hspace=0.55, wspace=0.32))
+    if note:
+        fig.text(0.02, 0.008, "\n".join(textwrap.wrap(note, 200)), fontsize=7.5, ha="left",
+                 va="bottom", color="0.25")
     for j, (label, res) in enumerate(columns):
         head = label + (f"  ({verdicts[label]})" if verdicts and label in verdicts else "")
         box = axs[0, j].get_position()

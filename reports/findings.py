@@ -152,6 +152,22 @@ def _analysis_sentences(analyses: dict[str, Any]) -> list[str]:
                        + ({True: "; the theory says the split drifts",
                            False: "; the theory says the split holds"}.get(drifts, ""))
                        + ".")
+        elif _num(d, "n_samples") is not None and _num(d, "n_converged") is not None:
+            if d.get("applicable") is False:
+                out.append(f"Saturation analysis of {who}: not applicable ({d.get('reason')}).")
+                continue
+            vf = _num(d, "verified_fraction")
+            osc = d.get("outside_scale")
+            sc = _num(osc, "median") if isinstance(osc, dict) else _num(d, "outside_scale")
+            n, c = int(d["n_samples"]), int(d["n_converged"])
+            out.append(f"Saturation analysis of {who}: {c} of {n} sampled initial errors "
+                       f"converged in simulation ({n - c} failed"
+                       + (f", {int(d['n_rejected'])} rejected" if _num(d, "n_rejected")
+                          is not None else "") + ")"
+                       + (f", verified fraction {vf:.3g}" if vf is not None else "")
+                       + (f"; along the probed directions the run still converges out to "
+                          f"{sc:.3g} times the certified ellipsoid (median)" if sc is not None
+                          else "") + ".")
         else:
             nums = {k: _num(d, k) for k in d}
             keys = [k for k, v in nums.items() if v is not None][:5]

@@ -295,10 +295,10 @@ def _experiment_page(exp: Experiment, outs: list[RunOutcome]):
     cols = [(o.metrics.allocator, o.result) for o in outs]
     verdicts = {o.metrics.allocator: o.metrics.verdict for o in outs}
     sub = (f"scenario {exp.scenario}, {exp.duration:g} s, columns: "
-           + ", ".join(c[0] for c in cols) + " (pinv is the paper's allocation)")
-    if exp.note:
-        sub += ".  " + exp.note
-    return F.experiment_page(exp.title, sub, cols, exp.rows, exp.window, verdicts)
+           + ", ".join(c[0] for c in cols) + " (pinv is the paper's allocation); verdicts "
+           "from the comparison table")
+    return F.experiment_page(exp.title, sub, cols, exp.rows, exp.window, verdicts,
+                             note=exp.note)
 
 
 def _run_analysis(module: str, func: str, kwargs: dict) -> dict[str, Any]:
