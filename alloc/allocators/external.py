@@ -5,26 +5,31 @@ Every allocator here solves the problem form of design section 6,
     minimise ||W_v (B u - nu)||^2 + eps ||W_u (u - u_p)||^2   subject to  lo <= u <= hi,
 
 with ``W_v = diag(output_weights)``, ``W_u = diag(weights)``, ``eps = epsilon`` and
-``u_p = u_pref`` when ``use_preference`` is set (zero otherwise), written as the QP
+``u_p = u_pref`` when ``use_preference`` is set (zero otherwise).  As a QP in ``u``,
 
     minimise 1/2 u^T P u + q^T u,   P = 2 (B^T W_v^2 B + eps W_u^2),
-                                    q = -2 (B^T W_v^2 nu + eps W_u^2 u_p).
+                                    q = -2 (B^T W_v^2 nu + eps W_u^2 u_p)
+
+(:func:`qp_matrices`).  ``P``'s condition number is ~1/eps along the null space of ``B``;
+active-set solvers do not mind, but interior-point and ADMM solvers lose accuracy there,
+so those get the equivalent least-squares form (auxiliary ``z = W_v (B u - nu)``).
 
 Registered names (each only when its library imports):
 
 ``qp-osqp``
-    OSQP directly: one solver per input count, set up once with a fixed sparse pattern
-    (dense upper triangle of ``P``, identity constraint matrix) and updated in place with
-    ``update(q=, l=, u=, Px=)`` on every call; warm-started, ``eps_abs = eps_rel = 1e-10``,
-    solution polishing on.
+    OSQP directly, on the least-squares form: one solver per input count, set up once with
+    a fixed sparse pattern and updated in place with ``update(q=, l=, u=, Px=, Ax=)`` on
+    every call; warm-started, ``eps_abs = eps_rel = 1e-10``, solution polishing on.
 ``qp-<name>``
     every backend in ``qpsolvers.available_solvers`` except ``osqp`` (covered above), e.g.
-    ``qp-daqp``, ``qp-quadprog``, ``qp-clarabel``, ``qp-highs``, ``qp-scs``, called through
-    :func:`qpsolvers.solve_qp` with dense matrices and tight tolerances.  Only the finite
-    bounds are passed, as rows of ``G u <= h``; an infinite bound is simply no constraint.
+    ``qp-daqp``, ``qp-quadprog`` (dense: ``solve_qp`` with ``P``, ``q``), ``qp-clarabel``,
+    ``qp-highs``, ``qp-scs`` (sparse: ``solve_ls`` with the lifted least-squares form),
+    at tight tolerances.  Only the finite bounds are passed, as rows of ``G u <= h``; an
+    infinite bound is simply no constraint.  ``qp-highs`` and ``qp-scs`` reach only ~1e-5:
+    they are registered, not used as references.
 ``qp-cvxpy``
     a parameterised (DPP) CVXPY problem, compiled once per input count and pattern of finite
-    bounds, solved by CLARABEL at tight tolerance (option ``cvxpy_solver`` picks another).
+    bounds, solved by CLARABEL at tight tolerance (OSQP if it stalls; ``cvxpy_solver``).
     The objective is kept in least-squares form, ``||A u - b||^2 + ||r * u - c||^2`` with
     parameters ``A = W_v B``, ``b = W_v nu``, ``r = sqrt(eps) w_u``, ``c = r * u_p``, and
     the bounds are parameters ``u[i] >= lo[i]``, ``u[i] <= hi[i]`` for the finite entries
@@ -80,11 +85,19 @@ BOUND_TOL = 1e-9
 BACKENDS: dict[str, str] = {}
 """Registered name -> library of every backend whose import succeeded."""
 
+_CLARABEL_TIGHT: dict[str, Any] = {
+    "tol_gap_abs": 1e-14, "tol_gap_rel": 1e-14, "tol_feas": 1e-14, "tol_ktratio": 1e-10,
+    # the default static regularisation (1e-8) sits above the smallest curvature
+    # 2 eps w_u^2 and alone leaves errors of ~1e-6
+    "static_regularization_constant": 1e-14, "max_iter": 200,
+}
+
 SOLVER_TOLERANCES: dict[str, dict[str, Any]] = {
     "daqp": {"primal_tol": 1e-12, "dual_tol": 1e-12},
     "quadprog": {},
-    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12,
-                 "tol_ktratio": 1e-8, "max_iter": 200},
+    "clarabel": (_CLARABEL_TIGHT,
+                 {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10,
+                  "static_regularization_constant": 1e-14, "max_iter": 200}),
     "highs": {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10},
     "scs": {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 100_000},
     "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
@@ -93,7 +106,12 @@ SOLVER_TOLERANCES: dict[str, dict[str, Any]] = {
     "ecos": {"abstol": 1e-10, "reltol": 1e-10, "feastol": 1e-10},
     "cvxopt": {"abstol": 1e-12, "reltol": 1e-12, "feastol": 1e-12},
 }
-"""Keyword arguments that tighten each qpsolvers backend (unknown backends get none)."""
+"""Keyword arguments that tighten each qpsolvers backend (unknown backends get none); a
+tuple is a sequence of settings tried in turn until the backend reports a solution."""
+
+_SCALED = frozenset({"clarabel"})
+"""Backends given the least-squares data scaled by ``1 / max |R|`` (same minimiser): the
+interior-point tolerances are partly absolute.  HiGHS and SCS do worse scaled."""
 
 
 # --- shared pieces --------------------------------------------------------------------------
@@ -131,10 +149,11 @@ def qp_matrices(B: np.ndarray, nu: np.ndarray, u_p: np.ndarray, wv: np.ndarray,
         ``-2 (B^T W_v^2 nu + eps W_u^2 u_p)``.
     """
     WB = B * (wv * wv)[:, None]
-    P = 2.0 * (B.T @ WB)
-    P = 0.5 * (P + P.T)
-    P[np.diag_indices_from(P)] += 2.0 * eps * wu * wu
-    q = -2.0 * (WB.T @ nu + eps * wu * wu * u_p)
+    P = B.T @ WB
+    P += P.T  # 2 B^T W_v^2 B, exactly symmetric
+    d = (2.0 * eps) * (wu * wu)
+    P += np.diag(d)
+    q = -2.0 * (WB.T @ nu) - d * u_p
     return P, q
 
 
@@ -146,6 +165,8 @@ def sanitise_bounds(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndar
     """
     lo = np.array(lo, dtype=float)
     hi = np.array(hi, dtype=float)
+    if (lo <= hi).all():  # the usual case (false for NaN too)
+        return lo, hi, False
     bad = bool(np.any(np.isnan(lo)) or np.any(np.isnan(hi)))
     lo[np.isnan(lo)] = -np.inf
     hi[np.isnan(hi)] = np.inf
@@ -175,9 +196,11 @@ def fallback_point(lo: np.ndarray, hi: np.ndarray, u_p: np.ndarray | None = None
 
 def bound_status(u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
     """``AT_BOUND`` when a bound is active within ``BOUND_TOL (1 + |u_i|)``, else ``OK``."""
-    tol = BOUND_TOL * (1.0 + np.abs(u))
-    active = (np.abs(u - lo) <= tol) | (np.abs(u - hi) <= tol)
-    return AT_BOUND if bool(np.any(active)) else OK
+    for x, a, b in zip(u.tolist(), lo.tolist(), hi.tolist(), strict=True):
+        tol = BOUND_TOL * (1.0 + abs(x))
+        if abs(x - a) <= tol or abs(x - b) <= tol:
+            return AT_BOUND
+    return OK
 
 
 class QPAllocator(Allocator):
@@ -204,10 +227,14 @@ class QPAllocator(Allocator):
         self._weights = o.get("weights", [1.0, 1.0, 1.0])
         self._output_weights = o.get("output_weights", [1.0, 1.0])
         self.failures = 0
+        self._w: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def weights(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Diagonals ``(w_v, w_u)`` of ``W_v`` and ``W_u`` for ``n`` inputs."""
-        return _vector(self._output_weights, 2), _vector(self._weights, n)
+        w = self._w.get(n)
+        if w is None:
+            w = self._w[n] = (_vector(self._output_weights, 2), _vector(self._weights, n))
+        return w
 
     def preference(self, problem: AllocationProblem) -> np.ndarray:
         """``u_p``: the loop's preference when ``use_preference``, zeros otherwise."""
@@ -221,8 +248,7 @@ class QPAllocator(Allocator):
         lo_in = np.asarray(problem.lo, dtype=float)
         hi_in = np.asarray(problem.hi, dtype=float)
         u_p = self.preference(problem)
-        if not (np.all(np.isfinite(B)) and np.all(np.isfinite(nu))
-                and np.all(np.isfinite(u_p))):
+        if not (np.isfinite(B).all() and np.isfinite(nu).all() and np.isfinite(u_p).all()):
             return AllocationResult(fallback_point(lo_in, hi_in), NONFINITE)
         lo, hi, bad = sanitise_bounds(lo_in, hi_in)
         wv, wu = self.weights(B.shape[1])
@@ -246,15 +272,20 @@ class QPAllocator(Allocator):
 def _finite_bound_rows(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray | None,
                                                                  np.ndarray | None]:
     """``G u <= h`` holding only the finite bounds (``None``, ``None`` if there are none)."""
-    n = len(lo)
-    eye = np.eye(n)
-    fl = np.isfinite(lo)
-    fh = np.isfinite(hi)
-    if not (fl.any() or fh.any()):
+    rows, h = [], []
+    for i, (a, b) in enumerate(zip(lo.tolist(), hi.tolist(), strict=True)):
+        if a > -math.inf:
+            rows.append((i, -1.0))
+            h.append(-a)
+        if b < math.inf:
+            rows.append((i, 1.0))
+            h.append(b)
+    if not rows:
         return None, None
-    G = np.vstack([-eye[fl], eye[fh]])
-    h = np.concatenate([-lo[fl], hi[fh]])
-    return G, h
+    G = np.zeros((len(rows), len(lo)))
+    for k, (i, sign) in enumerate(rows):
+        G[k, i] = sign
+    return G, np.array(h)
 
 
 # --- OSQP, used directly ---------------------------------------------------------------------
@@ -331,11 +362,15 @@ if _osqp is not None:
 
         def solve(self, B, nu, lo, hi, u_p, wv, wu, eps):
             n = B.shape[1]
-            Px = np.concatenate([2.0 * eps * wu * wu, [2.0, 2.0]])
-            q = np.concatenate([-2.0 * eps * wu * wu * u_p, [0.0, 0.0]])
-            wnu = wv * nu
-            lo_x = np.concatenate([wnu, lo])
-            hi_x = np.concatenate([wnu, hi])
+            Px = np.full(n + 2, 2.0)
+            Px[:n] = (2.0 * eps) * (wu * wu)
+            q = np.zeros(n + 2)
+            q[:n] = -Px[:n] * u_p
+            lo_x = np.empty(n + 2)
+            hi_x = np.empty(n + 2)
+            lo_x[:2] = hi_x[:2] = wv * nu
+            lo_x[2:] = lo
+            hi_x[2:] = hi
             entry = self._solvers.get(n)
             if entry is None:
                 A, idx = self._pattern(n)
@@ -392,12 +427,14 @@ class QpsolversAllocator(QPAllocator):
     ``solve_qp(P, q, G, h)`` with ``P = 2 (B^T W_v^2 B + eps W_u^2)``.  Sparse backends
     (interior-point and first-order: clarabel, highs, scs, ...) get the least-squares form
     ``solve_ls(R, s, G, h, sparse_conversion=True)`` with ``R = [W_v B; sqrt(eps) W_u]``,
-    ``s = [W_v nu; sqrt(eps) W_u u_p]``, which qpsolvers lifts to ``y = R u``: measured on
+    ``s = [W_v nu; sqrt(eps) W_u u_p]`` (for clarabel both scaled by ``1 / max |R|``),
+    which qpsolvers lifts to ``y = R u``: measured on
     FL3 problems with eps = 1e-6, clarabel given ``P`` directly misses the minimiser by up
     to 1e-1 (the Hessian's condition number is ~1/eps) or fails, and by ~1e-8 given the
     lifted form.  The finite bounds are rows of ``G u <= h`` (infinite ones are left out,
     so no backend sees an infinite or a stand-in value).  Tolerances from
-    :data:`SOLVER_TOLERANCES`, overridable with the option ``solver_settings`` (dict).
+    :data:`SOLVER_TOLERANCES` (tried in turn), replaced by the option ``solver_settings``
+    (dict).
     """
 
     solver: ClassVar[str] = ""
@@ -405,24 +442,35 @@ class QpsolversAllocator(QPAllocator):
 
     def __init__(self, **options):
         super().__init__(**options)
-        self._kwargs = {**SOLVER_TOLERANCES.get(self.solver, {}),
-                        **dict(self.options.get("solver_settings", {}))}
+        user = self.options.get("solver_settings")
+        tol = SOLVER_TOLERANCES.get(self.solver, {})
+        self._attempts = ((dict(user),) if user is not None
+                          else tol if isinstance(tol, tuple) else (tol,))
         self.lifted = self.solver not in _qpsolvers.dense_solvers
 
     def solve(self, B, nu, lo, hi, u_p, wv, wu, eps):
         G, h = _finite_bound_rows(lo, hi)
         if not self.lifted:
             P, q = qp_matrices(B, nu, u_p, wv, wu, eps)
-            x = _qpsolvers.solve_qp(P, q, G, h, solver=self.solver, verbose=False,
-                                    **self._kwargs)
         else:
             r = math.sqrt(eps) * np.abs(wu)
-            R = _sp.csc_matrix(np.vstack([wv[:, None] * B, np.diag(r)]))
+            R = np.vstack([wv[:, None] * B, np.diag(r)])
             s = np.concatenate([wv * nu, r * u_p])
-            x = _qpsolvers.solve_ls(R, s, None if G is None else _sp.csc_matrix(G), h,
-                                    solver=self.solver, verbose=False, sparse_conversion=True,
-                                    **self._kwargs)
-        return None if x is None else np.asarray(x, dtype=float)
+            if self.solver in _SCALED:
+                k = 1.0 / max(float(np.max(np.abs(R))), 1e-300)
+                R, s = k * R, k * s
+            R = _sp.csc_matrix(R)
+            G = None if G is None else _sp.csc_matrix(G)
+        for kwargs in self._attempts:
+            if not self.lifted:
+                x = _qpsolvers.solve_qp(P, q, G, h, solver=self.solver, verbose=False,
+                                        **kwargs)
+            else:
+                x = _qpsolvers.solve_ls(R, s, G, h, solver=self.solver, verbose=False,
+                                        sparse_conversion=True, **kwargs)
+            if x is not None:
+                return np.asarray(x, dtype=float)
+        return None
 
 
 def _register_qpsolvers() -> None:
@@ -487,7 +535,7 @@ if _cp is not None:
         every instance);
         parameters ``A = W_v B``, ``b = W_v nu``, ``r = sqrt(eps) w_u``, ``c = r u_p`` and
         the finite bounds.  Solved by CLARABEL (``tol_gap_abs = tol_gap_rel = tol_feas =
-        1e-12``, retried at 1e-10 if that stalls, then by OSQP; see :attr:`attempts`).
+        1e-14``; if that stalls, by OSQP, then by CLARABEL at 1e-10: :attr:`attempts`).
         Options: ``cvxpy_solver`` (a name in ``cvxpy.installed_solvers()``: only that
         solver) and ``cvxpy_settings`` (dict of its keyword arguments, replacing the
         defaults).  Costs about a millisecond a call.
@@ -495,17 +543,16 @@ if _cp is not None:
 
         description = "bounded QP as a DPP CVXPY problem (CLARABEL), Python loop, slow"
         library = "cvxpy"
-        #: (solver, settings) tried in turn until one reports optimal.  CLARABEL at 1e-12
-        #: stops on "insufficient progress" for ~1 % of FL3 problems, where 1e-10 succeeds;
-        #: on rare narrow intervals it hits its iteration limit at any tolerance, and
-        #: cvxpy's OSQP (polished) takes over.
+        #: (solver, settings) tried in turn until one reports optimal.  CLARABEL at its
+        #: tightest can stop on "insufficient progress" or hit its iteration limit (rare
+        #: narrow intervals); cvxpy's OSQP (polished) then takes over, and CLARABEL at
+        #: 1e-10 (accurate to ~1e-6 on the worst-conditioned) comes last.
         attempts: ClassVar[tuple[tuple[str, dict[str, Any]], ...]] = (
-            ("CLARABEL", {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12,
-                          "tol_ktratio": 1e-8, "max_iter": 200}),
-            ("CLARABEL", {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10,
-                          "max_iter": 200}),
+            ("CLARABEL", _CLARABEL_TIGHT),
             ("OSQP", {"eps_abs": 1e-10, "eps_rel": 1e-10, "sigma": 1e-12, "delta": 1e-12,
                       "polish_refine_iter": 50, "max_iter": 20_000}),
+            ("CLARABEL", {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10,
+                          "max_iter": 200}),
         )
 
         def __init__(self, **options):
@@ -533,11 +580,15 @@ if _cp is not None:
         def solve(self, B, nu, lo, hi, u_p, wv, wu, eps):
             n = B.shape[1]
             m = self._model(n, lo, hi)
-            m.A.value = wv[:, None] * B
-            m.b.value = wv * nu
+            A = wv[:, None] * B
             r = math.sqrt(eps) * np.abs(wu)
-            m.r.value = r
-            m.c.value = r * u_p
+            # scale the objective to O(1) (same minimiser): interior-point tolerances are
+            # partly absolute, and FL problems range from |B| ~ 1e-3 (gait) to ~10
+            k = 1.0 / max(float(np.max(np.abs(A))), float(np.max(r)), 1e-300)
+            m.A.value = k * A
+            m.b.value = k * (wv * nu)
+            m.r.value = k * r
+            m.c.value = k * (r * u_p)
             if m.lo is not None:
                 m.lo.value = lo[m.lo_idx]
             if m.hi is not None:
