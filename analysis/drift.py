@@ -1,0 +1,535 @@
+"""State drift theory: the flow an allocator induces on the family of relative equilibria.
+
+The family (design section 7)
+-----------------------------
+With exact tracking on the circle the vehicle accelerates by the centripetal ``a_c = V^2/R``
+toward the centre, whose direction is ``beta = Omega t``.  In the disc frame (mid line
+``phi = (1 - r) alpha``) the force is ``(K cos(theta) (q1 + q2), K sin(theta) (q1 - q2))``;
+it must equal ``m a_c (cos delta, sin delta)`` with ``delta = beta - phi`` the angle from the
+mid line to the centre direction.  So ``delta`` alone fixes the squared speeds::
+
+    q1 + q2 = m a_c cos(delta) / (K cos theta),   q1 - q2 = m a_c sin(delta) / (K sin theta)
+
+and ``q >= 0`` needs ``|delta| <= theta`` (``delta = +-theta``: one thrust alone).  ``delta``
+is the ``split`` column of a simulation (the angle of the net thrust from the mid line),
+because with exact tracking the net thrust points at the centre.
+
+The flow
+--------
+FL3: on the family ``nu = j_r`` and every allocation with ``B u = nu`` keeps the tracking
+exact, so the allocator only chooses where along the family to move:
+``delta' = Omega - (1 - r) alpha'``, with ``alpha'`` the allocator's output at the family state
+of angle ``delta``.  The flow is rotation invariant, so it is evaluated at ``t = 0``.  For the
+minimum-norm ``pinv`` the steady input ``u* = (0, 0, Omega/(1 - r))`` solves ``B u = nu``
+exactly, and ``pinv`` returns ``u*`` minus its component along the null vector ``n`` of ``B``:
+``delta' = Omega n_3^2 / |n|^2 > 0`` -- never zero while both propellers turn, so the split
+drifts until one thrust is alone (``delta = theta``).  A weighted pinv gives
+``Omega w_3^2 n_3^2 / sum_i w_i^2 n_i^2``.  ``nullspace`` and ``gait`` return ``u*`` at
+``delta = 0`` and pull back to it; a bound of ``qp`` stops the drift where it becomes active.
+
+FL4: the family is two-dimensional, ``(delta, delta')``: the state follows from ``q(delta)``,
+``q' = q'(delta) delta'`` and ``phi' = Omega - delta'`` (this keeps the jerk on the reference),
+and the allocator sets ``delta'' = -(1 - r) alpha''``.  The gait loop has no family (phi is
+prescribed): ``delta = 0`` and nothing drifts.
+
+Everything here evaluates the real loop (``alloc.loops.build_problem`` plus the allocator,
+through the simulator's own Python stepper), so it applies to any registered allocator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from alloc import loops as L
+from alloc.allocators.base import STATUS_NAMES, make_allocator
+from alloc.scenario import Scenario, load_scenario
+from alloc.simulator import _PythonStepper, simulate
+
+__all__ = ["ClosedLoop", "Family", "DriftAnalysis", "drift_analysis", "drift_rate",
+           "weight_sweep", "resolve_scenario"]
+
+
+def resolve_scenario(scenario: str | Scenario, allocator: str | None = None,
+                     overrides: list[str] | dict | None = None) -> Scenario:
+    """Load a scenario and set its allocator (``None`` keeps the scenario's default)."""
+    sc = load_scenario(scenario)
+    if overrides:
+        sc = sc.with_overrides(overrides)
+    if allocator is not None:
+        sc = sc.with_overrides({"allocator.name": allocator})
+    make_allocator(sc.allocator_name, loop=sc.loop.name)  # ConfigError if it does not apply
+    return sc
+
+
+class ClosedLoop:
+    """The full nonlinear closed loop f(t, s) of a scenario with its allocator.
+
+    It composes ``build_problem``, the allocator and ``plant`` exactly as the simulator does
+    (through :class:`alloc.simulator._PythonStepper`), so nothing of the controller is
+    rewritten here.
+    """
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.loop = scenario.loop
+        self.P = scenario.parameter_vector()
+        self.allocator = make_allocator(scenario.allocator_name, loop=self.loop.name,
+                                        **scenario.allocator_options())
+        self.allocator.reset()
+        self._stepper = _PythonStepper(self.loop.code, self.allocator, self.P)
+        self._ds = np.zeros(self.loop.n_state)
+
+    def control(self, t: float, s: np.ndarray) -> tuple[np.ndarray, int]:
+        """Allocated inputs and status at (t, s)."""
+        st = self._stepper.control(float(t), np.asarray(s, dtype=float))
+        n = 2 if self.loop.code == L.GAIT else 3
+        return self._stepper.u[:n].copy(), st
+
+    def field(self, t: float, s: np.ndarray) -> np.ndarray:
+        """State derivative of the closed loop at (t, s)."""
+        s = np.asarray(s, dtype=float)
+        self._stepper.control(float(t), s)
+        L.plant(self.loop.code, float(t), s, self._stepper.u, self.P, self._ds)
+        return self._ds.copy()
+
+
+@dataclass(frozen=True)
+class Family:
+    """The split-angle family of relative equilibria of one scenario (module docstring)."""
+
+    mass: float
+    k_f: float
+    theta: float
+    r: float
+    radius: float
+    omega: float
+
+    @classmethod
+    def of(cls, scenario: Scenario) -> Family:
+        v, ref = scenario.vehicle, scenario.reference
+        return cls(v.mass, v.k_f, v.theta, v.r, ref.radius, ref.omega)
+
+    @property
+    def a_c(self) -> float:
+        """Centripetal acceleration R Omega^2 of the orbit."""
+        return self.radius * self.omega ** 2
+
+    def q(self, delta) -> np.ndarray:
+        """Squared speeds (q1, q2) on the family, shape ``(2,) + shape(delta)``."""
+        d = np.asarray(delta, dtype=float)
+        s = self.mass * self.a_c / self.k_f
+        su = s * np.cos(d) / math.cos(self.theta)
+        df = s * np.sin(d) / math.sin(self.theta)
+        return np.array([0.5 * (su + df), 0.5 * (su - df)])
+
+    def dq(self, delta) -> np.ndarray:
+        """d q / d delta."""
+        d = np.asarray(delta, dtype=float)
+        s = self.mass * self.a_c / self.k_f
+        su = -s * np.sin(d) / math.cos(self.theta)
+        df = s * np.cos(d) / math.sin(self.theta)
+        return np.array([0.5 * (su + df), 0.5 * (su - df)])
+
+    def delta_of_q(self, q1, q2):
+        """Split angle of the squared speeds (the simulator's ``split`` column)."""
+        return np.arctan2(math.sin(self.theta) * (np.asarray(q1) - q2),
+                          math.cos(self.theta) * (np.asarray(q1) + q2))
+
+    def state(self, loop: L.Loop, delta: float, t: float = 0.0,
+              ddelta: float = 0.0) -> np.ndarray:
+        """The loop's state on the family at split ``delta`` (and rate ``ddelta``, FL4)."""
+        W = self.omega
+        c, s = math.cos(W * t), math.sin(W * t)
+        R = self.radius
+        base = [R - R * c, -R * s, R * W * s, -R * W * c]
+        if loop.code == L.GAIT:
+            return np.array(base)
+        q = self.q(delta)
+        if np.any(q < 0):
+            raise ValueError(f"split angle {delta:.4g} outside the family |delta| <= theta")
+        w = np.sqrt(q)
+        alpha = (W * t - delta) / (1.0 - self.r)
+        if loop.code == L.FL3:
+            return np.array(base + [w[0], w[1], alpha])
+        dq = self.dq(delta) * ddelta
+        dw = dq / (2.0 * np.maximum(w, 1e-300))
+        dalpha = (W - ddelta) / (1.0 - self.r)
+        return np.array(base + [w[0], w[1], dw[0], dw[1], alpha, dalpha])
+
+
+def _flow(cl: ClosedLoop, fam: Family, delta: float, ddelta: float = 0.0,
+          t: float = 0.0) -> tuple[float, int]:
+    """delta' (FL3) or delta'' (FL4) the allocator commands on the family, and its status."""
+    s = fam.state(cl.loop, delta, t, ddelta)
+    u, st = cl.control(t, s)
+    if cl.loop.code == L.FL3:
+        return fam.omega - (1.0 - fam.r) * u[2], st
+    if cl.loop.code == L.FL4:
+        return -(1.0 - fam.r) * u[2], st
+    return 0.0, st
+
+
+def drift_rate(scenario: str | Scenario, allocator: str | None = None, delta=0.0,
+               overrides: list[str] | dict | None = None) -> np.ndarray:
+    """Drift rate ``delta' = f(delta)`` [rad/s] the allocator induces on the family (FL3).
+
+    For FL4 this is ``delta''`` at ``delta' = 0`` (rad/s^2); for the gait loop it is zero.
+    Points where the allocation is singular (a propeller at rest) give NaN.
+    """
+    sc = resolve_scenario(scenario, allocator, overrides)
+    cl, fam = ClosedLoop(sc), Family.of(sc)
+    d = np.atleast_1d(np.asarray(delta, dtype=float))
+    out = np.empty_like(d)
+    for i, di in enumerate(d):
+        try:
+            v, st = _flow(cl, fam, float(di))
+        except ValueError:
+            v, st = math.nan, 0
+        out[i] = v if st < 3 else math.nan  # 3 = SINGULAR
+    return out if np.ndim(delta) else out[0]
+
+
+def weight_sweep(scenario: str | Scenario = "fl3", tilt_weights=(0.1, 0.3, 1.0, 3.0, 10.0),
+                 delta: float = 0.0) -> dict[str, list[float]]:
+    """Drift rate of ``wpinv`` at ``delta`` as a function of its weight on alpha'.
+
+    Theory (module docstring): ``f = Omega w3^2 n3^2 / (n1^2 + n2^2 + w3^2 n3^2)``, so a
+    cheap tilt (small w3) lets the minimum-norm solution turn the disc instead of moving the
+    split, and the drift vanishes as ``w3 -> 0``.
+    """
+    rates = [float(drift_rate(scenario, "wpinv", delta,
+                              overrides={"allocator.weights": [1.0, 1.0, float(w)]}))
+             for w in tilt_weights]
+    return {"tilt_weight": [float(w) for w in tilt_weights], "rate": rates}
+
+
+def _end_state(cl: ClosedLoop, fam: Family, delta0: float) -> dict[str, Any]:
+    """Where the first-order drift from delta0 stops: a zero of f, or one thrust alone."""
+    th = fam.theta
+    f0, _ = _flow(cl, fam, delta0)
+    if f0 == 0.0:
+        return _end_dict(cl, fam, delta0, "equilibrium")
+    sgn = 1.0 if f0 > 0 else -1.0
+    end = sgn * th
+    grid = np.linspace(delta0, end, 400)[1:]
+    prev_d, prev_f = delta0, f0
+    for d in grid:
+        if abs(abs(d) - th) < 1e-9:
+            break
+        f, st = _flow(cl, fam, float(d))
+        if st >= 3:
+            break
+        if np.sign(f) != np.sign(prev_f):
+            root = brentq(lambda x: _flow(cl, fam, x)[0], prev_d, float(d), xtol=1e-12)
+            return _end_dict(cl, fam, root, "equilibrium")
+        prev_d, prev_f = float(d), f
+    return _end_dict(cl, fam, end, "one thrust alone")
+
+
+def _end_dict(cl: ClosedLoop, fam: Family, delta: float, kind: str) -> dict[str, Any]:
+    q = fam.q(delta)
+    st = 0
+    if abs(abs(delta) - fam.theta) > 1e-9:
+        _, st = _flow(cl, fam, delta)
+        if kind == "equilibrium" and st == 1:  # AT_BOUND: the drift ends on a bound
+            kind = "at a bound"
+    else:
+        q = np.where(np.abs(q) < 1e-9 * np.max(np.abs(q)), 0.0, q)
+    return {"delta": float(delta), "q1": float(q[0]), "q2": float(q[1]), "kind": kind,
+            "allocation_status": STATUS_NAMES[st]}
+
+
+@dataclass
+class DriftAnalysis:
+    """Predicted versus simulated state drift of one scenario and allocator.
+
+    Attributes
+    ----------
+    times : list of float
+        Comparison times [s].
+    predicted, simulated : dict
+        ``delta``, ``q1``, ``q2`` at ``times`` from the reduced flow and from the full
+        simulation.
+    rel_error : dict
+        ``|pred - sim| / sim`` for ``q1`` and ``q2`` at ``times``.
+    rate_curve : dict
+        The drift rate ``f(delta)`` on a grid over the family (FL3; FL4 at ``delta' = 0``).
+    rate_at_start : float
+        ``f(delta(t_start))`` (FL3) or ``delta'(t_start)`` (FL4).
+    end_state : dict
+        Where the drift stops (``delta``, ``q1``, ``q2``, ``kind``).
+    weights : dict
+        ``wpinv``'s drift rate at the start angle versus its weight on alpha' (FL3).
+    """
+
+    scenario: str
+    loop: str
+    allocator: str
+    t_start: float
+    t_end: float
+    order: int
+    times: list[float]
+    predicted: dict[str, list[float | None]]
+    simulated: dict[str, list[float | None]]
+    rel_error: dict[str, list[float | None]]
+    rate_at_start: float
+    rate_curve: dict[str, list[float | None]]
+    end_state: dict[str, Any]
+    weights: dict[str, list[float]] | None
+    sim_status: str
+    prediction_valid_until: float
+    drifts: bool
+    series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    @property
+    def max_rel_error(self) -> float:
+        """Largest relative error in q1, q2 over the comparison times."""
+        vals = [v for k in ("q1", "q2") for v in self.rel_error[k] if v is not None]
+        return max(vals) if vals else math.nan
+
+    def to_dict(self) -> dict[str, Any]:
+        return _clean({
+            "scenario": self.scenario, "loop": self.loop, "allocator": self.allocator,
+            "t_start": self.t_start, "t_end": self.t_end, "order": self.order,
+            "times": self.times, "predicted": self.predicted, "simulated": self.simulated,
+            "rel_error": self.rel_error, "max_rel_error": self.max_rel_error,
+            "rate_at_start": self.rate_at_start, "rate_curve": self.rate_curve,
+            "end_state": self.end_state, "weights": self.weights,
+            "sim_status": self.sim_status,
+            "prediction_valid_until": self.prediction_valid_until, "drifts": self.drifts,
+        })
+
+    def plot(self, fig=None):
+        """omega^2 predicted vs simulated, and the drift rate over the family."""
+        import matplotlib.pyplot as plt
+
+        if fig is None:
+            fig = plt.figure(figsize=(10, 4))
+        ax1, ax2 = fig.subplots(1, 2)
+        s = self.series
+        if "t_sim" in s:
+            ax1.plot(s["t_sim"], s["q1_sim"], "C0", lw=2, alpha=0.5, label=r"$\omega_1^2$ sim")
+            ax1.plot(s["t_sim"], s["q2_sim"], "C1", lw=2, alpha=0.5, label=r"$\omega_2^2$ sim")
+        if "t_pred" in s:
+            ax1.plot(s["t_pred"], s["q1_pred"], "C0--", label=r"$\omega_1^2$ predicted")
+            ax1.plot(s["t_pred"], s["q2_pred"], "C1--", label=r"$\omega_2^2$ predicted")
+        ax1.set_xlabel("t [s]")
+        ax1.set_ylabel(r"$\omega^2$")
+        ax1.set_title(f"{self.scenario} + {self.allocator}: drift from t = {self.t_start:g} s")
+        ax1.legend(fontsize=8)
+        d = np.array([np.nan if v is None else v for v in self.rate_curve["delta"]])
+        f = np.array([np.nan if v is None else v for v in self.rate_curve["rate"]])
+        ax2.plot(d, f)
+        ax2.axhline(0.0, color="k", lw=0.5)
+        ax2.set_xlabel(r"split angle $\delta$ [rad]")
+        ax2.set_ylabel(r"$\dot\delta$ [rad/s]" if self.order == 1
+                       else r"$\ddot\delta$ at $\dot\delta = 0$ [rad/s$^2$]")
+        ax2.set_title("drift rate over the family")
+        fig.tight_layout()
+        return fig
+
+
+def _clean(x):
+    """JSON-safe copy: numpy scalars to Python, NaN/inf to None."""
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _clean(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
+                   t_start: float = 100.0, t_end: float = 2000.0) -> DriftAnalysis:
+    """Predict the state drift from the reduced flow and check it against a simulation.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        ``"fl3"``, ``"gait"``, ``"fl4"`` or a loaded scenario.
+    allocator : str, optional
+        Registered allocator name; default the scenario's.
+    t_start : float
+        When to leave the simulation for the reduced flow (after the transient).
+    t_end : float
+        Last time of the prediction and of the simulation.
+
+    Returns
+    -------
+    DriftAnalysis
+    """
+    if not 0.0 < t_start < t_end:
+        from alloc.errors import ConfigError
+
+        raise ConfigError(f"drift analysis needs 0 < t_start < t_end, got {t_start}, {t_end}")
+    sc = resolve_scenario(scenario, allocator)
+    loop = sc.loop
+    cl, fam = ClosedLoop(sc), Family.of(sc)
+    dt = sc.get("sim.dt")
+    every = max(1, int(round(1.0 / dt)))  # one row per second is plenty for a slow drift
+    res = simulate(sc, duration=t_end, every=every)
+    t_sim = res.t
+    q1s, q2s = res.q1, res.q2
+    if loop.code == L.GAIT:  # the simulator records the clipped q of the gait loop
+        q1s = res["omega1"] ** 2
+        q2s = res["omega2"] ** 2
+    d_sim = res["split"]
+    times = [t for t in (t_start, 200.0, 500.0, 1000.0, 1500.0, t_end)
+             if t_start <= t <= t_end]
+    times = sorted(set(times))
+
+    i0 = int(np.searchsorted(t_sim, t_start - 1e-9))
+    if i0 >= len(t_sim):
+        raise RuntimeError(f"simulation stopped at t = {res.stop_time} s before t_start "
+                           f"= {t_start} s: {res.message}")
+    t0 = float(t_sim[i0])
+    d0 = float(d_sim[i0])
+    order = {L.FL3: 1, L.FL4: 2, L.GAIT: 0}[loop.code]
+    th = fam.theta
+    edge = th * (1.0 - 1e-6)
+
+    sol = None
+    if order == 0:
+        t_pred = np.array([t0, t_end])
+        d_pred = np.zeros(2)
+        valid_until = t_end
+        rate0 = 0.0
+    else:
+        if order == 1:
+            y0 = [d0]
+
+            def rhs(t, y):
+                return [_flow(cl, fam, float(np.clip(y[0], -edge, edge)))[0]]
+        else:
+            dd0 = float(fam.omega - (1.0 - fam.r) * res["dalpha"][i0])
+            y0 = [d0, dd0]
+
+            def rhs(t, y):
+                return [y[1], _flow(cl, fam, float(np.clip(y[0], -edge, edge)), y[1])[0]]
+
+        def hit_edge(t, y):
+            return abs(y[0]) - edge
+
+        hit_edge.terminal = True
+        sol = solve_ivp(rhs, (t0, t_end), y0, method="DOP853", rtol=1e-10, atol=1e-12,
+                        events=hit_edge, dense_output=True)
+        valid_until = float(sol.t[-1])
+        t_pred = np.linspace(t0, valid_until, 400)
+        d_pred = sol.sol(t_pred)[0]
+        rate0 = float(rhs(t0, y0)[0])
+
+    def pred_at(t):
+        if t > valid_until + 1e-9:
+            return None
+        return float(np.interp(t, t_pred, d_pred)) if order == 0 else float(
+            sol.sol(t)[0])
+
+    pred = {"delta": [], "q1": [], "q2": []}
+    simd = {"delta": [], "q1": [], "q2": []}
+    rel = {"q1": [], "q2": []}
+    for t in times:
+        j = int(np.argmin(np.abs(t_sim - t)))
+        have_sim = abs(t_sim[j] - t) <= 0.5 * every * dt + 1e-9
+        dp = pred_at(t)
+        qp = fam.q(dp) if dp is not None else None
+        pred["delta"].append(dp)
+        pred["q1"].append(None if qp is None else float(qp[0]))
+        pred["q2"].append(None if qp is None else float(qp[1]))
+        simd["delta"].append(float(d_sim[j]) if have_sim else None)
+        simd["q1"].append(float(q1s[j]) if have_sim else None)
+        simd["q2"].append(float(q2s[j]) if have_sim else None)
+        for k, qi, qs in (("q1", 0, q1s), ("q2", 1, q2s)):
+            if qp is None or not have_sim or qs[j] == 0:
+                rel[k].append(None)
+            else:
+                rel[k].append(float(abs(qp[qi] - qs[j]) / abs(qs[j])))
+
+    grid = np.linspace(-th, th, 61)[1:-1]
+    if order == 0:
+        rates = np.zeros_like(grid)
+    else:
+        rates = np.array([_safe_flow(cl, fam, float(d)) for d in grid])
+    equilibria = _equilibria(cl, fam, grid, rates) if order == 1 else []
+    end = _end_state(cl, fam, d0) if order == 1 else _end_state_2(fam, sol, valid_until,
+                                                                   t_end, d_pred, order)
+    weights = None
+    if loop.code == L.FL3 and "wpinv" in _names():
+        sweep = weight_sweep(sc, delta=d0)
+        weights = sweep
+    drifts = bool(order > 0 and abs(d_pred[-1] - d_pred[0]) > 1e-3)
+
+    qs_pred = fam.q(d_pred)
+    series = {"t_sim": t_sim, "q1_sim": q1s, "q2_sim": q2s, "delta_sim": d_sim,
+              "t_pred": t_pred, "q1_pred": qs_pred[0], "q2_pred": qs_pred[1],
+              "delta_pred": d_pred}
+    return DriftAnalysis(sc.name, loop.name, sc.allocator_name, float(t_start), float(t_end),
+                         order, [float(t) for t in times], pred, simd, rel, rate0,
+                         {"delta": grid.tolist(), "rate": rates.tolist(),
+                          "equilibria": equilibria}, end, weights,
+                         res.status, valid_until, drifts, series)
+
+
+def _equilibria(cl: ClosedLoop, fam: Family, grid: np.ndarray, rates: np.ndarray
+                ) -> list[dict[str, float | bool]]:
+    """Zeros of the first-order flow inside the family, with their slope (stability)."""
+    out = []
+    for i in range(len(grid) - 1):
+        a, b = rates[i], rates[i + 1]
+        if not (math.isfinite(a) and math.isfinite(b)):
+            continue
+        if a == 0.0 or a * b < 0:
+            d = float(grid[i]) if a == 0.0 else brentq(
+                lambda x: _flow(cl, fam, x)[0], float(grid[i]), float(grid[i + 1]),
+                xtol=1e-13)
+            h = 1e-6
+            slope = (_flow(cl, fam, d + h)[0] - _flow(cl, fam, d - h)[0]) / (2 * h)
+            out.append({"delta": d, "slope": float(slope), "stable": bool(slope < 0)})
+    return out
+
+
+def _safe_flow(cl: ClosedLoop, fam: Family, d: float) -> float:
+    try:
+        v, st = _flow(cl, fam, d)
+    except ValueError:
+        return math.nan
+    return v if st < 3 else math.nan
+
+
+def _end_state_2(fam: Family, sol, valid_until: float, t_end: float, d_pred: np.ndarray,
+                 order: int) -> dict[str, Any]:
+    """End of the drift for the gait loop (none) and FL4 (where the integration stops)."""
+    if order == 0:
+        q = fam.q(0.0)
+        return {"delta": 0.0, "q1": float(q[0]), "q2": float(q[1]), "kind": "no family",
+                "allocation_status": "ok"}
+    d = float(d_pred[-1])
+    if valid_until < t_end - 1e-9:
+        q = fam.q(math.copysign(fam.theta, d))
+        q = np.where(np.abs(q) < 1e-6 * np.max(np.abs(q)), 0.0, q)
+        return {"delta": math.copysign(fam.theta, d), "q1": float(q[0]), "q2": float(q[1]),
+                "kind": "one thrust alone", "time": valid_until, "allocation_status": "ok"}
+    q = fam.q(d)
+    rate = float(sol.sol(t_end)[1])
+    return {"delta": d, "q1": float(q[0]), "q2": float(q[1]),
+            "kind": "drifting at t_end" if abs(rate) > 1e-6 else "equilibrium",
+            "rate": rate, "allocation_status": "ok"}
+
+
+def _names() -> list[str]:
+    from alloc.allocators import available_allocators
+
+    return available_allocators()
