@@ -159,16 +159,19 @@ def main(argv=None) -> None:
 
     probs, info = sample_problems(n_probs)
     qp = make_allocator("qp")
-    n_active = sum(qp.allocate(p).status == AT_BOUND for p in probs)
-    print(f"{len(probs)} FL3 in-loop problems (omega_min = 20): {n_active} with an active "
+    active = [p for p in probs if qp.allocate(p).status == AT_BOUND]
+    print(f"{len(probs)} FL3 in-loop problems (omega_min = 20): {len(active)} with an active "
           f"bound at the solution")
 
     t_qp_k = time_kernel("qp", probs)
     t_pinv_k = time_kernel("pinv", probs)
+    rows = [("qp", t_qp_k), ("pinv", t_pinv_k)]
+    if active:
+        rows.append((f"qp, active only ({len(active)})", time_kernel("qp", active)))
     print("\n1. compiled micro-loop over kernel.allocate (time per solve)")
-    print(f"   {'method':14s} {'time':>11s}   ratio to qp")
-    for name, t in (("qp", t_qp_k), ("pinv", t_pinv_k)):
-        print(f"   {name:14s} {fmt_time(t)}   {t / t_qp_k:8.2f}")
+    print(f"   {'method':26s} {'time':>11s}   ratio to qp")
+    for name, t in rows:
+        print(f"   {name:26s} {fmt_time(t)}   {t / t_qp_k:8.2f}")
 
     print("\n2. Python .allocate() per call (median), same problems")
     print(f"   {'method':14s} {'time':>11s}   {'/ qp call':>9s}   {'/ qp kernel':>11s}   "

@@ -24,6 +24,7 @@ from alloc.allocators.base import (
     FALLBACK,
     NONFINITE,
     OK,
+    STATUS_NAMES,
     AllocationProblem,
     available_allocators,
     make_allocator,
@@ -119,18 +120,26 @@ def _kkt_args(prob, opts):
 
 
 _MAX: dict[str, float] = {}
+_COUNT: dict[str, int] = {}
 
 
 def _note(key: str, value: float) -> None:
     _MAX[key] = max(_MAX.get(key, 0.0), value)
 
 
+def _count(key: str) -> None:
+    _COUNT[key] = _COUNT.get(key, 0) + 1
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _report_max_deviations():
+    """Print (with ``pytest -s``) the largest deviations and KKT errors seen."""
     yield
     if _MAX:
         print("\nqp cross-check, largest values seen:",
               ", ".join(f"{k} {v:.1e}" for k, v in sorted(_MAX.items())))
+    if _COUNT:
+        print("counts:", ", ".join(f"{k} {v}" for k, v in sorted(_COUNT.items())))
 
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -138,8 +147,10 @@ def _report_max_deviations():
 def test_qp_matches_osqp_daqp_and_kkt(case):
     need_qp()
     prob, opts = case
+    _count("random problems (qp vs osqp, daqp)")
     res = make_allocator("qp", **opts).allocate(prob)
     assert res.status in (OK, AT_BOUND)
+    _count(f"random problems with status {STATUS_NAMES[res.status]}")
     assert np.all(np.isfinite(res.u))
     k = kkt_error(prob, res.u, **_kkt_args(prob, opts))
     _note("random kkt(qp)", k)
@@ -149,8 +160,7 @@ def test_qp_matches_osqp_daqp_and_kkt(case):
         if name == "qp-osqp" and ref.status == FALLBACK:
             # OSQP (ADMM + polishing) does not always reach 1e-10 on these Hessians
             # (condition numbers up to ~1e11); it says so, and daqp still checks the case
-            _note("random osqp failures (count)", _MAX.get("random osqp failures (count)",
-                                                           0.0) + 1.0)
+            _count("random problems qp-osqp could not solve")
             continue
         assert ref.status in (OK, AT_BOUND), name
         d = deviation(res.u, ref.u)
