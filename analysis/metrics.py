@@ -11,8 +11,9 @@ The verdict is the first rule that matches, in this order:
 verdict        rule (T = simulated time, t_tr = start of the tail, e = position error)
 =============  ============================================================================
 ``diverges``   the run stopped (singular / non-finite), or e(T) > ``DIVERGE_ERROR``
-               (1 m), or e grows in the tail: e(T) > ``GROWTH_FACTOR`` (100) times the
-               smallest e after t_tr and e(T) > ``GROWTH_FLOOR`` (1 mm)
+               (1 m) and e(T) >= e(t_tr) (not coming down), or e grows in the tail:
+               e(T) > ``GROWTH_FACTOR`` (100) times the smallest e after t_tr and
+               e(T) > ``GROWTH_FLOOR`` (1 mm)
 ``saturates``  a propeller sat at a limit (omega_min, omega_max or an allocation bound)
                for at least ``SATURATE_FRACTION`` (1 %) of T
 ``drifts``     the thrust split at the end is far from symmetric, |delta(T)| >
@@ -21,6 +22,10 @@ verdict        rule (T = simulated time, t_tr = start of the tail, e = position 
                ``DRIFT_WINDOW`` (10 %) of the run
 ``tracks``     none of the above: bounded error, inputs inside their limits, split held
 =============  ============================================================================
+
+A run shorter than its transient whose error is still coming down (e(T) > 1 m but
+e(T) < e(t_tr)) is not called diverging; it gets one of the other verdicts and its reason
+says "still converging".
 
 The tail starts at ``t_tr = min(TRANSIENT_TIME, TRANSIENT_FRACTION * T)`` (10 s, or half
 of a shorter run): "RMS after the transient" is the RMS of the recorded error over
@@ -95,6 +100,7 @@ class RunMetrics:
     final_error: float = math.nan
     min_tail_error: float = math.nan
     tail_start: float = math.nan
+    tail_start_error: float = math.nan
     # drift
     final_split: float = math.nan
     split_rate: float = math.nan
@@ -171,6 +177,7 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         rms_error=float(np.sqrt(np.mean(err[tail] ** 2))),
         max_error=float(np.max(err)), final_error=float(err[-1]),
         min_tail_error=float(np.min(err[tail])), tail_start=t_tr,
+        tail_start_error=float(err[np.argmax(tail)]),
         final_split=float(split[-1]), split_rate=rate,
         final_dq=float(abs(q1[-1] - q2[-1])), final_q1=float(q1[-1]), final_q2=float(q2[-1]),
         first_limit_time=s["first_limit_time"], time_at_limit=float(s["time_at_limit"]),
@@ -206,21 +213,31 @@ def verdict(m: RunMetrics) -> tuple[str, str]:
         return "failed", m.error
     if m.status != "ok":
         return "diverges", f"run stopped ({m.status}) at t = {m.stop_time:.4g} s"
-    if not math.isfinite(m.final_error) or m.final_error > DIVERGE_ERROR:
-        return "diverges", f"final error {m.final_error:.3g} m > {DIVERGE_ERROR:g} m"
+    if not math.isfinite(m.final_error):
+        return "diverges", "the final error is not finite"
+    converging = ""
+    if m.final_error > DIVERGE_ERROR:
+        if not m.final_error < m.tail_start_error:
+            return "diverges", (f"final error {m.final_error:.3g} m > {DIVERGE_ERROR:g} m, "
+                                f"not below its {m.tail_start_error:.3g} m at t = "
+                                f"{m.tail_start:g} s")
+        converging = (f"; still converging: error {m.final_error:.3g} m, down from "
+                      f"{m.tail_start_error:.3g} m at t = {m.tail_start:g} s")
     if m.final_error > GROWTH_FLOOR and m.final_error > GROWTH_FACTOR * m.min_tail_error:
         return "diverges", (f"error grows: final {m.final_error:.3g} m > {GROWTH_FACTOR:g} x "
                             f"tail minimum {m.min_tail_error:.3g} m")
     if m.time_at_limit >= SATURATE_FRACTION * m.duration:
         return "saturates", (f"at a limit for {m.time_at_limit:.4g} s "
-                             f"({100 * m.time_at_limit / m.duration:.3g} % of the run)")
+                             f"({100 * m.time_at_limit / m.duration:.3g} % of the run)"
+                             + converging)
     if abs(m.final_split) > DRIFT_ANGLE:
-        return "drifts", f"split angle {m.final_split:+.3g} rad, |.| > {DRIFT_ANGLE:g} rad"
+        return "drifts", (f"split angle {m.final_split:+.3g} rad, |.| > {DRIFT_ANGLE:g} rad"
+                          + converging)
     if math.isfinite(m.split_rate) and abs(m.split_rate) > DRIFT_RATE:
         return "drifts", (f"split rate {m.split_rate:+.2e} rad/s, |.| > "
-                          f"{DRIFT_RATE:g} rad/s")
+                          f"{DRIFT_RATE:g} rad/s" + converging)
     return "tracks", (f"final error {m.final_error:.2g} m, split {m.final_split:+.2g} rad, "
-                      f"at a limit {m.time_at_limit:.3g} s")
+                      f"at a limit {m.time_at_limit:.3g} s" + converging)
 
 
 def time_allocation(result, n_samples: int = TIMING_SAMPLES, seed: int = 0,
@@ -313,7 +330,7 @@ TABLE_COLUMNS: tuple[tuple[str, str, str, str, Any, bool], ...] = (
     ("numerics", "alloc med", "us", "alloc_median_us", lambda v: _g(v, 2), True),
     ("numerics", "alloc worst", "us", "alloc_worst_us", lambda v: _g(v, 2), True),
     ("numerics", "speed", "M steps/s", "steps_per_second",
-     lambda v: "-" if not math.isfinite(v) else f"{v / 1e6:.2f}", True),
+     lambda v: "-" if not math.isfinite(v) else f"{v / 1e6:.3g}", True),
     ("numerics", "fallbacks", "", "fallbacks", lambda v: str(v), False),
     ("", "verdict", "", "verdict", str, False),
 )
@@ -379,9 +396,7 @@ def format_table(rows: list[RunMetrics], timings: bool = True, title: str = "") 
     for r, c in zip(rows, cells, strict=True):
         out.append(f"{r.allocator:<{wn}}" + "".join(f"  {v:>{w}}" for v, w in
                                                      zip(c, width, strict=True)))
+    out.append("verdicts:")
     for r in rows:
-        if r.error:
-            out.append(f"  {r.allocator}: failed: {r.error}")
-        elif r.status != "ok":
-            out.append(f"  {r.allocator}: {r.reason}")
+        out.append(f"  {r.allocator:<{wn}}  {r.verdict}: {r.reason}")
     return "\n".join(out)

@@ -66,9 +66,9 @@ class Experiment:
     window: tuple[float, float] | None = None
     note: str = ""
 
-    def specs(self, timing_samples: int) -> list[RunSpec]:
+    def specs(self, timing_samples: int, keep: int = PLOT_ROWS) -> list[RunSpec]:
         return [RunSpec(self.scenario, alloc, self.duration, overrides=ov or None,
-                        label=label, keep=PLOT_ROWS, timing_samples=timing_samples)
+                        label=label, keep=keep, timing_samples=timing_samples)
                 for label, alloc, ov in self.columns]
 
 
@@ -374,7 +374,8 @@ def build_report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
     experiments = plan(quick)
     aplan = analysis_plan(quick)
     timing_samples = 50 if quick else M.TIMING_SAMPLES
-    specs = [s for e in experiments for s in e.specs(timing_samples)]
+    keep = PLOT_ROWS // 3 if quick else PLOT_ROWS
+    specs = [s for e in experiments for s in e.specs(timing_samples, keep)]
     analyses: dict[str, dict[str, Any]] = {}
 
     def do_analyses():

@@ -58,7 +58,8 @@ def test_table_filled_from_results(fl3_300):
 
 def _metrics(**kw):
     base = dict(scenario="fl3", allocator="x", duration=100.0, final_error=1e-6,
-                min_tail_error=1e-6, time_at_limit=0.0, final_split=0.0, split_rate=0.0)
+                min_tail_error=1e-6, tail_start=10.0, tail_start_error=1.0,
+                time_at_limit=0.0, final_split=0.0, split_rate=0.0)
     base.update(kw)
     return M.RunMetrics(**base)
 
@@ -66,7 +67,9 @@ def _metrics(**kw):
 @pytest.mark.parametrize("kw, want", [
     ({}, "tracks"),
     ({"status": "singular", "stop_time": 3.0}, "diverges"),
-    ({"final_error": 2 * M.DIVERGE_ERROR}, "diverges"),
+    ({"final_error": 2 * M.DIVERGE_ERROR, "min_tail_error": 1.0}, "diverges"),
+    # a short run still inside its transient: large but falling error is not divergence
+    ({"final_error": 5.0, "min_tail_error": 5.0, "tail_start_error": 15.0}, "tracks"),
     ({"final_error": 0.5, "min_tail_error": 1e-4}, "diverges"),      # grows in the tail
     ({"final_error": 0.5 * M.GROWTH_FLOOR, "min_tail_error": 1e-9}, "tracks"),  # noise
     ({"time_at_limit": M.SATURATE_FRACTION * 100.0}, "saturates"),
