@@ -92,7 +92,7 @@ _CLARABEL_TIGHT: dict[str, Any] = {
     "static_regularization_constant": 1e-14, "max_iter": 200,
 }
 
-SOLVER_TOLERANCES: dict[str, dict[str, Any]] = {
+SOLVER_TOLERANCES: dict[str, dict[str, Any] | tuple[dict[str, Any], ...]] = {
     "daqp": {"primal_tol": 1e-12, "dual_tol": 1e-12},
     "quadprog": {},
     "clarabel": (_CLARABEL_TIGHT,
@@ -243,6 +243,17 @@ class QPAllocator(Allocator):
         return np.zeros(problem.n)
 
     def allocate(self, problem: AllocationProblem) -> AllocationResult:
+        """Solve ``problem`` through the backend, under the rules of the module docstring.
+
+        Parameters
+        ----------
+        problem : AllocationProblem
+
+        Returns
+        -------
+        AllocationResult
+            Finite ``u`` always; status ``OK``, ``AT_BOUND``, ``FALLBACK`` or ``NONFINITE``.
+        """
         B = np.asarray(problem.B, dtype=float)
         nu = np.asarray(problem.nu, dtype=float)
         lo_in = np.asarray(problem.lo, dtype=float)
