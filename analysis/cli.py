@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from alloc.errors import ConfigError
+from alloc.errors import ConfigError, SimulationError
 from alloc.scenario import load_scenario
 
 from .drift import drift_analysis, resolve_scenario
@@ -23,16 +23,25 @@ __all__ = ["run_cli", "analyze", "format_summary"]
 
 def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: int = 0,
             t_start: float = 100.0, t_end: float = 2000.0) -> dict[str, Any]:
-    """Run the three analyses; return the result objects by name."""
-    return {"linear": linear_analysis(scenario, allocator),
-            "saturation": saturation_analysis(scenario, allocator, n_samples=n_samples,
-                                              seed=seed),
-            "drift": drift_analysis(scenario, allocator, t_start=t_start, t_end=t_end)}
+    """Run the three analyses; return the result objects by name.
+
+    A drift analysis whose simulation stops before ``t_start`` gives its
+    :class:`~alloc.errors.SimulationError` under ``"drift"`` instead of a result.
+    """
+    out: dict[str, Any] = {
+        "linear": linear_analysis(scenario, allocator),
+        "saturation": saturation_analysis(scenario, allocator, n_samples=n_samples,
+                                          seed=seed)}
+    try:
+        out["drift"] = drift_analysis(scenario, allocator, t_start=t_start, t_end=t_end)
+    except SimulationError as exc:
+        out["drift"] = exc
+    return out
 
 
 def _c(z) -> str:
     z = complex(z)
-    if abs(z.imag) < 1e-4 * max(1.0, abs(z)):  # a repeated root's numerical spread
+    if abs(z.imag) < 2e-3 * max(1.0, abs(z)):  # a repeated root's numerical spread
         return f"{z.real:+.4g}"
     return f"{z.real:+.4g}{z.imag:+.4g}j"
 
@@ -108,6 +117,9 @@ def format_summary(results: dict[str, Any]) -> str:
                        f"{e['initial_level']:.3g} ({where})")
         else:
             out.append(f"  ROA ellipsoid      {e.get('status')}")
+    if isinstance(dr, Exception):
+        out += ["", "drift", f"  {dr}"]
+        return "\n".join(out)
     out += ["", f"drift (from t = {dr.t_start:g} s)"]
     out.append("  t [s]     q1 pred     q1 sim      q2 pred     q2 sim      rel err")
     for i, t in enumerate(dr.times):
@@ -141,9 +153,12 @@ def run_cli(args) -> int:
     sc = resolve_scenario(sc, getattr(args, "allocator", None))
     results = analyze(sc)
     print(format_summary(results))
+    failed = isinstance(results["drift"], Exception)
     if path:
         doc = {"scenario": sc.name, "allocator": sc.allocator_name,
-               "overrides": sc.overrides, **{k: v.to_dict() for k, v in results.items()}}
+               "overrides": sc.overrides,
+               **{k: ({"error": str(v)} if isinstance(v, Exception) else v.to_dict())
+                  for k, v in results.items()}}
         Path(path).write_text(json.dumps(doc, indent=1, allow_nan=False))
         print(f"\nwrote {path}")
-    return 0
+    return 1 if failed else 0

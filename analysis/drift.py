@@ -394,8 +394,10 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
 
     i0 = int(np.searchsorted(t_sim, t_start - 1e-9))
     if i0 >= len(t_sim):
-        raise RuntimeError(f"simulation stopped at t = {res.stop_time} s before t_start "
-                           f"= {t_start} s: {res.message}")
+        from alloc.errors import SimulationError
+
+        raise SimulationError(f"no drift to predict: the simulation stopped before t_start "
+                              f"= {t_start:g} s ({res.message})", res)
     t0 = float(t_sim[i0])
     d0 = float(d_sim[i0])
     order = {L.FL3: 1, L.FL4: 2, L.GAIT: 0}[loop.code]

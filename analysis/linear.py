@@ -462,7 +462,7 @@ def _cluster_error(matched: np.ndarray, expected: np.ndarray) -> float:
         # np.roots spreads a repeated root by ~eps^(1/k): group generously
         grp = np.abs(expected - z) < 1e-3 * max(1.0, abs(z))
         done |= grp
-        err = max(err, abs(np.mean(matched[grp]) - z))
+        err = max(err, abs(np.mean(matched[grp]) - np.mean(expected[grp])))
     return float(err)
 
 

@@ -1,0 +1,143 @@
+"""Designed error dynamics and the full loop linearised on the orbit."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from alloc import load_scenario
+from alloc.allocators import available_allocators
+from alloc.cli import main
+from analysis.linear import linear_analysis
+
+GAINS = {"gait": [2.0, 1.0], "fl3": [3.0, 3.0, 1.0], "fl4": [8.0, 24.0, 32.0, 16.0]}
+ROOT = {"gait": -1.0, "fl3": -1.0, "fl4": -2.0}  # the defaults are (s - root)^n
+
+
+def _critical_gain(gains):
+    """Smallest k with s^n + k (k1 s^(n-1) + ... + kn) Hurwitz, by bisection on np.roots."""
+    n = len(gains)
+
+    def hurwitz(k):
+        return np.all(np.roots(np.concatenate([[1.0], k * np.asarray(gains)])).real < 0)
+
+    if hurwitz(1e-9):
+        return 0.0
+    lo, hi = 1e-9, 1.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if hurwitz(mid) else (mid, hi)
+    assert n >= 3
+    return hi
+
+
+@pytest.mark.parametrize("scenario", ["gait", "fl3", "fl4"])
+def test_designed_poles_damping_and_margins(scenario):
+    la = linear_analysis(scenario, None)
+    g = GAINS[scenario]
+    assert la.gains == g
+    n = len(g)
+    # the design is (s - root)^n: poles, natural frequency and damping
+    assert np.allclose(np.poly(la.designed_poles).real, np.poly([ROOT[scenario]] * n),
+                       atol=1e-9)
+    assert np.allclose(la.wn, abs(ROOT[scenario]), atol=1e-3)
+    assert np.allclose(la.zeta, 1.0, atol=1e-6)
+    assert la.system.nstates == 2 * n  # both axes
+    # gain margin: the gain reduction that loses stability (Routh-Hurwitz by hand)
+    kc = _critical_gain(g)
+    gm = la.margins["gain_margin"]
+    if kc == 0.0:
+        assert math.isinf(gm)
+    else:
+        assert gm == pytest.approx(kc, rel=1e-6)
+    # phase margin at |L(jw)| = 1, from numpy alone
+    w = np.logspace(-2, 2, 200001)
+    Lw = np.polyval(g, 1j * w) / (1j * w) ** n
+    i = np.argmin(abs(abs(Lw) - 1.0))
+    pm = 180.0 + np.degrees(np.angle(Lw[i]))
+    assert la.margins["phase_margin_deg"] == pytest.approx(pm, abs=0.05)
+    # S = s^n/(s - root)^n: |S| < 1, approaching 1 as w -> infinity
+    assert la.margins["Ms"] == pytest.approx(1.0, abs=1e-6)
+    json.dumps(la.to_dict(), allow_nan=False)
+
+
+def _expected_poly(scenario, omega=1.0):
+    """Characteristic polynomial of the error block in the rotating frame: d(s+iW) d(s-iW)."""
+    p = [ROOT[scenario]] * len(GAINS[scenario])
+    return np.poly(np.concatenate([np.array(p) + 1j * omega, np.array(p) - 1j * omega])).real
+
+
+@pytest.mark.parametrize("scenario,allocator", [("fl3", "pinv"), ("fl3", "nullspace"),
+                                                ("fl4", "pinv"), ("fl4", "nullspace"),
+                                                ("gait", None)])
+def test_linearised_loop_contains_the_designed_poles(scenario, allocator):
+    la = linear_analysis(scenario, allocator)
+    assert np.allclose(np.poly(la.matched), _expected_poly(scenario), rtol=1e-6, atol=1e-6)
+    assert la.cluster_error < 1e-5
+    n_extra = {"gait": 0, "fl3": 1, "fl4": 2}[scenario]
+    assert len(la.extra) == n_extra
+
+
+def test_fl3_extra_mode_pinv_is_the_slope_of_the_drift():
+    # on the symmetric orbit the flow is even in delta: the extra mode is zero
+    la = linear_analysis("fl3", "pinv")
+    assert abs(la.extra[0]) < 1e-8
+    # ... but the orbit is not an equilibrium: it drifts at f(0) > 0
+    assert la.equilibrium_residual > 1e-5
+    assert la.flow_rate == pytest.approx(la.equilibrium_residual, rel=1e-9)
+    # off the symmetric point the extra mode is the slope of f, a small negative number
+    th = load_scenario("fl3").vehicle.theta
+    la2 = linear_analysis("fl3", "pinv", delta=0.5 * th)
+    assert la2.extra[0].real == pytest.approx(la2.flow_modes[0].real, rel=1e-4)
+    assert -1e-2 < la2.extra[0].real < 0
+
+
+@pytest.mark.parametrize("allocator", ["nullspace", "gait"])
+@pytest.mark.parametrize("hold", [1.0, 2.5])
+def test_fl3_split_holding_allocators_have_a_stable_extra_mode(allocator, hold):
+    sc = load_scenario("fl3").with_overrides({"controller.hold_gain": hold})
+    la = linear_analysis(sc, allocator)
+    # gait prescribes alpha' = (Omega + h delta)/(1 - r): delta' = -h delta exactly;
+    # nullspace keeps that preference's null-space part, which is the same at delta = 0
+    assert la.extra[0].real == pytest.approx(-hold, rel=1e-6)
+    assert la.equilibrium_residual < 1e-9
+
+
+def test_fl4_extra_modes():
+    # pinv: a family of equilibria and a conserved drift rate -- a double zero
+    la = linear_analysis("fl4", "pinv")
+    assert np.all(np.abs(la.extra) < 1e-4)
+    # nullspace: the hold law delta'' = -h1 delta' - h2 delta
+    sc = load_scenario("fl4").with_overrides({"controller.hold_gain": 3.0,
+                                              "controller.hold_gain2": 2.0})
+    la = linear_analysis(sc, "nullspace")
+    assert np.allclose(np.sort(la.extra.real), [-2.0, -1.0], atol=1e-6)
+
+
+@pytest.mark.skipif("qp" not in available_allocators(), reason="qp not registered yet")
+def test_qp_is_pinv_up_to_its_regularisation():
+    # qp minimises ||B u - nu||^2 + eps ||u||^2: the error block is the designed one only up
+    # to eps / sigma_min(B)^2; with eps -> 0 it is exact
+    sc = load_scenario("fl3").with_overrides({"allocator.epsilon": 1e-13})
+    la = linear_analysis(sc, "qp")
+    assert np.allclose(np.poly(la.matched), _expected_poly("fl3"), rtol=1e-5, atol=1e-5)
+    la6 = linear_analysis("fl3", "qp")
+    assert abs(la6.extra[0]) < 1e-6
+    assert np.all(la6.matched.real < -0.9)
+
+
+def test_plot_and_cli(tmp_path, capsys):
+    import matplotlib.figure
+
+    la = linear_analysis("gait", None)
+    assert isinstance(la.plot(), matplotlib.figure.Figure)
+    out = tmp_path / "an.json"
+    assert main(["analyze", "fl3", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "linear" in text and "saturation" in text and "drift" in text
+    doc = json.loads(out.read_text())
+    assert set(doc) >= {"linear", "saturation", "drift"}
+    assert doc["drift"]["max_rel_error"] < 5e-3
+    assert main(["analyze", "fl3", "--allocator", "nope"]) == 2
+    assert main(["analyze", "gait", "--allocator", "nullspace"]) == 2
