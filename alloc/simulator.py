@@ -142,6 +142,25 @@ def _control(loop, method, t, s, P, AP, ref, B, nu, lo, hi, up, ws, iws, u):
 
 
 @hot
+def _stage(loop, method, t, c, s, kin, sampled, P, AP, ref, B, nu, lo, hi, up, ws, iws, u, y,
+           kout, info):
+    """One inner ode3 stage: y = s + c kin, the controller at (t + c, y) unless sampled, and
+    the plant's derivative into kout.  A stopping status is recorded in info."""
+    for j in range(s.shape[0]):
+        y[j] = s[j] + c * kin[j]
+    st = K.OK
+    if not sampled:
+        st = _control(loop, method, t + c, y, P, AP, ref, B, nu, lo, hi, up, ws, iws, u)
+        _count(st, t + c, info)
+        if st >= K.SINGULAR:
+            info[I_STOP] = st
+            info[I_STOP_T] = t + c
+            return st
+    plant(loop, t + c, y, u, P, kout)
+    return st
+
+
+@hot
 def run_compiled(loop, method, P, AP, s, t0, dt, step0, n_steps, every, sampled, out, row0,
                  info, ws, iws, ref, B, nu, lo, hi, up, u, k1, k2, k3, y):
     """Advance ``s`` in place by up to ``n_steps`` ode3 steps; return rows written so far.
@@ -169,28 +188,14 @@ def run_compiled(loop, method, P, AP, s, t0, dt, step0, n_steps, every, sampled,
                 info[I_FIRST_LIMIT] = t
         _track_min_omega(loop, s, u, P, info)
         plant(loop, t, s, u, P, k1)
-        for j in range(ns):
-            y[j] = s[j] + 0.5 * h * k1[j]
-        if not sampled:
-            st = _control(loop, method, t + 0.5 * h, y, P, AP, ref, B, nu, lo, hi, up, ws,
-                          iws, u)
-            _count(st, t, info)
-            if st >= K.SINGULAR:
-                info[I_STOP] = st
-                info[I_STOP_T] = t + 0.5 * h
-                return rows
-        plant(loop, t + 0.5 * h, y, u, P, k2)
-        for j in range(ns):
-            y[j] = s[j] + 0.75 * h * k2[j]
-        if not sampled:
-            st = _control(loop, method, t + 0.75 * h, y, P, AP, ref, B, nu, lo, hi, up, ws,
-                          iws, u)
-            _count(st, t, info)
-            if st >= K.SINGULAR:
-                info[I_STOP] = st
-                info[I_STOP_T] = t + 0.75 * h
-                return rows
-        plant(loop, t + 0.75 * h, y, u, P, k3)
+        st = _stage(loop, method, t, 0.5 * h, s, k1, sampled, P, AP, ref, B, nu, lo, hi, up, ws,
+                    iws, u, y, k2, info)
+        if st >= K.SINGULAR:
+            return rows
+        st = _stage(loop, method, t, 0.75 * h, s, k2, sampled, P, AP, ref, B, nu, lo, hi, up,
+                    ws, iws, u, y, k3, info)
+        if st >= K.SINGULAR:
+            return rows
         finite = True
         for j in range(ns):
             y[j] = s[j] + h * (2.0 / 9.0 * k1[j] + 1.0 / 3.0 * k2[j] + 4.0 / 9.0 * k3[j])

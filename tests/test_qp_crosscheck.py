@@ -418,13 +418,7 @@ def test_nonfinite_input(name, bad):
     np.testing.assert_array_equal(res.u, [0.5, 0.0, -0.5])  # clip(0, lo, hi)
 
 
-def _names_nonfinite_pref() -> list:
-    return [pytest.param(n, marks=pytest.mark.xfail(
-        reason="kernel.allocate does not check u_pref for finiteness (diff in issue 3)",
-        strict=False)) if n == "qp" else n for n in _all_names()]
-
-
-@pytest.mark.parametrize("name", _names_nonfinite_pref())
+@pytest.mark.parametrize("name", _all_names())
 def test_nonfinite_preference(name):
     prob = AllocationProblem(np.eye(2), np.array([1.0, 1.0]), np.full(2, -1.0),
                              np.full(2, 1.0), np.array([np.nan, 0.0]))

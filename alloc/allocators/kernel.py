@@ -349,16 +349,18 @@ def redistributed_pinv(n, B, nu, lo_in, hi_in, AP, p, ws, iws, u):
 @hot
 def allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u):
     """Dispatch to the method's kernel; fill u[:n] and return a status code."""
+    use_pref = AP[A_PREF] != 0.0 or method == NULLSPACE
     finite = _finite2(nu)
     for j in range(n):
         if not (math.isfinite(B[0, j]) and math.isfinite(B[1, j])):
+            finite = False
+        if (use_pref or method == GAIT) and not math.isfinite(up[j]):
             finite = False
     if not finite:
         for j in range(n):
             u[j] = min(max(0.0, lo[j]), hi[j]) if lo[j] <= hi[j] else 0.0
         return NONFINITE
     tol = AP[A_SING_TOL]
-    use_pref = AP[A_PREF] != 0.0 or method == NULLSPACE
     if method == PINV or method == WPINV or method == NULLSPACE:
         return weighted_pinv(n, B, nu, AP, method != PINV, up, use_pref, tol, u)
     p = ws[0:3]
