@@ -165,18 +165,27 @@ def source_date() -> tuple[_dt.datetime, bool]:
 
 
 def git_describe() -> str:
-    """Commit of the source tree the package runs from (``unknown`` outside git)."""
-    root = Path(__file__).resolve().parent.parent
-    try:
-        sha = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
-                             capture_output=True, text=True, timeout=10, check=True
-                             ).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
-                                "--untracked-files=no"], capture_output=True, text=True,
-                               timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown (not a git checkout)"
-    return sha + (" (with local changes)" if dirty else "")
+    """Commit of the tiltalloc source tree (``unknown`` outside a git checkout).
+
+    Looks where the package runs from (an editable install), then in the working directory
+    (``pip install .`` run from the clone), accepting a tree only if its ``pyproject.toml``
+    is tiltalloc's.
+    """
+    for root in (Path(__file__).resolve().parent.parent, Path.cwd()):
+        try:
+            if 'name = "tiltalloc"' not in (root / "pyproject.toml").read_text():
+                continue
+            sha = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
+                                 capture_output=True, text=True, timeout=10, check=True
+                                 ).stdout.strip()
+            dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
+                                    "--untracked-files=no"], capture_output=True, text=True,
+                                   timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            continue
+        if sha:
+            return sha + (" (with local changes)" if dirty else "")
+    return "unknown (not run from a git checkout)"
 
 
 def _versions() -> str:
@@ -366,6 +375,12 @@ def build_report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
 
     say = log or (lambda s: None)
     out = Path(out)
+    if not out.resolve().parent.is_dir() or out.is_dir():
+        from alloc.errors import ConfigError
+
+        raise ConfigError(f"cannot write {out}: "
+                          + ("it is a directory" if out.is_dir() else
+                             f"directory {out.resolve().parent} does not exist"))
     date, from_sde = source_date()
     timings = not from_sde
     times: dict[str, float] = {}
