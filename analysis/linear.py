@@ -290,7 +290,8 @@ class LinearAnalysis:
     designed_poles : ndarray
         Roots of the designed polynomial (one axis).
     wn, zeta : ndarray
-        Natural frequency and damping of ``designed_poles`` (``control.damp``).
+        Natural frequency and damping of the designed system's poles, both axes
+        (``control.damp``).
     step : dict
         ``control.step_info`` of ``T = L/(1 + L)``.
     margins : dict
@@ -417,9 +418,8 @@ def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
     loop = sc.loop
     gains = [float(g) for g in sc.get("controller.gains")]
     sys = designed_system(gains)
-    wn, zeta, poles = control.damp(sys, doprint=False)
+    wn1, zeta1, _ = control.damp(sys, doprint=False)  # both axes: 2n entries
     p1 = np.roots(designed_polynomial(gains))
-    wn1, zeta1 = np.abs(p1), -np.real(p1) / np.abs(p1)
     Lsys = loop_transfer(gains)
     T = control.feedback(Lsys, 1)
     step = {k: float(v) for k, v in control.step_info(T).items()}

@@ -139,10 +139,14 @@ def saturated_model(scenario: str | Scenario, allocator: str | None = None
         Kp = -np.linalg.solve(Jm, np.hstack([k[1] * np.eye(2), k[0] * np.eye(2)]))
         B = np.vstack([np.zeros((2, 2)), Jm @ np.diag(scale)])
         K = np.diag(1.0 / scale) @ Kp
-        desc = ("gait loop, exact: one-sided saturation of omega^2 at 0 (the plant's clip), "
-                f"level q_ss = {q_ss[0]:.6g} per propeller")
+        # the model is the loop when the allocator inverts B exactly and the plant clips;
+        # a bounded allocator (qp, rpi) saturates inside its own solve instead
+        exact = sc.allocator_name in ("pinv", "wpinv")
+        desc = (f"gait loop, {'exact' if exact else 'approximate'}: one-sided saturation of "
+                f"omega^2 at 0 (the plant's clip), level q_ss = {q_ss[0]:.6g} per propeller"
+                + ("" if exact else f"; {sc.allocator_name} bounds q in its own solve"))
         return SaturatedModel(A, B, K, lo_phys / scale, hi_phys / scale, scale, names,
-                              ("q1", "q2"), True, desc), ""
+                              ("q1", "q2"), exact, desc), ""
     # fl3 / fl4: the designed chain, world frame (LTI there; both limits below are discs,
     # so rotation invariant), state order (p, v, a[, j]) in blocks of (x, y)
     A = np.kron(np.eye(n, k=1), np.eye(2))
@@ -581,7 +585,7 @@ class SaturationAnalysis:
             ax1.set_ylabel(r"$\xi_{p,y}$ [m]")
             ax1.legend(fontsize=7)
         ax1.set_title(f"{self.scenario} + {self.allocator}: region of attraction")
-        if self.model is not None:
+        if self.model is not None and self.model.n_channels:
             w = np.logspace(-3, 3, 2000)
             for i, name in enumerate(self.model.channel_names):
                 Hw = _freq(self.model.channel_loop(i), w)
@@ -594,6 +598,9 @@ class SaturationAnalysis:
             ax2.set_ylabel("Im")
             ax2.legend(fontsize=7)
             ax2.set_title("channel loops and the describing function locus")
+        else:
+            ax2.text(0.5, 0.5, "no input saturation", ha="center", va="center",
+                     transform=ax2.transAxes)
         fig.tight_layout()
         return fig
 
