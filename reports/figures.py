@@ -110,8 +110,11 @@ def _direction(ax, res, window=None) -> None:
     t, phi, beta = t[sl], phi[sl], beta[sl]
     shift = 2 * np.pi * np.floor(beta[0] / (2 * np.pi)) if len(beta) else 0.0
     # the mid line and the direction to the centre are angles: bring phi to the same turn
-    if len(beta):
-        phi = phi + 2 * np.pi * np.round(np.mean(beta - phi) / (2 * np.pi))
+    turns = int(np.round(np.mean(beta - phi) / (2 * np.pi))) if len(beta) else 0
+    phi = phi + 2 * np.pi * turns
+    if turns:
+        ax.text(0.98, 0.04, rf"$\varphi$ shown {turns:+d}$\times 2\pi$", transform=ax.transAxes,
+                ha="right", va="bottom", fontsize=6.5, color="0.3")
     ax.plot(t, beta - shift, color="#1f77b4", label="to centre")
     ax.plot(t, phi - shift, color="#ff7f0e", label=r"mid line $\varphi$")
     ax.plot(t, phi + veh.theta - shift, ":", color="#bcbd22", label=r"$\varphi+\theta$")
