@@ -58,8 +58,10 @@ def format_summary(results: dict[str, Any]) -> str:
     out = [f"{lin.scenario} + {lin.allocator} (loop {lin.loop}, order {lin.order}, "
            f"gains {', '.join(f'{g:g}' for g in lin.gains)})", "", "linear"]
     p = lin.designed_poles
-    out.append(f"  designed poles     {', '.join(_c(z) for z in p)}   "
-               f"(wn {_g(float(lin.wn[0]))}, zeta {_g(float(lin.zeta[0]))})")
+    pairs = sorted({(round(float(w), 3), round(float(z), 3))
+                    for w, z in zip(lin.wn, lin.zeta, strict=True)})
+    out.append(f"  designed poles     {', '.join(_c(z) for z in p)}   (wn/zeta "
+               + ", ".join(f"{w:g}/{z:g}" for w, z in pairs) + ")")
     m = lin.margins
     out.append(f"  loop L(s)          gain margin {_g(m['gain_margin'])} "
                f"(at {_g(m['phase_crossover'])} rad/s), phase margin "
@@ -111,10 +113,16 @@ def format_summary(results: dict[str, Any]) -> str:
                        f"inside converge in the full loop ({100 * sat.verified_fraction:.1f} %)")
             o = sat.outside_scale
             where = "inside" if e["initial_level"] <= 1 else "outside"
-            out.append(f"  beyond it          convergence still seen up to x{o['min']:.3g} "
-                       f"(worst) / x{o['median']:.3g} (median) / x{o['max']:.3g} (best "
-                       f"direction) the ellipsoid; scenario start at level "
-                       f"{e['initial_level']:.3g} ({where})")
+            out.append(f"  beyond it          along {o['n_directions']} directions convergence "
+                       f"still seen up to x{o['min']:.3g} / x{o['median']:.3g} / x{o['max']:.3g} "
+                       "(min / median / max) the ellipsoid;")
+            div = (f"diverged beyond x{o['diverged_min']:.3g} (min) / "
+                   f"x{o['diverged_median']:.3g} (median)" if o["n_diverged"] else "none diverged")
+            out.append(f"                     {o['n_diverged']} directions {div}, "
+                       f"{o['n_unrealisable']} ended where the start needs a negative thrust, "
+                       f"{o['n_capped']} converged up to x{o['max_scale']:g}")
+            out.append(f"  scenario start     at level {e['initial_level']:.3g} of the ellipsoid "
+                       f"({where})")
         else:
             out.append(f"  ROA ellipsoid      {e.get('status')}")
     if isinstance(dr, Exception):

@@ -10,20 +10,28 @@ design; ``T = L / (1 + L)`` is the response to a reference step without feed-for
 
 The real loop, linearised
 -------------------------
-The circular orbit is a relative equilibrium: in the frame that rotates with the reference,
-with coordinates ``xi_p = R(-beta)(p - p_r)``, ``xi_v = R(-beta)(v - v_r)``, the propeller
-speeds (and rates), ``alpha - Omega t/(1 - r)`` (and its rate), the closed loop is autonomous
-and the orbit at split angle ``delta`` (see :mod:`analysis.drift`) is a point.  Its Jacobian is
-taken by central differences of the full nonlinear loop.
+The circular orbit is a relative equilibrium: in the frame that rotates with the reference
+(``beta = Omega t``) the closed loop is autonomous.  Its coordinates here are the rotated
+errors and the split: ``y = (R(-beta) e_p, R(-beta) e_v, R(-beta) e_a[, R(-beta) e_j], psi
+[, psi'])`` with ``e = actual - reference`` and ``psi = beta - phi`` (on the orbit the split
+angle ``delta``, see :mod:`analysis.drift`).  Acceleration, jerk and snap are computed from
+the vehicle model and the plant's state derivative, not from the controller's ``B``, so a
+wrong effectiveness (``controller.effectiveness = paper_eq27``) shows up instead of being
+assumed away.  The Jacobian is taken by central differences of the full nonlinear loop
+(``build_problem`` + allocator + ``plant``).
 
-What it must show: the error ``e`` obeys the designed ODE exactly wherever ``B`` has full rank,
-so the Jacobian is block triangular -- the error block and the internal (split) block.  In the
-rotating frame the error block is the designed one conjugated by ``R(-Omega t)``, whose
-eigenvalues are the designed poles shifted by ``+- i Omega`` (for Omega = 1: ``-1 +- i`` instead
-of ``-1``).  The remaining eigenvalue is the internal mode along the family, which must equal
-the slope ``f'(delta)`` of the drift flow ``delta' = f(delta)`` (FL4: two modes, the
-eigenvalues of the 2 x 2 flow of ``(delta, delta')``).  For ``pinv`` the orbit is not even an
-exact equilibrium: the flow itself, ``f(delta) > 0``, is the drift; its slope is the extra mode.
+What it must show: where ``B`` has full rank and the allocator solves ``B u = nu`` exactly,
+the error obeys the designed ODE exactly, so in these coordinates the Jacobian is block
+triangular at every point of the family, equilibrium or not.  In the rotating frame the error
+block is the designed one conjugated by ``R(-Omega t)``: its eigenvalues are the designed
+poles shifted by ``+- i Omega`` (Omega = 1: ``-1 +- i`` instead of ``-1``).  The rest is the
+internal mode along the family, the slope ``f'(delta)`` of the drift flow
+``delta' = f(delta)`` (FL4: two modes, those of the flow of ``(delta, delta')``).  For
+``pinv`` the orbit is not even an equilibrium -- ``f(delta) > 0`` is the drift -- and the
+extra mode is the flow's slope (zero at ``delta = 0``, where ``f`` is even).  An allocator
+that solves ``B u = nu`` only approximately (``qp`` and the ``gait`` schedule minimise
+``||B u - nu||^2 + eps ||u - u_p||^2``) moves the designed poles: a repeated pole of
+multiplicity ``k`` spreads by about ``(eps / sigma_min(B)^2)^(1/k)``.
 """
 
 from __future__ import annotations

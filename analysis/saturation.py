@@ -15,12 +15,16 @@ the reference (see :mod:`analysis.linear`), with the saturation normalised to th
   saturation of the feedback at ``-q_ss`` (and ``w_max^2 - q_ss`` above).  ``S`` is the
   90-degree rotation.
 * **fl3 / fl4** (an approximation, said so in the result).  The designed chain of integrators
-  in the rotating frame, with the feedback part of the virtual command saturated at the
-  radius ``rho / sqrt(2)`` per channel, where ``rho`` is how far the virtual command can move
-  from the orbit's in its worst direction before the allocator meets a bound (``qp``'s rate
-  bounds).  An allocator without bounds (``pinv``, ``nullspace``) never saturates its input:
-  its only limit is ``omega >= 0``, a state limit reached by the drift itself
-  (:mod:`analysis.drift`), and the analysis says so instead of inventing a saturation.
+  in the world frame (LTI there), with the feedback part of the virtual command saturated at
+  ``rho / sqrt(2)`` per axis, where ``rho`` is how far the virtual command can move from the
+  orbit's in its worst direction before the allocator meets a bound (``qp``'s rate bounds);
+  the box of that half-width lies inside the disc of radius ``rho`` in any frame.  The thrust
+  cone adds a state limit: with the split held at the orbit's, ``|e_a| <= a_c sin(theta)``
+  keeps both ``q >= 0``; the ellipsoid is kept inside it.  An allocator without bounds
+  (``pinv``, ``nullspace``) never saturates its input: the model is then the linear loop with
+  the state limit only.  Both assumptions -- the allocator's bound set seen from the orbit,
+  and a split that holds during the transient -- are what the simulation check tests; the
+  latter fails for FL4 + ``pinv``, whose split rate is conserved (see :mod:`analysis.linear`).
 
 Tools
 -----
@@ -516,7 +520,9 @@ class SaturationAnalysis:
         the full nonlinear loop.
     outside_scale : dict
         Largest multiple of the ellipsoid that still converges, along random directions:
-        ``min``, ``median``, ``max`` (``capped`` if the search reached its limit).
+        ``min``, ``median``, ``max``; per direction why the search ended (``limits``:
+        ``diverged``, ``unrealisable`` or ``capped``) and the statistics of the directions
+        that really diverged (``diverged_min``, ``diverged_median``).
     """
 
     scenario: str
@@ -687,31 +693,36 @@ def saturation_analysis(scenario: str | Scenario, allocator: str | None = None,
 
 def _outside(sc: Scenario, fam: Family, W: np.ndarray, rng: np.random.Generator, n_dir: int,
              max_scale: float, T: float, tol: float) -> dict[str, Any]:
-    """Largest converging multiple of the ellipsoid along random boundary directions."""
+    """Largest converging multiple of the ellipsoid along random boundary directions.
+
+    Each direction ends for one of three reasons, kept in ``limits``: ``diverged`` (the
+    full loop lost the orbit just beyond), ``unrealisable`` (beyond, the initial
+    acceleration error needs a negative thrust: the search cannot go further, so the value
+    is only a lower bound of the true region) or ``capped`` (converged up to ``max_scale``).
+    """
     Lc = np.linalg.cholesky(W)
-    scales = []
-    capped = 0
-    unrealisable = [0]
+    scales: list[float] = []
+    limits: list[str] = []
     for _ in range(n_dir):
         z = rng.standard_normal(W.shape[0])
         xb = Lc @ (z / np.linalg.norm(z))  # on the ellipsoid's boundary
 
+        def realisable(c: float, xb=xb) -> bool:
+            return _initial_overrides(sc, fam, c * xb) is not None
+
         def ok(c: float, xb=xb) -> bool:
             ov = _initial_overrides(sc, fam, c * xb)
-            if ov is None:  # beyond what the propellers can produce: the search ends here
-                unrealisable[0] += 1
-                return False
-            return _converges(sc, ov, T, tol)
+            return ov is not None and _converges(sc, ov, T, tol)
 
-        if ok(max_scale):
-            # a converging far point says nothing of the points in between; check a ladder
-            if all(ok(c) for c in np.geomspace(1.0, max_scale, 7)[1:-1]):
-                scales.append(max_scale)
-                capped += 1
-                continue
+        if ok(max_scale) and all(ok(c) for c in np.geomspace(1.0, max_scale, 7)[1:-1]):
+            # a converging far point says nothing of those in between: a ladder checks them
+            scales.append(max_scale)
+            limits.append("capped")
+            continue
         lo, hi = 1.0, max_scale
         if not ok(lo):
             scales.append(0.0)
+            limits.append("diverged" if realisable(lo) else "unrealisable")
             continue
         while hi / lo > 1.02:
             mid = math.sqrt(lo * hi)
@@ -720,9 +731,15 @@ def _outside(sc: Scenario, fam: Family, W: np.ndarray, rng: np.random.Generator,
             else:
                 hi = mid
         scales.append(lo)
+        limits.append("diverged" if realisable(hi) else "unrealisable")
     a = np.array(scales)
+    lim = np.array(limits)
+    div = a[lim == "diverged"]
     return {"min": float(a.min()), "median": float(np.median(a)), "max": float(a.max()),
-            "capped": capped, "max_scale": max_scale, "n_directions": n_dir,
-            "unrealisable_probes": unrealisable[0],
-            "scales": a.tolist()}
+            "n_directions": n_dir, "max_scale": max_scale,
+            "n_diverged": int(len(div)), "n_unrealisable": int(np.sum(lim == "unrealisable")),
+            "n_capped": int(np.sum(lim == "capped")),
+            "diverged_min": float(div.min()) if len(div) else None,
+            "diverged_median": float(np.median(div)) if len(div) else None,
+            "scales": a.tolist(), "limits": limits}
 
