@@ -112,6 +112,8 @@ def test_gait_roa_certificate_and_its_verification():
     assert sa.verified_fraction == 1.0
     o = sa.outside_scale
     assert o["min"] >= 1.0 and o["median"] >= o["min"]
+    # and the check is not vacuous: far enough outside, the clipped loop is lost
+    assert o["n_diverged"] > 0 and o["diverged_min"] >= 1.0
     json.dumps(sa.to_dict(), allow_nan=False)
     import matplotlib.figure
 
