@@ -116,9 +116,10 @@ def format_summary(results: dict[str, Any]) -> str:
             out.append(f"  beyond it          along {o['n_directions']} directions convergence "
                        f"still seen up to x{o['min']:.3g} / x{o['median']:.3g} / x{o['max']:.3g} "
                        "(min / median / max) the ellipsoid;")
-            div = (f"diverged beyond x{o['diverged_min']:.3g} (min) / "
-                   f"x{o['diverged_median']:.3g} (median)" if o["n_diverged"] else "none diverged")
-            out.append(f"                     {o['n_diverged']} directions {div}, "
+            div = (f"{o['n_diverged']} directions diverged beyond x{o['diverged_min']:.3g} "
+                   f"(min) / x{o['diverged_median']:.3g} (median)" if o["n_diverged"]
+                   else "no direction diverged")
+            out.append(f"                     {div}, "
                        f"{o['n_unrealisable']} ended where the start needs a negative thrust, "
                        f"{o['n_capped']} converged up to x{o['max_scale']:g}")
             out.append(f"  scenario start     at level {e['initial_level']:.3g} of the ellipsoid "
