@@ -319,6 +319,11 @@ class DriftAnalysis:
         if "t_pred" in s:
             ax1.plot(s["t_pred"], s["q1_pred"], "C0--", label=r"$\omega_1^2$ predicted")
             ax1.plot(s["t_pred"], s["q2_pred"], "C1--", label=r"$\omega_2^2$ predicted")
+        if "t_sim" in s:  # scale to the drift, not to the transient's peak
+            late = s["t_sim"] >= self.t_start
+            if np.any(late):
+                top = max(np.max(s["q1_sim"][late]), np.max(s["q2_sim"][late]))
+                ax1.set_ylim(0.0, 1.1 * top)
         ax1.set_xlabel("t [s]")
         ax1.set_ylabel(r"$\omega^2$")
         ax1.set_title(f"{self.scenario} + {self.allocator}: drift from t = {self.t_start:g} s")

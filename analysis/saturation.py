@@ -337,6 +337,14 @@ class OneSidedSaturation:
         return np.clip(x, self.lower, self.upper)
 
 
+def _nonlinearity(model: SaturatedModel, i: int):
+    """Channel i's normalised saturation as python-control wants it."""
+    lo, hi = model.lower[i], model.upper[i]
+    if abs(lo + 1.0) < 1e-12 and abs(hi - 1.0) < 1e-12:
+        return control.saturation_nonlinearity(1.0)
+    return OneSidedSaturation(lo, hi if math.isfinite(hi) else 1e12)
+
+
 def describing_function_analysis(model: SaturatedModel, amplitudes=None, omega=None
                                  ) -> list[dict[str, Any]]:
     """Predicted limit cycles per channel: ``H(jw) = -1/N(A)``, A in physical units."""
@@ -345,11 +353,7 @@ def describing_function_analysis(model: SaturatedModel, amplitudes=None, omega=N
     out = []
     for i, name in enumerate(model.channel_names):
         H = model.channel_loop(i)
-        lo, hi = model.lower[i], model.upper[i]
-        if abs(lo + 1.0) < 1e-12 and abs(hi - 1.0) < 1e-12:
-            F = control.saturation_nonlinearity(1.0)
-        else:
-            F = OneSidedSaturation(lo, hi if math.isfinite(hi) else 1e12)
+        F = _nonlinearity(model, i)
         import warnings
 
         with warnings.catch_warnings():
@@ -596,8 +600,11 @@ class SaturationAnalysis:
             for i, name in enumerate(self.model.channel_names):
                 Hw = _freq(self.model.channel_loop(i), w)
                 ax2.plot(Hw.real, Hw.imag, label=f"H {name}")
-            ax2.axvline(-1.0, color="k", lw=0.5, ls="--")
-            ax2.plot([-1e3, -1.0], [0, 0], "r", lw=2, label="-1/N(A)")
+                ax2.plot(Hw.real, -Hw.imag, color=ax2.lines[-1].get_color(), lw=0.5)
+                N = control.describing_function(_nonlinearity(self.model, i),
+                                                np.logspace(0, 4, 200)).real
+                ax2.plot(-1.0 / N, np.zeros_like(N), lw=4 - 2 * i, alpha=0.6,
+                         label=f"-1/N(A) {name}")
             ax2.set_xlim(-12, 4)
             ax2.set_ylim(-8, 8)
             ax2.set_xlabel("Re")
