@@ -431,11 +431,15 @@ def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
     Lsys = loop_transfer(gains)
     T = control.feedback(Lsys, 1)
     step = {k: float(v) for k, v in control.step_info(T).items()}
-    gm, pm, _sm, wpc, wgc, _wms = control.stability_margins(Lsys)
+    gm, pm, sm, wpc, wgc, _wms = control.stability_margins(Lsys)
+    # python-control's sm looks for a finite minimum of |1 + L|; for these loops the
+    # distance to -1 is smallest only as w -> inf (|S| rises to 1), so it returns inf and
+    # the peak is taken from the frequency response instead
     ms, wms = sensitivity_peak(Lsys)
     margins = {"gain_margin": float(gm), "phase_margin_deg": float(pm),
                "phase_crossover": float(wpc), "gain_crossover": float(wgc),
-               "Ms": ms, "Ms_frequency": wms, "stability_margin": 1.0 / ms}
+               "Ms": ms, "Ms_frequency": wms, "stability_margin": 1.0 / ms,
+               "stability_margin_control": float(sm)}
 
     cl, fam = ClosedLoop(sc), Family.of(sc)
     W = fam.omega
