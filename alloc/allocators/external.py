@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from abc import abstractmethod
 from typing import Any, ClassVar
 
 import numpy as np
@@ -273,11 +274,11 @@ class QPAllocator(Allocator):
         u = np.clip(np.asarray(u, dtype=float), lo, hi)
         return AllocationResult(u, FALLBACK if bad else bound_status(u, lo, hi))
 
+    @abstractmethod
     def solve(self, B: np.ndarray, nu: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               u_p: np.ndarray, wv: np.ndarray, wu: np.ndarray,
               eps: float) -> np.ndarray | None:
         """Solve one checked problem (finite data, ``lo <= hi``); ``None`` on failure."""
-        raise NotImplementedError
 
 
 def _finite_bound_rows(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray | None,
