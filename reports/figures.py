@@ -14,7 +14,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-import numpy as np
+from alloc.plotting import panel_direction, panel_error, panel_inputs, panel_split, panel_trajectory
 
 __all__ = ["PAGE_SIZE", "REPORT_STYLE", "report_style", "PANELS", "experiment_page",
            "table_page", "text_page", "failure_page", "new_page", "frame_figure"]
@@ -68,78 +68,13 @@ def new_page(title: str, subtitle: str = ""):
 
 # --- panels -------------------------------------------------------------------------------
 
-def _window(res, window: tuple[float, float] | None):
-    t = res["t"]
-    if window is None:
-        return slice(None)
-    m = np.flatnonzero((t >= window[0]) & (t <= window[1]))
-    return slice(m[0], m[-1] + 1) if m.size else slice(None)
-
-
-def _trajectory(ax, res, window=None) -> None:
-    ax.plot(res["x_ref"], res["y_ref"], "k--", lw=0.8, label="reference")
-    ax.plot(res["x"], res["y"], label="vehicle")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set(xlabel="x [m]", ylabel="y [m]")
-    ax.legend(loc="upper right")
-
-
-def _error(ax, res, window=None) -> None:
-    t, e = res["t"], np.abs(res["err"])
-    pos = e > 0  # the run starts on the reference: log scale from the first nonzero error
-    ax.semilogy(t[pos], e[pos], label="|p_ref - p|")
-    ax.set(xlabel="t [s]", ylabel="position error [m]")
-
-
-def _inputs(ax, res, window=None) -> None:
-    t = res["t"]
-    ax.plot(t, res.q1, label=r"$\omega_1^2$")
-    ax.plot(t, res.q2, label=r"$\omega_2^2$")
-    ax.set(xlabel="t [s]", ylabel=r"$\omega^2$ [rad$^2$/s$^2$]")
-    ax.legend(loc="best")
-
-
-def _direction(ax, res, window=None) -> None:
-    sl = _window(res, window)
-    t = res["t"]
-    sc = res.scenario
-    veh = sc.vehicle
-    phi = np.unwrap(veh.mid_line(res["alpha"]))
-    beta = sc.reference.centre_direction(t)
-    # show angles modulo a common multiple of 2 pi so that long runs stay readable
-    t, phi, beta = t[sl], phi[sl], beta[sl]
-    shift = 2 * np.pi * np.floor(beta[0] / (2 * np.pi)) if len(beta) else 0.0
-    # the mid line and the direction to the centre are angles: bring phi to the same turn
-    turns = int(np.round(np.mean(beta - phi) / (2 * np.pi))) if len(beta) else 0
-    phi = phi + 2 * np.pi * turns
-    if turns:
-        ax.text(0.98, 0.04, rf"$\varphi$ shown {turns:+d}$\times 2\pi$", transform=ax.transAxes,
-                ha="right", va="bottom", fontsize=6.5, color="0.3")
-    ax.plot(t, beta - shift, color="#1f77b4", label="to centre")
-    ax.plot(t, phi - shift, color="#ff7f0e", label=r"mid line $\varphi$")
-    ax.plot(t, phi + veh.theta - shift, ":", color="#bcbd22", label=r"$\varphi+\theta$")
-    ax.plot(t, phi - veh.theta - shift, ":", color="#9467bd", label=r"$\varphi-\theta$")
-    ax.set(xlabel="t [s]", ylabel="angle [rad]")
-    ax.legend(loc="best", ncol=2)
-
-
-def _split(ax, res, window=None) -> None:
-    t = res["t"]
-    th = res.scenario.vehicle.theta
-    ax.plot(t, res["split"], label=r"split $\delta$")
-    ax.axhline(th, color="0.5", ls=":", lw=0.8, label=r"$\pm\theta$")
-    ax.axhline(-th, color="0.5", ls=":", lw=0.8)
-    ax.set(xlabel="t [s]", ylabel="split angle [rad]")
-    ax.legend(loc="best")
-
-
 #: panel name -> (row label, drawing function)
 PANELS: dict[str, tuple[str, Any]] = {
-    "trajectory": ("trajectory", _trajectory),
-    "error": ("position error", _error),
-    "inputs": ("inputs squared", _inputs),
-    "direction": ("thrust direction", _direction),
-    "split": ("thrust split", _split),
+    "trajectory": ("trajectory", panel_trajectory),
+    "error": ("position error", panel_error),
+    "inputs": ("inputs squared", panel_inputs),
+    "direction": ("thrust direction", panel_direction),
+    "split": ("thrust split", panel_split),
 }
 
 
