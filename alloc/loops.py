@@ -246,6 +246,15 @@ def _effective_q(w, P):
 
 
 @hot
+def realised_q(q, P):
+    """Gait loop: the omega^2 a propeller really produces for the commanded q -- no negative
+    thrust, nor more than omega_max^2, unless the plant model is ``none``."""
+    if P[P_SAT] == SAT_NONE:
+        return q
+    return min(max(q, 0.0), P[P_WMAX] * P[P_WMAX])
+
+
+@hot
 def plant(loop, t, s, u, P, ds):
     """State derivative of the plant under the inputs u (design section 4)."""
     one_r = 1.0 - P[P_R]
@@ -253,12 +262,8 @@ def plant(loop, t, s, u, P, ds):
     ds[1] = s[3]
     if loop == GAIT:
         phi = P[P_OMEGA] * t
-        sat = P[P_SAT]
-        q1, q2 = u[0], u[1]
-        if sat != SAT_NONE:  # a propeller gives no negative thrust, nor more than w_max^2
-            wmax2 = P[P_WMAX] * P[P_WMAX]
-            q1 = min(max(q1, 0.0), wmax2)
-            q2 = min(max(q2, 0.0), wmax2)
+        q1 = realised_q(u[0], P)
+        q2 = realised_q(u[1], P)
     else:
         w1 = s[4]
         w2 = s[5]

@@ -62,10 +62,8 @@ def _record(loop, t, s, u, status, P, ref, row):
     row[3] = s[2]
     row[4] = s[3]
     if loop == L.GAIT:
-        q1 = min(max(u[0], 0.0), P[L.P_WMAX] ** 2)
-        q2 = min(max(u[1], 0.0), P[L.P_WMAX] ** 2)
-        if P[L.P_SAT] == L.SAT_NONE:
-            q1, q2 = u[0], u[1]
+        q1 = L.realised_q(u[0], P)
+        q2 = L.realised_q(u[1], P)
         row[5] = math.sqrt(max(q1, 0.0))
         row[6] = math.sqrt(max(q2, 0.0))
         row[7] = P[L.P_OMEGA] * t / (1.0 - P[L.P_R])
@@ -116,12 +114,22 @@ def _track_min_omega(loop, s, u, P, info):
     gait loop the root of the omega^2 the plant realises (signed under ``none``)."""
     for i in range(2):
         if loop == L.GAIT:
-            q = u[i] if P[L.P_SAT] == L.SAT_NONE else max(u[i], 0.0)
+            q = L.realised_q(u[i], P)
             w = math.copysign(math.sqrt(abs(q)), q)
         else:
             w = s[4 + i]
         if w < info[I_MIN_OMEGA]:
             info[I_MIN_OMEGA] = w
+
+
+@hot
+def _note_step(loop, t, s, u, st, P, info):
+    """Per-step bookkeeping of both drivers: time at a limit and the smallest omega."""
+    if _at_limit(loop, s, u, st, P):
+        info[I_NLIMITED] += 1
+        if info[I_FIRST_LIMIT] < 0.0:
+            info[I_FIRST_LIMIT] = t
+    _track_min_omega(loop, s, u, P, info)
 
 
 @hot
@@ -182,11 +190,7 @@ def run_compiled(loop, method, P, AP, s, t0, dt, step0, n_steps, every, sampled,
             info[I_STOP] = st
             info[I_STOP_T] = t
             return rows
-        if _at_limit(loop, s, u, st, P):
-            info[I_NLIMITED] += 1
-            if info[I_FIRST_LIMIT] < 0.0:
-                info[I_FIRST_LIMIT] = t
-        _track_min_omega(loop, s, u, P, info)
+        _note_step(loop, t, s, u, st, P, info)
         plant(loop, t, s, u, P, k1)
         st = _stage(loop, method, t, 0.5 * h, s, k1, sampled, P, AP, ref, B, nu, lo, hi, up, ws,
                     iws, u, y, k2, info)
@@ -271,17 +275,13 @@ class _PythonStepper:
             if st >= K.SINGULAR:
                 info[I_STOP], info[I_STOP_T] = st, t
                 return rows
-            if _at_limit(loop, s, u, st, P):
-                info[I_NLIMITED] += 1
-                if info[I_FIRST_LIMIT] < 0:
-                    info[I_FIRST_LIMIT] = t
-            _track_min_omega(loop, s, u, P, info)
+            _note_step(loop, t, s, u, st, P, info)
             plant(loop, t, s, u, P, k1)
             for c, kin, kout in ((0.5, k1, k2), (0.75, k2, k3)):
                 y = s + c * h * kin
                 if not sampled:
                     st = self.control(t + c * h, y)
-                    _count(st, t, info)
+                    _count(st, t + c * h, info)
                     if st >= K.SINGULAR:
                         info[I_STOP], info[I_STOP_T] = st, t + c * h
                         return rows

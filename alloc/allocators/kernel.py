@@ -95,20 +95,14 @@ def weighted_pinv(n, B, nu, AP, weighted, up, use_pref, tol, u):
 
 
 @hot
-def gait_schedule(n, B, nu, up, tol, u):
-    """Tilt rate prescribed (u[2] = u_p[2]); the square 2 x 2 system solved for the rest."""
-    if n == 2:
-        u[2] = 0.0
-    else:
-        u[2] = up[2]
-    r0 = nu[0] - (B[0, 2] * u[2] if n == 3 else 0.0)
-    r1 = nu[1] - (B[1, 2] * u[2] if n == 3 else 0.0)
+def gait_schedule(B, nu, tol, u):
+    """The gait loop's square 2 x 2 inverse (its tilt is scheduled already)."""
     det = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
     scale = B[0, 0] * B[0, 0] + B[1, 0] * B[1, 0] + B[0, 1] * B[0, 1] + B[1, 1] * B[1, 1]
     if not (abs(det) > math.sqrt(tol) * scale):
         return SINGULAR
-    u[0] = (B[1, 1] * r0 - B[0, 1] * r1) / det
-    u[1] = (B[0, 0] * r1 - B[1, 0] * r0) / det
+    u[0] = (B[1, 1] * nu[0] - B[0, 1] * nu[1]) / det
+    u[1] = (B[0, 0] * nu[1] - B[1, 0] * nu[0]) / det
     return OK
 
 
@@ -372,10 +366,10 @@ def allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u):
         return redistributed_pinv(n, B, nu, lo, hi, AP, p, ws, iws, u)
     if method == GAIT:
         if n == 2:  # the gait loop is scheduled already: a square inverse
-            return gait_schedule(n, B, nu, up, tol, u)
-        # Tilt rate held at the schedule, propellers by the bounded problem: an exact square
-        # solve while it stays inside the limits, the best bounded one when it cannot (the
-        # transient from the paper's initial state); at a bound the status says so.
+            return gait_schedule(B, nu, tol, u)
+        # Tilt rate held at the schedule, propellers by the bounded problem: the (eps-
+        # regularised) square solve while it stays inside the limits, the best bounded one
+        # when it cannot (the transient from the paper's initial state).
         glo = ws[W_GLO:W_GLO + 3]
         ghi = ws[W_GHI:W_GHI + 3]
         for j in range(2):
