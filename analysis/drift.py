@@ -46,6 +46,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from alloc import CircleReference, Vehicle
 from alloc import loops as L
 from alloc.allocators.base import STATUS_NAMES, make_allocator
 from alloc.scenario import Scenario, load_scenario
@@ -103,17 +104,20 @@ class ClosedLoop:
 class Family:
     """The split-angle family of relative equilibria of one scenario (module docstring)."""
 
-    mass: float
-    k_f: float
-    theta: float
-    r: float
-    radius: float
-    omega: float
+    vehicle: Vehicle
+    reference: CircleReference
 
     @classmethod
     def of(cls, scenario: Scenario) -> Family:
-        v, ref = scenario.vehicle, scenario.reference
-        return cls(v.mass, v.k_f, v.theta, v.r, ref.radius, ref.omega)
+        return cls(scenario.vehicle, scenario.reference)
+
+    # the constants the formulas below use, read from the model objects
+    mass = property(lambda self: self.vehicle.mass)
+    k_f = property(lambda self: self.vehicle.k_f)
+    theta = property(lambda self: self.vehicle.theta)
+    r = property(lambda self: self.vehicle.r)
+    radius = property(lambda self: self.reference.radius)
+    omega = property(lambda self: self.reference.omega)
 
     @property
     def a_c(self) -> float:
@@ -138,16 +142,14 @@ class Family:
 
     def delta_of_q(self, q1, q2):
         """Split angle of the squared speeds (the simulator's ``split`` column)."""
-        return np.arctan2(math.sin(self.theta) * (np.asarray(q1) - q2),
-                          math.cos(self.theta) * (np.asarray(q1) + q2))
+        return self.vehicle.split_angle(np.stack(np.broadcast_arrays(q1, q2), axis=-1))
 
     def state(self, loop: L.Loop, delta: float, t: float = 0.0,
               ddelta: float = 0.0) -> np.ndarray:
         """The loop's state on the family at split ``delta`` (and rate ``ddelta``, FL4)."""
         W = self.omega
-        c, s = math.cos(W * t), math.sin(W * t)
-        R = self.radius
-        base = [R - R * c, -R * s, R * W * s, -R * W * c]
+        ref = self.reference.evaluate(t)
+        base = [*ref[0], *ref[1]]  # on the reference: position and velocity
         if loop.code == L.GAIT:
             return np.array(base)
         q = self.q(delta)

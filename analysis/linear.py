@@ -111,17 +111,12 @@ _S = np.array([[0.0, -1.0], [1.0, 0.0]])
 
 def _jmat(fam: Family) -> np.ndarray:
     """(1/m) J_theta: disc-frame acceleration per unit q (the vehicle model, eq. 3-5)."""
-    c, s = math.cos(fam.theta), math.sin(fam.theta)
-    return fam.k_f / fam.mass * np.array([[c, c], [s, -s]])
+    return fam.vehicle.j_theta() / fam.mass
 
 
 def _ref(fam: Family, t: float) -> np.ndarray:
     """Rows: position, velocity, acceleration, jerk, snap of the circle at t."""
-    W, R = fam.omega, fam.radius
-    c, s = math.cos(W * t), math.sin(W * t)
-    return np.array([[R - R * c, -R * s], [R * W * s, -R * W * c],
-                     [R * W ** 2 * c, R * W ** 2 * s], [-R * W ** 3 * s, R * W ** 3 * c],
-                     [-R * W ** 4 * c, -R * W ** 4 * s]])
+    return fam.reference.evaluate(t)
 
 
 def _kin(loop: L.Loop, fam: Family, x: np.ndarray, dx: np.ndarray | None):
