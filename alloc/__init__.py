@@ -7,7 +7,7 @@ from .scenario import Scenario, load_scenario
 from .simulator import SimulationResult, simulate
 from .vehicle import Vehicle
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = ["simulate", "SimulationResult", "load_scenario", "Scenario", "Vehicle",
            "CircleReference", "Allocator", "AllocationProblem", "AllocationResult",

@@ -136,7 +136,7 @@ def _parse(key: str, f: _Field, raw: Any, n_gains: int) -> Any:
 
 def builtin_scenarios() -> dict[str, Path]:
     """Names and files of the scenarios shipped with the package."""
-    root = resources.files("alloc.scenarios")
+    root = resources.files("tiltalloc.alloc.scenarios")
     return {Path(str(p)).stem: Path(str(p)) for p in sorted(root.iterdir(), key=str)
             if str(p).endswith(".toml")}
 

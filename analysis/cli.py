@@ -11,8 +11,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from alloc.errors import ConfigError, SimulationError
-from alloc.scenario import load_scenario
+from tiltalloc.alloc.errors import ConfigError, SimulationError
+from tiltalloc.alloc.scenario import load_scenario
 
 from .drift import drift_analysis, resolve_scenario
 from .linear import linear_analysis

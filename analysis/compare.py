@@ -97,7 +97,7 @@ def _thin(result, keep: int, head: float = 20.0, tail: float = 10.0):
 
 def _run_one(spec: RunSpec) -> RunOutcome:
     """Do one run (in a worker process); any exception becomes a failed row."""
-    from alloc import load_scenario, simulate
+    from tiltalloc.alloc import load_scenario, simulate
 
     duration = spec.duration
     try:
@@ -198,9 +198,9 @@ def check_allocators(scenario, names: Sequence[str]) -> list[str]:
     alloc.errors.ConfigError
         For an empty list or a method that does not apply to the loop.
     """
-    from alloc import load_scenario
-    from alloc.allocators import available_allocators, make_allocator
-    from alloc.errors import ConfigError
+    from tiltalloc.alloc import load_scenario
+    from tiltalloc.alloc.allocators import available_allocators, make_allocator
+    from tiltalloc.alloc.errors import ConfigError
 
     sc = load_scenario(scenario)
     clean: list[str] = []
@@ -277,7 +277,7 @@ def compare(scenario, allocators: Sequence[str], duration: float | None = None,
     -------
     Comparison
     """
-    from alloc import load_scenario
+    from tiltalloc.alloc import load_scenario
 
     sc = load_scenario(scenario)
     if overrides:
@@ -298,8 +298,8 @@ def run_cli(args) -> int:
 
     Returns 0 when every run completed (whatever its verdict), 1 when a run failed.
     """
-    from alloc import load_scenario
-    from alloc.cli import _check_writable
+    from tiltalloc.alloc import load_scenario
+    from tiltalloc.alloc.io import check_output_path as _check_writable
 
     sc = load_scenario(args.scenario, args.sets)
     names = check_allocators(sc, args.allocators.split(","))

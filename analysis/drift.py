@@ -46,11 +46,11 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from alloc import CircleReference, Vehicle
-from alloc import loops as L
-from alloc.allocators.base import STATUS_NAMES, make_allocator
-from alloc.scenario import Scenario, load_scenario
-from alloc.simulator import _PythonStepper, simulate
+from tiltalloc.alloc import CircleReference, Vehicle
+from tiltalloc.alloc import loops as L
+from tiltalloc.alloc.allocators.base import STATUS_NAMES, make_allocator
+from tiltalloc.alloc.scenario import Scenario, load_scenario
+from tiltalloc.alloc.simulator import _PythonStepper, simulate
 
 __all__ = ["ClosedLoop", "Family", "DriftAnalysis", "drift_analysis", "drift_rate",
            "weight_sweep", "resolve_scenario"]
@@ -380,7 +380,7 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     DriftAnalysis
     """
     if not 0.0 < t_start < t_end:
-        from alloc.errors import ConfigError
+        from tiltalloc.alloc.errors import ConfigError
 
         raise ConfigError(f"drift analysis needs 0 < t_start < t_end, got {t_start}, {t_end}")
     sc = resolve_scenario(scenario, allocator)
@@ -401,7 +401,7 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
 
     i0 = int(np.searchsorted(t_sim, t_start - 1e-9))
     if i0 >= len(t_sim):
-        from alloc.errors import SimulationError
+        from tiltalloc.alloc.errors import SimulationError
 
         raise SimulationError(f"no drift to predict: the simulation stopped before t_start "
                               f"= {t_start:g} s ({res.message})", res)
@@ -539,6 +539,6 @@ def _end_state_2(fam: Family, sol, valid_until: float, t_end: float, d_pred: np.
 
 
 def _names() -> list[str]:
-    from alloc.allocators import available_allocators
+    from tiltalloc.alloc.allocators import available_allocators
 
     return available_allocators()

@@ -44,8 +44,8 @@ import control
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from alloc import loops as L
-from alloc.scenario import Scenario
+from tiltalloc.alloc import loops as L
+from tiltalloc.alloc.scenario import Scenario
 
 from .drift import ClosedLoop, Family, _clean, _flow, resolve_scenario
 

@@ -260,8 +260,8 @@ def time_allocation(result, n_samples: int = TIMING_SAMPLES, seed: int = 0,
     (median, worst) : (float, float)
         Seconds per call.
     """
-    from alloc.allocators import AllocationProblem, make_allocator
-    from alloc.loops import FL3, FL4, GAIT, build_problem
+    from tiltalloc.alloc.allocators import AllocationProblem, make_allocator
+    from tiltalloc.alloc.loops import FL3, FL4, GAIT, build_problem
 
     sc = result.scenario
     loop = sc.loop

@@ -62,10 +62,10 @@ from typing import Any
 import control
 import numpy as np
 
-from alloc import loops as L
-from alloc.allocators.base import AllocationProblem
-from alloc.scenario import Scenario
-from alloc.simulator import simulate
+from tiltalloc.alloc import loops as L
+from tiltalloc.alloc.allocators.base import AllocationProblem
+from tiltalloc.alloc.scenario import Scenario
+from tiltalloc.alloc.simulator import simulate
 
 from .drift import ClosedLoop, Family, _clean, resolve_scenario
 from .linear import _S, _jmat, _to_world

@@ -30,11 +30,11 @@ import warnings
 import numpy as np
 from numba import njit
 
-import alloc
-import alloc.allocators.external as ext
-from alloc import loops as L
-from alloc.allocators import kernel as K
-from alloc.allocators.base import (
+from tiltalloc import alloc
+import tiltalloc.alloc.allocators.external as ext
+from tiltalloc.alloc import loops as L
+from tiltalloc.alloc.allocators import kernel as K
+from tiltalloc.alloc.allocators.base import (
     AT_BOUND,
     OK,
     AllocationProblem,

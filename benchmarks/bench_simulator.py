@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from alloc import load_scenario, simulate
+from tiltalloc.alloc import load_scenario, simulate
 
 
 def numpy_fl3(sc, n_steps: int) -> np.ndarray:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from analysis import metrics as M
+from tiltalloc.analysis import metrics as M
 
 __all__ = ["findings"]
 
@@ -207,7 +207,7 @@ def findings(rows_by_experiment: dict[str, list[M.RunMetrics]],
 
     theta = math.pi / 6
     try:
-        from alloc import load_scenario
+        from tiltalloc.alloc import load_scenario
 
         theta = load_scenario("fl3").vehicle.theta
     except Exception:  # noqa: BLE001

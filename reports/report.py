@@ -38,8 +38,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from analysis import metrics as M
-from analysis.compare import RunOutcome, RunSpec, run_many
+from tiltalloc.analysis import metrics as M
+from tiltalloc.analysis.compare import RunOutcome, RunSpec, run_many
 
 from . import figures as F
 from .findings import findings
@@ -87,7 +87,7 @@ class ReportInfo:
 
 
 def _available(loop: str, names) -> list[str]:
-    from alloc.allocators import available_allocators
+    from tiltalloc.alloc.allocators import available_allocators
 
     have = set(available_allocators(loop))
     return [n for n in names if n in have]
@@ -133,17 +133,17 @@ def analysis_plan(quick: bool = False) -> list[tuple[str, str, str, dict[str, An
     n_sat = 24 if quick else 200
     t_end = 300.0 if quick else 2000.0
     return [
-        ("Linear analysis: FL3 poles and margins", "analysis.linear", "linear_analysis",
+        ("Linear analysis: FL3 poles and margins", "tiltalloc.analysis.linear", "linear_analysis",
          {"scenario": "fl3"}),
-        ("Linear analysis: gait plan poles and margins", "analysis.linear", "linear_analysis",
+        ("Linear analysis: gait plan poles and margins", "tiltalloc.analysis.linear", "linear_analysis",
          {"scenario": "gait"}),
-        ("Linear analysis: FL4 poles and margins", "analysis.linear", "linear_analysis",
+        ("Linear analysis: FL4 poles and margins", "tiltalloc.analysis.linear", "linear_analysis",
          {"scenario": "fl4"}),
         (f"Saturation: gait plan, describing function and region of attraction "
-         f"({n_sat} initial errors)", "analysis.saturation", "saturation_analysis",
+         f"({n_sat} initial errors)", "tiltalloc.analysis.saturation", "saturation_analysis",
          {"scenario": "gait", "n_samples": n_sat, "seed": 0}),
         (f"State drift: FL3 + pinv, predicted against simulated (100-{t_end:g} s)",
-         "analysis.drift", "drift_analysis",
+         "tiltalloc.analysis.drift", "drift_analysis",
          {"scenario": "fl3", "allocator": "pinv", "t_start": 100.0, "t_end": t_end}),
     ]
 
@@ -157,7 +157,7 @@ def source_date() -> tuple[_dt.datetime, bool]:
         try:
             return _dt.datetime.fromtimestamp(int(sde), _dt.UTC), True
         except (ValueError, OverflowError, OSError):
-            from alloc.errors import ConfigError
+            from tiltalloc.alloc.errors import ConfigError
 
             raise ConfigError(f"SOURCE_DATE_EPOCH={sde!r} is not a Unix time in seconds"
                               ) from None
@@ -208,8 +208,8 @@ def count_pdf_pages(path: str | Path) -> int:
 # --- pages --------------------------------------------------------------------------------
 
 def _title_page(info: dict[str, Any], experiments: list[Experiment], analyses):
-    from alloc import load_scenario
-    from alloc.scenario import SCENARIO_KEYS
+    from tiltalloc.alloc import load_scenario
+    from tiltalloc.alloc.scenario import SCENARIO_KEYS
 
     fig = F.new_page("tiltalloc report: control allocation in FL loops of the tilt vehicle",
                      "Shen & Tsuchiya, State Drift and Gait Plan in Feedback Linearization "
@@ -371,12 +371,12 @@ def build_report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
     matplotlib.use("Agg", force=False)
     from matplotlib.backends.backend_pdf import PdfPages
 
-    from alloc import __version__
+    from tiltalloc.alloc import __version__
 
     say = log or (lambda s: None)
     out = Path(out)
     if not out.resolve().parent.is_dir() or out.is_dir():
-        from alloc.errors import ConfigError
+        from tiltalloc.alloc.errors import ConfigError
 
         raise ConfigError(f"cannot write {out}: "
                           + ("it is a directory" if out.is_dir() else
@@ -482,3 +482,9 @@ def build_report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
 if __name__ == "__main__":  # pragma: no cover
     build_report(sys.argv[1] if len(sys.argv) > 1 else "tiltalloc-report.pdf",
                  log=print)
+
+
+def report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
+           progress: bool = False, log: Callable[[str], None] | None = None) -> ReportInfo:
+    """Write the PDF report on the built-in scenarios (the API form of ``tiltalloc report``)."""
+    return build_report(out, quick=quick, progress=progress, log=log)

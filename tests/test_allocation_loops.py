@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from alloc import AllocationProblem, ConfigError, UnknownAllocatorError, simulate
-from alloc.allocators import (
+from tiltalloc.alloc import AllocationProblem, ConfigError, UnknownAllocatorError, simulate
+from tiltalloc.alloc.allocators import (
     AT_BOUND,
     FALLBACK,
     NONFINITE,

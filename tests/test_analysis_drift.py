@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from alloc import load_scenario, simulate
-from alloc.allocators import available_allocators
-from analysis.drift import Family, drift_analysis, drift_rate
+from tiltalloc.alloc import load_scenario, simulate
+from tiltalloc.alloc.allocators import available_allocators
+from tiltalloc.analysis.drift import Family, drift_analysis, drift_rate
 
 SC = load_scenario("fl3")
 V = SC.vehicle

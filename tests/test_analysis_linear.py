@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from alloc import load_scenario
-from alloc.allocators import available_allocators
-from alloc.cli import main
-from analysis.linear import linear_analysis
+from tiltalloc.alloc import load_scenario
+from tiltalloc.alloc.allocators import available_allocators
+from tiltalloc.cli import main
+from tiltalloc.analysis.linear import linear_analysis
 
 GAINS = {"gait": [2.0, 1.0], "fl3": [3.0, 3.0, 1.0], "fl4": [8.0, 24.0, 32.0, 16.0]}
 ROOT = {"gait": -1.0, "fl3": -1.0, "fl4": -2.0}  # the defaults are (s - root)^n

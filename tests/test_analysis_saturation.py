@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from alloc.allocators import available_allocators
-from analysis.drift import ClosedLoop, Family, resolve_scenario
-from analysis.linear import _from_world, _rotating_field, _to_world
-from analysis.saturation import (
+from tiltalloc.alloc.allocators import available_allocators
+from tiltalloc.analysis.drift import ClosedLoop, Family, resolve_scenario
+from tiltalloc.analysis.linear import _from_world, _rotating_field, _to_world
+from tiltalloc.analysis.saturation import (
     SaturatedModel,
     circle_criterion,
     describing_function_analysis,

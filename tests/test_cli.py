@@ -6,11 +6,11 @@ import sys
 
 import pytest
 
-from alloc.cli import main
+from tiltalloc.cli import main
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "alloc.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "tiltalloc", *args], capture_output=True,
                           text=True)
 
 

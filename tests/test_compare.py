@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from alloc.cli import main
-from analysis import compare as C
-from analysis import metrics as M
+from tiltalloc.cli import main
+from tiltalloc.analysis import compare as C
+from tiltalloc.analysis import metrics as M
 
 
 @pytest.fixture(scope="module")
@@ -105,8 +105,8 @@ def test_unwritable_json_fails_before_running(monkeypatch, capsys, tmp_path):
 
 
 def test_failing_allocator_is_a_row(monkeypatch, capsys, tmp_path):
-    from alloc.allocators import base
-    from alloc.allocators.base import Allocator
+    from tiltalloc.alloc.allocators import base
+    from tiltalloc.alloc.allocators.base import Allocator
 
     class Boom(Allocator):
         name = "boom"

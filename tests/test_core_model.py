@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from alloc import CircleReference, Vehicle, load_scenario
-from alloc import loops as L
+from tiltalloc.alloc import CircleReference, Vehicle, load_scenario
+from tiltalloc.alloc import loops as L
 
 
 def test_reference_derivatives_match_finite_differences():

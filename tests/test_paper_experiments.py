@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from alloc import simulate
+from tiltalloc.alloc import simulate
 
 
 def _after(res, t0):

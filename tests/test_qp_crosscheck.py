@@ -16,10 +16,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import alloc
-import alloc.allocators.external as ext
-from alloc import loops as L
-from alloc.allocators.base import (
+from tiltalloc import alloc
+import tiltalloc.alloc.allocators.external as ext
+from tiltalloc.alloc import loops as L
+from tiltalloc.alloc.allocators.base import (
     AT_BOUND,
     FALLBACK,
     NONFINITE,
@@ -29,7 +29,7 @@ from alloc.allocators.base import (
     available_allocators,
     make_allocator,
 )
-from alloc.errors import UnknownAllocatorError
+from tiltalloc.alloc.errors import UnknownAllocatorError
 
 WEAK = ("qp-highs", "qp-scs")  # registered backends that reach ~1e-5 at best: not references
 AGREE_TOL = 1e-6   # |u - u_ref| <= AGREE_TOL (1 + |u_ref|), per component

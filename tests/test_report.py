@@ -4,10 +4,10 @@ import re
 
 import pytest
 
-from alloc.cli import main
-from analysis import metrics as M
-from reports import findings as FND
-from reports import report as R
+from tiltalloc.cli import main
+from tiltalloc.analysis import metrics as M
+from tiltalloc.reports import findings as FND
+from tiltalloc.reports import report as R
 
 EPOCH = "1700000000"  # 2023-11-14 22:13:20 UTC
 
@@ -98,7 +98,7 @@ def _small_plan(monkeypatch, analyses):
 
 
 def test_failed_analysis_is_a_page(monkeypatch, tmp_path):
-    _small_plan(monkeypatch, [("Bogus analysis", "analysis.no_such_module", "f", {})])
+    _small_plan(monkeypatch, [("Bogus analysis", "tiltalloc.analysis.no_such_module", "f", {})])
     info = R.build_report(tmp_path / "r.pdf", quick=True, workers=1)
     assert info.pages[-2] == "Bogus analysis (failed)"
     assert R.count_pdf_pages(tmp_path / "r.pdf") == 5

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from alloc import AllocationResult, Allocator, load_scenario, simulate
-from alloc import loops as L
-from alloc.allocators import make_allocator
-from alloc.simulator import COMMON_COLUMNS, _PythonStepper
+from tiltalloc.alloc import AllocationResult, Allocator, load_scenario, simulate
+from tiltalloc.alloc import loops as L
+from tiltalloc.alloc.allocators import make_allocator
+from tiltalloc.alloc.simulator import COMMON_COLUMNS, _PythonStepper
 
 
 def _closed_loop(sc, name="pinv"):

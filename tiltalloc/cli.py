@@ -1,9 +1,9 @@
 """The ``tiltalloc`` command line (design section 9).
 
 Bad input exits with status 2 and one line saying what is wrong and what is accepted; a run
-that stops on a numerical failure exits with status 1 after writing what it has.  The
-``compare``, ``analyze`` and ``report`` commands live in the layers above (``analysis``,
-``reports``); this entry point is the one place that reaches up to them, lazily.
+that stops on a numerical failure exits with status 1 after writing what it has.  This is
+the top layer: ``compare`` and ``analyze`` come from :mod:`tiltalloc.analysis`, ``report``
+from :mod:`tiltalloc.reports`, each imported only when its command runs.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from .errors import ConfigError, TiltallocError
+from .alloc.errors import ConfigError, TiltallocError
 
 __all__ = ["main", "build_parser"]
 
@@ -85,8 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_scenarios(args) -> int:
-    from .allocators import describe_allocators
-    from .scenario import SCENARIO_KEYS, builtin_scenarios, load_scenario
+    from .alloc.allocators import describe_allocators
+    from .alloc.scenario import SCENARIO_KEYS, builtin_scenarios, load_scenario
 
     print("scenarios:")
     for name in builtin_scenarios():
@@ -103,13 +103,14 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from .scenario import load_scenario
-    from .simulator import simulate
+    from .alloc.io import check_output_path
+    from .alloc.scenario import load_scenario
+    from .alloc.simulator import simulate
 
     sc = load_scenario(args.scenario, args.sets)
     for path in (args.csv, args.json):
         if path:
-            _check_writable(path)
+            check_output_path(path)
     res = simulate(sc, args.allocator, duration=args.duration, dt=args.dt, every=args.every,
                    progress=not args.no_progress)
     s = res.summary()
@@ -137,24 +138,6 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
-def _check_writable(path: str) -> None:
-    """Fail before any simulation when an output path cannot be written."""
-    import os
-
-    d = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(d):
-        raise ConfigError(f"cannot write {path}: directory {d} does not exist")
-    if not os.access(d, os.W_OK) or (os.path.exists(path) and not os.access(path, os.W_OK)):
-        raise ConfigError(f"cannot write {path}: permission denied")
-
-
-def _delegate(module: str, args) -> int:
-    import importlib
-
-    mod = importlib.import_module(module)
-    return int(mod.run_cli(args) or 0)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -163,11 +146,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "simulate":
             return _cmd_simulate(args)
         if args.command == "compare":
-            return _delegate("analysis.compare", args)
+            from .analysis.compare import run_cli
+            return int(run_cli(args) or 0)
         if args.command == "analyze":
-            return _delegate("analysis.cli", args)
+            from .analysis.cli import run_cli
+            return int(run_cli(args) or 0)
         if args.command == "report":
-            return _delegate("reports.cli", args)
+            from .reports.cli import run_cli
+            return int(run_cli(args) or 0)
     except ConfigError as exc:
         print(f"tiltalloc: error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,69 @@
+"""tiltalloc: control allocation inside feedback-linearisation loops of a tilt vehicle.
+
+The layers, bottom to top (each imports only those below it):
+
+- :mod:`tiltalloc.alloc` -- vehicle, references, loop specs, allocators, simulator, scenarios;
+- :mod:`tiltalloc.analysis` -- metrics, comparison, linear/saturation/drift analysis;
+- :mod:`tiltalloc.reports` -- figures and the typeset report;
+- this package -- the command line and the public API below.
+
+The public names are imported on first use, so ``import tiltalloc`` stays cheap::
+
+    import tiltalloc
+    res = tiltalloc.simulate("fl3", "nullspace", duration=100.0)
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Any
+
+__version__ = "0.2.0"
+
+# In a source checkout the layer folders sit beside this one (setuptools' package-dir maps
+# them under tiltalloc/ when installed); let them resolve from here too, so that running
+# from the repository root finds the same modules as the installed package.
+_here = Path(__file__).resolve().parent
+if not (_here / "alloc").is_dir() and (_here.parent / "alloc" / "__init__.py").is_file():
+    __path__.append(str(_here.parent))  # type: ignore[name-defined]  # noqa: F821
+
+# public name -> module that defines it
+_API = {
+    "simulate": "tiltalloc.alloc.simulator",
+    "SimulationResult": "tiltalloc.alloc.simulator",
+    "ClosedLoop": "tiltalloc.alloc.simulator",
+    "load_scenario": "tiltalloc.alloc.scenario",
+    "Scenario": "tiltalloc.alloc.scenario",
+    "Allocator": "tiltalloc.alloc.allocators",
+    "AllocationProblem": "tiltalloc.alloc.allocators",
+    "AllocationResult": "tiltalloc.alloc.allocators",
+    "register": "tiltalloc.alloc.allocators",
+    "unregister": "tiltalloc.alloc.allocators",
+    "make_allocator": "tiltalloc.alloc.allocators",
+    "available_allocators": "tiltalloc.alloc.allocators",
+    "Status": "tiltalloc.alloc.status",
+    "Vehicle": "tiltalloc.alloc.vehicle",
+    "ConfigError": "tiltalloc.alloc.errors",
+    "SimulationError": "tiltalloc.alloc.errors",
+    "TiltallocError": "tiltalloc.alloc.errors",
+    "UnknownAllocatorError": "tiltalloc.alloc.errors",
+    "compare": "tiltalloc.analysis.compare",
+    "analyze": "tiltalloc.analysis.cli",
+    "report": "tiltalloc.reports.report",
+}
+
+__all__ = sorted(_API) + ["__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    mod = _API.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'tiltalloc' has no attribute {name!r}")
+    value = getattr(importlib.import_module(mod), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

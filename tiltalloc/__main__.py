@@ -1,0 +1,7 @@
+"""``python -m tiltalloc``: the command line."""
+
+import sys
+
+from tiltalloc.cli import main
+
+sys.exit(main())
