@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from . import loops as L
 from .errors import ConfigError
-from .loops import Loop, get_loop
-from .reference import CircleReference
+from .loops import SATURATION_MODELS, LoopSpec, get_loop
+from .loops import base as L
+from .references import REFERENCE_KINDS, Reference, get_reference_kind
 from .vehicle import Vehicle
 
 __all__ = ["Scenario", "load_scenario", "builtin_scenarios", "SCENARIO_KEYS"]
@@ -32,7 +32,7 @@ class _Field:
     lo: float = -math.inf
     hi: float = math.inf
     lo_open: bool = False     # lo itself not accepted
-    length: int | None = None  # for floats; None = the loop's number of gains
+    length: int | None = None  # for floats; None = the loop's number of gains, -1 = any
     choices: tuple[str, ...] = ()
     allow_inf: bool = False
 
@@ -47,7 +47,8 @@ class _Field:
         if self.hi < math.inf:
             rng += f"{' and' if rng else ''} <= {self.hi:g}"
         if self.kind == "floats":
-            n = "the loop's number of" if self.length is None else str(self.length)
+            n = ("the loop's number of" if self.length is None
+                 else "one or more" if self.length == -1 else str(self.length))
             return f"{n} comma-separated numbers{',' if rng else ''}{' each' + rng if rng else ''}"
         what = "an integer" if self.kind == "int" else "a number"
         return what + rng
@@ -60,14 +61,13 @@ SCENARIO_KEYS: dict[str, _Field] = {
     "vehicle.inertia_top": _Field("float", **POS),
     "vehicle.inertia_bottom": _Field("float", **POS),
     "vehicle.theta": _Field("float", lo=0.0, lo_open=True, hi=math.pi / 2 - 1e-9),
-    "reference.radius": _Field("float", **POS),
-    "reference.speed": _Field("float", **POS),
+    "reference.kind": _Field("str", choices=("circle", "fourier")),
     "controller.gains": _Field("floats", length=None),
     "controller.effectiveness": _Field("str", choices=("exact", "paper_eq27")),
     "controller.hold_gain": _Field("float", lo=0.0),
     "controller.hold_gain2": _Field("float", lo=0.0),
     "controller.sampled": _Field("bool"),
-    "plant.saturation": _Field("str", choices=tuple(L.SATURATION_MODELS)),
+    "plant.saturation": _Field("str", choices=tuple(SATURATION_MODELS)),
     "limits.omega_min": _Field("float", lo=0.0),
     "limits.omega_max": _Field("float", lo=0.0, lo_open=True, allow_inf=True),
     "limits.rate_gain": _Field("float", **POS),
@@ -88,6 +88,20 @@ SCENARIO_KEYS: dict[str, _Field] = {
     "allocator.use_preference": _Field("bool"),
     "allocator.max_iter": _Field("int", lo=1),
 }
+
+
+_REF_FIELD = {
+    "float+": _Field("float", **POS),
+    "floats2": _Field("floats", length=2),
+    "floats*": _Field("floats", length=-1),
+    "sign": _Field("int", lo=-1, hi=1),
+}
+
+
+def reference_keys(kind: str) -> dict[str, _Field]:
+    """The ``reference.*`` keys of one reference kind (besides ``reference.kind``)."""
+    cls = get_reference_kind(kind)
+    return {f"reference.{k}": _REF_FIELD[spec[0]] for k, spec in cls.keys.items()}
 
 
 def _parse(key: str, f: _Field, raw: Any, n_gains: int) -> Any:
@@ -122,7 +136,10 @@ def _parse(key: str, f: _Field, raw: Any, n_gains: int) -> Any:
         if not isinstance(items, (list, tuple)):
             raise ConfigError(bad)
         want = n_gains if f.length is None else f.length
-        if len(items) != want:
+        if want == -1:
+            if not items:
+                raise ConfigError(bad)
+        elif len(items) != want:
             raise ConfigError(f"{key}={raw!r} is not valid: expected {want} comma-separated "
                               f"numbers, got {len(items)}")
         return [number(x) for x in items]
@@ -157,7 +174,7 @@ class Scenario:
         return self.data["name"]
 
     @property
-    def loop(self) -> Loop:
+    def loop(self) -> LoopSpec:
         return get_loop(self.data["loop"])
 
     def get(self, key: str) -> Any:
@@ -170,9 +187,14 @@ class Scenario:
         return Vehicle(v["mass"], v["k_f"], v["inertia_top"], v["inertia_bottom"], v["theta"])
 
     @property
-    def reference(self) -> CircleReference:
-        r = self.data["reference"]
-        return CircleReference(r["radius"], r["speed"])
+    def reference(self) -> Reference:
+        """The reference path this scenario flies (``reference.kind``)."""
+        ref = self.__dict__.get("_reference")
+        if ref is None:
+            r = self.data["reference"]
+            ref = REFERENCE_KINDS[r["kind"]].from_section(r)
+            self.__dict__["_reference"] = ref
+        return ref
 
     @property
     def allocator_name(self) -> str:
@@ -184,11 +206,24 @@ class Scenario:
     # -- validation and overrides --------------------------------------------------------
     def validate(self) -> None:
         loop = get_loop(self.data.get("loop", ""))
+        ref = self.data.setdefault("reference", {})
+        ref.setdefault("kind", "circle")  # the paper's, and the first landing's files
         for key, f in SCENARIO_KEYS.items():
             sec, _, k = key.partition(".")
             if sec not in self.data or k not in self.data[sec]:
                 raise ConfigError(f"scenario {self.data.get('name')!r} lacks the key {key}")
             self.data[sec][k] = _parse(key, f, self.data[sec][k], loop.n_gains)
+        rkeys = reference_keys(ref["kind"])
+        for k in list(ref):
+            key = f"reference.{k}"
+            if k == "kind":
+                continue
+            if key not in rkeys:
+                raise ConfigError(f"{key} does not apply to reference.kind={ref['kind']}; "
+                                  f"its keys: {', '.join(rkeys)}")
+            ref[k] = _parse(key, rkeys[key], ref[k], loop.n_gains)
+        self.__dict__.pop("_reference", None)
+        self.reference.check_flyable()
         lim = self.data["limits"]
         if lim["omega_max"] <= lim["omega_min"]:
             raise ConfigError(f"limits.omega_max={lim['omega_max']:g} must exceed "
@@ -204,13 +239,23 @@ class Scenario:
         items = (assignments.items() if isinstance(assignments, dict)
                  else [_split_assignment(a) for a in assignments])
         done = list(self.overrides)
+        items = list(items)
+        # a new reference kind starts its section afresh, whatever order the keys came in
         for key, value in items:
-            if key not in SCENARIO_KEYS:
-                close = difflib.get_close_matches(key, SCENARIO_KEYS, n=1)
+            if key == "reference.kind":
+                kind = _parse(key, SCENARIO_KEYS[key], value, 0)
+                if kind != data["reference"].get("kind", "circle"):
+                    data["reference"] = {"kind": kind}
+        for key, value in items:
+            sec, _, k = key.partition(".")
+            if key not in SCENARIO_KEYS and not (
+                    sec == "reference" and key in reference_keys(data["reference"]["kind"])):
+                accepted = list(SCENARIO_KEYS) + list(reference_keys(
+                    data["reference"]["kind"]))
+                close = difflib.get_close_matches(key, accepted, n=1)
                 hint = f" (did you mean {close[0]}?)" if close else ""
                 raise ConfigError(f"unknown key {key!r}{hint}; accepted: "
-                                  + ", ".join(SCENARIO_KEYS))
-            sec, _, k = key.partition(".")
+                                  + ", ".join(accepted))
             data[sec][k] = value
             done.append(f"{key}={value}")
         return Scenario(data, done)
@@ -218,35 +263,35 @@ class Scenario:
     # -- what the compiled loop reads ----------------------------------------------------
     def parameter_vector(self) -> np.ndarray:
         d = self.data
-        veh, ref = self.vehicle, self.reference
+        veh = self.vehicle
         P = np.zeros(L.N_PARAMS)
         P[L.P_MASS], P[L.P_KF], P[L.P_THETA], P[L.P_R] = veh.mass, veh.k_f, veh.theta, veh.r
-        P[L.P_RADIUS], P[L.P_OMEGA] = ref.radius, ref.omega
         gains = d["controller"]["gains"]
         P[L.P_K1:L.P_K1 + len(gains)] = gains
         lim = d["limits"]
         P[L.P_WMIN], P[L.P_WMAX] = lim["omega_min"], lim["omega_max"]
         P[L.P_GAMMA], P[L.P_TILT_RATE] = lim["rate_gain"], lim["tilt_rate"]
-        P[L.P_SAT] = L.SATURATION_MODELS[d["plant"]["saturation"]]
+        P[L.P_SAT] = SATURATION_MODELS[d["plant"]["saturation"]]
         P[L.P_EQ27] = 1.0 if d["controller"]["effectiveness"] == "paper_eq27" else 0.0
         P[L.P_HOLD1] = d["controller"]["hold_gain"]
         P[L.P_HOLD2] = d["controller"]["hold_gain2"]
         P[L.P_CTH], P[L.P_STH] = math.cos(veh.theta), math.sin(veh.theta)
         return P
 
+    def reference_parameters(self) -> np.ndarray:
+        """The reference's vector for the compiled loop (``references.kernel``)."""
+        return self.reference.kernel_parameters()
+
     def initial_state(self) -> np.ndarray:
-        i = self.data["initial"]
-        base = [*i["position"], *i["velocity"]]
-        code = self.loop.code
-        if code == L.GAIT:
-            return np.array(base, dtype=float)
-        if code == L.FL3:
-            return np.array(base + [*i["omega"], i["alpha"]], dtype=float)
-        return np.array(base + [*i["omega"], *i["domega"], i["alpha"], i["dalpha"]], dtype=float)
+        """The loop's state vector at t = 0 (the loop spec picks the ``[initial]`` keys)."""
+        return self.loop.initial_state(self.data["initial"])
 
     def flat(self) -> dict[str, Any]:
         """Every parameter as ``section.key -> value`` (for reports and JSON)."""
-        return {k: self.get(k) for k in SCENARIO_KEYS}
+        out = {k: self.get(k) for k in SCENARIO_KEYS}
+        out.update({f"reference.{k}": v for k, v in self.data["reference"].items()
+                    if k != "kind"})
+        return out
 
 
 def _split_assignment(text: str) -> tuple[str, str]:
@@ -256,9 +301,41 @@ def _split_assignment(text: str) -> tuple[str, str]:
     return key.strip(), value.strip()
 
 
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"scenario file {path} is not valid TOML: {exc}") from None
+
+
+def _resolve_base(data: dict[str, Any], seen: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A file that says ``base = "fl3"`` gives only what differs from that scenario."""
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"base = {base!r} is not valid: expected the name of a built-in "
+                          "scenario")
+    files = builtin_scenarios()
+    if base not in files or base in seen:
+        raise ConfigError(f"base = {base!r} is not valid: expected one of {', '.join(files)}"
+                          + (" (a scenario cannot be its own base)" if base in seen else ""))
+    merged = _resolve_base(_read_toml(files[base]), seen + (base,))
+    for key, value in data.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            sec = merged[key]
+            if key == "reference" and value.get("kind", sec.get("kind", "circle")) != \
+                    sec.get("kind", "circle"):
+                sec = {}  # another kind of path: none of the base's keys apply
+            merged[key] = {**sec, **value}
+        else:
+            merged[key] = value
+    return merged
+
+
 def load_scenario(name_or_path: str | Path | Scenario, overrides: list[str] | None = None
                   ) -> Scenario:
-    """Load a built-in scenario by name (``fl3``, ``gait``, ``fl4``) or a TOML file by path."""
+    """Load a built-in scenario by name (``tiltalloc scenarios``) or a TOML file by path."""
     if isinstance(name_or_path, Scenario):
         sc = name_or_path
     else:
@@ -271,9 +348,6 @@ def load_scenario(name_or_path: str | Path | Scenario, overrides: list[str] | No
             else:
                 raise ConfigError(f"unknown scenario {str(name_or_path)!r}; accepted: "
                                   f"{', '.join(files)} or a path to a .toml file")
-        try:
-            data = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"scenario file {path} is not valid TOML: {exc}") from None
-        sc = Scenario(data)
+        sc = Scenario(_resolve_base(_read_toml(path), (path.stem,) if path in files.values()
+                                    else ()))
     return sc.with_overrides(overrides) if overrides else sc

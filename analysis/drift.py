@@ -45,12 +45,11 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
-
 from tiltalloc.alloc import CircleReference, Vehicle
 from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.allocators.base import STATUS_NAMES, make_allocator
 from tiltalloc.alloc.scenario import Scenario, load_scenario
-from tiltalloc.alloc.simulator import _PythonStepper, simulate
+from tiltalloc.alloc.simulator import ClosedLoop, simulate
 
 __all__ = ["ClosedLoop", "Family", "DriftAnalysis", "drift_analysis", "drift_rate",
            "weight_sweep", "resolve_scenario"]
@@ -66,38 +65,6 @@ def resolve_scenario(scenario: str | Scenario, allocator: str | None = None,
         sc = sc.with_overrides({"allocator.name": allocator})
     make_allocator(sc.allocator_name, loop=sc.loop.name)  # ConfigError if it does not apply
     return sc
-
-
-class ClosedLoop:
-    """The full nonlinear closed loop f(t, s) of a scenario with its allocator.
-
-    It composes ``build_problem``, the allocator and ``plant`` exactly as the simulator does
-    (through :class:`alloc.simulator._PythonStepper`), so nothing of the controller is
-    rewritten here.
-    """
-
-    def __init__(self, scenario: Scenario):
-        self.scenario = scenario
-        self.loop = scenario.loop
-        self.P = scenario.parameter_vector()
-        self.allocator = make_allocator(scenario.allocator_name, loop=self.loop.name,
-                                        **scenario.allocator_options())
-        self.allocator.reset()
-        self._stepper = _PythonStepper(self.loop.code, self.allocator, self.P)
-        self._ds = np.zeros(self.loop.n_state)
-
-    def control(self, t: float, s: np.ndarray) -> tuple[np.ndarray, int]:
-        """Allocated inputs and status at (t, s)."""
-        st = self._stepper.control(float(t), np.asarray(s, dtype=float))
-        n = 2 if self.loop.code == L.GAIT else 3
-        return self._stepper.u[:n].copy(), st
-
-    def field(self, t: float, s: np.ndarray) -> np.ndarray:
-        """State derivative of the closed loop at (t, s)."""
-        s = np.asarray(s, dtype=float)
-        self._stepper.control(float(t), s)
-        L.plant(self.loop.code, float(t), s, self._stepper.u, self.P, self._ds)
-        return self._ds.copy()
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ carries everything).
 
 Allocation time per call is measured outside the compiled loop (which does not time its
 calls): the allocator's Python ``allocate()`` is timed on ``TIMING_SAMPLES`` problems
-built with :func:`alloc.loops.build_problem` from states recorded along the run, after
+built with :meth:`tiltalloc.alloc.ClosedLoop.problem` from states recorded along the run, after
 one untimed warm-up call; each problem counts the fastest of ``TIMING_REPEATS`` calls, so
 that "worst" is the hardest problem, not an operating-system hiccup.  For compiled methods
 this includes the Python call overhead (a few microseconds); it ranks methods, it is not
@@ -260,20 +260,16 @@ def time_allocation(result, n_samples: int = TIMING_SAMPLES, seed: int = 0,
     (median, worst) : (float, float)
         Seconds per call.
     """
-    from tiltalloc.alloc.allocators import AllocationProblem, make_allocator
-    from tiltalloc.alloc.loops import FL3, FL4, GAIT, build_problem
+    from tiltalloc.alloc.allocators import make_allocator
+    from tiltalloc.alloc.simulator import ClosedLoop
 
     sc = result.scenario
     loop = sc.loop
     if allocator is None:
         allocator = make_allocator(result.allocator, loop=loop.name, **sc.allocator_options())
     allocator.reset()
-    P = sc.parameter_vector()
-    names = {FL3: ("x", "y", "vx", "vy", "omega1", "omega2", "alpha"),
-             GAIT: ("x", "y", "vx", "vy"),
-             FL4: ("x", "y", "vx", "vy", "omega1", "omega2", "domega1", "domega2", "alpha",
-                   "dalpha")}[loop.code]
-    states = np.column_stack([result[c] for c in names])
+    cl = ClosedLoop(sc, allocator)
+    states = np.column_stack([result[c] for c in loop.state_names])
     t = result["t"]
     ok = np.all(np.isfinite(states), axis=1)
     rows = np.flatnonzero(ok)
@@ -281,14 +277,7 @@ def time_allocation(result, n_samples: int = TIMING_SAMPLES, seed: int = 0,
         return math.nan, math.nan
     rng = np.random.default_rng(seed)
     pick = np.sort(rng.choice(rows, size=min(n_samples, rows.size), replace=False))
-    ref, B = np.zeros((5, 2)), np.zeros((2, 3))
-    nu, lo, hi, up = np.zeros(2), np.zeros(3), np.zeros(3), np.zeros(3)
-    problems = []
-    for i in pick:
-        s = np.ascontiguousarray(states[i])
-        n = build_problem(loop.code, float(t[i]), s, P, ref, B, nu, lo, hi, up)
-        problems.append(AllocationProblem(B[:, :n].copy(), nu.copy(), lo[:n].copy(),
-                                          hi[:n].copy(), up[:n].copy(), float(t[i])))
+    problems = [cl.problem(float(t[i]), np.ascontiguousarray(states[i])) for i in pick]
     allocator.allocate(problems[0])  # warm-up (compilation, caches)
     times = np.full(len(problems), np.inf)
     clock = time.perf_counter

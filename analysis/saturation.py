@@ -61,7 +61,6 @@ from typing import Any
 
 import control
 import numpy as np
-
 from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.allocators.base import AllocationProblem
 from tiltalloc.alloc.scenario import Scenario
@@ -183,10 +182,8 @@ def _feasible_radius(sc: Scenario, fam: Family, n_dir: int = 72, cap: float = 1e
     """Smallest distance, over directions, that nu can move before a bound becomes active."""
     cl = ClosedLoop(sc)
     x0 = fam.state(cl.loop, 0.0, 0.0)
-    cl.control(0.0, x0)
-    st = cl._stepper
-    B, nu0, lo, hi, up = (st.B.copy(), st.nu.copy(), st.lo.copy(), st.hi.copy(),
-                          st.up.copy())
+    prob = cl.problem(0.0, x0)
+    B, nu0, lo, hi, up = prob.B, prob.nu, prob.lo, prob.hi, prob.u_pref
 
     def free(v):
         res = cl.allocator.allocate(AllocationProblem(B, v, lo, hi, up, 0.0))

@@ -28,10 +28,8 @@ import time
 import warnings
 
 import numpy as np
-from numba import njit
-
-from tiltalloc import alloc
 import tiltalloc.alloc.allocators.external as ext
+from numba import njit
 from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.allocators import kernel as K
 from tiltalloc.alloc.allocators.base import (
@@ -43,6 +41,8 @@ from tiltalloc.alloc.allocators.base import (
     available_allocators,
     make_allocator,
 )
+
+from tiltalloc import alloc
 
 LIMITS = {"limits.omega_min": 20.0}
 

@@ -16,7 +16,6 @@ import math
 import time
 
 import numpy as np
-
 from tiltalloc.alloc import load_scenario, simulate
 
 

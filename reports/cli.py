@@ -20,8 +20,8 @@ def run_cli(args) -> int:
     -------
     int
     """
-    from tiltalloc.alloc.io import check_output_path as _check_writable
     from tiltalloc.alloc.errors import ConfigError
+    from tiltalloc.alloc.io import check_output_path as _check_writable
 
     from .report import build_report, source_date
 

@@ -14,7 +14,13 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from tiltalloc.alloc.plotting import panel_direction, panel_error, panel_inputs, panel_split, panel_trajectory
+from tiltalloc.alloc.plotting import (
+    panel_direction,
+    panel_error,
+    panel_inputs,
+    panel_split,
+    panel_trajectory,
+)
 
 __all__ = ["PAGE_SIZE", "REPORT_STYLE", "report_style", "PANELS", "experiment_page",
            "table_page", "text_page", "failure_page", "new_page", "frame_figure"]
@@ -47,7 +53,6 @@ REPORT_STYLE = {
 def report_style() -> Iterator[None]:
     """The toolkit's shared plot style (:func:`alloc.plotting.style`) plus print sizes."""
     import matplotlib as mpl
-
     from tiltalloc.alloc.plotting import style
 
     with style(), mpl.rc_context(REPORT_STYLE):

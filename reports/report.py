@@ -135,7 +135,8 @@ def analysis_plan(quick: bool = False) -> list[tuple[str, str, str, dict[str, An
     return [
         ("Linear analysis: FL3 poles and margins", "tiltalloc.analysis.linear", "linear_analysis",
          {"scenario": "fl3"}),
-        ("Linear analysis: gait plan poles and margins", "tiltalloc.analysis.linear", "linear_analysis",
+        ("Linear analysis: gait plan poles and margins", "tiltalloc.analysis.linear",
+         "linear_analysis",
          {"scenario": "gait"}),
         ("Linear analysis: FL4 poles and margins", "tiltalloc.analysis.linear", "linear_analysis",
          {"scenario": "fl4"}),
@@ -370,7 +371,6 @@ def build_report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
 
     matplotlib.use("Agg", force=False)
     from matplotlib.backends.backend_pdf import PdfPages
-
     from tiltalloc.alloc import __version__
 
     say = log or (lambda s: None)

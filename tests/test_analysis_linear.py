@@ -5,11 +5,11 @@ import math
 
 import numpy as np
 import pytest
-
 from tiltalloc.alloc import load_scenario
 from tiltalloc.alloc.allocators import available_allocators
-from tiltalloc.cli import main
 from tiltalloc.analysis.linear import linear_analysis
+
+from tiltalloc.cli import main
 
 GAINS = {"gait": [2.0, 1.0], "fl3": [3.0, 3.0, 1.0], "fl4": [8.0, 24.0, 32.0, 16.0]}
 ROOT = {"gait": -1.0, "fl3": -1.0, "fl4": -2.0}  # the defaults are (s - root)^n

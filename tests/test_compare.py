@@ -5,10 +5,10 @@ import math
 
 import numpy as np
 import pytest
-
-from tiltalloc.cli import main
 from tiltalloc.analysis import compare as C
 from tiltalloc.analysis import metrics as M
+
+from tiltalloc.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
-
 from tiltalloc.alloc import CircleReference, Vehicle, load_scenario
 from tiltalloc.alloc import loops as L
+from tiltalloc.alloc.loops import dispatch as D
 
 
 def test_reference_derivatives_match_finite_differences():
@@ -34,10 +34,13 @@ def test_acceleration_is_the_papers_eq3():
     np.testing.assert_allclose(veh.acceleration(veh.mid_line(alpha), q), expected)
 
 
-def _problem(loop, t, s, P):
+CIRCLE_RP = CircleReference(10.0, 10.0).kernel_parameters()
+
+
+def _problem(loop, t, s, P, RP=CIRCLE_RP):
     ref, B, nu = np.zeros((5, 2)), np.zeros((2, 3)), np.zeros(2)
     lo, hi, up = np.zeros(3), np.zeros(3), np.zeros(3)
-    n = L.build_problem(loop, t, s, P, ref, B, nu, lo, hi, up)
+    n = D.build_problem(loop, t, s, P, RP, ref, B, nu, lo, hi, up, True)
     return B[:, :n], nu, lo[:n], hi[:n], up[:n]
 
 

@@ -13,12 +13,9 @@ import math
 
 import numpy as np
 import pytest
+import tiltalloc.alloc.allocators.external as ext
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from tiltalloc import alloc
-import tiltalloc.alloc.allocators.external as ext
-from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.allocators.base import (
     AT_BOUND,
     FALLBACK,
@@ -30,6 +27,9 @@ from tiltalloc.alloc.allocators.base import (
     make_allocator,
 )
 from tiltalloc.alloc.errors import UnknownAllocatorError
+from tiltalloc.alloc.loops import dispatch as D
+
+from tiltalloc import alloc
 
 WEAK = ("qp-highs", "qp-scs")  # registered backends that reach ~1e-5 at best: not references
 AGREE_TOL = 1e-6   # |u - u_ref| <= AGREE_TOL (1 + |u_ref|), per component
@@ -248,7 +248,8 @@ def fl3_problems(result, count: int = 200) -> list[AllocationProblem]:
     for i in rows:
         row = result.data[i]
         s = np.array([row[cols.index(c)] for c in names])
-        n = L.build_problem(sc.loop.code, row[0], s, P, ref, B, nu, lo, hi, up)
+        n = D.build_problem(sc.loop.code, row[0], s, P, sc.reference_parameters(), ref, B,
+                            nu, lo, hi, up, True)
         out.append(AllocationProblem(B[:, :n].copy(), nu.copy(), lo[:n].copy(),
                                      hi[:n].copy(), up[:n].copy(), float(row[0])))
     return out
@@ -482,7 +483,8 @@ def test_gait_loop_problem():
     cols = res.columns
     for row in res.data[::5]:
         s = np.array([row[cols.index(c)] for c in sc.loop.state_names])
-        n = L.build_problem(sc.loop.code, row[0], s, P, ref, B, nu, lo, hi, up)
+        n = D.build_problem(sc.loop.code, row[0], s, P, sc.reference_parameters(), ref, B,
+                            nu, lo, hi, up, True)
         p = AllocationProblem(B[:, :n].copy(), nu.copy(), lo[:n].copy() + 5e3, hi[:n].copy(),
                               up[:n].copy())
         u = {name: make_allocator(name).allocate(p).u for name in _all_names()

@@ -3,25 +3,17 @@
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-
 from tiltalloc.alloc import AllocationResult, Allocator, load_scenario, simulate
-from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.allocators import make_allocator
-from tiltalloc.alloc.simulator import COMMON_COLUMNS, _PythonStepper
+from tiltalloc.alloc.simulator import COMMON_COLUMNS, ClosedLoop
 
 
 def _closed_loop(sc, name="pinv"):
     """The closed-loop vector field f(t, s), controller evaluated continuously."""
-    loop = sc.loop
-    stepper = _PythonStepper(loop.code, make_allocator(name, loop=loop.name), sc.parameter_vector())
-    P = sc.parameter_vector()
+    cl = ClosedLoop(sc, make_allocator(name, loop=sc.loop.name))
 
     def f(t, s):
-        s = np.array(s, dtype=float)
-        stepper.control(t, s)
-        ds = np.zeros_like(s)
-        L.plant(loop.code, t, s, stepper.u, P, ds)
-        return ds
+        return cl.field(t, np.array(s, dtype=float))
 
     return f
 

@@ -26,6 +26,7 @@ from typing import ClassVar
 import numpy as np
 
 from ..errors import ConfigError, UnknownAllocatorError
+from ..status import Status
 from . import kernel
 from .kernel import AT_BOUND, FALLBACK, NONFINITE, OK, SINGULAR, STATUS_NAMES
 
@@ -56,12 +57,14 @@ class AllocationProblem:
 
 @dataclass
 class AllocationResult:
+    """The inputs ``u`` an allocator chose and its :class:`~tiltalloc.alloc.status.Status`."""
+
     u: np.ndarray
-    status: int = OK
+    status: Status = Status.OK
 
     @property
     def status_name(self) -> str:
-        return STATUS_NAMES[self.status]
+        return Status(self.status).label
 
 
 class Allocator(ABC):

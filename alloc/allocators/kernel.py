@@ -16,13 +16,15 @@ import math
 import numpy as np
 
 from .._jit import hot
+from ..status import Status
 
 # method ids (the registry maps names to these)
 PINV, WPINV, NULLSPACE, RPI, QP, GAIT = 0, 1, 2, 3, 4, 5
 
-# status codes, in increasing gravity
-OK, AT_BOUND, FALLBACK, SINGULAR, NONFINITE = 0, 1, 2, 3, 4
-STATUS_NAMES = ("ok", "at_bound", "fallback", "singular", "nonfinite")
+# status codes as plain integers (numba reads module constants), from the one enum
+OK, AT_BOUND, FALLBACK = int(Status.OK), int(Status.AT_BOUND), int(Status.FALLBACK)
+SINGULAR, NONFINITE = int(Status.SINGULAR), int(Status.NONFINITE)
+STATUS_NAMES = tuple(s.label for s in Status)
 
 # layout of the allocator parameter vector AP
 A_EPS = 0          # eps of the problem form (qp)
@@ -397,3 +399,8 @@ def default_parameters() -> np.ndarray:
     AP[A_SING_TOL] = 1e-12
     AP[A_MAX_ITER] = 50
     return AP
+
+
+def uses_preference(method: int, AP: np.ndarray) -> bool:
+    """Whether ``method`` reads the loop's ``u_pref``; the loop computes it only then."""
+    return bool(AP[A_PREF] != 0.0 or method in (NULLSPACE, GAIT))

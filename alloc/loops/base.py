@@ -1,0 +1,167 @@
+"""What every loop spec declares, the parameter vector the kernels read, and shared pieces.
+
+A :class:`LoopSpec` is static data plus two small methods: its state layout (named
+indices), its inputs and the CSV columns it adds, how its initial state comes from the
+scenario's ``[initial]`` table, and which scenario keys it reads.  Its compiled functions
+live beside it in the loop's module and are reached through :mod:`.dispatch`.
+
+The kernels take the scenario as a flat vector ``P`` whose layout is fixed by the ``P_*``
+indices below (built by :meth:`tiltalloc.alloc.scenario.Scenario.parameter_vector`), and the
+reference as its own vector ``RP`` (:mod:`tiltalloc.alloc.references.kernel`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .._jit import hot
+from ..errors import ConfigError
+
+__all__ = ["LoopSpec", "LOOPS", "register_loop", "get_loop", "SATURATION_MODELS",
+           "SAT_NONE", "SAT_CLAMP", "SAT_CLIP", "N_PARAMS"]
+
+# --- layout of the parameter vector P ------------------------------------------------------
+P_MASS, P_KF, P_THETA, P_R = 0, 1, 2, 3
+P_K1, P_K2, P_K3, P_K4 = 6, 7, 8, 9
+P_WMIN, P_WMAX, P_GAMMA, P_SAT, P_EQ27 = 10, 11, 12, 13, 14
+P_HOLD1, P_HOLD2, P_TILT_RATE = 15, 16, 17
+P_CTH, P_STH = 18, 19  # cos(theta), sin(theta), precomputed for the hot path
+N_PARAMS = 32          # room for the plant's own model and the realism keys
+
+SAT_NONE, SAT_CLAMP, SAT_CLIP = 0, 1, 2
+SATURATION_MODELS = {"none": SAT_NONE, "clamp": SAT_CLAMP, "clip": SAT_CLIP}
+
+
+@dataclass(frozen=True)
+class LoopSpec:
+    """Static description of one loop.
+
+    Attributes
+    ----------
+    name, code : str, int
+        The scenario's ``loop`` value and the integer the compiled dispatch reads.
+    order : int
+        Relative degree of the position (3, 2 or 4): the number of gains.
+    state_names, input_names : tuple of str
+        Layout of the state vector and of the allocator's input vector.
+    extra_columns : tuple of str
+        CSV columns the loop adds after its inputs (before ``split`` and ``status``).
+    initial_keys : tuple of str
+        The ``[initial]`` keys that make up the state, in state order.
+    reference_order : int
+        Highest derivative of the reference the loop reads (its ``nu`` and preference).
+    tilt_scheduled : bool
+        True when the tilt is prescribed (the gait plan) rather than a state.
+    """
+
+    name: str
+    code: int
+    order: int
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    extra_columns: tuple[str, ...]
+    initial_keys: tuple[str, ...]
+    reference_order: int
+    tilt_scheduled: bool
+    description: str
+    index: dict[str, int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "index", {n: i for i, n in enumerate(self.state_names)})
+
+    @property
+    def n_state(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_input(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def n_gains(self) -> int:
+        return self.order
+
+    def has(self, name: str) -> bool:
+        """Whether ``name`` is a state of this loop (e.g. ``"alpha"``, ``"domega1"``)."""
+        return name in self.index
+
+    def initial_state(self, initial: dict[str, Any]) -> np.ndarray:
+        """The state vector from the scenario's ``[initial]`` table."""
+        vals: list[float] = []
+        for key in self.initial_keys:
+            v = initial[key]
+            vals.extend(v if isinstance(v, (list, tuple)) else [v])
+        return np.array(vals, dtype=float)
+
+    def columns(self, common: tuple[str, ...]) -> tuple[str, ...]:
+        """The CSV columns: the common ones, the inputs, the loop's extras, split, status."""
+        return common + self.input_names + self.extra_columns + ("split", "status")
+
+
+LOOPS: dict[str, LoopSpec] = {}
+
+
+def register_loop(spec: LoopSpec) -> LoopSpec:
+    if spec.name in LOOPS or any(s.code == spec.code for s in LOOPS.values()):
+        raise ValueError(f"loop {spec.name!r} (code {spec.code}) is registered already")
+    LOOPS[spec.name] = spec
+    return spec
+
+
+def get_loop(name: str) -> LoopSpec:
+    try:
+        return LOOPS[name]
+    except (KeyError, TypeError):
+        raise ConfigError(f"unknown loop {name!r}; accepted: {', '.join(LOOPS)}") from None
+
+
+# --- compiled pieces shared by the loops ----------------------------------------------------
+
+@hot
+def thrust_columns(cphi, sphi, P):
+    """(1/m) R(phi) J_theta e_i: the acceleration per unit q_i, along phi +- theta."""
+    k = P[P_KF] / P[P_MASS]
+    ct = P[P_CTH]
+    st = P[P_STH]
+    return (k * (cphi * ct - sphi * st), k * (sphi * ct + cphi * st),
+            k * (cphi * ct + sphi * st), k * (sphi * ct - cphi * st))
+
+
+@hot
+def effective_q(w, P):
+    """Squared speed the propeller really produces under the plant's saturation model."""
+    if P[P_SAT] == SAT_CLIP:
+        w = min(max(w, 0.0), P[P_WMAX])
+    return w * w
+
+
+@hot
+def split_angle(q1, q2, P):
+    """Angle of the net thrust from the mid line: tan d = tan theta (q1 - q2) / (q1 + q2)."""
+    return math.atan2(P[P_STH] * (q1 - q2), P[P_CTH] * (q1 + q2))
+
+
+@hot
+def speed_at_limit(w, P):
+    """A propeller speed on (or past) omega_min or omega_max."""
+    wmin = max(P[P_WMIN], 0.0)
+    return w <= wmin + 1e-9 * (1.0 + wmin) or w >= P[P_WMAX]
+
+
+@hot
+def flush_denormals(s):
+    """Flush sub-1e-150 values to zero: a state decaying onto a bound (qp's rate bound
+    approaches omega_min exponentially) would otherwise sink into denormal numbers, which
+    slow every operation on them by two orders of magnitude."""
+    for j in range(s.shape[0]):
+        if abs(s[j]) < 1e-150:
+            s[j] = 0.0
+
+
+@hot
+def wrap_angle(x):
+    return x - 2.0 * math.pi * math.floor(x / (2.0 * math.pi) + 0.5)

@@ -1,0 +1,73 @@
+"""The one place that maps a loop's integer code to its compiled functions.
+
+numba compiles one specialisation for all loops; each function branches once on ``loop``.
+Adding a loop adds one branch to each function here (and its module beside this one).
+"""
+
+from __future__ import annotations
+
+from .._jit import hot
+from . import fl3, fl4, gait
+
+__all__ = ["build_problem", "plant", "record_loop", "speeds", "at_limit", "project"]
+
+FL3, GAIT, FL4 = fl3.CODE, gait.CODE, fl4.CODE
+
+
+@hot
+def build_problem(loop, t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
+    """Fill the allocation problem at (t, s); return the number of inputs."""
+    if loop == FL3:
+        return fl3.build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref)
+    if loop == GAIT:
+        return gait.build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref)
+    return fl4.build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref)
+
+
+@hot
+def plant(loop, t, s, u, P, RP, ref, ds):
+    """State derivative of the plant under the inputs u (design section 4)."""
+    if loop == FL3:
+        fl3.derivative(t, s, u, P, RP, ref, ds)
+    elif loop == GAIT:
+        gait.derivative(t, s, u, P, RP, ref, ds)
+    else:
+        fl4.derivative(t, s, u, P, RP, ref, ds)
+
+
+@hot
+def record_loop(loop, t, s, u, P, RP, ref, row):
+    """The loop's columns of a row; returns the q the propellers realise (for the split)."""
+    if loop == FL3:
+        return fl3.record(t, s, u, P, RP, ref, row)
+    if loop == GAIT:
+        return gait.record(t, s, u, P, RP, ref, row)
+    return fl4.record(t, s, u, P, RP, ref, row)
+
+
+@hot
+def speeds(loop, s, u, P):
+    if loop == FL3:
+        return fl3.speeds(s, u, P)
+    if loop == GAIT:
+        return gait.speeds(s, u, P)
+    return fl4.speeds(s, u, P)
+
+
+@hot
+def at_limit(loop, s, u, P):
+    if loop == FL3:
+        return fl3.at_limit(s, u, P)
+    if loop == GAIT:
+        return gait.at_limit(s, u, P)
+    return fl4.at_limit(s, u, P)
+
+
+@hot
+def project(loop, s, P):
+    if loop == FL3:
+        fl3.project(s, P)
+    elif loop == GAIT:
+        gait.project(s, P)
+    else:
+        fl4.project(s, P)

@@ -1,0 +1,160 @@
+"""Third-derivative feedback linearisation (paper section 3.1, eq. 7-14).
+
+State ``x y vx vy omega1 omega2 alpha``; inputs ``u = (omega1', omega2', alpha')`` with
+``jerk = B u``::
+
+    B = [2 w1 c1 | 2 w2 c2 | (1 - r) perp(a)],   a = c1 q1 + c2 q2
+
+where ``c_i = (1/m) R(phi) J_theta e_i`` and ``phi = (1 - r) alpha``.  The controller computes
+``a`` from its model and the measured omega, alpha (no acceleration sensor), and
+``nu = j_r + k1 (a_r - a) + k2 (v_r - v) + k3 (p_r - p)``.
+
+Bounds from ``omega_min <= omega <= omega_max`` (``gamma`` = ``limits.rate_gain``):
+``-gamma (w - w_min) <= w' <= gamma (w_max - w)`` -- a first-order approach that can reach
+the limit but not cross it -- and ``|alpha'| <= limits.tilt_rate``.
+
+The split-holding preference (``beta`` the direction of the reference acceleration)::
+
+    alpha' = (beta' + k_h wrap(beta - phi)) / (1 - r),   w1' = -w2' = -k_h (w1 - w2) / 2
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._jit import hot
+from ..references import kernel as RK
+from .base import (
+    P_GAMMA,
+    P_HOLD1,
+    P_K1,
+    P_K2,
+    P_K3,
+    P_R,
+    P_SAT,
+    P_TILT_RATE,
+    P_WMAX,
+    P_WMIN,
+    SAT_CLAMP,
+    LoopSpec,
+    effective_q,
+    flush_denormals,
+    register_loop,
+    speed_at_limit,
+    thrust_columns,
+)
+
+CODE = 0
+FL3_SPEC = register_loop(LoopSpec(
+    name="fl3", code=CODE, order=3,
+    state_names=("x", "y", "vx", "vy", "omega1", "omega2", "alpha"),
+    input_names=("domega1", "domega2", "dalpha"),
+    extra_columns=(),
+    initial_keys=("position", "velocity", "omega", "alpha"),
+    reference_order=3, tilt_scheduled=False,
+    description="third-derivative FL, inputs (omega1', omega2', alpha') (paper eq. 7-14)"))
+
+W1, W2, ALPHA = 4, 5, 6
+
+
+@hot
+def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
+    RK.evaluate(RP, t, 3, ref)
+    one_r = 1.0 - P[P_R]
+    w1 = s[W1]
+    w2 = s[W2]
+    phi = one_r * s[ALPHA]
+    cphi = math.cos(phi)
+    sphi = math.sin(phi)
+    c1x, c1y, c2x, c2y = thrust_columns(cphi, sphi, P)
+    q1 = w1 * w1
+    q2 = w2 * w2
+    ax = c1x * q1 + c2x * q2
+    ay = c1y * q1 + c2y * q2
+    B[0, 0] = 2.0 * w1 * c1x
+    B[1, 0] = 2.0 * w1 * c1y
+    B[0, 1] = 2.0 * w2 * c2x
+    B[1, 1] = 2.0 * w2 * c2y
+    # d/dalpha of R(phi) J q = (1 - r) perp(a)
+    B[0, 2] = -one_r * ay
+    B[1, 2] = one_r * ax
+    k1, k2, k3 = P[P_K1], P[P_K2], P[P_K3]
+    nu[0] = ref[3, 0] + k1 * (ref[2, 0] - ax) + k2 * (ref[1, 0] - s[2]) + k3 * (ref[0, 0] - s[0])
+    nu[1] = ref[3, 1] + k1 * (ref[2, 1] - ay) + k2 * (ref[1, 1] - s[3]) + k3 * (ref[0, 1] - s[1])
+    wmin = P[P_WMIN]
+    wmax = P[P_WMAX]
+    g = P[P_GAMMA]
+    lo[0] = -g * (w1 - wmin)
+    lo[1] = -g * (w2 - wmin)
+    hi[0] = g * (wmax - w1) if wmax < np.inf else np.inf
+    hi[1] = g * (wmax - w2) if wmax < np.inf else np.inf
+    lo[2] = -P[P_TILT_RATE]
+    hi[2] = P[P_TILT_RATE]
+    if need_pref:
+        # Null-space motion is mostly propeller speed (the tilt column is ~30x longer than the
+        # speed columns), so the preference damps omega1 - omega2 as well as steering phi.
+        cb, sb = RK.direction(ref)
+        e_phi = math.atan2(sb * cphi - cb * sphi, cb * cphi + sb * sphi)  # wrap(beta - phi)
+        h1 = P[P_HOLD1]
+        up[0] = -0.5 * h1 * (w1 - w2)
+        up[1] = 0.5 * h1 * (w1 - w2)
+        up[2] = (RK.turn_rate(ref) + h1 * e_phi) / one_r
+    return 3
+
+
+@hot
+def derivative(t, s, u, P, RP, ref, ds):
+    phi = (1.0 - P[P_R]) * s[ALPHA]
+    q1 = effective_q(s[W1], P)
+    q2 = effective_q(s[W2], P)
+    c1x, c1y, c2x, c2y = thrust_columns(math.cos(phi), math.sin(phi), P)
+    ds[0] = s[2]
+    ds[1] = s[3]
+    ds[2] = c1x * q1 + c2x * q2
+    ds[3] = c1y * q1 + c2y * q2
+    clamp = P[P_SAT] == SAT_CLAMP
+    wmax = P[P_WMAX]
+    for i in range(2):
+        d = u[i]
+        w = s[W1 + i]
+        if clamp and ((w <= 0.0 and d < 0.0) or (w >= wmax and d > 0.0)):
+            d = 0.0  # limited integrator: the propeller stops at its limit
+        ds[W1 + i] = d
+    ds[ALPHA] = u[2]
+
+
+@hot
+def record(t, s, u, P, RP, ref, row):
+    """omega1, omega2, alpha into row[5:8], the inputs from row[11]; returns the realised q."""
+    row[5] = s[W1]
+    row[6] = s[W2]
+    row[7] = s[ALPHA]
+    for i in range(3):
+        row[11 + i] = u[i]
+    return effective_q(s[W1], P), effective_q(s[W2], P)
+
+
+@hot
+def speeds(s, u, P):
+    """The propeller speeds (for the time at a limit and the smallest omega)."""
+    return s[W1], s[W2]
+
+
+@hot
+def at_limit(s, u, P):
+    return speed_at_limit(s[W1], P) or speed_at_limit(s[W2], P)
+
+
+@hot
+def project(s, P):
+    """After a step, put a clamped propeller back on its limit (a limited integrator)."""
+    flush_denormals(s)
+    if P[P_SAT] != SAT_CLAMP:
+        return
+    for i in range(2):
+        if s[W1 + i] < 0.0:
+            s[W1 + i] = 0.0
+        elif s[W1 + i] > P[P_WMAX]:
+            s[W1 + i] = P[P_WMAX]

@@ -1,0 +1,189 @@
+"""Fourth-derivative feedback linearisation (paper section 6.1, eq. 21-29).
+
+State ``x y vx vy omega1 omega2 omega1' omega2' alpha alpha'``; inputs
+``u = (omega1'', omega2'', alpha'')`` with ``snap = M + B u``.  The controller computes the
+acceleration and jerk from its model and the measured omega, omega', alpha, alpha'::
+
+    j = phi' perp(a) + (1/m) R J q',   M = -phi'^2 a + 2 phi' perp((1/m) R J q')
+                                           + (1/m) R J (2 w1'^2, 2 w2'^2)
+
+and ``nu = s_r + k1 (j_r - j) + k2 (a_r - a) + k3 (v_r - v) + k4 (p_r - p) - M``.  The exact
+tilt column of B carries (1 - r); the paper's eq. 27 drops it
+(``controller.effectiveness = paper_eq27``).  Bounds: the critically damped second-order
+form ``w'' >= -2 gamma w' - gamma^2 (w - w_min)`` (and its mirror at ``w_max``);
+``|alpha''| <= limits.tilt_rate``.  Preference: the second-order version of FL3's, gains
+``controller.hold_gain``, ``controller.hold_gain2``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._jit import hot
+from ..references import kernel as RK
+from .base import (
+    P_EQ27,
+    P_GAMMA,
+    P_HOLD1,
+    P_HOLD2,
+    P_K1,
+    P_K2,
+    P_K3,
+    P_K4,
+    P_R,
+    P_SAT,
+    P_TILT_RATE,
+    P_WMAX,
+    P_WMIN,
+    SAT_CLAMP,
+    LoopSpec,
+    effective_q,
+    flush_denormals,
+    register_loop,
+    speed_at_limit,
+    thrust_columns,
+)
+
+CODE = 2
+FL4_SPEC = register_loop(LoopSpec(
+    name="fl4", code=CODE, order=4,
+    state_names=("x", "y", "vx", "vy", "omega1", "omega2", "domega1", "domega2", "alpha",
+                 "dalpha"),
+    input_names=("ddomega1", "ddomega2", "ddalpha"),
+    extra_columns=("domega1", "domega2", "dalpha"),
+    initial_keys=("position", "velocity", "omega", "domega", "alpha", "dalpha"),
+    reference_order=4, tilt_scheduled=False,
+    description="fourth-derivative FL, inputs (omega1'', omega2'', alpha'') (paper eq. 21-29)"))
+
+W1, W2, DW1, DW2, ALPHA, DALPHA = 4, 5, 6, 7, 8, 9
+
+
+@hot
+def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
+    RK.evaluate(RP, t, 4, ref)
+    one_r = 1.0 - P[P_R]
+    w1 = s[W1]
+    w2 = s[W2]
+    phi = one_r * s[ALPHA]
+    cphi = math.cos(phi)
+    sphi = math.sin(phi)
+    c1x, c1y, c2x, c2y = thrust_columns(cphi, sphi, P)
+    q1 = w1 * w1
+    q2 = w2 * w2
+    ax = c1x * q1 + c2x * q2
+    ay = c1y * q1 + c2y * q2
+    B[0, 0] = 2.0 * w1 * c1x
+    B[1, 0] = 2.0 * w1 * c1y
+    B[0, 1] = 2.0 * w2 * c2x
+    B[1, 1] = 2.0 * w2 * c2y
+    tilt = one_r if P[P_EQ27] == 0.0 else 1.0  # the paper's eq. 27 drops the (1 - r)
+    B[0, 2] = -tilt * ay
+    B[1, 2] = tilt * ax
+    dw1 = s[DW1]
+    dw2 = s[DW2]
+    dphi = one_r * s[DALPHA]
+    dq1 = 2.0 * w1 * dw1
+    dq2 = 2.0 * w2 * dw2
+    # (1/m) R J q' and the jerk j = phi' perp(a) + (1/m) R J q'
+    bx = c1x * dq1 + c2x * dq2
+    by = c1y * dq1 + c2y * dq2
+    jx = -dphi * ay + bx
+    jy = dphi * ax + by
+    # drift term M = -phi'^2 a + 2 phi' perp((1/m) R J q') + (1/m) R J (2 w1'^2, 2 w2'^2)
+    e1 = 2.0 * dw1 * dw1
+    e2 = 2.0 * dw2 * dw2
+    mx = -dphi * dphi * ax - 2.0 * dphi * by + c1x * e1 + c2x * e2
+    my = -dphi * dphi * ay + 2.0 * dphi * bx + c1y * e1 + c2y * e2
+    k1, k2, k3, k4 = P[P_K1], P[P_K2], P[P_K3], P[P_K4]
+    nu[0] = (ref[4, 0] + k1 * (ref[3, 0] - jx) + k2 * (ref[2, 0] - ax)
+             + k3 * (ref[1, 0] - s[2]) + k4 * (ref[0, 0] - s[0])) - mx
+    nu[1] = (ref[4, 1] + k1 * (ref[3, 1] - jy) + k2 * (ref[2, 1] - ay)
+             + k3 * (ref[1, 1] - s[3]) + k4 * (ref[0, 1] - s[1])) - my
+    g = P[P_GAMMA]
+    wmin = P[P_WMIN]
+    wmax = P[P_WMAX]
+    lo[0] = -2.0 * g * dw1 - g * g * (w1 - wmin)
+    lo[1] = -2.0 * g * dw2 - g * g * (w2 - wmin)
+    hi[0] = -2.0 * g * dw1 + g * g * (wmax - w1) if wmax < np.inf else np.inf
+    hi[1] = -2.0 * g * dw2 + g * g * (wmax - w2) if wmax < np.inf else np.inf
+    lo[2] = -P[P_TILT_RATE]
+    hi[2] = P[P_TILT_RATE]
+    if need_pref:
+        cb, sb = RK.direction(ref)
+        e_phi = math.atan2(sb * cphi - cb * sphi, cb * cphi + sb * sphi)  # wrap(beta - phi)
+        db = RK.turn_rate(ref)
+        ddb = RK.turn_accel(ref, db)
+        h1, h2 = P[P_HOLD1], P[P_HOLD2]
+        up[0] = -0.5 * (h1 * (dw1 - dw2) + h2 * (w1 - w2))
+        up[1] = 0.5 * (h1 * (dw1 - dw2) + h2 * (w1 - w2))
+        up[2] = (ddb + h1 * (db - dphi) + h2 * e_phi) / one_r
+    return 3
+
+
+@hot
+def derivative(t, s, u, P, RP, ref, ds):
+    phi = (1.0 - P[P_R]) * s[ALPHA]
+    q1 = effective_q(s[W1], P)
+    q2 = effective_q(s[W2], P)
+    c1x, c1y, c2x, c2y = thrust_columns(math.cos(phi), math.sin(phi), P)
+    ds[0] = s[2]
+    ds[1] = s[3]
+    ds[2] = c1x * q1 + c2x * q2
+    ds[3] = c1y * q1 + c2y * q2
+    clamp = P[P_SAT] == SAT_CLAMP
+    wmax = P[P_WMAX]
+    for i in range(2):
+        w = s[W1 + i]
+        dw = s[DW1 + i]
+        dd = u[i]
+        if clamp and w <= 0.0 and dw <= 0.0:
+            dw = 0.0
+            dd = max(dd, 0.0)
+        elif clamp and w >= wmax and dw >= 0.0:
+            dw = 0.0
+            dd = min(dd, 0.0)
+        ds[W1 + i] = dw
+        ds[DW1 + i] = dd
+    ds[ALPHA] = s[DALPHA]
+    ds[DALPHA] = u[2]
+
+
+@hot
+def record(t, s, u, P, RP, ref, row):
+    row[5] = s[W1]
+    row[6] = s[W2]
+    row[7] = s[ALPHA]
+    for i in range(3):
+        row[11 + i] = u[i]
+    row[14] = s[DW1]
+    row[15] = s[DW2]
+    row[16] = s[DALPHA]
+    return effective_q(s[W1], P), effective_q(s[W2], P)
+
+
+@hot
+def speeds(s, u, P):
+    return s[W1], s[W2]
+
+
+@hot
+def at_limit(s, u, P):
+    return speed_at_limit(s[W1], P) or speed_at_limit(s[W2], P)
+
+
+@hot
+def project(s, P):
+    flush_denormals(s)
+    if P[P_SAT] != SAT_CLAMP:
+        return
+    for i in range(2):
+        if s[W1 + i] < 0.0:
+            s[W1 + i] = 0.0
+            if s[DW1 + i] < 0.0:
+                s[DW1 + i] = 0.0
+        elif s[W1 + i] > P[P_WMAX]:
+            s[W1 + i] = P[P_WMAX]
+            if s[DW1 + i] > 0.0:
+                s[DW1 + i] = 0.0

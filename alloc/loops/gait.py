@@ -1,0 +1,120 @@
+"""The gait plan (paper section 5, eq. 18-20): the tilt is prescribed, inputs omega^2.
+
+The mid line is scheduled along the reference acceleration, ``phi(t) = beta(t)`` (on the
+circle ``beta = Omega t``: eq. 18's ``alpha = Omega t / (1 - r)``, the paper's I_T/T_B being
+I_T/I_B).  What is left is square: state ``x y vx vy``, inputs ``q = (omega1^2, omega2^2)``
+with ``a = (1/m) R(beta) J_theta q`` (eq. 19) and
+``nu = a_r + k1 (v_r - v) + k2 (p_r - p)`` (eq. 20).  Bounds ``w_min^2 <= q <= w_max^2``.
+The plant realises no negative thrust (nor more than ``w_max^2``) unless its saturation
+model is ``none``: the paper's clipping.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .._jit import hot
+from ..references import kernel as RK
+from .base import (
+    P_K1,
+    P_K2,
+    P_R,
+    P_SAT,
+    P_WMAX,
+    P_WMIN,
+    SAT_NONE,
+    LoopSpec,
+    flush_denormals,
+    register_loop,
+    thrust_columns,
+)
+
+CODE = 1
+GAIT_SPEC = register_loop(LoopSpec(
+    name="gait", code=CODE, order=2,
+    state_names=("x", "y", "vx", "vy"),
+    input_names=("q1_cmd", "q2_cmd"),
+    extra_columns=(),
+    initial_keys=("position", "velocity"),
+    reference_order=2, tilt_scheduled=True,
+    description="gait plan, alpha = beta(t)/(1-r) prescribed, inputs omega^2 (paper eq. 18-20)"))
+
+
+@hot
+def realised_q(q, P):
+    """The omega^2 a propeller really produces for the commanded q -- no negative thrust,
+    nor more than omega_max^2, unless the plant model is ``none``."""
+    if P[P_SAT] == SAT_NONE:
+        return q
+    return min(max(q, 0.0), P[P_WMAX] * P[P_WMAX])
+
+
+@hot
+def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
+    RK.evaluate(RP, t, 2, ref)
+    cb, sb = RK.direction(ref)
+    c1x, c1y, c2x, c2y = thrust_columns(cb, sb, P)
+    B[0, 0] = c1x
+    B[1, 0] = c1y
+    B[0, 1] = c2x
+    B[1, 1] = c2y
+    k1, k2 = P[P_K1], P[P_K2]
+    nu[0] = ref[2, 0] + k1 * (ref[1, 0] - s[2]) + k2 * (ref[0, 0] - s[0])
+    nu[1] = ref[2, 1] + k1 * (ref[1, 1] - s[3]) + k2 * (ref[0, 1] - s[1])
+    wmin = max(P[P_WMIN], 0.0)
+    wmax = P[P_WMAX]
+    for i in range(2):
+        lo[i] = wmin * wmin
+        hi[i] = wmax * wmax
+        up[i] = 0.0
+    return 2
+
+
+@hot
+def derivative(t, s, u, P, RP, ref, ds):
+    # the plant's own clock: the schedule is a function of time, so it evaluates the
+    # reference direction at t itself (the controller may be held over the step)
+    RK.evaluate(RP, t, 2, ref)
+    cb, sb = RK.direction(ref)
+    q1 = realised_q(u[0], P)
+    q2 = realised_q(u[1], P)
+    c1x, c1y, c2x, c2y = thrust_columns(cb, sb, P)
+    ds[0] = s[2]
+    ds[1] = s[3]
+    ds[2] = c1x * q1 + c2x * q2
+    ds[3] = c1y * q1 + c2y * q2
+
+
+@hot
+def record(t, s, u, P, RP, ref, row):
+    q1 = realised_q(u[0], P)
+    q2 = realised_q(u[1], P)
+    row[5] = math.sqrt(max(q1, 0.0))
+    row[6] = math.sqrt(max(q2, 0.0))
+    row[7] = RK.angle(RP, t, ref) / (1.0 - P[P_R])
+    row[11] = u[0]
+    row[12] = u[1]
+    return q1, q2
+
+
+@hot
+def speeds(s, u, P):
+    """Root of the omega^2 the plant realises (signed under ``none``)."""
+    q1 = realised_q(u[0], P)
+    q2 = realised_q(u[1], P)
+    return math.copysign(math.sqrt(abs(q1)), q1), math.copysign(math.sqrt(abs(q2)), q2)
+
+
+@hot
+def at_limit(s, u, P):
+    wmin = max(P[P_WMIN], 0.0)
+    wmax = P[P_WMAX]
+    for i in range(2):
+        if u[i] <= wmin * wmin * (1.0 + 1e-9) or u[i] >= wmax * wmax:
+            return True
+    return False
+
+
+@hot
+def project(s, P):
+    flush_denormals(s)

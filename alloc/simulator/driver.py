@@ -1,0 +1,291 @@
+"""Running a scenario: :func:`simulate` and the Python-driven :class:`ClosedLoop`.
+
+Built-in allocators run inside one compiled loop (numba, ``cache=True``); any other
+:class:`~tiltalloc.alloc.allocators.Allocator` runs in the same algorithm driven from
+Python (:meth:`ClosedLoop.run`), so a user's method plugs in unchanged, only slower.  A run
+that becomes singular or non-finite stops, and the result keeps every row computed up to
+that time and says when and why.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from ..allocators import kernel as K
+from ..allocators.base import AllocationProblem, Allocator, make_allocator
+from ..errors import ConfigError
+from ..loops import dispatch as D
+from ..scenario import Scenario, load_scenario
+from ..status import Status
+from . import integrator as I
+from .result import SimulationResult
+
+__all__ = ["simulate", "ClosedLoop", "MAX_AUTO_ROWS"]
+
+MAX_AUTO_ROWS = 200_000
+CHUNK_STEPS = 200_000
+
+_WHY = {
+    Status.SINGULAR: "the effectiveness B became singular (B B^T not invertible: both "
+                     "propellers near zero speed?)",
+    Status.NONFINITE: "the state or the virtual command became non-finite",
+    Status.INTERRUPTED: "interrupted by the user",
+}
+
+
+class ClosedLoop:
+    """The full nonlinear closed loop of a scenario with an allocator, driven from Python.
+
+    It composes the loop's problem, the allocator and the plant exactly as the compiled
+    simulator does, so analyses evaluate the real loop and nothing of the controller is
+    rewritten elsewhere.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    allocator : str or Allocator, optional
+        Default the scenario's ``allocator.name``.
+    """
+
+    def __init__(self, scenario: Scenario, allocator: str | Allocator | None = None):
+        self.scenario = scenario
+        self.loop = scenario.loop
+        self.P = scenario.parameter_vector()
+        self.RP = scenario.reference_parameters()
+        if allocator is None or isinstance(allocator, str):
+            allocator = make_allocator(allocator or scenario.allocator_name,
+                                       loop=self.loop.name, **scenario.allocator_options())
+        self.allocator = allocator
+        self.allocator.reset()
+        self.ref = np.zeros((5, 2))
+        self._refp = np.zeros((5, 2))
+        self.B = np.zeros((2, 3))
+        self.nu = np.zeros(2)
+        self.lo, self.hi, self.up, self.u = (np.zeros(3) for _ in range(4))
+        self._ds = np.zeros(self.loop.n_state)
+
+    @property
+    def n_input(self) -> int:
+        return self.loop.n_input
+
+    def problem(self, t: float, s: np.ndarray) -> AllocationProblem:
+        """The allocation problem the loop poses at (t, s)."""
+        n = D.build_problem(self.loop.code, float(t), np.asarray(s, dtype=float), self.P,
+                            self.RP, self.ref, self.B, self.nu, self.lo, self.hi, self.up, True)
+        return AllocationProblem(self.B[:, :n].copy(), self.nu.copy(), self.lo[:n].copy(),
+                                 self.hi[:n].copy(), self.up[:n].copy(), float(t))
+
+    def step_control(self, t: float, s: np.ndarray) -> Status:
+        """Allocate at (t, s) into ``self.u``; return the status (never integrate NaN)."""
+        prob = self.problem(t, s)
+        res = self.allocator.allocate(prob)
+        n = prob.n
+        u = np.asarray(res.u, dtype=float)
+        status = Status(int(res.status))
+        if u.shape != (n,) or not np.all(np.isfinite(u)):
+            # a user's method returned something unusable: never integrate NaN
+            status = Status.NONFINITE
+            u = np.zeros(n)
+        self.u[:n] = u
+        return status
+
+    def control(self, t: float, s: np.ndarray) -> tuple[np.ndarray, Status]:
+        """Allocated inputs and status at (t, s)."""
+        st = self.step_control(t, s)
+        return self.u[:self.n_input].copy(), st
+
+    def derivative(self, t: float, s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The plant's state derivative at (t, s) under the inputs u."""
+        uu = np.zeros(3)
+        uu[:len(u)] = u
+        D.plant(self.loop.code, float(t), np.asarray(s, dtype=float), uu, self.P, self.RP,
+                self._refp, self._ds)
+        return self._ds.copy()
+
+    def field(self, t: float, s: np.ndarray) -> np.ndarray:
+        """State derivative of the closed loop at (t, s), controller evaluated there."""
+        s = np.asarray(s, dtype=float)
+        self.step_control(float(t), s)
+        D.plant(self.loop.code, float(t), s, self.u, self.P, self.RP, self._refp, self._ds)
+        return self._ds.copy()
+
+    # -- the ode3 algorithm of the compiled loop, calling a Python allocator ---------------
+    def run(self, s, t0, dt, step0, n_steps, every, sampled, out, row0, info) -> int:
+        loop, P, RP, u = self.loop.code, self.P, self.RP, self.u
+        k1, k2, k3 = (np.zeros_like(s) for _ in range(3))
+        rows = row0
+        h = dt
+        for i in range(n_steps):
+            k = step0 + i
+            t = t0 + k * h
+            st = self.step_control(t, s)
+            I.count_allocation(int(st), t, info)
+            if st >= Status.SINGULAR or k % every == 0:
+                I.record_row(loop, t, s, u, int(st), P, RP, self.ref, out[rows])
+                rows += 1
+            if st >= Status.SINGULAR:
+                info[I.I_STOP], info[I.I_STOP_T] = int(st), t
+                return rows
+            I.note_step(loop, t, s, u, int(st), P, info)
+            D.plant(loop, t, s, u, P, RP, self._refp, k1)
+            for c, kin, kout in ((0.5, k1, k2), (0.75, k2, k3)):
+                y = s + c * h * kin
+                if not sampled:
+                    st = self.step_control(t + c * h, y)
+                    I.count_allocation(int(st), t + c * h, info)
+                    if st >= Status.SINGULAR:
+                        info[I.I_STOP], info[I.I_STOP_T] = int(st), t + c * h
+                        return rows
+                D.plant(loop, t + c * h, y, u, P, RP, self._refp, kout)
+            y = s + h * (2.0 / 9.0 * k1 + 1.0 / 3.0 * k2 + 4.0 / 9.0 * k3)
+            if not np.all(np.isfinite(y)):
+                info[I.I_STOP], info[I.I_STOP_T] = int(Status.NONFINITE), t + h
+                return rows
+            s[:] = y
+            D.project(loop, s, P)
+        return rows
+
+    def final(self, s, t, out_row) -> int:
+        st = self.step_control(t, s)
+        I.record_row(self.loop.code, t, s, self.u, int(st), self.P, self.RP, self.ref, out_row)
+        return int(st)
+
+
+def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None = None, *,
+             duration: float | None = None, dt: float | None = None, every: int | None = None,
+             sampled: bool | None = None, overrides: list[str] | dict | None = None,
+             progress: bool = False, compiled: bool | None = None) -> SimulationResult:
+    """Run one scenario with one allocator.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        A built-in name (``tiltalloc scenarios``), a TOML path, or a loaded :class:`Scenario`.
+    allocator : str or Allocator, optional
+        Registered name or an instance; default the scenario's ``allocator.name``.
+    duration, dt, every, sampled : optional
+        Override ``sim.duration``, ``sim.dt``, ``sim.every`` and ``controller.sampled``.
+    overrides : list of ``"KEY=VALUE"`` or dict, optional
+        Any scenario key (see ``tiltalloc scenarios``).
+    progress : bool
+        Show a progress bar on stderr when the run takes more than two seconds.
+    compiled : bool, optional
+        Force (``True``) or refuse (``False``) the compiled loop; default: compiled when the
+        allocator has a kernel.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    sc = load_scenario(scenario, None)
+    sets: dict[str, Any] = {}
+    if overrides:
+        sc = sc.with_overrides(overrides)
+    for key, val in (("sim.duration", duration), ("sim.dt", dt), ("sim.every", every),
+                     ("controller.sampled", sampled)):
+        if val is not None:
+            sets[key] = val
+    if isinstance(allocator, str):
+        sets["allocator.name"] = allocator
+    if sets:
+        sc = sc.with_overrides(sets)
+    loop = sc.loop
+    alloc = make_allocator(allocator if isinstance(allocator, Allocator) else sc.allocator_name,
+                           loop=loop.name, **sc.allocator_options())
+    use_kernel = alloc.kernel_id is not None if compiled is None else compiled
+    if use_kernel and alloc.kernel_id is None:
+        raise ConfigError(f"allocator {alloc.name!r} has no compiled kernel; run it with "
+                          "compiled=False")
+    alloc.reset()
+
+    h = sc.get("sim.dt")
+    n_steps = max(1, int(round(sc.get("sim.duration") / h)))
+    ev = sc.get("sim.every") or max(1, math.ceil(n_steps / MAX_AUTO_ROWS))
+    n_rows = n_steps // ev + 2
+    cols = loop.columns(I.COMMON_COLUMNS)
+    out = np.zeros((n_rows + 1, len(cols)))
+    info = I.new_info()
+    P = sc.parameter_vector()
+    RP = sc.reference_parameters()
+    s = sc.initial_state()
+    sampled_flag = bool(sc.get("controller.sampled"))
+    if use_kernel:
+        AP = alloc.parameters()
+        ws = np.zeros(64)
+        iws = np.zeros(K.N_IWORK, dtype=np.int64)
+        method = int(alloc.kernel_id)
+        need_pref = bool(K.uses_preference(method, AP))
+        work = I.workspace(len(s))
+        # load (or compile) the kernel outside the timed part
+        I.run_compiled(loop.code, method, need_pref, P, RP, AP, s, 0.0, h, 0, 0, ev,
+                       sampled_flag, out, 0, info, ws, iws, *work)
+    else:
+        stepper = ClosedLoop(sc, alloc)
+    bar = _progress(n_steps, enabled=progress, desc=f"{sc.name}+{alloc.name}")
+    rows = 0
+    done = 0
+    t0 = time.perf_counter()
+    chunk = CHUNK_STEPS if use_kernel else 2_000
+    try:
+        while done < n_steps and info[I.I_STOP] == 0:
+            m = min(chunk, n_steps - done)
+            if use_kernel:
+                rows = I.run_compiled(loop.code, method, need_pref, P, RP, AP, s, 0.0, h, done,
+                                      m, ev, sampled_flag, out, rows, info, ws, iws, *work)
+            else:
+                rows = stepper.run(s, 0.0, h, done, m, ev, sampled_flag, out, rows, info)
+            done += m
+            if bar is not None:
+                bar.update(m)
+    except KeyboardInterrupt:
+        info[I.I_STOP] = int(Status.INTERRUPTED)
+        info[I.I_STOP_T] = done * h
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    stop = Status(int(info[I.I_STOP]))
+    if stop == Status.OK:
+        t_end = n_steps * h
+        if rows == 0 or out[rows - 1, 0] < t_end - 0.5 * h:
+            if use_kernel:
+                I.record_final(loop.code, method, need_pref, P, RP, AP, s, t_end, out[rows],
+                               ws, iws, *work)
+            else:
+                stepper.final(s, t_end, out[rows])
+            rows += 1
+        steps_done = n_steps
+    else:
+        steps_done = int(round(info[I.I_STOP_T] / h))
+
+    stop_time, message = None, ""
+    if stop != Status.OK:
+        stop_time = float(info[I.I_STOP_T])
+        message = (f"run stopped at t = {stop_time:.4g} s: {_WHY[stop]}; kept {rows} rows up "
+                   "to there")
+    counters = {
+        "allocations": int(info[I.I_NALLOC]),
+        "fallbacks": int(info[I.I_NFALLBACK]),
+        "first_fallback_time": (None if info[I.I_FIRST_FALLBACK] < 0
+                                else info[I.I_FIRST_FALLBACK]),
+        "at_bound": int(info[I.I_NBOUND]),
+        "time_at_limit": float(info[I.I_NLIMITED] * h),
+        "first_limit_time": None if info[I.I_FIRST_LIMIT] < 0 else float(info[I.I_FIRST_LIMIT]),
+        "min_omega": (float(info[I.I_MIN_OMEGA]) if math.isfinite(info[I.I_MIN_OMEGA])
+                      else None),
+    }
+    return SimulationResult(sc, alloc.name or type(alloc).__name__, cols, out[:rows].copy(), h,
+                            ev, n_steps, steps_done, wall, stop, stop_time, message, counters,
+                            use_kernel)
+
+
+def _progress(total: int, enabled: bool, desc: str):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="step", unit_scale=True, delay=2.0, leave=False)

@@ -1,0 +1,169 @@
+"""The compiled fixed-step Bogacki-Shampine (Simulink's ode3) loop and its bookkeeping.
+
+Butcher tableau: c = (0, 1/2, 3/4), a21 = 1/2, a32 = 3/4, b = (2/9, 1/3, 4/9).  By default the
+controller (problem + allocation) is evaluated at every stage, as Simulink does with
+continuous blocks; ``sampled`` holds it over each step.  The kernels allocate nothing: every
+work array comes from :func:`workspace`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._jit import hot
+from ..allocators import kernel as K
+from ..loops import dispatch as D
+from ..loops.base import split_angle
+from ..status import Status
+
+__all__ = ["run_compiled", "record_final", "workspace", "new_info", "record_row",
+           "count_allocation", "note_step", "COMMON_COLUMNS", "I_STOP", "I_STOP_T"]
+
+COMMON_COLUMNS = ("t", "x", "y", "vx", "vy", "omega1", "omega2", "alpha", "x_ref", "y_ref",
+                  "err")
+
+# info vector written by the kernels
+I_NALLOC, I_NFALLBACK, I_FIRST_FALLBACK, I_NLIMITED, I_FIRST_LIMIT = 0, 1, 2, 3, 4
+I_STOP, I_STOP_T, I_NBOUND, I_MIN_OMEGA = 5, 6, 7, 8
+N_INFO = 9
+
+_OK, _AT_BOUND, _FALLBACK = int(Status.OK), int(Status.AT_BOUND), int(Status.FALLBACK)
+_STOPPING, _NONFINITE = int(Status.SINGULAR), int(Status.NONFINITE)
+
+
+def new_info() -> np.ndarray:
+    info = np.zeros(N_INFO)
+    info[I_FIRST_FALLBACK] = info[I_FIRST_LIMIT] = -1.0
+    info[I_MIN_OMEGA] = np.inf
+    return info
+
+
+@hot
+def record_row(loop, t, s, u, status, P, RP, ref, row):
+    """Write one output row (see ``LoopSpec.columns``); ref holds the reference at t."""
+    row[0] = t
+    row[1] = s[0]
+    row[2] = s[1]
+    row[3] = s[2]
+    row[4] = s[3]
+    q1, q2 = D.record_loop(loop, t, s, u, P, RP, ref, row)
+    row[8] = ref[0, 0]
+    row[9] = ref[0, 1]
+    row[10] = math.hypot(ref[0, 0] - s[0], ref[0, 1] - s[1])
+    n = row.shape[0]
+    row[n - 2] = split_angle(q1, q2, P)
+    row[n - 1] = status
+
+
+@hot
+def note_step(loop, t, s, u, st, P, info):
+    """Per-step bookkeeping of both drivers: time at a limit and the smallest omega."""
+    if st == _AT_BOUND or D.at_limit(loop, s, u, P):
+        info[I_NLIMITED] += 1
+        if info[I_FIRST_LIMIT] < 0.0:
+            info[I_FIRST_LIMIT] = t
+    w1, w2 = D.speeds(loop, s, u, P)
+    m = min(w1, w2)
+    if m < info[I_MIN_OMEGA]:
+        info[I_MIN_OMEGA] = m
+
+
+@hot
+def count_allocation(status, t, info):
+    info[I_NALLOC] += 1
+    if status == _FALLBACK:
+        info[I_NFALLBACK] += 1
+        if info[I_FIRST_FALLBACK] < 0.0:
+            info[I_FIRST_FALLBACK] = t
+    elif status == _AT_BOUND:
+        info[I_NBOUND] += 1
+
+
+@hot
+def _control(loop, method, need_pref, t, s, P, RP, AP, ref, B, nu, lo, hi, up, ws, iws, u):
+    n = D.build_problem(loop, t, s, P, RP, ref, B, nu, lo, hi, up, need_pref)
+    return K.allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u)
+
+
+@hot
+def _stage(loop, method, need_pref, t, c, s, kin, sampled, P, RP, AP, ref, refp, B, nu, lo,
+           hi, up, ws, iws, u, y, kout, info):
+    """One inner ode3 stage: y = s + c kin, the controller at (t + c, y) unless sampled, and
+    the plant's derivative into kout.  A stopping status is recorded in info."""
+    for j in range(s.shape[0]):
+        y[j] = s[j] + c * kin[j]
+    st = _OK
+    if not sampled:
+        st = _control(loop, method, need_pref, t + c, y, P, RP, AP, ref, B, nu, lo, hi, up, ws,
+                      iws, u)
+        count_allocation(st, t + c, info)
+        if st >= _STOPPING:
+            info[I_STOP] = st
+            info[I_STOP_T] = t + c
+            return st
+    D.plant(loop, t + c, y, u, P, RP, refp, kout)
+    return st
+
+
+@hot
+def run_compiled(loop, method, need_pref, P, RP, AP, s, t0, dt, step0, n_steps, every,
+                 sampled, out, row0, info, ws, iws, ref, refp, B, nu, lo, hi, up, u, k1, k2,
+                 k3, y):
+    """Advance ``s`` in place by up to ``n_steps`` ode3 steps; return rows written so far."""
+    ns = s.shape[0]
+    rows = row0
+    h = dt
+    for i in range(n_steps):
+        k = step0 + i
+        t = t0 + k * h
+        st = _control(loop, method, need_pref, t, s, P, RP, AP, ref, B, nu, lo, hi, up, ws,
+                      iws, u)
+        count_allocation(st, t, info)
+        if st >= _STOPPING or k % every == 0:
+            record_row(loop, t, s, u, st, P, RP, ref, out[rows])
+            rows += 1
+        if st >= _STOPPING:
+            info[I_STOP] = st
+            info[I_STOP_T] = t
+            return rows
+        note_step(loop, t, s, u, st, P, info)
+        D.plant(loop, t, s, u, P, RP, refp, k1)
+        st = _stage(loop, method, need_pref, t, 0.5 * h, s, k1, sampled, P, RP, AP, ref, refp,
+                    B, nu, lo, hi, up, ws, iws, u, y, k2, info)
+        if st >= _STOPPING:
+            return rows
+        st = _stage(loop, method, need_pref, t, 0.75 * h, s, k2, sampled, P, RP, AP, ref,
+                    refp, B, nu, lo, hi, up, ws, iws, u, y, k3, info)
+        if st >= _STOPPING:
+            return rows
+        finite = True
+        for j in range(ns):
+            y[j] = s[j] + h * (2.0 / 9.0 * k1[j] + 1.0 / 3.0 * k2[j] + 4.0 / 9.0 * k3[j])
+            if not math.isfinite(y[j]):
+                finite = False
+        if not finite:
+            info[I_STOP] = _NONFINITE
+            info[I_STOP_T] = t + h
+            return rows
+        for j in range(ns):
+            s[j] = y[j]
+        D.project(loop, s, P)
+    return rows
+
+
+@hot
+def record_final(loop, method, need_pref, P, RP, AP, s, t, out_row, ws, iws, ref, refp, B, nu,
+                 lo, hi, up, u, k1, k2, k3, y):
+    """Evaluate the controller once at the end time and write its row."""
+    st = _control(loop, method, need_pref, t, s, P, RP, AP, ref, B, nu, lo, hi, up, ws, iws, u)
+    record_row(loop, t, s, u, st, P, RP, ref, out_row)
+    return st
+
+
+def workspace(n_state: int) -> tuple[np.ndarray, ...]:
+    """Work arrays of the compiled loop: ref, refp, B, nu, lo, hi, u_pref, u, k1, k2, k3, y."""
+    return (np.zeros((5, 2)), np.zeros((5, 2)), np.zeros((2, 3)), np.zeros(2), np.zeros(3),
+            np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(n_state), np.zeros(n_state),
+            np.zeros(n_state), np.zeros(n_state))

@@ -1,0 +1,137 @@
+"""The result of one run: its time series, how it ended, and what happened on the way."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import SimulationError
+from ..io import json_safe
+from ..scenario import Scenario
+from ..status import Status
+
+__all__ = ["SimulationResult"]
+
+
+@dataclass
+class SimulationResult:
+    """Time series of one run and what happened in it.
+
+    ``data`` holds one row per recorded step with the columns ``columns`` (design section 9
+    order, then the loop's inputs and extras, ``split`` -- the angle of the net thrust from
+    the mid line -- and the allocation ``status`` code).  ``status`` is how the run ended, a
+    :class:`~tiltalloc.alloc.status.Status`: ``OK``, ``SINGULAR``, ``NONFINITE`` or
+    ``INTERRUPTED`` (it compares equal to its label, ``res.status == "ok"``); on a stop,
+    ``stop_time`` and ``message`` say when and why, and ``data`` keeps every row up to then.
+    """
+
+    scenario: Scenario
+    allocator: str
+    columns: tuple[str, ...]
+    data: np.ndarray
+    dt: float
+    every: int
+    n_steps: int
+    steps_done: int
+    wall_time: float
+    status: Status = Status.OK
+    stop_time: float | None = None
+    message: str = ""
+    counters: dict[str, Any] = field(default_factory=dict)
+    compiled: bool = True
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.data[:, self.columns.index(name)]
+        except ValueError:
+            raise KeyError(f"no column {name!r}; columns: {', '.join(self.columns)}") from None
+
+    @property
+    def t(self) -> np.ndarray:
+        return self["t"]
+
+    @property
+    def ok(self) -> bool:
+        return self.status == Status.OK
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps_done / self.wall_time if self.wall_time > 0 else math.inf
+
+    @property
+    def q1(self) -> np.ndarray:
+        return self["omega1"] ** 2
+
+    @property
+    def q2(self) -> np.ndarray:
+        return self["omega2"] ** 2
+
+    def raise_for_status(self) -> SimulationResult:
+        if not self.ok:
+            raise SimulationError(self.message, self)
+        return self
+
+    def summary(self) -> dict[str, Any]:
+        """The headline numbers of the run (what ``tiltalloc simulate`` prints)."""
+        last = self.data[-1]
+        col = {c: last[i] for i, c in enumerate(self.columns)}
+        q1, q2 = col["omega1"] ** 2, col["omega2"] ** 2
+        c = self.counters
+        return {
+            "scenario": self.scenario.name,
+            "loop": self.scenario.loop.name,
+            "allocator": self.allocator,
+            "status": Status(self.status).label,
+            "stop_time": self.stop_time,
+            "message": self.message,
+            "t_end": float(col["t"]),
+            "final_error": float(col["err"]),
+            "max_error": float(np.max(self["err"])),
+            "final_q1": float(q1),
+            "final_q2": float(q2),
+            "final_split_ratio": float(abs(q1 - q2) / (q1 + q2)) if q1 + q2 > 0 else 0.0,
+            "final_split_angle": float(col["split"]),
+            "min_omega": (c["min_omega"] if c.get("min_omega") is not None
+                          else float(min(np.min(self["omega1"]), np.min(self["omega2"])))),
+            "time_at_limit": c.get("time_at_limit", 0.0),
+            "first_limit_time": c.get("first_limit_time"),
+            "allocations": c.get("allocations", 0),
+            "fallbacks": c.get("fallbacks", 0),
+            "first_fallback_time": c.get("first_fallback_time"),
+            "at_bound": c.get("at_bound", 0),
+            "steps": self.steps_done,
+            "wall_time": self.wall_time,
+            "steps_per_second": self.steps_per_second,
+            "compiled": self.compiled,
+        }
+
+    def to_csv(self, path: str | Path) -> Path:
+        path = Path(path)
+        with path.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(self.columns)
+            for row in self.data:
+                w.writerow([repr(float(v)) if i else f"{v:.10g}" for i, v in enumerate(row)])
+        return path
+
+    def to_json(self, path: str | Path | None = None, series: bool = True) -> dict[str, Any]:
+        out = {"summary": self.summary(), "parameters": self.scenario.flat(),
+               "overrides": self.scenario.overrides, "columns": list(self.columns)}
+        if series:
+            out["data"] = {c: self.data[:, i].tolist() for i, c in enumerate(self.columns)}
+        out = json_safe(out)
+        if path is not None:
+            Path(path).write_text(json.dumps(out, indent=1, allow_nan=False))
+        return out
+
+    def plot(self, fig=None):
+        """Trajectory, error, omega^2 and thrust direction (the paper's Fig. 7-10)."""
+        from ..plotting import plot_result
+
+        return plot_result(self, fig=fig)
