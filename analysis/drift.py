@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
+
 from tiltalloc.alloc import CircleReference, Vehicle
 from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.allocators.base import STATUS_NAMES, make_allocator

@@ -43,6 +43,7 @@ from typing import Any
 import control
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+
 from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.scenario import Scenario
 

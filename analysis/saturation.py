@@ -61,6 +61,7 @@ from typing import Any
 
 import control
 import numpy as np
+
 from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.allocators.base import AllocationProblem
 from tiltalloc.alloc.scenario import Scenario

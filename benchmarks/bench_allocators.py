@@ -28,8 +28,10 @@ import time
 import warnings
 
 import numpy as np
-import tiltalloc.alloc.allocators.external as ext
 from numba import njit
+
+import tiltalloc.alloc.allocators.external as ext
+from tiltalloc import alloc
 from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.allocators import kernel as K
 from tiltalloc.alloc.allocators.base import (
@@ -41,8 +43,6 @@ from tiltalloc.alloc.allocators.base import (
     available_allocators,
     make_allocator,
 )
-
-from tiltalloc import alloc
 
 LIMITS = {"limits.omega_min": 20.0}
 

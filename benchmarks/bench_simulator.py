@@ -16,6 +16,7 @@ import math
 import time
 
 import numpy as np
+
 from tiltalloc.alloc import load_scenario, simulate
 
 

@@ -371,6 +371,7 @@ def build_report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
 
     matplotlib.use("Agg", force=False)
     from matplotlib.backends.backend_pdf import PdfPages
+
     from tiltalloc.alloc import __version__
 
     say = log or (lambda s: None)

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from tiltalloc.alloc import AllocationProblem, ConfigError, UnknownAllocatorError, simulate
 from tiltalloc.alloc.allocators import (
     AT_BOUND,

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+
 from tiltalloc.alloc import load_scenario, simulate
 from tiltalloc.alloc.allocators import available_allocators
 from tiltalloc.analysis.drift import Family, drift_analysis, drift_rate

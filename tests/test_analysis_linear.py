@@ -5,10 +5,10 @@ import math
 
 import numpy as np
 import pytest
+
 from tiltalloc.alloc import load_scenario
 from tiltalloc.alloc.allocators import available_allocators
 from tiltalloc.analysis.linear import linear_analysis
-
 from tiltalloc.cli import main
 
 GAINS = {"gait": [2.0, 1.0], "fl3": [3.0, 3.0, 1.0], "fl4": [8.0, 24.0, 32.0, 16.0]}

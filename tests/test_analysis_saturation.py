@@ -7,6 +7,7 @@ import control
 import numpy as np
 import pytest
 from scipy.optimize import brentq
+
 from tiltalloc.alloc.allocators import available_allocators
 from tiltalloc.analysis.drift import ClosedLoop, Family, resolve_scenario
 from tiltalloc.analysis.linear import _from_world, _rotating_field, _to_world

@@ -5,9 +5,9 @@ import math
 
 import numpy as np
 import pytest
+
 from tiltalloc.analysis import compare as C
 from tiltalloc.analysis import metrics as M
-
 from tiltalloc.cli import main
 
 

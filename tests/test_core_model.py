@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from tiltalloc.alloc import CircleReference, Vehicle, load_scenario
 from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.loops import dispatch as D

@@ -1,6 +1,7 @@
 """The paper's experiments (sections 4-6) reproduced with the default scenarios."""
 
 import numpy as np
+
 from tiltalloc.alloc import simulate
 
 

@@ -13,9 +13,11 @@ import math
 
 import numpy as np
 import pytest
-import tiltalloc.alloc.allocators.external as ext
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
+import tiltalloc.alloc.allocators.external as ext
+from tiltalloc import alloc
 from tiltalloc.alloc.allocators.base import (
     AT_BOUND,
     FALLBACK,
@@ -28,8 +30,6 @@ from tiltalloc.alloc.allocators.base import (
 )
 from tiltalloc.alloc.errors import UnknownAllocatorError
 from tiltalloc.alloc.loops import dispatch as D
-
-from tiltalloc import alloc
 
 WEAK = ("qp-highs", "qp-scs")  # registered backends that reach ~1e-5 at best: not references
 AGREE_TOL = 1e-6   # |u - u_ref| <= AGREE_TOL (1 + |u_ref|), per component

@@ -3,11 +3,11 @@
 import re
 
 import pytest
+
 from tiltalloc.analysis import metrics as M
+from tiltalloc.cli import main
 from tiltalloc.reports import findings as FND
 from tiltalloc.reports import report as R
-
-from tiltalloc.cli import main
 
 EPOCH = "1700000000"  # 2023-11-14 22:13:20 UTC
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+
 from tiltalloc.alloc import AllocationResult, Allocator, load_scenario, simulate
 from tiltalloc.alloc.allocators import make_allocator
 from tiltalloc.alloc.simulator import COMMON_COLUMNS, ClosedLoop
