@@ -7,6 +7,10 @@
 2. FL3 + qp (native active set, warm-started) against FL3 + pinv, with omega_min = 20 so
    that bounds become active.
 3. Long runs: 2000 s and 100 000 s of simulated time.
+4. Generality against a hand-specialised kernel: FL3 + pinv on the circle written as one
+   scalar numba function (no allocator seam, no recorder, no parameter vectors), side by
+   side with the general path (loop dispatch, Fourier reference, allocator dispatch,
+   bookkeeping), decimated and with every step recorded; and the ellipse against the circle.
 Each figure is the best of a few repeats (the machine is shared; the best is the least noisy).
 """
 
@@ -16,6 +20,7 @@ import math
 import time
 
 import numpy as np
+from numba import njit
 
 from tiltalloc.alloc import load_scenario, simulate
 
@@ -51,6 +56,57 @@ def numpy_fl3(sc, n_steps: int) -> np.ndarray:
         f2 = f(t + h / 2, s + h / 2 * f1)
         f3 = f(t + 3 * h / 4, s + 3 * h / 4 * f2)
         s = s + h * (2 / 9 * f1 + 1 / 3 * f2 + 4 / 9 * f3)
+    return s
+
+
+@njit(cache=True, error_model="numpy")
+def specialised_fl3_pinv(n_steps, h, m, kf, th, r, R, V, k1, k2, k3, x, y, vx, vy, w1, w2, al):
+    """FL3 + pinv on the paper's circle, by hand: the same ode3 and controller at every
+    stage, everything a scalar.  Returns the final state."""
+    W = V / R
+    ct, st, one_r = math.cos(th), math.sin(th), 1.0 - r
+    kc = kf / m
+    s = np.array([x, y, vx, vy, w1, w2, al])
+    k = np.zeros((3, 7))
+    y_ = np.zeros(7)
+    for i in range(n_steps):
+        t0 = i * h
+        for stage in range(3):
+            if stage == 0:
+                t, c = t0, 0.0
+            elif stage == 1:
+                t, c = t0 + 0.5 * h, 0.5 * h
+            else:
+                t, c = t0 + 0.75 * h, 0.75 * h
+            for j in range(7):
+                y_[j] = s[j] + (c * k[stage - 1, j] if stage > 0 else 0.0)
+            cw, sw = math.cos(W * t), math.sin(W * t)
+            phi = one_r * y_[6]
+            cp, sp = math.cos(phi), math.sin(phi)
+            c1x, c1y = kc * (cp * ct - sp * st), kc * (sp * ct + cp * st)
+            c2x, c2y = kc * (cp * ct + sp * st), kc * (sp * ct - cp * st)
+            q1, q2 = y_[4] * y_[4], y_[5] * y_[5]
+            ax, ay = c1x * q1 + c2x * q2, c1y * q1 + c2y * q2
+            b00, b10 = 2 * y_[4] * c1x, 2 * y_[4] * c1y
+            b01, b11 = 2 * y_[5] * c2x, 2 * y_[5] * c2y
+            b02, b12 = -one_r * ay, one_r * ax
+            n0 = (-R * W**3 * sw + k1 * (R * W * W * cw - ax) + k2 * (R * W * sw - y_[2])
+                  + k3 * (R - R * cw - y_[0]))
+            n1 = (R * W**3 * cw + k1 * (R * W * W * sw - ay) + k2 * (-R * W * cw - y_[3])
+                  + k3 * (-R * sw - y_[1]))
+            g00 = b00 * b00 + b01 * b01 + b02 * b02
+            g01 = b00 * b10 + b01 * b11 + b02 * b12
+            g11 = b10 * b10 + b11 * b11 + b12 * b12
+            det = g00 * g11 - g01 * g01
+            z0 = (g11 * n0 - g01 * n1) / det
+            z1 = (g00 * n1 - g01 * n0) / det
+            d = k[stage]
+            d[0], d[1], d[2], d[3] = y_[2], y_[3], ax, ay
+            d[4] = b00 * z0 + b10 * z1
+            d[5] = b01 * z0 + b11 * z1
+            d[6] = b02 * z0 + b12 * z1
+        for j in range(7):
+            s[j] += h * (2.0 / 9.0 * k[0, j] + 1.0 / 3.0 * k[1, j] + 4.0 / 9.0 * k[2, j])
     return s
 
 
@@ -101,6 +157,31 @@ def main() -> None:
     print(f"numpy vs compiled state after {n_np} steps: max relative deviation {dev:.2e}")
     print(f"wall time: 2000 s simulated in {t_pinv:.3f} s; 100 000 s in {t_long:.2f} s "
           f"({r_long.n_steps / t_long:.4g} steps/s, {len(r_long.data)} rows kept)")
+
+    # 4. generality against the hand-specialised kernel, and the ellipse against the circle
+    veh = sc.vehicle
+    k1, k2, k3 = sc.get("controller.gains")
+    args = (0.01, veh.mass, veh.k_f, veh.theta, veh.r, 10.0, 10.0, k1, k2, k3,
+            0.0, 0.0, 0.0, 0.0, 200.0, 200.0, 0.0)
+    n_sp = 200_000
+    specialised_fl3_pinv(10, *args)  # compile / load
+    t_sp, s_sp = best(lambda: specialised_fl3_pinv(n_sp, *args), repeats=5)
+    t_gen_dec, r_dec = best(run("pinv", 2000.0, every=1000), repeats=5)
+    t_gen_rec, _ = best(run("pinv", 2000.0, every=1), repeats=5)
+    s_gen = np.array([r_dec[c][-1] for c in sc.loop.state_names])
+    dev_sp = np.max(np.abs(s_sp - s_gen) / (1 + np.abs(s_gen)))
+    simulate("ellipse", "pinv", duration=1.0)
+    t_ell, _ = best(lambda: simulate("ellipse", "pinv", duration=2000.0, every=1000), repeats=5)
+    sps_sp = n_sp / t_sp
+    print()
+    print(f"{'hand-specialised FL3 + pinv kernel (no recorder)':52s} {sps_sp:12.4g} {1.0:9.2f}")
+    print(f"{'general path, every 1000th step recorded':52s} {n_sp / t_gen_dec:12.4g} "
+          f"{t_sp / t_gen_dec:9.2f}   (target >= 0.6)")
+    print(f"{'general path, every step recorded':52s} {n_sp / t_gen_rec:12.4g} "
+          f"{t_sp / t_gen_rec:9.2f}   (target >= 0.4)")
+    print(f"{'general path on the ellipse, every 1000th recorded':52s} {n_sp / t_ell:12.4g} "
+          f"{t_sp / t_ell:9.2f}   (ellipse / circle cost {t_ell / t_gen_dec:.3f})")
+    print(f"specialised vs general state after 2000 s: max relative deviation {dev_sp:.2e}")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .._jit import hot
+from .._jit import hot, inlined
 from ..status import Status
 
 # method ids (the registry maps names to these)
@@ -50,12 +50,12 @@ W_GLO = 28         # gait scheduling: bounds with the tilt input pinned (3)
 W_GHI = 32         # (3)
 
 
-@hot
+@inlined
 def _finite2(nu):
     return math.isfinite(nu[0]) and math.isfinite(nu[1])
 
 
-@hot
+@inlined
 def weighted_pinv(n, B, nu, AP, weighted, up, use_pref, tol, u):
     """u = u_p + W^-2 B^T (B W^-2 B^T)^-1 (nu - B u_p); returns OK or SINGULAR.
 
@@ -96,7 +96,7 @@ def weighted_pinv(n, B, nu, AP, weighted, up, use_pref, tol, u):
     return OK
 
 
-@hot
+@inlined
 def gait_schedule(B, nu, tol, u):
     """The gait loop's square 2 x 2 inverse (its tilt is scheduled already)."""
     det = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
@@ -342,7 +342,7 @@ def redistributed_pinv(n, B, nu, lo_in, hi_in, AP, p, ws, iws, u):
     return AT_BOUND if any_fixed else OK
 
 
-@hot
+@inlined
 def allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u):
     """Dispatch to the method's kernel; fill u[:n] and return a status code."""
     use_pref = AP[A_PREF] != 0.0 or method == NULLSPACE

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .._jit import hot
+from .._jit import inlined
 from ..errors import ConfigError
 
 __all__ = ["LoopSpec", "LOOPS", "register_loop", "get_loop", "SATURATION_MODELS",
@@ -121,7 +121,7 @@ def get_loop(name: str) -> LoopSpec:
 
 # --- compiled pieces shared by the loops ----------------------------------------------------
 
-@hot
+@inlined
 def thrust_columns(cphi, sphi, P):
     """(1/m) R(phi) J_theta e_i: the acceleration per unit q_i, along phi +- theta."""
     k = P[P_KF] / P[P_MASS]
@@ -131,7 +131,7 @@ def thrust_columns(cphi, sphi, P):
             k * (cphi * ct + sphi * st), k * (sphi * ct - cphi * st))
 
 
-@hot
+@inlined
 def effective_q(w, P):
     """Squared speed the propeller really produces under the plant's saturation model."""
     if P[P_SAT] == SAT_CLIP:
@@ -139,20 +139,20 @@ def effective_q(w, P):
     return w * w
 
 
-@hot
+@inlined
 def split_angle(q1, q2, P):
     """Angle of the net thrust from the mid line: tan d = tan theta (q1 - q2) / (q1 + q2)."""
     return math.atan2(P[P_STH] * (q1 - q2), P[P_CTH] * (q1 + q2))
 
 
-@hot
+@inlined
 def speed_at_limit(w, P):
     """A propeller speed on (or past) omega_min or omega_max."""
     wmin = max(P[P_WMIN], 0.0)
     return w <= wmin + 1e-9 * (1.0 + wmin) or w >= P[P_WMAX]
 
 
-@hot
+@inlined
 def flush_denormals(s):
     """Flush sub-1e-150 values to zero: a state decaying onto a bound (qp's rate bound
     approaches omega_min exponentially) would otherwise sink into denormal numbers, which
@@ -162,6 +162,6 @@ def flush_denormals(s):
             s[j] = 0.0
 
 
-@hot
+@inlined
 def wrap_angle(x):
     return x - 2.0 * math.pi * math.floor(x / (2.0 * math.pi) + 0.5)

@@ -6,7 +6,7 @@ Adding a loop adds one branch to each function here (and its module beside this 
 
 from __future__ import annotations
 
-from .._jit import hot
+from .._jit import inlined
 from . import fl3, fl4, gait
 
 __all__ = ["build_problem", "plant", "record_loop", "speeds", "at_limit", "project"]
@@ -14,7 +14,7 @@ __all__ = ["build_problem", "plant", "record_loop", "speeds", "at_limit", "proje
 FL3, GAIT, FL4 = fl3.CODE, gait.CODE, fl4.CODE
 
 
-@hot
+@inlined
 def build_problem(loop, t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     """Fill the allocation problem at (t, s); return the number of inputs."""
     if loop == FL3:
@@ -24,7 +24,7 @@ def build_problem(loop, t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     return fl4.build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref)
 
 
-@hot
+@inlined
 def plant(loop, t, s, u, P, RP, ref, ds):
     """State derivative of the plant under the inputs u (design section 4)."""
     if loop == FL3:
@@ -35,7 +35,7 @@ def plant(loop, t, s, u, P, RP, ref, ds):
         fl4.derivative(t, s, u, P, RP, ref, ds)
 
 
-@hot
+@inlined
 def record_loop(loop, t, s, u, P, RP, ref, row):
     """The loop's columns of a row; returns the q the propellers realise (for the split)."""
     if loop == FL3:
@@ -45,7 +45,7 @@ def record_loop(loop, t, s, u, P, RP, ref, row):
     return fl4.record(t, s, u, P, RP, ref, row)
 
 
-@hot
+@inlined
 def speeds(loop, s, u, P):
     if loop == FL3:
         return fl3.speeds(s, u, P)
@@ -54,7 +54,7 @@ def speeds(loop, s, u, P):
     return fl4.speeds(s, u, P)
 
 
-@hot
+@inlined
 def at_limit(loop, s, u, P):
     if loop == FL3:
         return fl3.at_limit(s, u, P)
@@ -63,7 +63,7 @@ def at_limit(loop, s, u, P):
     return fl4.at_limit(s, u, P)
 
 
-@hot
+@inlined
 def project(loop, s, P):
     if loop == FL3:
         fl3.project(s, P)

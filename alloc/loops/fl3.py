@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from .._jit import hot
+from .._jit import inlined
 from ..references import kernel as RK
 from .base import (
     P_GAMMA,
@@ -59,7 +59,7 @@ FL3_SPEC = register_loop(LoopSpec(
 W1, W2, ALPHA = 4, 5, 6
 
 
-@hot
+@inlined
 def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     RK.evaluate(RP, t, 3, ref)
     one_r = 1.0 - P[P_R]
@@ -104,7 +104,7 @@ def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     return 3
 
 
-@hot
+@inlined
 def derivative(t, s, u, P, RP, ref, ds):
     phi = (1.0 - P[P_R]) * s[ALPHA]
     q1 = effective_q(s[W1], P)
@@ -125,7 +125,7 @@ def derivative(t, s, u, P, RP, ref, ds):
     ds[ALPHA] = u[2]
 
 
-@hot
+@inlined
 def record(t, s, u, P, RP, ref, row):
     """omega1, omega2, alpha into row[5:8], the inputs from row[11]; returns the realised q."""
     row[5] = s[W1]
@@ -136,18 +136,18 @@ def record(t, s, u, P, RP, ref, row):
     return effective_q(s[W1], P), effective_q(s[W2], P)
 
 
-@hot
+@inlined
 def speeds(s, u, P):
     """The propeller speeds (for the time at a limit and the smallest omega)."""
     return s[W1], s[W2]
 
 
-@hot
+@inlined
 def at_limit(s, u, P):
     return speed_at_limit(s[W1], P) or speed_at_limit(s[W2], P)
 
 
-@hot
+@inlined
 def project(s, P):
     """After a step, put a clamped propeller back on its limit (a limited integrator)."""
     flush_denormals(s)

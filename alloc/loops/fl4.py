@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from .._jit import hot
+from .._jit import inlined
 from ..references import kernel as RK
 from .base import (
     P_EQ27,
@@ -60,7 +60,7 @@ FL4_SPEC = register_loop(LoopSpec(
 W1, W2, DW1, DW2, ALPHA, DALPHA = 4, 5, 6, 7, 8, 9
 
 
-@hot
+@inlined
 def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     RK.evaluate(RP, t, 4, ref)
     one_r = 1.0 - P[P_R]
@@ -122,7 +122,7 @@ def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     return 3
 
 
-@hot
+@inlined
 def derivative(t, s, u, P, RP, ref, ds):
     phi = (1.0 - P[P_R]) * s[ALPHA]
     q1 = effective_q(s[W1], P)
@@ -150,7 +150,7 @@ def derivative(t, s, u, P, RP, ref, ds):
     ds[DALPHA] = u[2]
 
 
-@hot
+@inlined
 def record(t, s, u, P, RP, ref, row):
     row[5] = s[W1]
     row[6] = s[W2]
@@ -163,17 +163,17 @@ def record(t, s, u, P, RP, ref, row):
     return effective_q(s[W1], P), effective_q(s[W2], P)
 
 
-@hot
+@inlined
 def speeds(s, u, P):
     return s[W1], s[W2]
 
 
-@hot
+@inlined
 def at_limit(s, u, P):
     return speed_at_limit(s[W1], P) or speed_at_limit(s[W2], P)
 
 
-@hot
+@inlined
 def project(s, P):
     flush_denormals(s)
     if P[P_SAT] != SAT_CLAMP:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from .._jit import hot
+from .._jit import inlined
 from ..references import kernel as RK
 from .base import (
     P_K1,
@@ -40,7 +40,7 @@ GAIT_SPEC = register_loop(LoopSpec(
     description="gait plan, alpha = beta(t)/(1-r) prescribed, inputs omega^2 (paper eq. 18-20)"))
 
 
-@hot
+@inlined
 def realised_q(q, P):
     """The omega^2 a propeller really produces for the commanded q -- no negative thrust,
     nor more than omega_max^2, unless the plant model is ``none``."""
@@ -49,7 +49,7 @@ def realised_q(q, P):
     return min(max(q, 0.0), P[P_WMAX] * P[P_WMAX])
 
 
-@hot
+@inlined
 def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     RK.evaluate(RP, t, 2, ref)
     cb, sb = RK.direction(ref)
@@ -70,7 +70,7 @@ def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     return 2
 
 
-@hot
+@inlined
 def derivative(t, s, u, P, RP, ref, ds):
     # the plant's own clock: the schedule is a function of time, so it evaluates the
     # reference direction at t itself (the controller may be held over the step)
@@ -85,7 +85,7 @@ def derivative(t, s, u, P, RP, ref, ds):
     ds[3] = c1y * q1 + c2y * q2
 
 
-@hot
+@inlined
 def record(t, s, u, P, RP, ref, row):
     q1 = realised_q(u[0], P)
     q2 = realised_q(u[1], P)
@@ -97,7 +97,7 @@ def record(t, s, u, P, RP, ref, row):
     return q1, q2
 
 
-@hot
+@inlined
 def speeds(s, u, P):
     """Root of the omega^2 the plant realises (signed under ``none``)."""
     q1 = realised_q(u[0], P)
@@ -105,7 +105,7 @@ def speeds(s, u, P):
     return math.copysign(math.sqrt(abs(q1)), q1), math.copysign(math.sqrt(abs(q2)), q2)
 
 
-@hot
+@inlined
 def at_limit(s, u, P):
     wmin = max(P[P_WMIN], 0.0)
     wmax = P[P_WMAX]
@@ -115,6 +115,6 @@ def at_limit(s, u, P):
     return False
 
 
-@hot
+@inlined
 def project(s, P):
     flush_denormals(s)

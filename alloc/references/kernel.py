@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .._jit import hot
+from .._jit import inlined
 
 __all__ = ["pack", "evaluate", "direction", "turn_rate", "turn_accel", "angle", "N_HEAD"]
 
@@ -34,7 +34,7 @@ def pack(omega: float, centre, coef, winding: int, d0: float) -> np.ndarray:
     return RP
 
 
-@hot
+@inlined
 def evaluate(RP, t, order, ref):
     """Fill ``ref[0..order]`` (rows: position, velocity, acceleration, jerk, snap)."""
     K = int(RP[R_K])
@@ -70,7 +70,7 @@ def evaluate(RP, t, order, ref):
             ck = cn
 
 
-@hot
+@inlined
 def direction(ref):
     """Unit vector (cos beta, sin beta) of the reference acceleration."""
     ax = ref[2, 0]
@@ -79,7 +79,7 @@ def direction(ref):
     return ax / n, ay / n
 
 
-@hot
+@inlined
 def turn_rate(ref):
     """beta' = (a x j) / |a|^2 (needs order >= 3)."""
     ax = ref[2, 0]
@@ -87,7 +87,7 @@ def turn_rate(ref):
     return (ax * ref[3, 1] - ay * ref[3, 0]) / (ax * ax + ay * ay)
 
 
-@hot
+@inlined
 def turn_accel(ref, db):
     """beta'' = (a x s) / |a|^2 - 2 beta' (a . j) / |a|^2 (needs order 4)."""
     ax = ref[2, 0]
@@ -96,7 +96,7 @@ def turn_accel(ref, db):
     return ((ax * ref[4, 1] - ay * ref[4, 0]) - 2.0 * db * (ax * ref[3, 0] + ay * ref[3, 1])) / a2
 
 
-@hot
+@inlined
 def angle(RP, t, ref):
     """beta(t), continuous: w Omega t + d0 plus the wrapped remainder."""
     lin = RP[R_WIND] * RP[R_OMEGA] * t + RP[R_D0]

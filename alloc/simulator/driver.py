@@ -253,11 +253,11 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
         t_end = n_steps * h
         if rows == 0 or out[rows - 1, 0] < t_end - 0.5 * h:
             if use_kernel:
-                I.record_final(loop.code, method, need_pref, P, RP, AP, s, t_end, out[rows],
-                               ws, iws, *work)
+                rows = I.record_final(loop.code, method, need_pref, P, RP, AP, s, t_end, rows,
+                                      out, info, ws, iws, *work)
             else:
                 stepper.final(s, t_end, out[rows])
-            rows += 1
+                rows += 1
         steps_done = n_steps
     else:
         steps_done = int(round(info[I.I_STOP_T] / h))

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from .._jit import hot
+from .._jit import hot, inlined
 from ..allocators import kernel as K
 from ..loops import dispatch as D
 from ..loops.base import split_angle
@@ -40,7 +40,7 @@ def new_info() -> np.ndarray:
     return info
 
 
-@hot
+@inlined
 def record_row(loop, t, s, u, status, P, RP, ref, row):
     """Write one output row (see ``LoopSpec.columns``); ref holds the reference at t."""
     row[0] = t
@@ -57,7 +57,7 @@ def record_row(loop, t, s, u, status, P, RP, ref, row):
     row[n - 1] = status
 
 
-@hot
+@inlined
 def note_step(loop, t, s, u, st, P, info):
     """Per-step bookkeeping of both drivers: time at a limit and the smallest omega."""
     if st == _AT_BOUND or D.at_limit(loop, s, u, P):
@@ -70,7 +70,7 @@ def note_step(loop, t, s, u, st, P, info):
         info[I_MIN_OMEGA] = m
 
 
-@hot
+@inlined
 def count_allocation(status, t, info):
     info[I_NALLOC] += 1
     if status == _FALLBACK:
@@ -81,63 +81,66 @@ def count_allocation(status, t, info):
         info[I_NBOUND] += 1
 
 
-@hot
+@inlined
 def _control(loop, method, need_pref, t, s, P, RP, AP, ref, B, nu, lo, hi, up, ws, iws, u):
     n = D.build_problem(loop, t, s, P, RP, ref, B, nu, lo, hi, up, need_pref)
     return K.allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u)
 
 
 @hot
-def _stage(loop, method, need_pref, t, c, s, kin, sampled, P, RP, AP, ref, refp, B, nu, lo,
-           hi, up, ws, iws, u, y, kout, info):
-    """One inner ode3 stage: y = s + c kin, the controller at (t + c, y) unless sampled, and
-    the plant's derivative into kout.  A stopping status is recorded in info."""
-    for j in range(s.shape[0]):
-        y[j] = s[j] + c * kin[j]
-    st = _OK
-    if not sampled:
-        st = _control(loop, method, need_pref, t + c, y, P, RP, AP, ref, B, nu, lo, hi, up, ws,
-                      iws, u)
-        count_allocation(st, t + c, info)
-        if st >= _STOPPING:
-            info[I_STOP] = st
-            info[I_STOP_T] = t + c
-            return st
-    D.plant(loop, t + c, y, u, P, RP, refp, kout)
-    return st
-
-
-@hot
 def run_compiled(loop, method, need_pref, P, RP, AP, s, t0, dt, step0, n_steps, every,
                  sampled, out, row0, info, ws, iws, ref, refp, B, nu, lo, hi, up, u, k1, k2,
                  k3, y):
-    """Advance ``s`` in place by up to ``n_steps`` ode3 steps; return rows written so far."""
+    """Advance ``s`` in place by up to ``n_steps`` ode3 steps; return rows written so far.
+
+    ``n_steps = -1`` instead evaluates the controller once at ``t0 + step0 dt`` and writes
+    its row (the end of a run): one compiled function serves both, so it is compiled once.
+    The three stages share one body (the controller and plant appear once in the code).
+    """
     ns = s.shape[0]
     rows = row0
     h = dt
+    if n_steps < 0:
+        t = t0 + step0 * h
+        st = _control(loop, method, need_pref, t, s, P, RP, AP, ref, B, nu, lo, hi, up, ws,
+                      iws, u)
+        record_row(loop, t, s, u, st, P, RP, ref, out[rows])
+        return rows + 1
     for i in range(n_steps):
         k = step0 + i
         t = t0 + k * h
-        st = _control(loop, method, need_pref, t, s, P, RP, AP, ref, B, nu, lo, hi, up, ws,
-                      iws, u)
-        count_allocation(st, t, info)
-        if st >= _STOPPING or k % every == 0:
-            record_row(loop, t, s, u, st, P, RP, ref, out[rows])
-            rows += 1
-        if st >= _STOPPING:
-            info[I_STOP] = st
-            info[I_STOP_T] = t
-            return rows
-        note_step(loop, t, s, u, st, P, info)
-        D.plant(loop, t, s, u, P, RP, refp, k1)
-        st = _stage(loop, method, need_pref, t, 0.5 * h, s, k1, sampled, P, RP, AP, ref, refp,
-                    B, nu, lo, hi, up, ws, iws, u, y, k2, info)
-        if st >= _STOPPING:
-            return rows
-        st = _stage(loop, method, need_pref, t, 0.75 * h, s, k2, sampled, P, RP, AP, ref,
-                    refp, B, nu, lo, hi, up, ws, iws, u, y, k3, info)
-        if st >= _STOPPING:
-            return rows
+        for stage in range(3):
+            if stage == 0:
+                c = 0.0
+                kin = k1  # unused at stage 0
+                kout = k1
+                for j in range(ns):
+                    y[j] = s[j]
+            elif stage == 1:
+                c = 0.5 * h
+                kin = k1
+                kout = k2
+            else:
+                c = 0.75 * h
+                kin = k2
+                kout = k3
+            if stage > 0:
+                for j in range(ns):
+                    y[j] = s[j] + c * kin[j]
+            if stage == 0 or not sampled:
+                st = _control(loop, method, need_pref, t + c, y, P, RP, AP, ref, B, nu, lo,
+                              hi, up, ws, iws, u)
+                count_allocation(st, t + c, info)
+                if stage == 0 and (st >= _STOPPING or k % every == 0):
+                    record_row(loop, t, s, u, st, P, RP, ref, out[rows])
+                    rows += 1
+                if st >= _STOPPING:
+                    info[I_STOP] = st
+                    info[I_STOP_T] = t + c
+                    return rows
+                if stage == 0:
+                    note_step(loop, t, s, u, st, P, info)
+            D.plant(loop, t + c, y, u, P, RP, refp, kout)
         finite = True
         for j in range(ns):
             y[j] = s[j] + h * (2.0 / 9.0 * k1[j] + 1.0 / 3.0 * k2[j] + 4.0 / 9.0 * k3[j])
@@ -153,13 +156,11 @@ def run_compiled(loop, method, need_pref, P, RP, AP, s, t0, dt, step0, n_steps, 
     return rows
 
 
-@hot
-def record_final(loop, method, need_pref, P, RP, AP, s, t, out_row, ws, iws, ref, refp, B, nu,
-                 lo, hi, up, u, k1, k2, k3, y):
-    """Evaluate the controller once at the end time and write its row."""
-    st = _control(loop, method, need_pref, t, s, P, RP, AP, ref, B, nu, lo, hi, up, ws, iws, u)
-    record_row(loop, t, s, u, st, P, RP, ref, out_row)
-    return st
+def record_final(loop, method, need_pref, P, RP, AP, s, t, out_row_index, out, info, ws, iws,
+                 *work):
+    """Evaluate the controller once at the end time t and write its row; returns rows."""
+    return run_compiled(loop, method, need_pref, P, RP, AP, s, t, 1.0, 0, -1, 1, False, out,
+                        out_row_index, info, ws, iws, *work)
 
 
 def workspace(n_state: int) -> tuple[np.ndarray, ...]:
