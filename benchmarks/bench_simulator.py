@@ -11,7 +11,9 @@
    scalar numba function (no allocator seam, no recorder, no parameter vectors), side by
    side with the general path (loop dispatch, Fourier reference, allocator dispatch,
    bookkeeping), decimated and with every step recorded; and the ellipse against the circle.
-Each figure is the best of a few repeats (the machine is shared; the best is the least noisy).
+Each figure is the best of a few repeats of the process's CPU time (``time.process_time``:
+the kernels are single-threaded, so on an idle machine it equals the wall time, and on a
+shared one it leaves out the time other processes held the core).
 """
 
 from __future__ import annotations
@@ -113,9 +115,9 @@ def specialised_fl3_pinv(n_steps, h, m, kf, th, r, R, V, k1, k2, k3, x, y, vx, v
 def best(fn, repeats: int = 3) -> tuple[float, object]:
     out, tmin = None, math.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = fn()
-        tmin = min(tmin, time.perf_counter() - t0)
+        tmin = min(tmin, time.process_time() - t0)
     return tmin, out
 
 
