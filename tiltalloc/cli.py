@@ -99,6 +99,12 @@ def _cmd_scenarios(args) -> int:
     print("--set keys:")
     for key, f in SCENARIO_KEYS.items():
         print(f"  {key:26s} {f.describe()}")
+    from .alloc.references import REFERENCE_KINDS
+
+    for kind, cls in REFERENCE_KINDS.items():
+        print(f"reference keys of kind {kind}:")
+        for k, (_, _, text) in cls.keys.items():
+            print(f"  {'reference.' + k:26s} {text}")
     return 0
 
 
