@@ -79,6 +79,10 @@ class Allocator(ABC):
     description: ClassVar[str] = ""
     loops: ClassVar[tuple[str, ...]] = ("fl3", "gait", "fl4")
     kernel_id: ClassVar[int | None] = None
+    #: claims the conformance battery (:mod:`tiltalloc.testing`) checks: the method keeps u
+    #: inside [lo, hi], so omega inside its limits; it holds the thrust split still
+    honours_limits: ClassVar[bool] = False
+    holds_split: ClassVar[bool] = False
 
     def __init__(self, **options):
         self.options = dict(options)

@@ -36,6 +36,7 @@ class NullSpace(CompiledAllocator):
 
     description = "pinv + (I - B+B) u_pref: null-space term holding the thrust split"
     kernel_id = kernel.NULLSPACE
+    holds_split = True
     loops = ("fl3", "fl4")
 
 
@@ -53,6 +54,8 @@ class GaitSchedule(CompiledAllocator):
 
     description = "gait scheduling: alpha rate prescribed, square system in omega"
     kernel_id = kernel.GAIT
+    honours_limits = True
+    holds_split = True
     loops = ("fl3", "fl4")
 
 
@@ -68,6 +71,7 @@ class ActiveSetQP(CompiledAllocator):
 
     description = "bounded least squares under the omega limits, native active-set solver"
     kernel_id = kernel.QP
+    honours_limits = True
 
     def reset(self) -> None:
         super().reset()
@@ -81,6 +85,7 @@ class RedistributedPinv(CompiledAllocator):
 
     description = "redistributed pseudo-inverse: saturated inputs fixed, rest re-allocated"
     kernel_id = kernel.RPI
+    honours_limits = True
 
 
 # The library-backed references (qp-osqp, qp-<qpsolvers backend>, qp-cvxpy) register

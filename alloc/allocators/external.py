@@ -218,6 +218,7 @@ class QPAllocator(Allocator):
 
     loops: ClassVar[tuple[str, ...]] = ("fl3", "gait", "fl4")
     kernel_id: ClassVar[int | None] = None
+    honours_limits: ClassVar[bool] = True  # the bounded problem, solved to tolerance
     library: ClassVar[str] = ""
 
     def __init__(self, **options):
