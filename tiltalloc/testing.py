@@ -26,7 +26,8 @@ item                                              property
 ``test_tracks_circle[LOOP]``                      every loop the method applies to tracks the
                                                   circle: error <= ``TRACK_TOL`` after
                                                   ``TRACK_AFTER`` in a ``DURATION`` run
-``test_tracks_ellipse[LOOP]``                     the same on the built-in ``ellipse``
+``test_tracks_ellipse[LOOP]``                     the same on the ellipse of the built-in
+                                                  scenario ``ellipse``
 ``test_finite_on_random_problems[LOOP]``          ``allocate()`` on random problems of the
                                                   loop's shape: finite ``u`` of the right
                                                   shape and a valid status
@@ -77,7 +78,8 @@ __all__ = ["assert_tracks", "assert_respects_limits", "assert_holds_split",
            "assert_no_nonfinite", "assert_converges_from", "assert_certified",
            "assert_allocates_finite", "assert_allocates_within_bounds", "random_problems",
            "degenerate_problems", "random_starts", "conformance", "Conformance",
-           "resolve_allocator", "load_spec", "DURATION", "TRACK_TOL", "TRACK_AFTER",
+           "resolve_allocator", "load_spec", "ellipse_scenario", "DURATION", "TRACK_TOL",
+           "TRACK_AFTER",
            "SPLIT_MAX_ANGLE", "START_POSITION", "START_VELOCITY", "STARTS", "LIMIT_OVERRIDES",
            "MASS_MISMATCH", "MISMATCH_TOL", "N_RANDOM_PROBLEMS", "DEGENERATE_CASES"]
 
@@ -101,18 +103,20 @@ LIMIT_OVERRIDES: dict[str, dict[str, Any]] = {
 }
 #: loops whose problem has a null space (where a split can drift or be held)
 SPLIT_LOOPS = ("fl3", "fl4")
-#: the built-in scenario of each loop on the circle, and on the ellipse where there is one
+#: the built-in scenario of each loop on the circle; on the ellipse every loop flies the
+#: reference of the built-in scenario ``ellipse`` (FL3 on an ellipse 12 m x 8 m)
 CIRCLE_SCENARIOS = {"fl3": "fl3", "gait": "gait", "fl4": "fl4"}
-ELLIPSE_SCENARIOS = {"fl3": "ellipse"}
+ELLIPSE = "ellipse"
 DEGENERATE_CASES = ("singular-B", "nonfinite-nu", "nonfinite-B", "empty-box")
 #: statuses allowed where the input itself is not finite
 _NONFINITE_OK = ("fallback", "singular", "nonfinite")
 
 
-def _status_api():
-    from tiltalloc.alloc.allocators import STATUS_NAMES
+def _status_names() -> tuple[str, ...]:
+    """Labels of the statuses an allocation may return, indexed by code (OK .. NONFINITE)."""
+    from tiltalloc.alloc.status import Status
 
-    return STATUS_NAMES
+    return tuple(st.label for st in Status if st <= Status.NONFINITE)
 
 
 def _label(result) -> str:
@@ -293,14 +297,13 @@ def assert_no_nonfinite(result) -> None:
         i, j = np.argwhere(bad)[0]
         raise AssertionError(f"{_label(result)}: column {result.columns[j]!r} is {d[i, j]} "
                              f"at t = {d[i, 0]:.4g} s (row {i})")
-    names = _status_api()
+    names = _status_names()
     st = result["status"].astype(int)
-    if "nonfinite" in names:
-        code = names.index("nonfinite")
-        if np.any(st == code):
-            i = int(np.argmax(st == code))
-            raise AssertionError(f"{_label(result)}: allocation status 'nonfinite' at t = "
-                                 f"{_t_of(result, i):.4g} s")
+    code = names.index("nonfinite")
+    if np.any(st == code):
+        i = int(np.argmax(st == code))
+        raise AssertionError(f"{_label(result)}: allocation status 'nonfinite' at t = "
+                             f"{_t_of(result, i):.4g} s")
 
 
 # --- allocator resolution -----------------------------------------------------------------
@@ -657,7 +660,7 @@ def assert_allocates_finite(allocator, problems: Iterable, nonfinite_input: bool
     ``allocator`` is an Allocator instance (or class, or registered name).
     """
     alloc = resolve_allocator(allocator).make()
-    names = _status_api()
+    names = _status_names()
     bad = []
     problems = list(problems)
     for k, p in enumerate(problems):
@@ -711,14 +714,24 @@ def _who(alloc) -> str:
 
 # --- the conformance battery --------------------------------------------------------------
 
-def _scenario_available(name: str) -> bool:
-    from tiltalloc.alloc import ConfigError, load_scenario
+def ellipse_scenario(loop: str):
+    """``loop``'s built-in scenario flying the reference of the built-in ``ellipse``, or
+    None where this tiltalloc has no scenario ``ellipse``."""
+    import copy
+
+    from tiltalloc.alloc import ConfigError, Scenario, load_scenario
 
     try:
-        load_scenario(name)
+        ell = load_scenario(ELLIPSE)
     except ConfigError:
-        return False
-    return True
+        return None
+    if ell.loop.name == loop:
+        return ell
+    ref = {k: v for k, v in ell.flat().items() if k.startswith("reference.")}
+    sc = load_scenario(CIRCLE_SCENARIOS[loop]).with_overrides(ref)
+    data = copy.deepcopy(sc.data)
+    data["name"] = f"{ELLIPSE}-{loop}"
+    return Scenario(data, sc.overrides)
 
 
 def _key_available(key: str, value: Any) -> bool:
@@ -761,8 +774,6 @@ class Conformance:
         loops = [lp for lp in ("fl3", "gait", "fl4") if lp in target.loops]
         if name == "test_holds_split":
             loops = [lp for lp in loops if lp in SPLIT_LOOPS]
-        elif name == "test_tracks_ellipse":
-            loops = [lp for lp in loops if lp in ELLIPSE_SCENARIOS]
         if "case" in metafunc.fixturenames:
             metafunc.parametrize(("loop", "case"), [(lp, c) for lp in loops
                                                     for c in DEGENERATE_CASES],
@@ -776,8 +787,9 @@ class Conformance:
             metafunc.parametrize("loop", loops)
 
     # shared runs (the same run serves several checks)
-    def _run(self, scenario: str, overrides: dict[str, Any] | None = None):
-        key = (scenario, tuple(sorted((overrides or {}).items(), key=str)))
+    def _run(self, scenario, overrides: dict[str, Any] | None = None):
+        key = (getattr(scenario, "name", scenario),
+               tuple(sorted((overrides or {}).items(), key=str)))
         runs = type(self)._runs
         if key not in runs:
             runs[key] = _run(scenario, type(self).target.make(scenario), overrides)
@@ -800,10 +812,10 @@ class Conformance:
     def test_tracks_ellipse(self, loop):
         import pytest
 
-        name = ELLIPSE_SCENARIOS[loop]
-        if not _scenario_available(name):
-            pytest.skip(f"scenario {name!r} not available")
-        res = self._run(name)
+        sc = ellipse_scenario(loop)
+        if sc is None:
+            pytest.skip(f"scenario {ELLIPSE!r} not available")
+        res = self._run(sc)
         assert_no_nonfinite(res)
         assert_tracks(res)
 
