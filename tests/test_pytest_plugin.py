@@ -287,3 +287,17 @@ def test_the_example_passes_as_ci_runs_it(pytester):
         assert "'plant.mass' not available" in line
     assert "test_tracks_and_holds_the_split[fl3] PASSED" in out
     assert "test_keeps_omega_above_its_minimum PASSED" in out
+
+
+def test_the_distribution_lists_every_package():
+    """The wheel must hold every package the plugin imports (setuptools' list is explicit)."""
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(cfg["packages"])
+    found = set()
+    for name, folder in cfg["package-dir"].items():
+        for init in (ROOT / folder).rglob("__init__.py"):
+            rel = init.parent.relative_to(ROOT / folder).parts
+            found.add(".".join((name, *rel)))
+    assert found <= listed, sorted(found - listed)

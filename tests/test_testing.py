@@ -200,3 +200,27 @@ def test_load_spec_accepts_names_and_module_paths_and_says_what_is_wrong():
                        (":", "empty module or name")]:
         with pytest.raises(ValueError, match=re.escape(what)):
             load_spec(spec)
+
+
+def test_the_random_starts_go_through_the_sweep_engine_where_there_is_one(monkeypatch):
+    """With an engine, each start is one task of ``execute(fn, tasks, on_result, ...)``, run
+    in this process unless a scheduler is named; the records are those of the plain loop."""
+    import tiltalloc.testing as T
+
+    plain = assert_converges_from("gait", "pinv", starts=3, seed=4)
+    calls = []
+
+    def execute(fn, tasks, on_result, *, scheduler=None, in_process=False, total=None):
+        calls.append((scheduler, in_process, total))
+        for task in reversed(list(tasks)):  # completion order is not submission order
+            on_result(task, fn(*task))
+        return "in process"
+
+    monkeypatch.setattr(T, "_sweep_execute", lambda: execute)
+    via = assert_converges_from("gait", "pinv", starts=3, seed=4)
+    assert calls == [(None, True, 3)]
+    assert [r["overrides"] for r in via] == [r["overrides"] for r in plain]
+    assert [r["max_error"] for r in via] == [r["max_error"] for r in plain]
+    monkeypatch.setattr(T, "_sweep_execute", lambda: None)
+    with pytest.raises(ValueError, match="needs the sweep engine"):
+        assert_converges_from("gait", "pinv", starts=1, scheduler="tcp://127.0.0.1:1")

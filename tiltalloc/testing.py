@@ -408,26 +408,64 @@ def random_starts(scenario, count: int = STARTS, seed: int = 0,
     return out
 
 
-def _sweep_engine():
-    """The sweep engine's in-process runner where this tiltalloc has one, else None."""
+def _sweep_execute():
+    """The sweep engine's ``execute`` where this tiltalloc has one (else None)."""
     try:
-        from tiltalloc.analysis import sweep  # noqa: F401
+        from tiltalloc.analysis import sweep
     except ImportError:
         return None
-    return getattr(sweep, "run_overrides", None)
+    return getattr(sweep, "execute", None)
+
+
+def _one_start(i: int, scenario, allocator, overrides: dict[str, Any], duration: float,
+               after: float) -> tuple[int, dict[str, Any]]:
+    """Random start ``i``: the numbers :func:`assert_converges_from` judges (a task of the
+    sweep engine, so module-level and importable by reference)."""
+    res = _run(scenario, allocator, overrides, duration)
+    t, err = res["t"], res["err"]
+    win = t >= after
+    e = float(np.max(err[win])) if res.ok and np.any(win) else math.inf
+    return i, {"overrides": overrides, "status": str(res.status), "stop_time": res.stop_time,
+               "max_error": e, "final_error": float(err[-1])}
+
+
+def _run_starts(sc, target, draws, duration: float, after: float,
+                scheduler: str | None) -> list[dict[str, Any]]:
+    tasks = [(i, sc, target.make(sc), ov, duration, after) for i, ov in enumerate(draws)]
+    execute = _sweep_execute()
+    if execute is None:
+        if scheduler is not None:
+            raise ValueError("scheduler= needs the sweep engine (tiltalloc.analysis.sweep), "
+                             "which this tiltalloc does not have")
+        return [_one_start(*task)[1] for task in tasks]
+    out: dict[int, dict[str, Any]] = {}
+
+    def on_result(task, result):
+        i, rec = result
+        out[i] = rec
+        return len(out)
+
+    # in this process unless a cluster is named: the battery's few short runs take less
+    # than a cluster's start-up, and a test file's allocator need not import in a worker
+    execute(_one_start, tasks, on_result, scheduler=scheduler,
+            in_process=scheduler is None, total=len(tasks))
+    return [out[i] for i in range(len(tasks))]
 
 
 def assert_converges_from(scenario, allocator, starts: int = STARTS, seed: int = 0, *,
                           position: float = START_POSITION, velocity: float = START_VELOCITY,
                           duration: float = DURATION, tol: float = TRACK_TOL,
                           after: float = TRACK_AFTER,
-                          overrides: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+                          overrides: dict[str, Any] | None = None,
+                          scheduler: str | None = None) -> list[dict[str, Any]]:
     """Assert the loop tracks from ``starts`` random initial states.
 
     The starts come from :func:`random_starts` (uniform in ``|dp| <= position``,
     ``|dv| <= velocity`` around the scenario's initial state); each run lasts ``duration``
     and must keep its error within ``tol`` for ``t >= after``.  The runs go through the
-    sweep engine where this tiltalloc has one, else they run here, one after the other.
+    sweep engine (``tiltalloc.analysis.sweep.execute``) where this tiltalloc has one --
+    in this process, or on the Dask cluster at ``scheduler`` -- else they run here, one
+    after the other.
 
     Parameters
     ----------
@@ -441,6 +479,9 @@ def assert_converges_from(scenario, allocator, starts: int = STARTS, seed: int =
         Run length [s], error bound [m] and start of the checked window [s].
     overrides : dict, optional
         Further scenario keys for every run.
+    scheduler : str, optional
+        A Dask scheduler address (``tcp://HOST:PORT``) to run the starts on; needs the
+        sweep engine and an allocator the workers can import.
 
     Returns
     -------
@@ -462,15 +503,9 @@ def assert_converges_from(scenario, allocator, starts: int = STARTS, seed: int =
     draws = random_starts(sc, starts, seed, position, velocity)
     p0 = np.asarray(sc.get("initial.position"), dtype=float)
     v0 = np.asarray(sc.get("initial.velocity"), dtype=float)
-    records = []
-    for ov in draws:
-        res = _run(sc, target.make(sc), ov, duration)
-        t, err = res["t"], res["err"]
-        win = t >= after
-        e = float(np.max(err[win])) if res.ok and np.any(win) else math.inf
-        records.append({"overrides": ov, "status": res.status, "stop_time": res.stop_time,
-                        "max_error": e, "final_error": float(err[-1]),
-                        "converged": bool(res.ok and e <= tol)})
+    records = _run_starts(sc, target, draws, duration, after, scheduler)
+    for r in records:
+        r["converged"] = bool(r["status"] == "ok" and r["max_error"] <= tol)
     bad = [r for r in records if not r["converged"]]
     if bad:
         lines = []
