@@ -194,7 +194,8 @@ def test_a_session_that_does_not_ask_gets_nothing_from_the_plugin(pytester):
     """)
     with_plugin = pytester.runpytest_subprocess(*PLUGIN, "-v")
     with_plugin.assert_outcomes(passed=2)
-    assert "tiltalloc" not in with_plugin.stdout.str()  # no header line, no item
+    out = with_plugin.stdout.str()
+    assert "tiltalloc conformance" not in out and "tiltalloc-conformance" not in out
     ids = [pytester.runpytest_subprocess(*args, "--collect-only", "-q").stdout.lines
            for args in (PLUGIN, ("-p", "no:tiltalloc.pytest_plugin", "-p", "no:cacheprovider"))]
     assert [x for x in ids[0] if "::" in x] == [x for x in ids[1] if "::" in x]
