@@ -224,3 +224,28 @@ def test_the_random_starts_go_through_the_sweep_engine_where_there_is_one(monkey
     monkeypatch.setattr(T, "_sweep_execute", lambda: None)
     with pytest.raises(ValueError, match="needs the sweep engine"):
         assert_converges_from("gait", "pinv", starts=1, scheduler="tcp://127.0.0.1:1")
+
+
+def _boundary_errors(loop, position, velocity, n_p=8, n_v=16):
+    """Largest error after 20 s of pinv from starts on the boundary of the neighbourhood."""
+    from tiltalloc.testing import DURATION, TRACK_AFTER
+
+    out = []
+    for a in np.linspace(0, 2 * np.pi, n_p, endpoint=False):
+        for b in np.linspace(0, 2 * np.pi, n_v, endpoint=False):
+            ov = {"initial.position": [position * np.cos(a), position * np.sin(a)],
+                  "initial.velocity": [velocity * np.cos(b), velocity * np.sin(b)]}
+            r = simulate(loop, "pinv", duration=DURATION, every=10, overrides=ov)
+            out.append(r["err"][r.t >= TRACK_AFTER].max() if r.ok else np.inf)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("loop", ["fl3", "gait", "fl4"])
+def test_pinv_converges_from_the_whole_neighbourhood_of_the_random_starts(loop):
+    """The documented neighbourhood is one where the built-in pinv converges from every
+    start (its boundary, where the starts are hardest, on a grid of directions)."""
+    from tiltalloc.testing import START_POSITION, START_VELOCITY, TRACK_TOL
+
+    assert _boundary_errors(loop, START_POSITION, START_VELOCITY).max() <= TRACK_TOL
+    if loop == "fl3":  # and not much further: half as fast again, some starts are lost
+        assert _boundary_errors(loop, START_POSITION, 1.5 * START_VELOCITY).max() > 1.0

@@ -62,6 +62,7 @@ scenario's initial position and velocity (uniform in each disc), is where the bu
 ``pinv`` converges from every start in all three loops: on a grid of 24 x 24 directions on
 its boundary FL3 + ``pinv`` keeps both propellers above 11 rad/s; the first starts from
 which it loses the circle lie at ``|dv|`` = 0.75 m/s (a propeller speed crosses zero).
+``tests/test_testing.py`` checks both on a grid of directions.
 """
 
 from __future__ import annotations
