@@ -249,3 +249,34 @@ def test_pinv_converges_from_the_whole_neighbourhood_of_the_random_starts(loop):
     assert _boundary_errors(loop, START_POSITION, START_VELOCITY).max() <= TRACK_TOL
     if loop == "fl3":  # and not much further: half as fast again, some starts are lost
         assert _boundary_errors(loop, START_POSITION, 1.5 * START_VELOCITY).max() > 1.0
+
+
+@pytest.mark.parametrize("loop", ["fl3", "gait", "fl4"])
+def test_the_mass_mismatch_bound_holds_the_loops_own_offset(loop):
+    """The battery's bound under a 10 % mass mismatch, checked without the realism keys: the
+    controller's loop (model mass) drives a plant of another mass, integrated by SciPy.  The
+    loop settles at a steady offset below MISMATCH_TOL, and not far below: a bound of the
+    right size, not one nothing can fail."""
+    from scipy.integrate import solve_ivp
+
+    from tiltalloc.alloc import ClosedLoop, load_scenario
+    from tiltalloc.testing import DURATION, MASS_MISMATCH, MISMATCH_TOL, TRACK_AFTER
+
+    sc = load_scenario(loop)
+    ref = sc.reference
+    for sign in (1, -1):
+        ctrl = ClosedLoop(sc, "pinv")
+        plant = ClosedLoop(sc.with_overrides(
+            {"vehicle.mass": sc.get("vehicle.mass") * (1 + sign * MASS_MISMATCH)}), "pinv")
+
+        def rhs(t, s, ctrl=ctrl, plant=plant):
+            return plant.derivative(t, s, ctrl.control(t, s)[0])
+
+        t = np.linspace(TRACK_AFTER, DURATION, 26)
+        sol = solve_ivp(rhs, (0.0, DURATION), sc.initial_state(), t_eval=t, rtol=1e-7,
+                        atol=1e-9)
+        assert sol.success
+        p_ref = np.array([ref.evaluate(ti)[0] for ti in t])
+        err = np.hypot(sol.y[0] - p_ref[:, 0], sol.y[1] - p_ref[:, 1])
+        assert 0.1 * MISMATCH_TOL < err.max() < MISMATCH_TOL
+        assert np.ptp(err) < 1e-2 * err.max()  # settled: a steady offset, not a drift
