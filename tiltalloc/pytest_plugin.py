@@ -47,7 +47,7 @@ def pytest_configure(config: pytest.Config) -> None:
 
     search = [str(config.invocation_params.dir), str(config.rootpath)]
     targets = []
-    for spec in specs:
+    for spec in dict.fromkeys(specs):  # once each, in the order given
         try:
             obj = load_spec(spec, search)
             targets.append((spec, obj, resolve_allocator(obj)))
