@@ -26,6 +26,9 @@ from .vehicle import Vehicle
 __all__ = ["Scenario", "load_scenario", "builtin_scenarios", "SCENARIO_KEYS"]
 
 
+_REQUIRED = object()  # a key every scenario file must give
+
+
 @dataclass(frozen=True)
 class _Field:
     kind: str                 # float, int, bool, str, floats
@@ -35,6 +38,9 @@ class _Field:
     length: int | None = None  # for floats; None = the loop's number of gains, -1 = any
     choices: tuple[str, ...] = ()
     allow_inf: bool = False
+    unit: str = ""            # shown by `tiltalloc scenarios`
+    help: str = ""
+    default: Any = _REQUIRED  # a key a file may leave out (None: "the controller's value")
 
     def describe(self) -> str:
         if self.kind == "str" and self.choices:
@@ -53,8 +59,22 @@ class _Field:
         what = "an integer" if self.kind == "int" else "a number"
         return what + rng
 
+    def explain(self) -> str:
+        """Accepted values, unit, meaning and default (the ``tiltalloc scenarios`` line)."""
+        out = self.describe()
+        if self.unit:
+            out += f" [{self.unit}]"
+        if self.help:
+            out += f": {self.help}"
+        if self.default is not _REQUIRED and self.default is not None:
+            d = self.default
+            d = ",".join(f"{x:g}" for x in d) if isinstance(d, list) else d
+            out += f" (default {d:g})" if isinstance(d, float) else f" (default {d})"
+        return out
+
 
 POS = dict(lo=0.0, lo_open=True)
+NONNEG = dict(lo=0.0)
 SCENARIO_KEYS: dict[str, _Field] = {
     "vehicle.mass": _Field("float", **POS),
     "vehicle.k_f": _Field("float", **POS),
@@ -87,7 +107,61 @@ SCENARIO_KEYS: dict[str, _Field] = {
     "allocator.output_weights": _Field("floats", length=2, lo=0.0, lo_open=True),
     "allocator.use_preference": _Field("bool"),
     "allocator.max_iter": _Field("int", lo=1),
+    # --- realism (alloc/loops/realism.py): every one off by default ----------------------
+    "plant.mass": _Field("float", **POS, unit="kg", default=None,
+                         help="the plant's mass (left out: vehicle.mass)"),
+    "plant.k_f": _Field("floats", length=2, **POS, unit="N s^2", default=None,
+                        help="the plant's thrust coefficient per propeller (left out: "
+                             "vehicle.k_f)"),
+    "plant.inertia_top": _Field("float", **POS, unit="kg m^2", default=None,
+                                help="the plant's top disc inertia (left out: the vehicle's)"),
+    "plant.inertia_bottom": _Field("float", **POS, unit="kg m^2", default=None,
+                                   help="the plant's bottom disc inertia (left out: the "
+                                        "vehicle's)"),
+    "plant.theta": _Field("float", lo=0.0, lo_open=True, hi=math.pi / 2 - 1e-9, unit="rad",
+                          default=None, help="the plant's propeller angle (left out: the "
+                                             "vehicle's)"),
+    "motor.time_constant": _Field("float", **NONNEG, unit="s", default=0.0,
+                                  help="first-order lag from commanded to realised omega "
+                                       "(0 = ideal motors)"),
+    "motor.max_rate": _Field("float", **POS, allow_inf=True, unit="rad/s^2", default=math.inf,
+                             help="cap on |omega'| in the plant; in fl3 also an allocation "
+                                  "bound (inf = none)"),
+    "fault.time": _Field("float", **NONNEG, allow_inf=True, unit="s", default=math.inf,
+                         help="time of the propeller fault (inf = none)"),
+    "fault.propeller": _Field("int", lo=1, hi=2, default=2, help="the failing propeller"),
+    "fault.kind": _Field("str", choices=("loss", "stuck"), default="loss",
+                         help="loss: thrust x effectiveness; stuck: omega held"),
+    "fault.effectiveness": _Field("float", lo=0.0, hi=1.0, default=0.0,
+                                  help="thrust fraction left after a loss"),
+    "fault.detection_delay": _Field("float", **NONNEG, allow_inf=True, unit="s", default=0.0,
+                                    help="when the controller learns of the fault, after it "
+                                         "(inf = never)"),
+    "controller.rate": _Field("float", **NONNEG, unit="Hz", default=0.0,
+                              help="sampled controller with zero-order hold (0 = continuous); "
+                                   "1/rate a whole multiple of sim.dt"),
+    "controller.delay": _Field("int", **NONNEG, hi=10_000, unit="samples", default=0,
+                               help="delay of the controller's output (needs a rate)"),
+    "noise.position": _Field("float", **NONNEG, unit="m", default=0.0,
+                             help="std of the measured position's noise"),
+    "noise.velocity": _Field("float", **NONNEG, unit="m/s", default=0.0,
+                             help="std of the measured velocity's noise"),
+    "noise.omega": _Field("float", **NONNEG, unit="rad/s", default=0.0,
+                          help="std of the measured propeller speeds' noise"),
+    "noise.tilt": _Field("float", **NONNEG, unit="rad", default=0.0,
+                         help="std of the measured tilt's noise"),
+    "noise.seed": _Field("int", lo=0, hi=2.0 ** 53, default=0,
+                         help="seed of the noise (same seed, same run bit for bit)"),
+    "disturbance.force": _Field("floats", length=2, unit="N", default=[0.0, 0.0],
+                                help="constant wind force in the world frame"),
+    "disturbance.gust_amplitude": _Field("float", **NONNEG, unit="N", default=0.0,
+                                         help="sinusoidal gust along the force's direction"),
+    "disturbance.gust_frequency": _Field("float", **NONNEG, unit="Hz", default=0.0,
+                                         help="frequency of the gust"),
 }
+
+#: the realism sections, which a scenario file may leave out
+REALISM_SECTIONS = ("motor", "fault", "noise", "disturbance")
 
 
 _REF_FIELD = {
@@ -107,6 +181,8 @@ def reference_keys(kind: str) -> dict[str, _Field]:
 def _parse(key: str, f: _Field, raw: Any, n_gains: int) -> Any:
     """Turn a TOML value or a --set string into the field's type, checking its range."""
     bad = f"{key}={raw!r} is not valid: expected {f.describe()}"
+    if raw is None and f.default is None:
+        return None  # "the controller's value"
     if f.kind == "str":
         if not isinstance(raw, str) or (f.choices and raw not in f.choices):
             raise ConfigError(bad)
@@ -187,6 +263,30 @@ class Scenario:
         return Vehicle(v["mass"], v["k_f"], v["inertia_top"], v["inertia_bottom"], v["theta"])
 
     @property
+    def plant(self) -> Vehicle:
+        """The plant's own model: ``[plant]`` overrides, the controller's ``[vehicle]`` for
+        the keys left out (``k_f`` is the first propeller's; :meth:`parameter_vector` has
+        both)."""
+        v, p = self.data["vehicle"], self.data["plant"]
+
+        def pick(k):
+            return v[k] if p.get(k) is None else p[k]
+
+        kf = v["k_f"] if p.get("k_f") is None else p["k_f"][0]
+        return Vehicle(pick("mass"), kf, pick("inertia_top"), pick("inertia_bottom"),
+                       pick("theta"))
+
+    @property
+    def motor(self) -> bool:
+        """Whether a motor lag is on (it adds the realised speeds as states)."""
+        return self.data["motor"]["time_constant"] > 0
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """The state layout of this scenario's loop (with the motor states when on)."""
+        return self.loop.state_layout(self.motor)
+
+    @property
     def reference(self) -> Reference:
         """The reference path this scenario flies (``reference.kind``)."""
         ref = self.__dict__.get("_reference")
@@ -210,6 +310,10 @@ class Scenario:
         ref.setdefault("kind", "circle")  # the paper's, and the first landing's files
         for key, f in SCENARIO_KEYS.items():
             sec, _, k = key.partition(".")
+            if (sec not in self.data or k not in self.data[sec]) and f.default is not _REQUIRED:
+                if not isinstance(self.data.setdefault(sec, {}), dict):
+                    raise ConfigError(f"[{sec}] must be a table of keys")
+                self.data[sec][k] = copy.deepcopy(f.default)
             if sec not in self.data or k not in self.data[sec]:
                 raise ConfigError(f"scenario {self.data.get('name')!r} lacks the key {key}")
             self.data[sec][k] = _parse(key, f, self.data[sec][k], loop.n_gains)
@@ -232,6 +336,36 @@ class Scenario:
         if math.isclose(v["inertia_top"], v["inertia_bottom"]):
             raise ConfigError("vehicle.inertia_top must differ from vehicle.inertia_bottom "
                               "(r = 1 leaves the tilt no effect on the thrust direction)")
+        self._validate_realism(loop)
+
+    def _validate_realism(self, loop: LoopSpec) -> None:
+        """The realism keys' constraints that involve more than one key."""
+        pl = self.plant
+        if math.isclose(pl.inertia_top, pl.inertia_bottom):
+            raise ConfigError("plant.inertia_top must differ from plant.inertia_bottom "
+                              "(r = 1 leaves the tilt no effect on the thrust direction)")
+        c = self.data["controller"]
+        dt = self.data["sim"]["dt"]
+        if c["rate"] > 0:
+            n = 1.0 / (c["rate"] * dt)
+            if abs(n - round(n)) > 1e-9 * max(n, 1.0) or round(n) < 1:
+                raise ConfigError(f"controller.rate={c['rate']:g} is not valid: its period "
+                                  f"1/rate = {1.0 / c['rate']:g} s must be a whole multiple "
+                                  f"of sim.dt = {dt:g} s")
+            if c["sampled"] and round(n) != 1:
+                raise ConfigError("controller.sampled=true means controller.rate = 1/sim.dt; "
+                                  f"give one of the two, not rate={c['rate']:g} as well")
+        if c["delay"] > 0 and not (c["rate"] > 0 or c["sampled"]):
+            raise ConfigError(f"controller.delay={c['delay']} needs a sampled controller: "
+                              "set controller.rate (Hz) too")
+        mot = self.data["motor"]
+        if loop.tilt_scheduled and mot["max_rate"] < math.inf and mot["time_constant"] == 0:
+            raise ConfigError(f"motor.max_rate in the {loop.name} loop needs "
+                              "motor.time_constant > 0 (its input is omega^2 itself)")
+        d = self.data["disturbance"]
+        if d["gust_amplitude"] > 0 and not any(d["force"]):
+            raise ConfigError("disturbance.gust_amplitude > 0 needs a nonzero "
+                              "disturbance.force: the gust blows along its direction")
 
     def with_overrides(self, assignments: list[str] | dict[str, Any]) -> Scenario:
         """A copy with ``KEY=VALUE`` assignments applied and validated."""
@@ -276,7 +410,47 @@ class Scenario:
         P[L.P_HOLD1] = d["controller"]["hold_gain"]
         P[L.P_HOLD2] = d["controller"]["hold_gain2"]
         P[L.P_CTH], P[L.P_STH] = math.cos(veh.theta), math.sin(veh.theta)
+        self._realism_parameters(P)
         return P
+
+    def _realism_parameters(self, P: np.ndarray) -> None:
+        from .loops.realism import FAULT_KINDS
+
+        d = self.data
+        pl = self.plant
+        kf = d["plant"]["k_f"] or [d["vehicle"]["k_f"]] * 2
+        P[L.P_PMASS], P[L.P_PKF1], P[L.P_PKF2], P[L.P_PR] = pl.mass, kf[0], kf[1], pl.r
+        P[L.P_PCTH], P[L.P_PSTH] = math.cos(pl.theta), math.sin(pl.theta)
+        mot, fa, c, nz, w = (d["motor"], d["fault"], d["controller"], d["noise"],
+                             d["disturbance"])
+        P[L.P_TAU], P[L.P_MAX_RATE] = mot["time_constant"], mot["max_rate"]
+        P[L.P_FAULT_T], P[L.P_FAULT_P] = fa["time"], fa["propeller"] - 1
+        P[L.P_FAULT_KIND], P[L.P_FAULT_EFF] = FAULT_KINDS[fa["kind"]], fa["effectiveness"]
+        P[L.P_DETECT_T] = fa["time"] + fa["detection_delay"]
+        if c["rate"] > 0:
+            P[L.P_PERIOD] = round(1.0 / (c["rate"] * d["sim"]["dt"]))
+        elif c["sampled"]:
+            P[L.P_PERIOD] = 1
+        P[L.P_DELAY] = c["delay"]
+        P[L.P_N_POS], P[L.P_N_VEL] = nz["position"], nz["velocity"]
+        P[L.P_N_OMEGA], P[L.P_N_TILT], P[L.P_SEED] = nz["omega"], nz["tilt"], nz["seed"]
+        P[L.P_FX], P[L.P_FY] = w["force"]
+        P[L.P_GUST], P[L.P_GUST_W] = w["gust_amplitude"], 2 * math.pi * w["gust_frequency"]
+        motor = mot["time_constant"] > 0
+        fault = math.isfinite(fa["time"])
+        noise = any(nz[k] > 0 for k in ("position", "velocity", "omega", "tilt"))
+        real = motor or (fault and fa["kind"] == "stuck")
+        P[L.P_MOTOR] = motor
+        P[L.P_REAL] = real
+        P[L.P_WIND] = any(w["force"]) or w["gust_amplitude"] > 0
+        P[L.P_NOISE] = noise
+        P[L.P_MEASURE] = real or noise
+        P[L.P_RECX] = motor or math.isfinite(mot["max_rate"]) or fault
+        P[L.P_STEPX] = fault or noise
+        plant = any(d["plant"][k] is not None for k in ("mass", "k_f", "inertia_top",
+                                                       "inertia_bottom", "theta"))
+        P[L.P_ANY] = (plant or motor or fault or noise or bool(P[L.P_WIND])
+                      or math.isfinite(mot["max_rate"]))
 
     def reference_parameters(self) -> np.ndarray:
         """The reference's vector for the compiled loop (``references.kernel``)."""
@@ -284,7 +458,7 @@ class Scenario:
 
     def initial_state(self) -> np.ndarray:
         """The loop's state vector at t = 0 (the loop spec picks the ``[initial]`` keys)."""
-        return self.loop.initial_state(self.data["initial"])
+        return self.loop.initial_state(self.data["initial"], self.motor)
 
     def flat(self) -> dict[str, Any]:
         """Every parameter as ``section.key -> value`` (for reports and JSON)."""

@@ -11,9 +11,16 @@ The verdict is the first rule that matches, in this order:
 verdict        rule (T = simulated time, t_tr = start of the tail, e = position error)
 =============  ============================================================================
 ``diverges``   the run stopped (singular / non-finite), or e(T) > ``DIVERGE_ERROR``
-               (1 m) and e(T) >= e(t_tr) (not coming down), or e grows in the tail:
-               e(T) > ``GROWTH_FACTOR`` (100) times the smallest e after t_tr and
-               e(T) > ``GROWTH_FLOOR`` (1 mm)
+               (1 m) and e grows: its mean over the second half of the tail exceeds
+               (1 + ``OFFSET_TOLERANCE``) (10 %) times its mean over the first half, or
+               e grows in the tail: e(T) > ``GROWTH_FACTOR`` (100) times the smallest e
+               after t_tr and e(T) > ``GROWTH_FLOOR`` (1 mm)
+``unrecovered`` a propeller fault (``fault.time``) after which the error never came back
+               below ``RECOVERY_ERROR`` (0.1 m, or twice the error at the fault) to stay
+``offset``     e(T) > ``DIVERGE_ERROR`` (1 m) but steady: neither growing (above) nor
+               coming down (second-half mean below (1 - ``OFFSET_TOLERANCE``) times the
+               first half's) -- a bounded tracking error, e.g. from a mass error or wind,
+               that the loop (no integral action) does not remove
 ``saturates``  a propeller sat at a limit (omega_min, omega_max or an allocation bound)
                for at least ``SATURATE_FRACTION`` (1 %) of T
 ``drifts``     the thrust split at the end is far from symmetric, |delta(T)| >
@@ -21,11 +28,12 @@ verdict        rule (T = simulated time, t_tr = start of the tail, e = position 
                |d delta/dt| > ``DRIFT_RATE`` (1e-3 rad/s) over the last
                ``DRIFT_WINDOW`` (10 %) of the run
 ``tracks``     none of the above: bounded error, inputs inside their limits, split held
+               (after a recovered fault the split is the fault's: no drift verdict)
 =============  ============================================================================
 
-A run shorter than its transient whose error is still coming down (e(T) > 1 m but
-e(T) < e(t_tr)) is not called diverging; it gets one of the other verdicts and its reason
-says "still converging".
+A run shorter than its transient whose error is still coming down (e(T) > 1 m, the tail's
+second half below its first) is not called diverging; it gets one of the other verdicts and
+its reason says "still converging".
 
 The tail starts at ``t_tr = min(TRANSIENT_TIME, TRANSIENT_FRACTION * T)`` (10 s, or half
 of a shorter run): "RMS after the transient" is the RMS of the recorded error over
@@ -51,10 +59,13 @@ from typing import Any
 
 import numpy as np
 
+from tiltalloc.alloc.simulator.result import RECOVERY_ERROR
+
 __all__ = ["RunMetrics", "compute_metrics", "verdict", "time_allocation", "format_table",
            "failed_metrics", "table_cells", "TABLE_COLUMNS", "VERDICTS", "TRANSIENT_TIME",
            "TRANSIENT_FRACTION", "DIVERGE_ERROR", "GROWTH_FACTOR", "GROWTH_FLOOR",
            "SATURATE_FRACTION", "DRIFT_ANGLE", "DRIFT_RATE", "DRIFT_WINDOW",
+           "OFFSET_TOLERANCE", "RECOVERY_ERROR",
            "TIMING_SAMPLES", "TIMING_REPEATS", "thresholds"]
 
 # --- verdict thresholds (see the module docstring's table) ---------------------------------
@@ -63,6 +74,7 @@ TRANSIENT_FRACTION = 0.5    # ... or at this fraction of a shorter run
 DIVERGE_ERROR = 1.0         # m: final position error above which a run diverges
 GROWTH_FACTOR = 100.0       # final error / smallest tail error above which the error grows
 GROWTH_FLOOR = 1e-3         # m: ... provided the final error exceeds this
+OFFSET_TOLERANCE = 0.1      # relative change of the tail's mean error: growing / coming down
 SATURATE_FRACTION = 0.01    # fraction of the run at a limit above which a run saturates
 DRIFT_ANGLE = 0.1           # rad: |split angle| at the end above which the split drifted
 DRIFT_RATE = 1e-3           # rad/s: |split rate| at the end above which it still drifts
@@ -70,7 +82,7 @@ DRIFT_WINDOW = 0.1          # fraction of the run over which the split rate is f
 TIMING_SAMPLES = 200        # problems timed per run for the allocation time per call
 TIMING_REPEATS = 3          # calls per problem; the fastest counts
 
-VERDICTS = ("tracks", "drifts", "saturates", "diverges")
+VERDICTS = ("tracks", "drifts", "saturates", "offset", "unrecovered", "diverges")
 
 
 def thresholds() -> dict[str, float]:
@@ -78,7 +90,7 @@ def thresholds() -> dict[str, float]:
     return {name: globals()[name] for name in (
         "TRANSIENT_TIME", "TRANSIENT_FRACTION", "DIVERGE_ERROR", "GROWTH_FACTOR",
         "GROWTH_FLOOR", "SATURATE_FRACTION", "DRIFT_ANGLE", "DRIFT_RATE", "DRIFT_WINDOW",
-        "TIMING_SAMPLES")}
+        "OFFSET_TOLERANCE", "RECOVERY_ERROR", "TIMING_SAMPLES")}
 
 
 @dataclass
@@ -101,6 +113,8 @@ class RunMetrics:
     min_tail_error: float = math.nan
     tail_start: float = math.nan
     tail_start_error: float = math.nan
+    early_tail_error: float = math.nan   # mean error, first half of the tail
+    late_tail_error: float = math.nan    # mean error, second half of the tail
     # drift
     final_split: float = math.nan
     split_rate: float = math.nan
@@ -113,6 +127,12 @@ class RunMetrics:
     min_omega: float = math.nan
     # effort
     mean_effort: float = math.nan
+    # a propeller fault (fault.time): None without one
+    fault_time: float | None = None
+    fault_recovered: bool | None = None
+    recovery_time: float | None = None
+    recovered_error: float | None = None
+    fault_peak_error: float | None = None
     # numerics
     alloc_median_us: float = math.nan
     alloc_worst_us: float = math.nan
@@ -171,7 +191,16 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         effort = q1 + q2
         mean_effort = (float(np.trapezoid(effort, t) / (t[-1] - t[0])) if t[-1] > t[0]
                        else float(effort[-1]))
+    tt = t[tail]
+    mid = 0.5 * (tt[0] + tt[-1])
+    first, second = err[tail][tt <= mid], err[tail][tt > mid]
+    early = float(np.mean(first)) if first.size else math.nan
+    late = float(np.mean(second)) if second.size else math.nan
     m = RunMetrics(
+        early_tail_error=early, late_tail_error=late,
+        fault_time=s.get("fault_time"), fault_recovered=s.get("fault_recovered"),
+        recovery_time=s.get("recovery_time"), recovered_error=s.get("recovered_error"),
+        fault_peak_error=s.get("fault_peak_error"),
         scenario=s["scenario"], allocator=s["allocator"], duration=duration,
         status=s["status"], stop_time=s["stop_time"],
         rms_error=float(np.sqrt(np.mean(err[tail] ** 2))),
@@ -215,12 +244,24 @@ def verdict(m: RunMetrics) -> tuple[str, str]:
         return "diverges", f"run stopped ({m.status}) at t = {m.stop_time:.4g} s"
     if not math.isfinite(m.final_error):
         return "diverges", "the final error is not finite"
+    if m.fault_recovered is False:
+        return "unrecovered", (f"fault at t = {m.fault_time:.4g} s not recovered: error "
+                               f"{m.final_error:.3g} m at the end (peak {m.fault_peak_error:.3g}"
+                               f" m), never back below {RECOVERY_ERROR:g} m")
     converging = ""
     if m.final_error > DIVERGE_ERROR:
-        if not m.final_error < m.tail_start_error:
-            return "diverges", (f"final error {m.final_error:.3g} m > {DIVERGE_ERROR:g} m, "
-                                f"not below its {m.tail_start_error:.3g} m at t = "
-                                f"{m.tail_start:g} s")
+        # growth from the tail's two half means; a record without them (a hand-made
+        # RunMetrics) compares the final error with the error at the start of the tail
+        early, late = m.early_tail_error, m.late_tail_error
+        if not (math.isfinite(early) and math.isfinite(late)):
+            early, late = m.tail_start_error, m.final_error
+        if late > (1.0 + OFFSET_TOLERANCE) * early:
+            return "diverges", (f"final error {m.final_error:.3g} m > {DIVERGE_ERROR:g} m "
+                                f"and growing: mean {late:.3g} m over the tail's second half "
+                                f"vs {early:.3g} m over its first")
+        if late >= (1.0 - OFFSET_TOLERANCE) * early:
+            return "offset", (f"steady error {m.final_error:.3g} m > {DIVERGE_ERROR:g} m, "
+                              f"not growing (tail halves {early:.3g} m, {late:.3g} m)")
         converging = (f"; still converging: error {m.final_error:.3g} m, down from "
                       f"{m.tail_start_error:.3g} m at t = {m.tail_start:g} s")
     if m.final_error > GROWTH_FLOOR and m.final_error > GROWTH_FACTOR * m.min_tail_error:
@@ -230,6 +271,10 @@ def verdict(m: RunMetrics) -> tuple[str, str]:
         return "saturates", (f"at a limit for {m.time_at_limit:.4g} s "
                              f"({100 * m.time_at_limit / m.duration:.3g} % of the run)"
                              + converging)
+    if m.fault_time is not None:  # recovered; the split is the fault's, not a drift
+        return "tracks", (f"recovered from the fault at t = {m.fault_time:.4g} s in "
+                          f"{m.recovery_time:.3g} s (peak error {m.fault_peak_error:.3g} m), "
+                          f"then RMS error {m.recovered_error:.2g} m" + converging)
     if abs(m.final_split) > DRIFT_ANGLE:
         return "drifts", (f"split angle {m.final_split:+.3g} rad, |.| > {DRIFT_ANGLE:g} rad"
                           + converging)
@@ -269,7 +314,7 @@ def time_allocation(result, n_samples: int = TIMING_SAMPLES, seed: int = 0,
         allocator = make_allocator(result.allocator, loop=loop.name, **sc.allocator_options())
     allocator.reset()
     cl = ClosedLoop(sc, allocator)
-    states = np.column_stack([result[c] for c in loop.state_names])
+    states = np.column_stack([result[c] for c in sc.state_names])
     t = result["t"]
     ok = np.all(np.isfinite(states), axis=1)
     rows = np.flatnonzero(ok)
@@ -277,7 +322,8 @@ def time_allocation(result, n_samples: int = TIMING_SAMPLES, seed: int = 0,
         return math.nan, math.nan
     rng = np.random.default_rng(seed)
     pick = np.sort(rng.choice(rows, size=min(n_samples, rows.size), replace=False))
-    problems = [cl.problem(float(t[i]), np.ascontiguousarray(states[i])) for i in pick]
+    problems = [cl.problem(float(t[i]), np.ascontiguousarray(states[i]), measured=True)
+                for i in pick]
     allocator.allocate(problems[0])  # warm-up (compilation, caches)
     times = np.full(len(problems), np.inf)
     clock = time.perf_counter
@@ -325,10 +371,20 @@ TABLE_COLUMNS: tuple[tuple[str, str, str, str, Any, bool], ...] = (
 )
 
 
+#: columns added before the verdict when a row of the table has a propeller fault
+FAULT_COLUMNS: tuple[tuple[str, str, str, str, Any, bool], ...] = (
+    ("fault", "peak", "m", "fault_peak_error", _g, False),
+    ("fault", "recovery", "s", "recovery_time", _time, False),
+    ("fault", "after", "m", "recovered_error", _g, False),
+)
+
+
 def table_cells(rows: list[RunMetrics], timings: bool = True
                 ) -> tuple[list[str], list[str], list[list[str]]]:
     """Group header, column headers (with units) and formatted cells of a table."""
     cols = [c for c in TABLE_COLUMNS if timings or not c[5]]
+    if any(r.fault_time is not None for r in rows):
+        cols = cols[:-1] + list(FAULT_COLUMNS) + cols[-1:]
     groups = [c[0] for c in cols]
     heads = [c[1] + (f" [{c[2]}]" if c[2] else "") for c in cols]
     cells = []

@@ -11,6 +11,14 @@
    scalar numba function (no allocator seam, no recorder, no parameter vectors), side by
    side with the general path (loop dispatch, Fourier reference, allocator dispatch,
    bookkeeping), decimated and with every step recorded; and the ellipse against the circle.
+5. ``fl3-real`` (every realism feature on: 100 Hz control with a sample of delay, motor lag and
+   rate cap, mass error, noise, wind) with FL3 + qp, against the same loop with everything
+   off.  The target is >= 0.8 M steps/s.
+6. Everything off against the main this branch started from, side by side: set
+   ``TILTALLOC_BASELINE`` to a checkout of that commit (e.g.
+   ``git archive d3b2997 | tar -x -C /tmp/base``).  Both trees run the same workloads in
+   child processes, alternating A, B, A, B, ... so that the machine's load hits both alike;
+   each figure is the best of its repeats.  The target is a ratio within 5 %.
 Each figure is the best of a few repeats of the process's CPU time (``time.process_time``:
 the kernels are single-threaded, so on an idle machine it equals the wall time, and on a
 shared one it leaves out the time other processes held the core).
@@ -18,8 +26,13 @@ shared one it leaves out the time other processes held the core).
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -186,5 +199,59 @@ def main() -> None:
     print(f"specialised vs general state after 2000 s: max relative deviation {dev_sp:.2e}")
 
 
+_CHILD = r"""
+import json, sys, time
+from tiltalloc.alloc import simulate
+out = {}
+for name, sc, al, sets in json.loads(sys.argv[1]):
+    simulate(sc, al, duration=1.0, overrides=sets)  # load the cached kernels
+    t0 = time.process_time()
+    r = simulate(sc, al, duration=2000.0, every=1000, overrides=sets)
+    out[name] = r.n_steps / (time.process_time() - t0)  # CPU time, as best() measures
+print(json.dumps(out))
+"""
+
+WORKLOADS = [("fl3 + pinv", "fl3", "pinv", []),
+             ("fl3 + qp, omega_min = 20", "fl3", "qp", ["limits.omega_min=20"]),
+             ("fl4 + pinv", "fl4", "pinv", [])]
+
+
+def _child(tree: str) -> dict[str, float]:
+    env = dict(os.environ, PYTHONPATH=tree)
+    res = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(WORKLOADS)], env=env,
+                         capture_output=True, text=True, cwd=tree, check=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def against_baseline(repeats: int = 4) -> None:
+    base = os.environ.get("TILTALLOC_BASELINE")
+    if not base:
+        print("everything off vs the previous main: set TILTALLOC_BASELINE to its checkout")
+        return
+    here = str(Path(__file__).resolve().parents[1])
+    best: dict[str, dict[str, float]] = {"new": {}, "base": {}}
+    for _ in range(repeats):
+        for who, tree in (("new", here), ("base", base)):
+            for k, v in _child(tree).items():
+                best[who][k] = max(best[who].get(k, 0.0), v)
+    print(f"{'everything off, side by side (best of ' + str(repeats) + ')':52s} "
+          f"{'this tree':>12s} {'baseline':>12s} {'ratio':>7s}")
+    for name, *_ in WORKLOADS:
+        a, b = best["new"][name], best["base"][name]
+        print(f"  {name:50s} {a:12.4g} {b:12.4g} {a / b:7.3f}")
+
+
+def realism() -> None:
+    simulate("fl3-real", "qp", duration=1.0)
+    t_on, r_on = best(lambda: simulate("fl3-real", "qp", duration=2000.0, every=1000))
+    t_off, r_off = best(lambda: simulate("fl3", "qp", duration=2000.0, every=1000))
+    on, off = r_on.n_steps / t_on, r_off.n_steps / t_off
+    print(f"{'fl3-real + qp, everything on, 2000 s':52s} {on:12.4g} (target >= 0.8e6)")
+    print(f"{'fl3 + qp, everything off, same run length':52s} {off:12.4g}")
+    print(f"realism on / off: {on / off:.2f}")
+
+
 if __name__ == "__main__":
     main()
+    realism()
+    against_baseline()

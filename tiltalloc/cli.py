@@ -91,20 +91,20 @@ def _cmd_scenarios(args) -> int:
     print("scenarios:")
     for name in builtin_scenarios():
         sc = load_scenario(name)
-        print(f"  {name:6s} {sc.data['description']}  (allocator {sc.allocator_name}, "
+        print(f"  {name:9s} {sc.data['description']}  (allocator {sc.allocator_name}, "
               f"{sc.get('sim.duration'):g} s, dt {sc.get('sim.dt'):g} s)")
     print("allocators:")
     for name, text in describe_allocators().items():
         print(f"  {name:14s} {text}")
     print("--set keys:")
     for key, f in SCENARIO_KEYS.items():
-        print(f"  {key:26s} {f.describe()}")
+        print(f"  {key:27s} {f.explain()}")
     from .alloc.references import REFERENCE_KINDS
 
     for kind, cls in REFERENCE_KINDS.items():
         print(f"reference keys of kind {kind}:")
         for k, (_, _, text) in cls.keys.items():
-            print(f"  {'reference.' + k:26s} {text}")
+            print(f"  {'reference.' + k:27s} {text}")
     return 0
 
 
@@ -132,6 +132,14 @@ def _cmd_simulate(args) -> int:
     print(f"  at a limit      {lim}")
     print(f"  allocations     {s['allocations']} ({s['fallbacks']} fallbacks, "
           f"{s['at_bound']} at a bound)")
+    if s["fault_time"] is not None:
+        if s["fault_recovered"]:
+            print(f"  fault           at t = {s['fault_time']:.4g} s, recovered after "
+                  f"{s['recovery_time']:.4g} s (peak error {s['fault_peak_error']:.3g} m, "
+                  f"then RMS {s['recovered_error']:.3g} m)")
+        else:
+            print(f"  fault           at t = {s['fault_time']:.4g} s, NOT recovered "
+                  f"(peak error {s['fault_peak_error']:.3g} m, final {s['final_error']:.3g} m)")
     if args.csv:
         res.to_csv(args.csv)
         print(f"  wrote {args.csv} ({len(res.data)} rows)")

@@ -287,7 +287,7 @@ def active_set_qp(n, B, nu, lo_in, hi_in, AP, p, ws, iws, u):
             for j in range(n):
                 u[j] = x[j]
                 ws[W_UPREV + j] = x[j]
-                if ws_set[j] != 0:
+                if ws_set[j] != 0 and lo[j] != hi[j]:  # a pinned input is no active bound
                     active = True
             ws[W_HAVE_PREV] = 1.0
             if bad:

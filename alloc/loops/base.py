@@ -22,7 +22,10 @@ from .._jit import inlined
 from ..errors import ConfigError
 
 __all__ = ["LoopSpec", "LOOPS", "register_loop", "get_loop", "SATURATION_MODELS",
-           "SAT_NONE", "SAT_CLAMP", "SAT_CLIP", "N_PARAMS"]
+           "SAT_NONE", "SAT_CLAMP", "SAT_CLIP", "N_PARAMS", "MOTOR_STATES"]
+
+#: names of the two states a motor lag (``motor.time_constant > 0``) appends to a loop's state
+MOTOR_STATES = ("omega1", "omega2")
 
 # --- layout of the parameter vector P ------------------------------------------------------
 P_MASS, P_KF, P_THETA, P_R = 0, 1, 2, 3
@@ -30,7 +33,18 @@ P_K1, P_K2, P_K3, P_K4 = 6, 7, 8, 9
 P_WMIN, P_WMAX, P_GAMMA, P_SAT, P_EQ27 = 10, 11, 12, 13, 14
 P_HOLD1, P_HOLD2, P_TILT_RATE = 15, 16, 17
 P_CTH, P_STH = 18, 19  # cos(theta), sin(theta), precomputed for the hot path
-N_PARAMS = 32          # room for the plant's own model and the realism keys
+# the plant's own model ([plant] overrides; equal to the controller's [vehicle] by default)
+P_PMASS, P_PKF1, P_PKF2, P_PR, P_PCTH, P_PSTH = 20, 21, 22, 23, 24, 25
+# motors, faults, sampling, noise, wind (alloc/loops/realism.py; all off by default)
+P_TAU, P_MAX_RATE = 26, 27
+P_FAULT_T, P_FAULT_P, P_FAULT_KIND, P_FAULT_EFF, P_DETECT_T = 28, 29, 30, 31, 32
+P_PERIOD, P_DELAY = 33, 34  # controller period in integration steps (0: continuous), delay
+P_N_POS, P_N_VEL, P_N_OMEGA, P_N_TILT, P_SEED = 35, 36, 37, 38, 39
+P_FX, P_FY, P_GUST, P_GUST_W = 40, 41, 42, 43
+# flags (1.0 on) that keep every feature's work out of the hot path while it is off
+P_MOTOR, P_REAL, P_WIND, P_NOISE, P_MEASURE, P_RECX, P_STEPX = 44, 45, 46, 47, 48, 49, 50
+P_ANY = 51  # any realism feature on: the loops take their realism path (else the paper's)
+N_PARAMS = 64
 
 SAT_NONE, SAT_CLAMP, SAT_CLIP = 0, 1, 2
 SATURATION_MODELS = {"none": SAT_NONE, "clamp": SAT_CLAMP, "clip": SAT_CLIP}
@@ -89,17 +103,36 @@ class LoopSpec:
         """Whether ``name`` is a state of this loop (e.g. ``"alpha"``, ``"domega1"``)."""
         return name in self.index
 
-    def initial_state(self, initial: dict[str, Any]) -> np.ndarray:
-        """The state vector from the scenario's ``[initial]`` table."""
+    def state_layout(self, motor: bool = False) -> tuple[str, ...]:
+        """The named state layout, with the motor states when a motor lag is on.
+
+        With ``motor``, the loop's own propeller speeds become the *commanded* ones
+        (``omega1_cmd``, ``omega2_cmd``: the integral of the loop's input) and the speeds the
+        propellers really turn at are appended as ``omega1``, ``omega2`` -- the names of the
+        CSV columns they are recorded in.
+        """
+        if not motor:
+            return self.state_names
+        own = tuple(f"{n}_cmd" if n in MOTOR_STATES else n for n in self.state_names)
+        return own + MOTOR_STATES
+
+    def initial_state(self, initial: dict[str, Any], motor: bool = False) -> np.ndarray:
+        """The state vector from the scenario's ``[initial]`` table (motors start at
+        ``initial.omega``, settled on their command)."""
         vals: list[float] = []
         for key in self.initial_keys:
             v = initial[key]
             vals.extend(v if isinstance(v, (list, tuple)) else [v])
+        if motor:
+            vals.extend(initial["omega"])
         return np.array(vals, dtype=float)
 
-    def columns(self, common: tuple[str, ...]) -> tuple[str, ...]:
-        """The CSV columns: the common ones, the inputs, the loop's extras, split, status."""
-        return common + self.input_names + self.extra_columns + ("split", "status")
+    def columns(self, common: tuple[str, ...], realism: tuple[str, ...] = ()
+                ) -> tuple[str, ...]:
+        """The CSV columns: the common ones, the inputs, the loop's extras, the realism
+        columns (commanded speeds and fault state, when a motor or fault is on), split,
+        status."""
+        return common + self.input_names + self.extra_columns + realism + ("split", "status")
 
 
 LOOPS: dict[str, LoopSpec] = {}

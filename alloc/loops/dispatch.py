@@ -8,41 +8,69 @@ from __future__ import annotations
 
 from .._jit import inlined
 from . import fl3, fl4, gait
+from . import realism as RL
 
-__all__ = ["build_problem", "plant", "record_loop", "speeds", "at_limit", "project"]
+__all__ = ["build_problem", "plant", "build_problem_x", "plant_x", "record_loop", "measure",
+           "speeds", "at_limit", "project"]
 
 FL3, GAIT, FL4 = fl3.CODE, gait.CODE, fl4.CODE
 
 
 @inlined
 def build_problem(loop, t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
-    """Fill the allocation problem at (t, s); return the number of inputs."""
-    if loop == FL3:
-        return fl3.build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref)
-    if loop == GAIT:
-        return gait.build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref)
-    return fl4.build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref)
+    """Fill the allocation problem at (t, s); return the number of inputs.  No fault has
+    happened (see :func:`build_problem_x` for the loop with its realism state)."""
+    return build_problem_x(loop, t, s, P, RL.NO_FAULT, RP, ref, B, nu, lo, hi, up, need_pref)
 
 
 @inlined
 def plant(loop, t, s, u, P, RP, ref, ds):
-    """State derivative of the plant under the inputs u (design section 4)."""
-    if loop == FL3:
-        fl3.derivative(t, s, u, P, RP, ref, ds)
-    elif loop == GAIT:
-        gait.derivative(t, s, u, P, RP, ref, ds)
-    else:
-        fl4.derivative(t, s, u, P, RP, ref, ds)
+    """State derivative of the plant under the inputs u, no fault having happened."""
+    plant_x(loop, t, s, u, P, RL.NO_FAULT, RP, ref, ds)
 
 
 @inlined
-def record_loop(loop, t, s, u, P, RP, ref, row):
+def build_problem_x(loop, t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref):
+    """Fill the allocation problem at (t, s) (s as the controller measures it); return the
+    number of inputs.  X is the realism state (:func:`.realism.new_state`)."""
+    if loop == FL3:
+        return fl3.build(t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref)
+    if loop == GAIT:
+        return gait.build(t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref)
+    return fl4.build(t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref)
+
+
+@inlined
+def plant_x(loop, t, s, u, P, X, RP, ref, ds):
+    """State derivative of the plant under the inputs u (design section 4), with the
+    realism state X."""
+    if loop == FL3:
+        fl3.derivative(t, s, u, P, X, RP, ref, ds)
+    elif loop == GAIT:
+        gait.derivative(t, s, u, P, X, RP, ref, ds)
+    else:
+        fl4.derivative(t, s, u, P, X, RP, ref, ds)
+
+
+@inlined
+def record_loop(loop, t, s, u, P, X, RP, ref, row):
     """The loop's columns of a row; returns the q the propellers realise (for the split)."""
     if loop == FL3:
-        return fl3.record(t, s, u, P, RP, ref, row)
+        return fl3.record(t, s, u, P, X, RP, ref, row)
     if loop == GAIT:
-        return gait.record(t, s, u, P, RP, ref, row)
-    return fl4.record(t, s, u, P, RP, ref, row)
+        return gait.record(t, s, u, P, X, RP, ref, row)
+    return fl4.record(t, s, u, P, X, RP, ref, row)
+
+
+@inlined
+def measure(loop, s, X, P, m):
+    """The state as the controller measures it (realised speeds, noise) into m."""
+    if loop == FL3:
+        fl3.measure(s, X, P, m)
+    elif loop == GAIT:
+        gait.measure(s, X, P, m)
+    else:
+        fl4.measure(s, X, P, m)
 
 
 @inlined

@@ -26,13 +26,19 @@ import numpy as np
 
 from .._jit import inlined
 from ..references import kernel as RK
+from . import realism as RL
 from .base import (
+    P_ANY,
     P_GAMMA,
     P_HOLD1,
     P_K1,
     P_K2,
     P_K3,
+    P_MAX_RATE,
+    P_MOTOR,
+    P_PR,
     P_R,
+    P_REAL,
     P_SAT,
     P_TILT_RATE,
     P_WMAX,
@@ -60,7 +66,7 @@ W1, W2, ALPHA = 4, 5, 6
 
 
 @inlined
-def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
+def build(t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref):
     RK.evaluate(RP, t, 3, ref)
     one_r = 1.0 - P[P_R]
     w1 = s[W1]
@@ -69,6 +75,9 @@ def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     cphi = math.cos(phi)
     sphi = math.sin(phi)
     c1x, c1y, c2x, c2y = thrust_columns(cphi, sphi, P)
+    real = P[P_ANY] != 0.0
+    if real:  # a detected fault in the controller's model
+        c1x, c1y, c2x, c2y = RL.scale_model(c1x, c1y, c2x, c2y, X)
     q1 = w1 * w1
     q2 = w2 * w2
     ax = c1x * q1 + c2x * q2
@@ -92,6 +101,13 @@ def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     hi[1] = g * (wmax - w2) if wmax < np.inf else np.inf
     lo[2] = -P[P_TILT_RATE]
     hi[2] = P[P_TILT_RATE]
+    if real:
+        cap = P[P_MAX_RATE]
+        if cap < np.inf:  # the motors' rate cap is a bound on the input omega'
+            for i in range(2):
+                lo[i] = max(lo[i], -cap)
+                hi[i] = min(hi[i], cap)
+        RL.pin_faulted(X, B, lo, hi)
     if need_pref:
         # Null-space motion is mostly propeller speed (the tilt column is ~30x longer than the
         # speed columns), so the preference damps omega1 - omega2 as well as steering phi.
@@ -105,7 +121,37 @@ def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
 
 
 @inlined
-def derivative(t, s, u, P, RP, ref, ds):
+def _derivative_real(t, s, u, P, X, RP, ref, ds):
+    phi = (1.0 - P[P_PR]) * s[ALPHA]
+    w1, w2 = RL.realised(s[W1], s[W2], s, X, P)
+    q1 = effective_q(w1, P)
+    q2 = effective_q(w2, P)
+    c1x, c1y, c2x, c2y = RL.plant_columns(math.cos(phi), math.sin(phi), P, X)
+    ds[0] = s[2]
+    ds[1] = s[3]
+    ds[2] = c1x * q1 + c2x * q2
+    ds[3] = c1y * q1 + c2y * q2
+    RL.add_wind(t, P, ds)
+    lag = P[P_MOTOR] != 0.0
+    clamp = P[P_SAT] == SAT_CLAMP
+    wmax = P[P_WMAX]
+    for i in range(2):
+        d = u[i]
+        w = s[W1 + i]
+        if clamp and ((w <= 0.0 and d < 0.0) or (w >= wmax and d > 0.0)):
+            d = 0.0  # limited integrator: the propeller stops at its limit
+        if not lag:
+            d = RL.capped_rate(d, P)  # without a lag the cap acts on omega itself
+        ds[W1 + i] = d
+    ds[ALPHA] = u[2]
+    RL.motor_derivative(s[W1], s[W2], s, X, P, ds)
+
+
+@inlined
+def derivative(t, s, u, P, X, RP, ref, ds):
+    if P[P_ANY] != 0.0:  # a realism feature on (alloc/loops/realism.py)
+        _derivative_real(t, s, u, P, X, RP, ref, ds)
+        return
     phi = (1.0 - P[P_R]) * s[ALPHA]
     q1 = effective_q(s[W1], P)
     q2 = effective_q(s[W2], P)
@@ -126,14 +172,28 @@ def derivative(t, s, u, P, RP, ref, ds):
 
 
 @inlined
-def record(t, s, u, P, RP, ref, row):
-    """omega1, omega2, alpha into row[5:8], the inputs from row[11]; returns the realised q."""
-    row[5] = s[W1]
-    row[6] = s[W2]
+def record(t, s, u, P, X, RP, ref, row):
+    """Realised omega1, omega2, alpha into row[5:8], the inputs from row[11]; returns the
+    realised q."""
+    w1, w2 = RL.realised(s[W1], s[W2], s, X, P)
+    row[5] = w1
+    row[6] = w2
     row[7] = s[ALPHA]
     for i in range(3):
         row[11 + i] = u[i]
-    return effective_q(s[W1], P), effective_q(s[W2], P)
+    return effective_q(w1, P), effective_q(w2, P)
+
+
+@inlined
+def measure(s, X, P, m):
+    """What the controller measures: the realised speeds, plus noise."""
+    for j in range(s.shape[0]):
+        m[j] = s[j]
+    if P[P_REAL] != 0.0:
+        m[W1], m[W2] = RL.realised(s[W1], s[W2], s, X, P)
+    RL.noise_kinematics(m, X, P)
+    m[W1], m[W2] = RL.noise_omega(m[W1], m[W2], X, P)
+    m[ALPHA] = RL.noise_tilt(m[ALPHA], X, P)
 
 
 @inlined

@@ -23,7 +23,9 @@ import numpy as np
 
 from .._jit import inlined
 from ..references import kernel as RK
+from . import realism as RL
 from .base import (
+    P_ANY,
     P_EQ27,
     P_GAMMA,
     P_HOLD1,
@@ -32,7 +34,10 @@ from .base import (
     P_K2,
     P_K3,
     P_K4,
+    P_MOTOR,
+    P_PR,
     P_R,
+    P_REAL,
     P_SAT,
     P_TILT_RATE,
     P_WMAX,
@@ -61,7 +66,7 @@ W1, W2, DW1, DW2, ALPHA, DALPHA = 4, 5, 6, 7, 8, 9
 
 
 @inlined
-def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
+def build(t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref):
     RK.evaluate(RP, t, 4, ref)
     one_r = 1.0 - P[P_R]
     w1 = s[W1]
@@ -70,6 +75,9 @@ def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     cphi = math.cos(phi)
     sphi = math.sin(phi)
     c1x, c1y, c2x, c2y = thrust_columns(cphi, sphi, P)
+    real = P[P_ANY] != 0.0
+    if real:  # a detected fault in the controller's model
+        c1x, c1y, c2x, c2y = RL.scale_model(c1x, c1y, c2x, c2y, X)
     q1 = w1 * w1
     q2 = w2 * w2
     ax = c1x * q1 + c2x * q2
@@ -110,6 +118,8 @@ def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
     hi[1] = -2.0 * g * dw2 + g * g * (wmax - w2) if wmax < np.inf else np.inf
     lo[2] = -P[P_TILT_RATE]
     hi[2] = P[P_TILT_RATE]
+    if real:
+        RL.pin_faulted(X, B, lo, hi)
     if need_pref:
         cb, sb = RK.direction(ref)
         e_phi = math.atan2(sb * cphi - cb * sphi, cb * cphi + sb * sphi)  # wrap(beta - phi)
@@ -123,7 +133,44 @@ def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
 
 
 @inlined
-def derivative(t, s, u, P, RP, ref, ds):
+def _derivative_real(t, s, u, P, X, RP, ref, ds):
+    phi = (1.0 - P[P_PR]) * s[ALPHA]
+    r1, r2 = RL.realised(s[W1], s[W2], s, X, P)
+    q1 = effective_q(r1, P)
+    q2 = effective_q(r2, P)
+    c1x, c1y, c2x, c2y = RL.plant_columns(math.cos(phi), math.sin(phi), P, X)
+    ds[0] = s[2]
+    ds[1] = s[3]
+    ds[2] = c1x * q1 + c2x * q2
+    ds[3] = c1y * q1 + c2y * q2
+    RL.add_wind(t, P, ds)
+    lag = P[P_MOTOR] != 0.0
+    clamp = P[P_SAT] == SAT_CLAMP
+    wmax = P[P_WMAX]
+    for i in range(2):
+        w = s[W1 + i]
+        dw = s[DW1 + i]
+        dd = u[i]
+        if clamp and w <= 0.0 and dw <= 0.0:
+            dw = 0.0
+            dd = max(dd, 0.0)
+        elif clamp and w >= wmax and dw >= 0.0:
+            dw = 0.0
+            dd = min(dd, 0.0)
+        if not lag:
+            dw = RL.capped_rate(dw, P)  # without a lag the cap acts on omega itself
+        ds[W1 + i] = dw
+        ds[DW1 + i] = dd
+    ds[ALPHA] = s[DALPHA]
+    ds[DALPHA] = u[2]
+    RL.motor_derivative(s[W1], s[W2], s, X, P, ds)
+
+
+@inlined
+def derivative(t, s, u, P, X, RP, ref, ds):
+    if P[P_ANY] != 0.0:  # a realism feature on (alloc/loops/realism.py)
+        _derivative_real(t, s, u, P, X, RP, ref, ds)
+        return
     phi = (1.0 - P[P_R]) * s[ALPHA]
     q1 = effective_q(s[W1], P)
     q2 = effective_q(s[W2], P)
@@ -151,16 +198,30 @@ def derivative(t, s, u, P, RP, ref, ds):
 
 
 @inlined
-def record(t, s, u, P, RP, ref, row):
-    row[5] = s[W1]
-    row[6] = s[W2]
+def record(t, s, u, P, X, RP, ref, row):
+    r1, r2 = RL.realised(s[W1], s[W2], s, X, P)
+    row[5] = r1
+    row[6] = r2
     row[7] = s[ALPHA]
     for i in range(3):
         row[11 + i] = u[i]
     row[14] = s[DW1]
     row[15] = s[DW2]
     row[16] = s[DALPHA]
-    return effective_q(s[W1], P), effective_q(s[W2], P)
+    return effective_q(r1, P), effective_q(r2, P)
+
+
+@inlined
+def measure(s, X, P, m):
+    """What the controller measures: the realised speeds and their rates, plus noise."""
+    for j in range(s.shape[0]):
+        m[j] = s[j]
+    if P[P_REAL] != 0.0:
+        m[W1], m[W2] = RL.realised(s[W1], s[W2], s, X, P)
+        m[DW1], m[DW2] = RL.realised_rates(s[DW1], s[DW2], s[W1], s[W2], s, X, P)
+    RL.noise_kinematics(m, X, P)
+    m[W1], m[W2] = RL.noise_omega(m[W1], m[W2], X, P)
+    m[ALPHA] = RL.noise_tilt(m[ALPHA], X, P)
 
 
 @inlined

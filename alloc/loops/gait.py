@@ -15,10 +15,14 @@ import math
 
 from .._jit import inlined
 from ..references import kernel as RK
+from . import realism as RL
 from .base import (
+    P_ANY,
     P_K1,
     P_K2,
+    P_PR,
     P_R,
+    P_REAL,
     P_SAT,
     P_WMAX,
     P_WMIN,
@@ -50,10 +54,13 @@ def realised_q(q, P):
 
 
 @inlined
-def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
+def build(t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref):
     RK.evaluate(RP, t, 2, ref)
     cb, sb = RK.direction(ref)
     c1x, c1y, c2x, c2y = thrust_columns(cb, sb, P)
+    real = P[P_ANY] != 0.0
+    if real:  # a detected fault in the controller's model
+        c1x, c1y, c2x, c2y = RL.scale_model(c1x, c1y, c2x, c2y, X)
     B[0, 0] = c1x
     B[1, 0] = c1y
     B[0, 1] = c2x
@@ -67,11 +74,50 @@ def build(t, s, P, RP, ref, B, nu, lo, hi, up, need_pref):
         lo[i] = wmin * wmin
         hi[i] = wmax * wmax
         up[i] = 0.0
+    if real:
+        RL.pin_faulted(X, B, lo, hi)
     return 2
 
 
 @inlined
-def derivative(t, s, u, P, RP, ref, ds):
+def _plant_q(s, u, X, P):
+    """The omega^2 the propellers realise: the command's, or the motors' / a stuck one's."""
+    q1 = realised_q(u[0], P)
+    q2 = realised_q(u[1], P)
+    if P[P_REAL] != 0.0:
+        w1, w2 = speeds(s, u, P)
+        r1, r2 = RL.realised(w1, w2, s, X, P)
+        q1 = realised_q(math.copysign(r1 * r1, r1), P)
+        q2 = realised_q(math.copysign(r2 * r2, r2), P)
+    return q1, q2
+
+
+@inlined
+def _derivative_real(t, s, u, P, X, RP, ref, ds):
+    # the plant's own clock: the schedule is a function of time, so it evaluates the
+    # reference direction at t itself (the controller may be held over the step)
+    RK.evaluate(RP, t, 2, ref)
+    cb, sb = RK.direction(ref)
+    if P[P_PR] != P[P_R]:  # the plant's yaw coupling turns the scheduled tilt differently
+        phi = RK.angle(RP, t, ref) * (1.0 - P[P_PR]) / (1.0 - P[P_R])
+        cb = math.cos(phi)
+        sb = math.sin(phi)
+    q1, q2 = _plant_q(s, u, X, P)
+    c1x, c1y, c2x, c2y = RL.plant_columns(cb, sb, P, X)
+    ds[0] = s[2]
+    ds[1] = s[3]
+    ds[2] = c1x * q1 + c2x * q2
+    ds[3] = c1y * q1 + c2y * q2
+    RL.add_wind(t, P, ds)
+    w1, w2 = speeds(s, u, P)
+    RL.motor_derivative(w1, w2, s, X, P, ds)
+
+
+@inlined
+def derivative(t, s, u, P, X, RP, ref, ds):
+    if P[P_ANY] != 0.0:  # a realism feature on (alloc/loops/realism.py)
+        _derivative_real(t, s, u, P, X, RP, ref, ds)
+        return
     # the plant's own clock: the schedule is a function of time, so it evaluates the
     # reference direction at t itself (the controller may be held over the step)
     RK.evaluate(RP, t, 2, ref)
@@ -86,9 +132,16 @@ def derivative(t, s, u, P, RP, ref, ds):
 
 
 @inlined
-def record(t, s, u, P, RP, ref, row):
-    q1 = realised_q(u[0], P)
-    q2 = realised_q(u[1], P)
+def measure(s, X, P, m):
+    """What the controller measures (position and velocity), plus noise."""
+    for j in range(s.shape[0]):
+        m[j] = s[j]
+    RL.noise_kinematics(m, X, P)
+
+
+@inlined
+def record(t, s, u, P, X, RP, ref, row):
+    q1, q2 = _plant_q(s, u, X, P)
     row[5] = math.sqrt(max(q1, 0.0))
     row[6] = math.sqrt(max(q2, 0.0))
     row[7] = RK.angle(RP, t, ref) / (1.0 - P[P_R])

@@ -19,6 +19,9 @@ from ..allocators import kernel as K
 from ..allocators.base import AllocationProblem, Allocator, make_allocator
 from ..errors import ConfigError
 from ..loops import dispatch as D
+from ..loops import realism as RL
+from ..loops.base import P_MEASURE, P_PERIOD, P_RECX, P_STEPX
+from ..references import kernel as RK
 from ..scenario import Scenario, load_scenario
 from ..status import Status
 from . import integrator as I
@@ -55,6 +58,7 @@ class ClosedLoop:
         self.scenario = scenario
         self.loop = scenario.loop
         self.P = scenario.parameter_vector()
+        self.X = RL.new_state(self.P)
         self.RP = scenario.reference_parameters()
         if allocator is None or isinstance(allocator, str):
             allocator = make_allocator(allocator or scenario.allocator_name,
@@ -66,22 +70,30 @@ class ClosedLoop:
         self.B = np.zeros((2, 3))
         self.nu = np.zeros(2)
         self.lo, self.hi, self.up, self.u = (np.zeros(3) for _ in range(4))
-        self._ds = np.zeros(self.loop.n_state)
+        n_state = len(scenario.initial_state())
+        self._ds = np.zeros(n_state)
+        self._m = np.zeros(n_state)
 
     @property
     def n_input(self) -> int:
         return self.loop.n_input
 
-    def problem(self, t: float, s: np.ndarray) -> AllocationProblem:
-        """The allocation problem the loop poses at (t, s)."""
-        n = D.build_problem(self.loop.code, float(t), np.asarray(s, dtype=float), self.P,
+    def problem(self, t: float, s: np.ndarray, measured: bool = False) -> AllocationProblem:
+        """The allocation problem the loop poses at (t, s); with ``measured``, from the state
+        as the controller measures it (realised speeds, the current noise draw)."""
+        s = np.asarray(s, dtype=float)
+        if measured and self.P[P_MEASURE] != 0.0:
+            D.measure(self.loop.code, s, self.X, self.P, self._m)
+            s = self._m
+        n = D.build_problem_x(self.loop.code, float(t), s, self.P, self.X,
                             self.RP, self.ref, self.B, self.nu, self.lo, self.hi, self.up, True)
         return AllocationProblem(self.B[:, :n].copy(), self.nu.copy(), self.lo[:n].copy(),
                                  self.hi[:n].copy(), self.up[:n].copy(), float(t))
 
-    def step_control(self, t: float, s: np.ndarray) -> Status:
-        """Allocate at (t, s) into ``self.u``; return the status (never integrate NaN)."""
-        prob = self.problem(t, s)
+    def step_control(self, t: float, s: np.ndarray, into: np.ndarray | None = None) -> Status:
+        """Allocate at (t, s) into ``self.u`` (or ``into``); return the status (never
+        integrate NaN).  The controller sees the measured state."""
+        prob = self.problem(t, s, measured=True)
         res = self.allocator.allocate(prob)
         n = prob.n
         u = np.asarray(res.u, dtype=float)
@@ -90,8 +102,30 @@ class ClosedLoop:
             # a user's method returned something unusable: never integrate NaN
             status = Status.NONFINITE
             u = np.zeros(n)
-        self.u[:n] = u
+        (self.u if into is None else into)[:n] = u
         return status
+
+    def sample(self, k: int, t: float, s: np.ndarray, info: np.ndarray) -> Status:
+        """The controller's work at the start of step k: what the compiled
+        ``integrator.sample_control`` does, with this allocator."""
+        P, X = self.P, self.X
+        period = int(P[P_PERIOD])
+        if P[P_STEPX] != 0.0:
+            w1c, w2c = D.speeds(self.loop.code, s, self.u, P)
+            sample = RL.begin_step(k, t, w1c, w2c, s, X, P)
+        else:
+            sample = period <= 1 or k % period == 0
+        if period == 0:
+            st = self.step_control(t, s)
+            I.count_allocation(int(st), t, info)
+            return st
+        if not sample:
+            return Status(int(X[RL.X_STATUS]))
+        st = self.step_control(t, s, into=X[RL.X_UC:RL.X_UC + 3])
+        I.count_allocation(int(st), t, info)
+        RL.deliver(k // period, X, P, self.u)
+        X[RL.X_STATUS] = int(st)
+        return st
 
     def control(self, t: float, s: np.ndarray) -> tuple[np.ndarray, Status]:
         """Allocated inputs and status at (t, s)."""
@@ -102,36 +136,39 @@ class ClosedLoop:
         """The plant's state derivative at (t, s) under the inputs u."""
         uu = np.zeros(3)
         uu[:len(u)] = u
-        D.plant(self.loop.code, float(t), np.asarray(s, dtype=float), uu, self.P, self.RP,
-                self._refp, self._ds)
+        D.plant_x(self.loop.code, float(t), np.asarray(s, dtype=float), uu, self.P, self.X,
+                self.RP, self._refp, self._ds)
         return self._ds.copy()
 
     def field(self, t: float, s: np.ndarray) -> np.ndarray:
         """State derivative of the closed loop at (t, s), controller evaluated there."""
         s = np.asarray(s, dtype=float)
         self.step_control(float(t), s)
-        D.plant(self.loop.code, float(t), s, self.u, self.P, self.RP, self._refp, self._ds)
+        D.plant_x(self.loop.code, float(t), s, self.u, self.P, self.X, self.RP, self._refp,
+                self._ds)
         return self._ds.copy()
 
     # -- the ode3 algorithm of the compiled loop, calling a Python allocator ---------------
-    def run(self, s, t0, dt, step0, n_steps, every, sampled, out, row0, info) -> int:
-        loop, P, RP, u = self.loop.code, self.P, self.RP, self.u
+    def run(self, s, t0, dt, step0, n_steps, every, out, row0, info) -> int:
+        loop, P, X, RP, u = self.loop.code, self.P, self.X, self.RP, self.u
         k1, k2, k3 = (np.zeros_like(s) for _ in range(3))
         rows = row0
         h = dt
+        sampled = P[P_PERIOD] != 0.0
         for i in range(n_steps):
             k = step0 + i
             t = t0 + k * h
-            st = self.step_control(t, s)
-            I.count_allocation(int(st), t, info)
+            st = self.sample(k, t, s, info)
             if st >= Status.SINGULAR or k % every == 0:
-                I.record_row(loop, t, s, u, int(st), P, RP, self.ref, out[rows])
+                if sampled:
+                    RK.evaluate(RP, t, 2, self.ref)
+                I.record_row(loop, t, s, u, int(st), P, X, RP, self.ref, out[rows])
                 rows += 1
             if st >= Status.SINGULAR:
                 info[I.I_STOP], info[I.I_STOP_T] = int(st), t
                 return rows
             I.note_step(loop, t, s, u, int(st), P, info)
-            D.plant(loop, t, s, u, P, RP, self._refp, k1)
+            D.plant_x(loop, t, s, u, P, X, RP, self._refp, k1)
             for c, kin, kout in ((0.5, k1, k2), (0.75, k2, k3)):
                 y = s + c * h * kin
                 if not sampled:
@@ -140,7 +177,7 @@ class ClosedLoop:
                     if st >= Status.SINGULAR:
                         info[I.I_STOP], info[I.I_STOP_T] = int(st), t + c * h
                         return rows
-                D.plant(loop, t + c * h, y, u, P, RP, self._refp, kout)
+                D.plant_x(loop, t + c * h, y, u, P, X, RP, self._refp, kout)
             y = s + h * (2.0 / 9.0 * k1 + 1.0 / 3.0 * k2 + 4.0 / 9.0 * k3)
             if not np.all(np.isfinite(y)):
                 info[I.I_STOP], info[I.I_STOP_T] = int(Status.NONFINITE), t + h
@@ -149,9 +186,12 @@ class ClosedLoop:
             D.project(loop, s, P)
         return rows
 
-    def final(self, s, t, out_row) -> int:
-        st = self.step_control(t, s)
-        I.record_row(self.loop.code, t, s, self.u, int(st), self.P, self.RP, self.ref, out_row)
+    def final(self, s, k, t, out_row) -> int:
+        st = self.sample(k, t, s, I.new_info())
+        if self.P[P_PERIOD] != 0.0:
+            RK.evaluate(self.RP, t, 2, self.ref)
+        I.record_row(self.loop.code, t, s, self.u, int(st), self.P, self.X, self.RP, self.ref,
+                     out_row)
         return int(st)
 
 
@@ -206,13 +246,13 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     n_steps = max(1, int(round(sc.get("sim.duration") / h)))
     ev = sc.get("sim.every") or max(1, math.ceil(n_steps / MAX_AUTO_ROWS))
     n_rows = n_steps // ev + 2
-    cols = loop.columns(I.COMMON_COLUMNS)
+    P = sc.parameter_vector()
+    X = RL.new_state(P)
+    cols = loop.columns(I.COMMON_COLUMNS, I.REALISM_COLUMNS if P[P_RECX] != 0.0 else ())
     out = np.zeros((n_rows + 1, len(cols)))
     info = I.new_info()
-    P = sc.parameter_vector()
     RP = sc.reference_parameters()
     s = sc.initial_state()
-    sampled_flag = bool(sc.get("controller.sampled"))
     if use_kernel:
         AP = alloc.parameters()
         ws = np.zeros(64)
@@ -221,8 +261,8 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
         need_pref = bool(K.uses_preference(method, AP))
         work = I.workspace(len(s))
         # load (or compile) the kernel outside the timed part
-        I.run_compiled(loop.code, method, need_pref, P, RP, AP, s, 0.0, h, 0, 0, ev,
-                       sampled_flag, out, 0, info, ws, iws, *work)
+        I.run_compiled(loop.code, method, need_pref, P, X, RP, AP, s, 0.0, h, 0, 0, ev,
+                       out, 0, info, ws, iws, *work)
     else:
         stepper = ClosedLoop(sc, alloc)
     bar = _progress(n_steps, enabled=progress, desc=f"{sc.name}+{alloc.name}")
@@ -234,10 +274,10 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
         while done < n_steps and info[I.I_STOP] == 0:
             m = min(chunk, n_steps - done)
             if use_kernel:
-                rows = I.run_compiled(loop.code, method, need_pref, P, RP, AP, s, 0.0, h, done,
-                                      m, ev, sampled_flag, out, rows, info, ws, iws, *work)
+                rows = I.run_compiled(loop.code, method, need_pref, P, X, RP, AP, s, 0.0, h,
+                                      done, m, ev, out, rows, info, ws, iws, *work)
             else:
-                rows = stepper.run(s, 0.0, h, done, m, ev, sampled_flag, out, rows, info)
+                rows = stepper.run(s, 0.0, h, done, m, ev, out, rows, info)
             done += m
             if bar is not None:
                 bar.update(m)
@@ -253,10 +293,10 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
         t_end = n_steps * h
         if rows == 0 or out[rows - 1, 0] < t_end - 0.5 * h:
             if use_kernel:
-                rows = I.record_final(loop.code, method, need_pref, P, RP, AP, s, t_end, rows,
-                                      out, info, ws, iws, *work)
+                rows = I.record_final(loop.code, method, need_pref, P, X, RP, AP, s, n_steps, h,
+                                      rows, out, info, ws, iws, *work)
             else:
-                stepper.final(s, t_end, out[rows])
+                stepper.final(s, n_steps, t_end, out[rows])
                 rows += 1
         steps_done = n_steps
     else:

@@ -2,8 +2,10 @@
 
 Butcher tableau: c = (0, 1/2, 3/4), a21 = 1/2, a32 = 3/4, b = (2/9, 1/3, 4/9).  By default the
 controller (problem + allocation) is evaluated at every stage, as Simulink does with
-continuous blocks; ``sampled`` holds it over each step.  The kernels allocate nothing: every
-work array comes from :func:`workspace`.
+continuous blocks; ``controller.rate`` runs it every few steps, zero-order held, and
+``controller.sampled`` holds it over each step.  The realism features
+(:mod:`tiltalloc.alloc.loops.realism`) keep their state in the vector ``X``.  The kernels
+allocate nothing: every work array comes from :func:`workspace`.
 """
 
 from __future__ import annotations
@@ -15,14 +17,20 @@ import numpy as np
 from .._jit import hot, inlined
 from ..allocators import kernel as K
 from ..loops import dispatch as D
-from ..loops.base import split_angle
+from ..loops import realism as RL
+from ..loops.base import P_MEASURE, P_PERIOD, P_RECX, P_STEPX, split_angle
+from ..references import kernel as RK
 from ..status import Status
 
 __all__ = ["run_compiled", "record_final", "workspace", "new_info", "record_row",
-           "count_allocation", "note_step", "COMMON_COLUMNS", "I_STOP", "I_STOP_T"]
+           "count_allocation", "note_step", "COMMON_COLUMNS",
+           "REALISM_COLUMNS", "I_STOP", "I_STOP_T"]
 
 COMMON_COLUMNS = ("t", "x", "y", "vx", "vy", "omega1", "omega2", "alpha", "x_ref", "y_ref",
                   "err")
+#: columns a run with a motor lag, rate cap or fault adds (before split and status): the
+#: speeds the loop commands, and the fault state (0 none, 1 failed, 2 failed and detected)
+REALISM_COLUMNS = ("omega1_cmd", "omega2_cmd", "fault")
 
 # info vector written by the kernels
 I_NALLOC, I_NFALLBACK, I_FIRST_FALLBACK, I_NLIMITED, I_FIRST_LIMIT = 0, 1, 2, 3, 4
@@ -41,18 +49,24 @@ def new_info() -> np.ndarray:
 
 
 @inlined
-def record_row(loop, t, s, u, status, P, RP, ref, row):
+def record_row(loop, t, s, u, status, P, X, RP, ref, row):
     """Write one output row (see ``LoopSpec.columns``); ref holds the reference at t."""
     row[0] = t
     row[1] = s[0]
     row[2] = s[1]
     row[3] = s[2]
     row[4] = s[3]
-    q1, q2 = D.record_loop(loop, t, s, u, P, RP, ref, row)
+    q1, q2 = D.record_loop(loop, t, s, u, P, X, RP, ref, row)
     row[8] = ref[0, 0]
     row[9] = ref[0, 1]
     row[10] = math.hypot(ref[0, 0] - s[0], ref[0, 1] - s[1])
     n = row.shape[0]
+    if P[P_RECX] != 0.0:  # commanded speeds and the fault state (REALISM_COLUMNS)
+        w1c, w2c = D.speeds(loop, s, u, P)
+        row[n - 5] = w1c
+        row[n - 4] = w2c
+        row[n - 3] = X[RL.X_FAULT_ON] + X[RL.X_DETECTED]
+        q1, q2 = RL.thrust_q(q1, q2, X, P)
     row[n - 2] = split_angle(q1, q2, P)
     row[n - 1] = status
 
@@ -82,31 +96,38 @@ def count_allocation(status, t, info):
 
 
 @inlined
-def _control(loop, method, need_pref, t, s, P, RP, AP, ref, B, nu, lo, hi, up, ws, iws, u):
-    n = D.build_problem(loop, t, s, P, RP, ref, B, nu, lo, hi, up, need_pref)
+def _control(loop, method, need_pref, t, s, P, X, RP, AP, ref, B, nu, lo, hi, up, ws, iws, u):
+    """The controller at (t, s): the problem from the measured state, then the allocator."""
+    if P[P_MEASURE] != 0.0:
+        m = X[RL.X_M:RL.X_M + s.shape[0]]
+        D.measure(loop, s, X, P, m)
+        n = D.build_problem_x(loop, t, m, P, X, RP, ref, B, nu, lo, hi, up, need_pref)
+    else:
+        n = D.build_problem_x(loop, t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref)
     return K.allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u)
 
 
 @hot
-def run_compiled(loop, method, need_pref, P, RP, AP, s, t0, dt, step0, n_steps, every,
-                 sampled, out, row0, info, ws, iws, ref, refp, B, nu, lo, hi, up, u, k1, k2,
-                 k3, y):
+def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_steps, every,
+                 out, row0, info, ws, iws, ref, refp, B, nu, lo, hi, up, u, k1, k2, k3, y):
     """Advance ``s`` in place by up to ``n_steps`` ode3 steps; return rows written so far.
 
     ``n_steps = -1`` instead evaluates the controller once at ``t0 + step0 dt`` and writes
     its row (the end of a run): one compiled function serves both, so it is compiled once.
     The three stages share one body (the controller and plant appear once in the code).
+
+    The controller runs at every stage (``P_PERIOD`` 0) or at every ``P_PERIOD``-th step,
+    its output then held (``controller.sampled`` is a period of one step) and passed
+    through the delay line; X is the realism state (:mod:`..loops.realism`).
     """
     ns = s.shape[0]
     rows = row0
     h = dt
-    if n_steps < 0:
-        t = t0 + step0 * h
-        st = _control(loop, method, need_pref, t, s, P, RP, AP, ref, B, nu, lo, hi, up, ws,
-                      iws, u)
-        record_row(loop, t, s, u, st, P, RP, ref, out[rows])
-        return rows + 1
-    for i in range(n_steps):
+    period = int(P[P_PERIOD])
+    sampled = period != 0
+    plain = not sampled and P[P_STEPX] == 0.0  # the paper's continuous controller
+    end_row = n_steps < 0
+    for i in range(1 if end_row else n_steps):
         k = step0 + i
         t = t0 + k * h
         for stage in range(3):
@@ -128,19 +149,37 @@ def run_compiled(loop, method, need_pref, P, RP, AP, s, t0, dt, step0, n_steps, 
                 for j in range(ns):
                     y[j] = s[j] + c * kin[j]
             if stage == 0 or not sampled:
-                st = _control(loop, method, need_pref, t + c, y, P, RP, AP, ref, B, nu, lo,
-                              hi, up, ws, iws, u)
-                count_allocation(st, t + c, info)
-                if stage == 0 and (st >= _STOPPING or k % every == 0):
-                    record_row(loop, t, s, u, st, P, RP, ref, out[rows])
+                go = True
+                if stage == 0 and not plain:  # faults, the noise draw, is this a sample?
+                    if P[P_STEPX] != 0.0:
+                        w1c, w2c = D.speeds(loop, y, u, P)
+                        go = RL.begin_step(k, t, w1c, w2c, y, X, P)
+                    else:
+                        go = period <= 1 or k % period == 0
+                if go:
+                    st = _control(loop, method, need_pref, t + c, y, P, X, RP, AP, ref, B, nu,
+                                  lo, hi, up, ws, iws, u)
+                    if not end_row:  # the end-of-run row is no allocation of the run
+                        count_allocation(st, t + c, info)
+                    if sampled:  # through the delay line, held until the next sample
+                        RL.deliver(k // period, X, P, u)
+                        X[RL.X_STATUS] = st
+                else:
+                    st = int(X[RL.X_STATUS])
+                if stage == 0 and (end_row or st >= _STOPPING or k % every == 0):
+                    if sampled:
+                        RK.evaluate(RP, t, 2, ref)  # a held step built no problem: ref is stale
+                    record_row(loop, t, s, u, st, P, X, RP, ref, out[rows])
                     rows += 1
+                if end_row:
+                    return rows
                 if st >= _STOPPING:
                     info[I_STOP] = st
                     info[I_STOP_T] = t + c
                     return rows
                 if stage == 0:
                     note_step(loop, t, s, u, st, P, info)
-            D.plant(loop, t + c, y, u, P, RP, refp, kout)
+            D.plant_x(loop, t + c, y, u, P, X, RP, refp, kout)
         finite = True
         for j in range(ns):
             y[j] = s[j] + h * (2.0 / 9.0 * k1[j] + 1.0 / 3.0 * k2[j] + 4.0 / 9.0 * k3[j])
@@ -156,10 +195,11 @@ def run_compiled(loop, method, need_pref, P, RP, AP, s, t0, dt, step0, n_steps, 
     return rows
 
 
-def record_final(loop, method, need_pref, P, RP, AP, s, t, out_row_index, out, info, ws, iws,
-                 *work):
-    """Evaluate the controller once at the end time t and write its row; returns rows."""
-    return run_compiled(loop, method, need_pref, P, RP, AP, s, t, 1.0, 0, -1, 1, False, out,
+def record_final(loop, method, need_pref, P, X, RP, AP, s, k, dt, out_row_index, out, info,
+                 ws, iws, *work):
+    """Evaluate the controller once at the end, step k (time k dt), and write its row (a
+    sampled controller keeps its held output unless k is a sample); returns rows."""
+    return run_compiled(loop, method, need_pref, P, X, RP, AP, s, 0.0, dt, k, -1, 1, out,
                         out_row_index, info, ws, iws, *work)
 
 

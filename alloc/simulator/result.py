@@ -16,7 +16,41 @@ from ..io import json_safe
 from ..scenario import Scenario
 from ..status import Status
 
-__all__ = ["SimulationResult"]
+__all__ = ["SimulationResult", "RECOVERY_ERROR", "fault_summary"]
+
+#: m: a fault counts as recovered once the position error is back below this (or below twice
+#: the error at the fault, if that is larger) and stays there to the end of the run
+RECOVERY_ERROR = 0.1
+
+
+def fault_summary(t: np.ndarray, err: np.ndarray, fault_time: float, stopped: bool
+                  ) -> dict[str, Any]:
+    """Recovery from a fault at ``fault_time``: whether and when the error came back, and the
+    error after it.
+
+    Returns the keys ``fault_time``, ``fault_recovered`` (bool), ``recovery_time`` (s after
+    the fault, None if not recovered), ``recovered_error`` (RMS error from then to the end,
+    m), ``fault_peak_error`` (largest error after the fault, m).  All None when the run
+    ended before the fault.
+    """
+    out: dict[str, Any] = {"fault_time": None, "fault_recovered": None, "recovery_time": None,
+                           "recovered_error": None, "fault_peak_error": None}
+    if not math.isfinite(fault_time) or len(t) == 0 or t[-1] < fault_time:
+        return out
+    after = t >= fault_time
+    i0 = int(np.argmax(after))
+    level = max(RECOVERY_ERROR, 2.0 * float(err[max(i0 - 1, 0)]))
+    out["fault_time"] = float(fault_time)
+    out["fault_peak_error"] = float(np.max(err[after]))
+    above = np.flatnonzero(after & (err > level))
+    if stopped or (len(above) and above[-1] == len(t) - 1):
+        out["fault_recovered"] = False
+        return out
+    j = i0 if not len(above) else int(above[-1]) + 1
+    out["fault_recovered"] = True
+    out["recovery_time"] = float(t[j] - fault_time)
+    out["recovered_error"] = float(np.sqrt(np.mean(err[j:] ** 2)))
+    return out
 
 
 @dataclass
@@ -109,6 +143,8 @@ class SimulationResult:
             "wall_time": self.wall_time,
             "steps_per_second": self.steps_per_second,
             "compiled": self.compiled,
+            **fault_summary(self["t"], self["err"], self.scenario.get("fault.time"),
+                            self.status != Status.OK),
         }
 
     def to_csv(self, path: str | Path) -> Path:
