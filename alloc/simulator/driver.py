@@ -90,9 +90,9 @@ class ClosedLoop:
         return AllocationProblem(self.B[:, :n].copy(), self.nu.copy(), self.lo[:n].copy(),
                                  self.hi[:n].copy(), self.up[:n].copy(), float(t))
 
-    def step_control(self, t: float, s: np.ndarray, into: np.ndarray | None = None) -> Status:
-        """Allocate at (t, s) into ``self.u`` (or ``into``); return the status (never
-        integrate NaN).  The controller sees the measured state."""
+    def step_control(self, t: float, s: np.ndarray) -> Status:
+        """Allocate at (t, s) into ``self.u``; return the status (never integrate NaN).  The
+        controller sees the measured state."""
         prob = self.problem(t, s, measured=True)
         res = self.allocator.allocate(prob)
         n = prob.n
@@ -102,7 +102,7 @@ class ClosedLoop:
             # a user's method returned something unusable: never integrate NaN
             status = Status.NONFINITE
             u = np.zeros(n)
-        (self.u if into is None else into)[:n] = u
+        self.u[:n] = u
         return status
 
     def sample(self, k: int, t: float, s: np.ndarray, info: np.ndarray) -> Status:
@@ -121,7 +121,7 @@ class ClosedLoop:
             return st
         if not sample:
             return Status(int(X[RL.X_STATUS]))
-        st = self.step_control(t, s, into=X[RL.X_UC:RL.X_UC + 3])
+        st = self.step_control(t, s)
         I.count_allocation(int(st), t, info)
         RL.deliver(k // period, X, P, self.u)
         X[RL.X_STATUS] = int(st)
