@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from .._jit import inlined
+from .._jit import hot, inlined
 from ..references import kernel as RK
 from . import realism as RL
 from .base import (
@@ -74,6 +74,10 @@ def build(t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref):
     phi = one_r * s[ALPHA]
     cphi = math.cos(phi)
     sphi = math.sin(phi)
+    if ref.shape[0] > RK.MEMO:  # for the plant derivative at the same state (references.kernel)
+        ref[RK.MEMO, 0] = phi
+        ref[RK.MEMO, 1] = cphi
+        ref[RK.MEMO + 1, 0] = sphi
     c1x, c1y, c2x, c2y = thrust_columns(cphi, sphi, P)
     real = P[P_ANY] != 0.0
     if real:  # a detected fault in the controller's model
@@ -132,7 +136,7 @@ def build(t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref):
     return 3
 
 
-@inlined
+@hot
 def _derivative_real(t, s, u, P, X, RP, ref, ds):
     phi = (1.0 - P[P_PR]) * s[ALPHA]
     r1, r2 = RL.realised(s[W1], s[W2], s, X, P)
@@ -174,7 +178,13 @@ def derivative(t, s, u, P, X, RP, ref, ds):
     phi = (1.0 - P[P_R]) * s[ALPHA]
     q1 = effective_q(s[W1], P)
     q2 = effective_q(s[W2], P)
-    c1x, c1y, c2x, c2y = thrust_columns(math.cos(phi), math.sin(phi), P)
+    if ref.shape[0] > RK.MEMO and ref[RK.MEMO, 0] == phi:  # the problem's, at this state
+        cphi = ref[RK.MEMO, 1]
+        sphi = ref[RK.MEMO + 1, 0]
+    else:
+        cphi = math.cos(phi)
+        sphi = math.sin(phi)
+    c1x, c1y, c2x, c2y = thrust_columns(cphi, sphi, P)
     ds[0] = s[2]
     ds[1] = s[3]
     ds[2] = c1x * q1 + c2x * q2
@@ -211,7 +221,7 @@ def record(t, s, u, P, X, RP, ref, row):
     return effective_q(r1, P), effective_q(r2, P)
 
 
-@inlined
+@hot
 def measure(s, X, P, m):
     """What the controller measures: the realised speeds and their rates, plus noise."""
     for j in range(s.shape[0]):

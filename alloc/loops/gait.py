@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from .._jit import inlined
+from .._jit import hot, inlined
 from ..references import kernel as RK
 from . import realism as RL
 from .base import (
@@ -92,7 +92,7 @@ def _plant_q(s, u, X, P):
     return q1, q2
 
 
-@inlined
+@hot
 def _derivative_real(t, s, u, P, X, RP, ref, ds):
     # the plant's own clock: the schedule is a function of time, so it evaluates the
     # reference direction at t itself (the controller may be held over the step)
@@ -131,7 +131,7 @@ def derivative(t, s, u, P, X, RP, ref, ds):
     ds[3] = c1y * q1 + c2y * q2
 
 
-@inlined
+@hot
 def measure(s, X, P, m):
     """What the controller measures (position and velocity), plus noise."""
     for j in range(s.shape[0]):

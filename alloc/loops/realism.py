@@ -32,7 +32,7 @@ import math
 
 import numpy as np
 
-from .._jit import inlined
+from .._jit import hot, inlined
 from .base import (
     P_DELAY,
     P_DETECT_T,
@@ -116,7 +116,7 @@ def _uniform(z):
     return (float(z >> _S11) + 0.5) * (1.0 / 9007199254740992.0)
 
 
-@inlined
+@hot
 def draw_noise(j, X, P):
     """The 8 standard normals of draw ``j`` into X[X_NZ:X_NZ + 8]."""
     key = _splitmix(np.uint64(np.int64(P[P_SEED])))
@@ -133,7 +133,7 @@ def draw_noise(j, X, P):
 
 # --- step bookkeeping ---------------------------------------------------------------------
 
-@inlined
+@hot
 def begin_step(k, t, w1c, w2c, s, X, P):
     """Fault flags and noise at the start of step k (time t); w1c, w2c are the commanded
     speeds.  Returns True when the controller takes a sample at this step."""
@@ -157,7 +157,7 @@ def begin_step(k, t, w1c, w2c, s, X, P):
     return sample
 
 
-@inlined
+@hot
 def deliver(j, X, P, u):
     """Controller sample j has written its output to u; replace it by the output the delay
     line releases now (the first output until ``delay`` samples have passed)."""

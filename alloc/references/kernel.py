@@ -20,6 +20,11 @@ from .._jit import inlined
 __all__ = ["pack", "evaluate", "direction", "turn_rate", "turn_accel", "angle", "N_HEAD"]
 
 R_K, R_OMEGA, R_CX, R_CY, R_WIND, R_D0 = 0, 1, 2, 3, 4, 5
+# The compiled loop's ``ref`` array has two rows more than the five derivatives: a memo of
+# the mid line's (phi, cos phi, sin phi), which the loop's problem writes and its plant
+# derivative at the same state reads instead of calling cos/sin again.
+MEMO = 5
+REF_ROWS = 7
 N_HEAD = 6
 TWO_PI = 2.0 * math.pi
 

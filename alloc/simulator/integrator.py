@@ -109,7 +109,7 @@ def _control(loop, method, need_pref, t, s, P, X, RP, AP, ref, B, nu, lo, hi, up
 
 @hot
 def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_steps, every,
-                 out, row0, info, ws, iws, ref, refp, B, nu, lo, hi, up, u, k1, k2, k3, y):
+                 out, row0, info, ws, iws, ref, B, nu, lo, hi, up, u, k1, k2, k3, y):
     """Advance ``s`` in place by up to ``n_steps`` ode3 steps; return rows written so far.
 
     ``n_steps = -1`` instead evaluates the controller once at ``t0 + step0 dt`` and writes
@@ -179,7 +179,7 @@ def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_step
                     return rows
                 if stage == 0:
                     note_step(loop, t, s, u, st, P, info)
-            D.plant_x(loop, t + c, y, u, P, X, RP, refp, kout)
+            D.plant_x(loop, t + c, y, u, P, X, RP, ref, kout)  # ref: the memo of phi
         finite = True
         for j in range(ns):
             y[j] = s[j] + h * (2.0 / 9.0 * k1[j] + 1.0 / 3.0 * k2[j] + 4.0 / 9.0 * k3[j])
@@ -204,7 +204,11 @@ def record_final(loop, method, need_pref, P, X, RP, AP, s, k, dt, out_row_index,
 
 
 def workspace(n_state: int) -> tuple[np.ndarray, ...]:
-    """Work arrays of the compiled loop: ref, refp, B, nu, lo, hi, u_pref, u, k1, k2, k3, y."""
-    return (np.zeros((5, 2)), np.zeros((5, 2)), np.zeros((2, 3)), np.zeros(2), np.zeros(3),
+    """Work arrays of the compiled loop: ref, B, nu, lo, hi, u_pref, u, k1, k2, k3, y.
+
+    ``ref`` carries the memo rows of :mod:`..references.kernel` (NaN: nothing memoised)."""
+    ref = np.zeros((RK.REF_ROWS, 2))
+    ref[RK.MEMO:] = np.nan
+    return (ref, np.zeros((2, 3)), np.zeros(2), np.zeros(3),
             np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(n_state), np.zeros(n_state),
             np.zeros(n_state), np.zeros(n_state))
