@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["plot_result", "style", "STYLE", "window_slice", "panel_trajectory", "panel_error",
-           "panel_inputs", "panel_direction", "panel_split"]
+           "panel_inputs", "panel_direction", "panel_split", "panel_thrust", "panel_omega",
+           "direction_series", "thrust_series", "vehicle_to_centre", "centre_of", "wrap_angle"]
 
 STYLE = {
     "figure.dpi": 110,
@@ -60,28 +61,92 @@ def panel_inputs(ax, res, window=None) -> None:
     ax.legend(loc="best")
 
 
-def panel_direction(ax, res, window=None) -> None:
+def centre_of(scenario) -> np.ndarray:
+    """Centre of the scenario's reference (``reference.centre`` as a method or a value)."""
+    c = getattr(scenario.reference, "centre", None)
+    c = c() if callable(c) else c
+    if c is None:
+        c = scenario.get("reference.centre")
+    return np.asarray(c, dtype=float).reshape(2)
+
+
+def vehicle_to_centre(res) -> np.ndarray:
+    """Direction from the vehicle (not the reference point) to the centre: the paper's
+    Fig. 11 angle, unwrapped."""
+    c = centre_of(res.scenario)
+    return np.unwrap(np.arctan2(c[1] - res["y"], c[0] - res["x"]))
+
+
+def wrap_angle(a):
+    """Angle in (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2 * np.pi)
+
+
+def direction_series(res, window=None) -> dict[str, np.ndarray]:
+    """The thrust-direction panel's data: time, and the mid line phi and its admissible
+    bounds phi +- theta measured from the direction from the vehicle to the centre.
+
+    Both angles grow by Omega t; their difference is what the paper's Fig. 10/15/23 are
+    read for, and it stays visible on any time scale (unwrapped angles would overlap).
+    """
     sl = window_slice(res, window)
-    t = res["t"]
-    sc = res.scenario
-    veh = sc.vehicle
-    phi = np.unwrap(veh.mid_line(res["alpha"]))
-    beta = sc.reference.centre_direction(t)
-    # show angles modulo a common multiple of 2 pi so that long runs stay readable
-    t, phi, beta = t[sl], phi[sl], beta[sl]
-    shift = 2 * np.pi * np.floor(beta[0] / (2 * np.pi)) if len(beta) else 0.0
-    # the mid line and the direction to the centre are angles: bring phi to the same turn
-    turns = int(np.round(np.mean(beta - phi) / (2 * np.pi))) if len(beta) else 0
-    phi = phi + 2 * np.pi * turns
-    if turns:
-        ax.text(0.98, 0.04, rf"$\varphi$ shown {turns:+d}$\times 2\pi$", transform=ax.transAxes,
-                ha="right", va="bottom", fontsize=6.5, color="0.3")
-    ax.plot(t, beta - shift, color="#1f77b4", label="to centre")
-    ax.plot(t, phi - shift, color="#ff7f0e", label=r"mid line $\varphi$")
-    ax.plot(t, phi + veh.theta - shift, ":", color="#bcbd22", label=r"$\varphi+\theta$")
-    ax.plot(t, phi - veh.theta - shift, ":", color="#9467bd", label=r"$\varphi-\theta$")
-    ax.set(xlabel="t [s]", ylabel="angle [rad]")
+    veh = res.scenario.vehicle
+    rel = np.unwrap(veh.mid_line(res["alpha"]) - vehicle_to_centre(res))[sl]
+    if rel.size:  # the same direction a whole turn away is the same direction
+        rel = rel - 2 * np.pi * np.round(np.median(rel) / (2 * np.pi))
+    return {"t": res["t"][sl], "mid": rel, "upper": rel + veh.theta,
+            "lower": rel - veh.theta}
+
+
+def panel_direction(ax, res, window=None) -> None:
+    d = direction_series(res, window)
+    ax.axhline(0.0, color="#1f77b4", lw=1.2, label="to centre (0)")
+    ax.plot(d["t"], d["mid"], color="#ff7f0e", label=r"mid line $\varphi$")
+    ax.plot(d["t"], d["upper"], ":", color="#bcbd22", label=r"$\varphi+\theta$")
+    ax.plot(d["t"], d["lower"], ":", color="#9467bd", label=r"$\varphi-\theta$")
+    ax.set(xlabel="t [s]", ylabel="angle from centre dir. [rad]")
     ax.legend(loc="best", ncol=2)
+
+
+def thrust_series(res) -> dict[str, np.ndarray]:
+    """Thrust each propeller really gives, F_i [N], under the run's saturation model.
+
+    ``clip`` and ``clamp``: K_F max(omega_i, 0)^2 (a propeller spinning backwards in the
+    controller's model gives no thrust); ``none``: K_F omega_i^2.  omega^2 of the
+    controller's omega would climb back after a crossing and read as a recovery.
+    """
+    sc = res.scenario
+    k_f = np.asarray(sc.vehicle.k_f, dtype=float) * np.ones(2)
+    try:  # a realism key may give the plant other coefficients than the controller's
+        k_f = np.asarray(sc.get("plant.k_f"), dtype=float) * np.ones(2)
+    except Exception:  # noqa: BLE001 - key absent in this version: the model's K_F
+        pass
+    try:
+        sat = str(sc.get("plant.saturation"))
+    except Exception:  # noqa: BLE001
+        sat = "clip"
+    w1, w2 = res["omega1"], res["omega2"]
+    if sat != "none":
+        w1, w2 = np.maximum(w1, 0.0), np.maximum(w2, 0.0)
+    return {"t": res["t"], "F1": k_f[0] * w1 ** 2, "F2": k_f[1] * w2 ** 2,
+            "saturation": sat}
+
+
+def panel_thrust(ax, res, window=None) -> None:
+    d = thrust_series(res)
+    ax.plot(d["t"], d["F1"], label=r"$F_1$")
+    ax.plot(d["t"], d["F2"], label=r"$F_2$")
+    ax.set(xlabel="t [s]", ylabel="realised thrust [N]")
+    ax.legend(loc="best", title=f"plant: {d['saturation']}", title_fontsize="small")
+
+
+def panel_omega(ax, res, window=None) -> None:
+    t = res["t"]
+    ax.plot(t, res["omega1"], label=r"$\omega_1$")
+    ax.plot(t, res["omega2"], label=r"$\omega_2$")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set(xlabel="t [s]", ylabel=r"controller's $\omega$ [rad/s]")
+    ax.legend(loc="best")
 
 
 def panel_split(ax, res, window=None) -> None:
@@ -97,8 +162,8 @@ def panel_split(ax, res, window=None) -> None:
 def plot_result(result, fig=None):
     """Trajectory, position error, omega^2 and thrust direction of one run.
 
-    The thrust-direction panel shows the mid line phi, its admissible bounds phi +- theta
-    and the direction to the centre of the circle, as in the paper's Fig. 10.
+    The thrust-direction panel shows the mid line phi and its admissible bounds phi +- theta
+    measured from the direction from the vehicle to the centre (the paper's Fig. 10).
     """
     import matplotlib.pyplot as plt
 

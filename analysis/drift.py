@@ -294,9 +294,11 @@ class DriftAnalysis:
             if np.any(late):
                 top = max(np.max(s["q1_sim"][late]), np.max(s["q2_sim"][late]))
                 ax1.set_ylim(0.0, 1.1 * top)
+        ax1.axvline(self.t_start, color="0.5", ls=":", lw=0.8)
         ax1.set_xlabel("t [s]")
-        ax1.set_ylabel(r"$\omega^2$")
-        ax1.set_title(f"{self.scenario} + {self.allocator}: drift from t = {self.t_start:g} s")
+        ax1.set_ylabel(r"$\omega^2$ [rad$^2$/s$^2$]")
+        ax1.set_title(f"{self.scenario} + {self.allocator}: simulated from 0 s, predicted from "
+                      f"t = {self.t_start:g} s (dotted)")
         ax1.legend(fontsize=8)
         d = np.array([np.nan if v is None else v for v in self.rate_curve["delta"]])
         f = np.array([np.nan if v is None else v for v in self.rate_curve["rate"]])

@@ -382,8 +382,8 @@ class LinearAnalysis:
                      label="extra (split) mode")
         ax1.axvline(0, color="k", lw=0.5)
         ax1.axhline(0, color="k", lw=0.5)
-        ax1.set_xlabel("Re")
-        ax1.set_ylabel("Im")
+        ax1.set_xlabel("Re s [rad/s]")
+        ax1.set_ylabel("Im s [rad/s]")
         ax1.set_title(f"{self.scenario} + {self.allocator}, orbit at "
                       rf"$\delta$ = {self.delta:.3g}")
         ax1.legend(fontsize=8)
@@ -393,6 +393,7 @@ class LinearAnalysis:
         ax2.loglog(w, np.abs(Lw / (1 + Lw)), label="|T|")
         ax2.axhline(1.0, color="k", lw=0.5)
         ax2.set_xlabel(r"$\omega$ [rad/s]")
+        ax2.set_ylabel("magnitude [-] (dimensionless)")
         ms = self.margins.get("Ms")
         ax2.set_title(f"one axis at the virtual input, Ms = {ms:.3g}" if ms else "loop")
         ax2.legend(fontsize=8)

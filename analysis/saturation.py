@@ -595,18 +595,24 @@ class SaturationAnalysis:
         ax1.set_title(f"{self.scenario} + {self.allocator}: region of attraction")
         if self.model is not None and self.model.n_channels:
             w = np.logspace(-3, 3, 2000)
+            n_ch = self.model.n_channels
             for i, name in enumerate(self.model.channel_names):
                 Hw = _freq(self.model.channel_loop(i), w)
                 ax2.plot(Hw.real, Hw.imag, label=f"H {name}")
                 ax2.plot(Hw.real, -Hw.imag, color=ax2.lines[-1].get_color(), lw=0.5)
                 N = control.describing_function(_nonlinearity(self.model, i),
                                                 np.logspace(0, 4, 200)).real
-                ax2.plot(-1.0 / N, np.zeros_like(N), lw=4 - 2 * i, alpha=0.6,
-                         label=f"-1/N(A) {name}")
+                # every locus lies on the real axis; loci that coincide are drawn a little
+                # above and below it so that each one stays visible (the legend says so)
+                off = 0.0 if n_ch == 1 else 0.5 * (i - (n_ch - 1) / 2)
+                ax2.plot(-1.0 / N, np.full_like(N, off), lw=2.5, alpha=0.8,
+                         color=ax2.lines[-1].get_color(), solid_capstyle="butt",
+                         label=f"-1/N(A) {name}" + (f" (real; drawn at Im = {off:+g})"
+                                                   if off else ""))
             ax2.set_xlim(-12, 4)
             ax2.set_ylim(-8, 8)
-            ax2.set_xlabel("Re")
-            ax2.set_ylabel("Im")
+            ax2.set_xlabel("Re H(jω) [-]")
+            ax2.set_ylabel("Im H(jω) [-]")
             ax2.legend(fontsize=7)
             ax2.set_title("channel loops and the describing function locus")
         else:

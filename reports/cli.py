@@ -31,8 +31,7 @@ def run_cli(args) -> int:
                           "such as report.pdf")
     _check_writable(out)
     source_date()  # a bad SOURCE_DATE_EPOCH fails here, before any simulation
-    info = build_report(out, quick=bool(args.quick),
-                        progress=not getattr(args, "no_progress", False) and sys.stderr.isatty(),
-                        log=print)
-    print(f"{len(info.pages)} pages: " + "; ".join(info.pages))
+    build_report(out, quick=bool(args.quick),
+                 progress=not getattr(args, "no_progress", False) and sys.stderr.isatty(),
+                 log=print)
     return 0

@@ -14,7 +14,26 @@ from typing import Any
 
 from tiltalloc.analysis import metrics as M
 
-__all__ = ["findings"]
+__all__ = ["findings", "symbols"]
+
+import re as _re
+
+_WORDS = [("omega1^2 and omega2^2", "ω₁² and ω₂²"),
+          ("|q1 - q2|/(q1 + q2)", "|ω₁² − ω₂²|/(ω₁² + ω₂²)"), ("omega^2", "ω²"),
+          ("min omega", "min ω"), ("(omega stops at 0)", "(ω stops at 0)"),
+          ("+-", "±")]
+_SUP = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def symbols(s: str) -> str:
+    """A sentence with real symbols: ω₁², ±θ, and 2.2×10⁻⁷ for the e-notation of %g."""
+    for a, b in _WORDS:
+        s = s.replace(a, b)
+    def power(m) -> str:
+        exp = ("-" if m.group(2) == "-" else "") + m.group(3)
+        return f"{m.group(1)}×10{exp.translate(_SUP)}"
+
+    return _re.sub(r"(\d(?:\.\d+)?)e([-+]?)0*(\d+)", power, s)
 
 
 def _row(rows: list[M.RunMetrics], name: str) -> M.RunMetrics | None:
@@ -233,4 +252,4 @@ def findings(rows_by_experiment: dict[str, list[M.RunMetrics]],
         f"{n} {v}" for v, n in counts.items() if n) + ".")
     if analyses is not None:
         out += _analysis_sentences(analyses)
-    return out
+    return [symbols(s) for s in out]

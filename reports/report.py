@@ -1,34 +1,31 @@
 """The PDF report: the paper's experiments beside the other allocators, tables, analyses.
 
 :func:`build_report` runs everything on the built-in scenarios (no other input) and writes
-one PDF.  Layout (the page titles are returned, and the tests check them):
+one PDF, typeset by Typst.  What it holds is data (:mod:`reports.pages`): numbered sections
+-- methods, experiments, comparison, analysis, sweeps (once registered), speed, findings --
+each with its pages; the outline becomes the PDF's bookmarks.  Every page is A4 (landscape
+where a page's figure needs it).
 
-1. what was run: version, git commit, date, the runs, every parameter of every scenario;
-2. the paper's experiments, one page each, a row per paper figure and a column per
-   allocator (``pinv`` = the paper, then ``qp``, ``nullspace``, ``gait``): FL3 over 10 s
-   (Fig. 7-10) and over the long run (Fig. 12-15), the gait plan (Fig. 20-23), FL4 over
-   10 s and over the long run with clipped and clamped propellers (Fig. 24-25);
-3. the comparison table of each experiment (:mod:`analysis.metrics`);
-4. the analysis pages (linear poles and margins, saturation: describing function and
-   region of attraction, drift predicted against simulated); an analysis that raises gives
-   a page saying so and why;
-5. findings: sentences generated from the measured numbers (:mod:`reports.findings`).
+How it runs: every distinct run and job of every page is done once, in worker processes
+(:func:`execute_run` is the one place a run is started, so the engine can be swapped), the
+longest first; a page's figure is drawn, in a worker, as soon as its runs are done, while the
+rest still runs; then this process writes the Typst source and compiles it.  One progress
+bar covers all of it.
 
-Determinism: with ``SOURCE_DATE_EPOCH`` set, the PDF's dates come from it and the
-wall-clock numbers (allocation time per call, steps per second, run times) are left out of
-the PDF -- they are printed on the terminal only -- so two runs give byte-identical files.
-Without it the date is the current time and the timings are in the tables.
-
-The PDF is written to a temporary file beside the target and moved into place with
-:func:`os.replace` when complete: an interrupted or failed run leaves no PDF at the target.
+Determinism: with ``SOURCE_DATE_EPOCH`` set the PDF's dates come from it and the speed page
+holds no measurement, so two builds give byte-identical files.  The PDF is written to a
+temporary file beside the target and moved into place with :func:`os.replace` when complete:
+an interrupted or failed run leaves no PDF at the target.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import importlib
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -38,43 +35,36 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tiltalloc.analysis import metrics as M
-from tiltalloc.analysis.compare import RunOutcome, RunSpec, run_many
+from tiltalloc.analysis.compare import RunOutcome, RunSpec, default_workers, run_many
 
-from . import figures as F
-from .findings import findings
+from . import typeset as TS
+from .pages import (
+    PLOT_ROWS,
+    REPORT_ALLOCATORS,
+    SECTIONS,
+    Experiment,
+    Job,
+    Page,
+    PageData,
+    ReportConfig,
+    analysis_plan,
+    collect_pages,
+    plan,
+)
 
-__all__ = ["Experiment", "ReportInfo", "build_report", "plan", "analysis_plan",
-           "count_pdf_pages", "source_date", "git_describe", "REPORT_ALLOCATORS"]
-
-#: the columns of the experiment pages, for the FL3/FL4 loops and for the gait loop
-REPORT_ALLOCATORS = {"fl3": ("pinv", "qp", "nullspace", "gait"), "gait": ("pinv", "qp"),
-                     "fl4": ("pinv", "qp", "nullspace", "gait")}
-PLOT_ROWS = 6000  # rows kept per run for plotting
-
-
-@dataclass
-class Experiment:
-    """One experiment page: a scenario, a duration, the columns and the paper's figures."""
-
-    key: str
-    title: str
-    scenario: str
-    duration: float
-    columns: list[tuple[str, str, dict]]        # (label, allocator, overrides)
-    rows: list[tuple[str, str]]                 # (panel, paper figure)
-    window: tuple[float, float] | None = None
-    note: str = ""
-
-    def specs(self, timing_samples: int, keep: int = PLOT_ROWS) -> list[RunSpec]:
-        return [RunSpec(self.scenario, alloc, self.duration, overrides=ov or None,
-                        label=label, keep=keep, timing_samples=timing_samples)
-                for label, alloc, ov in self.columns]
+__all__ = ["Experiment", "ReportInfo", "build_report", "report", "plan", "analysis_plan",
+           "count_pdf_pages", "source_date", "git_describe", "execute_run",
+           "REPORT_ALLOCATORS", "PLOT_ROWS", "Job", "Page", "PageData"]
 
 
 @dataclass
 class ReportInfo:
-    """What :func:`build_report` did: the file, its pages and the measured numbers."""
+    """What :func:`build_report` did: the file, its pages and the measured numbers.
+
+    ``pages`` are the report's page titles in order (a long page may fill more than one
+    sheet: ``n_sheets`` counts those); ``tables`` maps a table's key to its columns, the
+    rows of numbers it came from and the cells as printed.
+    """
 
     path: Path
     pages: list[str]
@@ -84,69 +74,9 @@ class ReportInfo:
     analyses: dict[str, dict[str, Any]]
     findings: list[str]
     times: dict[str, float] = field(default_factory=dict)
-
-
-def _available(loop: str, names) -> list[str]:
-    from tiltalloc.alloc.allocators import available_allocators
-
-    have = set(available_allocators(loop))
-    return [n for n in names if n in have]
-
-
-def plan(quick: bool = False) -> list[Experiment]:
-    """The experiments of the report (``quick``: shorter long runs, same pages)."""
-    long3 = 300.0 if quick else 2000.0
-    long4 = 1000.0 if quick else 6000.0
-    f3 = [(a, a, {}) for a in _available("fl3", REPORT_ALLOCATORS["fl3"])]
-    fg = [(a, a, {}) for a in _available("gait", REPORT_ALLOCATORS["gait"])]
-    f4 = [(a, a, {}) for a in _available("fl4", REPORT_ALLOCATORS["fl4"])]
-    f4_long = list(f4)
-    if any(a == "pinv" for _, a, _ in f4):
-        f4_long.insert(1, ("pinv, clamp", "pinv", {"plant.saturation": "clamp"}))
-    return [
-        Experiment("fl3-10", "FL3 over 10 s (paper Fig. 7-10)", "fl3", 10.0, f3,
-                   [("trajectory", "Fig. 7"), ("error", "Fig. 8"), ("inputs", "Fig. 9"),
-                    ("direction", "Fig. 10")]),
-        Experiment("fl3-long", f"FL3 over {long3:g} s (paper Fig. 12-15: 2000 s)", "fl3",
-                   long3, f3, [("trajectory", "Fig. 12"), ("error", "Fig. 13"),
-                               ("inputs", "Fig. 14"), ("direction", "Fig. 15")],
-                   window=(long3 - 10.0, long3)),
-        Experiment("gait-10", "Gait plan over 10 s (paper Fig. 20-23)", "gait", 10.0, fg,
-                   [("trajectory", "Fig. 20"), ("error", "Fig. 21"), ("inputs", "Fig. 22"),
-                    ("direction", "Fig. 23")],
-                   note="nullspace and gait scheduling do not apply to this loop (alpha is "
-                        "prescribed): pinv is the paper's static inversion, clipped in the "
-                        "plant; qp solves the bounded problem (q >= omega_min^2)."),
-        Experiment("fl4-10", "FL4 over 10 s", "fl4", 10.0, f4,
-                   [("trajectory", ""), ("error", "Fig. 24"), ("inputs", "Fig. 25"),
-                    ("direction", "")]),
-        Experiment("fl4-long", f"FL4 over {long4:g} s (paper Fig. 24-25)", "fl4", long4,
-                   f4_long, [("error", "Fig. 24"), ("inputs", "Fig. 25"), ("split", "")],
-                   note="plant.saturation = clip (the default: the thrust uses max(omega, 0), "
-                        "the controller does not know) except 'pinv, clamp' (a limited "
-                        "integrator: omega stops at 0)."),
-    ]
-
-
-def analysis_plan(quick: bool = False) -> list[tuple[str, str, str, dict[str, Any]]]:
-    """(page title, module, function, keyword arguments) of each analysis page."""
-    n_sat = 24 if quick else 200
-    t_end = 300.0 if quick else 2000.0
-    return [
-        ("Linear analysis: FL3 poles and margins", "tiltalloc.analysis.linear", "linear_analysis",
-         {"scenario": "fl3"}),
-        ("Linear analysis: gait plan poles and margins", "tiltalloc.analysis.linear",
-         "linear_analysis",
-         {"scenario": "gait"}),
-        ("Linear analysis: FL4 poles and margins", "tiltalloc.analysis.linear", "linear_analysis",
-         {"scenario": "fl4"}),
-        (f"Saturation: gait plan, describing function and region of attraction "
-         f"({n_sat} initial errors)", "tiltalloc.analysis.saturation", "saturation_analysis",
-         {"scenario": "gait", "n_samples": n_sat, "seed": 0}),
-        (f"State drift: FL3 + pinv, predicted against simulated (100-{t_end:g} s)",
-         "tiltalloc.analysis.drift", "drift_analysis",
-         {"scenario": "fl3", "allocator": "pinv", "t_start": 100.0, "t_end": t_end}),
-    ]
+    tables: dict[str, Any] = field(default_factory=dict)
+    sections: list[str] = field(default_factory=list)
+    n_sheets: int = 0
 
 
 # --- provenance ---------------------------------------------------------------------------
@@ -189,154 +119,325 @@ def git_describe() -> str:
     return "unknown (not run from a git checkout)"
 
 
-def _versions() -> str:
+def _versions() -> list[str]:
     out = [f"Python {platform.python_version()}"]
-    for mod in ("numpy", "scipy", "numba", "matplotlib", "control"):
+    for mod in ("numpy", "scipy", "numba", "matplotlib", "control", "typst"):
         try:
-            out.append(f"{mod} {importlib.import_module(mod).__version__}")
+            m = importlib.import_module(mod)
+            v = getattr(m, "__version__", None)
+            if v is None:
+                from importlib.metadata import version
+
+                v = version(mod)
+            out.append(f"{mod} {v}")
         except Exception:  # noqa: BLE001
             out.append(f"{mod} missing")
-    return ", ".join(out)
+    return out
 
 
 def count_pdf_pages(path: str | Path) -> int:
-    """Number of pages of a PDF, from its ``/Type /Page`` objects (no PDF library needed)."""
-    import re
+    """Number of sheets of a PDF (pypdf)."""
+    import pypdf
 
-    return len(re.findall(rb"/Type\s*/Page(?![a-zA-Z])", Path(path).read_bytes()))
+    return len(pypdf.PdfReader(str(path)).pages)
 
 
-# --- pages --------------------------------------------------------------------------------
+# --- doing the work -----------------------------------------------------------------------
 
-def _title_page(info: dict[str, Any], experiments: list[Experiment], analyses):
+def execute_run(spec: RunSpec) -> RunOutcome:
+    """Do one simulation of the report (in whichever process calls it).
+
+    The one place the report starts a run: through the comparison engine, so its metrics
+    are those of ``tiltalloc compare``; swapping the engine means changing this function.
+    """
+    return run_many([spec], workers=1)[0]
+
+
+def _run_key(spec: RunSpec) -> str:
+    ov = spec.overrides
+    if isinstance(ov, dict):
+        ov = sorted(ov.items())
+    return repr(("run", spec.scenario, spec.allocator, spec.duration, ov, spec.label,
+                 spec.keep, spec.timing_samples))
+
+
+@dataclass
+class _Task:
+    key: str
+    kind: str                 # run | job | figure
+    label: str
+    cost: float
+    payload: Any = None
+    deps: tuple[str, ...] = ()
+    page: Page | None = None
+    seconds: float = 0.0
+
+
+def _do(kind: str, payload: Any) -> tuple[Any, float]:
+    """Do one task (in a worker process, or inline): its result and its wall time."""
+    t0 = time.perf_counter()
+    out = _do_task(kind, payload)
+    return out, time.perf_counter() - t0
+
+
+def _do_task(kind: str, payload: Any) -> Any:
+    if kind == "run":
+        return execute_run(payload)
+    if kind == "job":
+        return payload.call()
+    func, data = payload
+    fig = func(data)
+    if fig is None or isinstance(fig, bytes):
+        return fig
+    from .figures import svg_bytes
+
+    return svg_bytes(fig)
+
+
+def _light(page: Page) -> Page:
+    """The page without its Typst callables (closures do not pickle to a worker)."""
+    return dataclasses.replace(page, caption="", body=None)
+
+
+def _page_data(page: Page, cfg: ReportConfig, results: dict[str, Any]) -> PageData:
+    runs = {label: results[_run_key(spec)] for label, spec in page.runs}
+    jobs = {j.label: results[j.key] for j in page.jobs}
+    return PageData(page, cfg, runs, jobs)
+
+
+def _tasks(pages: list[Page]) -> dict[str, _Task]:
+    tasks: dict[str, _Task] = {}
+    for p in pages:
+        deps = []
+        for _, spec in p.runs:
+            k = _run_key(spec)
+            deps.append(k)
+            if k not in tasks:
+                cost = 0.05 + (spec.duration or 10.0) * (2.0 if spec.scenario == "fl4"
+                                                         else 1.0) / 1000.0
+                tasks[k] = _Task(k, "run", f"{spec.scenario} {spec.name} {spec.duration:g} s",
+                                 cost, spec)
+        for j in p.jobs:
+            deps.append(j.key)
+            if j.key not in tasks:
+                tasks[j.key] = _Task(j.key, "job", j.label, j.cost, j)
+        if p.figure is not None:
+            k = "figure:" + p.key
+            tasks[k] = _Task(k, "figure", f"figure {p.key}", 1.5, None, tuple(deps), p)
+    return tasks
+
+
+def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
+             on_done: Callable[[_Task], None]) -> dict[str, Any]:
+    """Every task, dependencies first, the costliest ready task first."""
+    results: dict[str, Any] = {}
+    pending = dict(tasks)
+
+    def ready() -> list[_Task]:
+        r = [t for t in pending.values() if all(d in results for d in t.deps)]
+        return sorted(r, key=lambda t: -t.cost)
+
+    def payload(t: _Task):
+        if t.kind != "figure":
+            return t.payload
+        return (t.page.figure, _page_data(_light(t.page), cfg, results))
+
+    if workers <= 1:
+        while pending:
+            t = ready()[0]
+            del pending[t.key]
+            results[t.key], t.seconds = _do(t.kind, payload(t))
+            on_done(t)
+        return results
+
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    running: dict[Any, _Task] = {}
+    try:
+        while pending or running:
+            # keep the workers busy, but submit no more than they can start: a figure
+            # that became ready meanwhile must not queue behind long runs
+            for t in ready():
+                if len(running) >= workers:
+                    break
+                del pending[t.key]
+                running[pool.submit(_do, t.kind, payload(t))] = t
+            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+            for fut in done:
+                t = running.pop(fut)
+                try:
+                    results[t.key], t.seconds = fut.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. a worker killed
+                    results[t.key] = _failed(t, exc)
+                on_done(t)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return results
+
+
+def _failed(t: _Task, exc: BaseException) -> Any:
+    msg = f"{type(exc).__name__}: {exc}"
+    if t.kind == "run":
+        from tiltalloc.analysis import metrics as M
+
+        sp = t.payload
+        return RunOutcome(sp, M.failed_metrics(str(sp.scenario), sp.name,
+                                               float(sp.duration or 0.0), msg))
+    if t.kind == "job":
+        return {"ok": False, "error": msg, "call": t.label}
+    return None
+
+
+# --- the document -------------------------------------------------------------------------
+
+def _date_markup(d: _dt.datetime) -> str:
+    return (f"datetime(year: {d.year}, month: {d.month}, day: {d.day}, hour: {d.hour}, "
+            f"minute: {d.minute}, second: {d.second})")
+
+
+def _title_page(info: dict[str, Any], pages: list[Page]) -> str:
+    from tiltalloc.alloc import load_scenario
+
+    T = TS
+    runs = {}
+    for p in pages:
+        for label, spec in p.runs:
+            runs.setdefault(_run_key(spec), (p, label, spec))
+    by_scen: dict[str, list[str]] = {}
+    for _, label, spec in runs.values():
+        by_scen.setdefault(spec.scenario, []).append(f"{label} {spec.duration:g} s")
+    scen_lines = []
+    for name in by_scen:
+        try:
+            sc = load_scenario(name)
+            what = f"loop {sc.loop.name}, dt = {sc.get('sim.dt'):g} s"
+        except Exception:  # noqa: BLE001
+            what = "?"
+        scen_lines.append(f"*`{name}`* ({T.text(what)}): " + T.text(", ".join(by_scen[name])))
+    return (
+        "#align(center)[#v(2.5cm)#text(size: 20pt, weight: \"bold\")[tiltalloc report]"
+        "#v(0.4em)#text(size: 12pt)[Control allocation in feedback-linearisation loops of "
+        "the planar tilt vehicle]#v(0.6em)#text(size: 10pt)[Shen & Tsuchiya, _State Drift "
+        "and Gait Plan in Feedback Linearization Control of a Tilt Vehicle_: reproduced, "
+        "and compared with other allocators]#v(1.5cm)]\n"
+        + T.table([T.Column("", "", "v", str, align="left")],
+                  [{"name": k, "v": v} for k, v in (
+                      ("tiltalloc", info["version"]), ("git commit", info["commit"]),
+                      ("date", f"{info['date']} ({info['date_source']})"),
+                      ("mode", "quick (short long runs, for CI)" if info["quick"] else
+                       "full"),
+                      ("software", ", ".join(info["versions"])),
+                      ("typesetting", "Typst (typst package), figures by matplotlib (SVG)"))],
+                  first="", caption="")[0]
+        + "\n*Scenario set* (the built-in scenarios; every parameter in section Methods):\n"
+        + T.bullets(scen_lines, raw=True)
+        + "\n#pagebreak()\n#outline(depth: 2, indent: auto)\n")
+
+
+def _scenario_table() -> str:
     from tiltalloc.alloc import load_scenario
     from tiltalloc.alloc.scenario import SCENARIO_KEYS
 
-    fig = F.new_page("tiltalloc report: control allocation in FL loops of the tilt vehicle",
-                     "Shen & Tsuchiya, State Drift and Gait Plan in Feedback Linearization "
-                     "Control of a Tilt Vehicle - reproduced and compared")
-    lines = [
-        ("What was run", [
-            f"tiltalloc {info['version']}, git commit {info['commit']}",
-            f"date {info['date']} ({info['date_source']})",
-            f"mode: {'quick (CI)' if info['quick'] else 'full'};  {info['versions']}",
-            info["timing_note"],
-        ]),
-        ("Runs (ode3, dt from each scenario; every run on the built-in scenario)", [
-            f"{e.key:9s} {e.scenario:4s} {e.duration:6g} s: "
-            + ", ".join(lbl + (f" [{', '.join(f'{k}={v}' for k, v in ov.items())}]" if ov
-                              else "") for lbl, _, ov in e.columns)
-            for e in experiments]),
-        ("Analyses", [f"{fn}({', '.join(f'{k}={v!r}' for k, v in kw.items())})"
-                      for _, _, fn, kw in analyses]),
-        ("Verdict thresholds (analysis.metrics)", [
-            ", ".join(f"{k} = {v:g}" for k, v in M.thresholds().items())]),
-    ]
-    y = 0.90
-    for head, body in lines:
-        fig.text(0.02, y, head, fontsize=9, fontweight="bold", va="top")
-        y -= 0.028
-        import textwrap
-
-        for ln in body:
-            for w in textwrap.wrap(ln, 92, subsequent_indent="    ") or [""]:
-                fig.text(0.03, y, w, fontsize=6.8, va="top", family="monospace")
-                y -= 0.021
-        y -= 0.012
-    # every parameter of every scenario
     names = ("fl3", "gait", "fl4")
-    scs = [load_scenario(n) for n in names]
-    flat = [sc.flat() for sc in scs]
+    flat = [load_scenario(n).flat() for n in names]
 
     def fmt(v):
         if isinstance(v, float):
             return f"{v:.10g}"
         if isinstance(v, list):
-            return ", ".join(f"{x:g}" for x in v)
+            return ", ".join(f"{x:g}" if isinstance(x, (int, float)) else str(x) for x in v)
         return str(v)
 
-    body = [[k] + [fmt(f[k]) for f in flat] for k in SCENARIO_KEYS]
-    ax = fig.add_axes((0.60, 0.03, 0.39, 0.88))
-    ax.set_axis_off()
-    ax.set_title("Every parameter (built-in scenarios)", fontsize=9, fontweight="bold",
-                 loc="left")
-    tab = ax.table(cellText=body, colLabels=["key", *names], loc="upper left",
-                   cellLoc="left", colWidths=[0.40, 0.2, 0.2, 0.2])
-    tab.auto_set_font_size(False)
-    tab.set_fontsize(6.2)
-    tab.scale(1.0, 0.78)
-    for (r, _), cell in tab.get_celld().items():
-        cell.set_linewidth(0.3)
-        cell.set_edgecolor("0.7")
-        if r == 0:
-            cell.set_facecolor("#e8eef7")
-            cell.set_text_props(fontweight="bold")
-    return fig
+    cols = [TS.Column(n, "", n, str, align="left") for n in names]
+    rows = [{"name": k, **{n: fmt(f.get(k, "")) for n, f in zip(names, flat, strict=True)}}
+            for k in SCENARIO_KEYS]
+    src, _ = TS.table(cols, rows, first="key", caption="Every parameter of the built-in "
+                      "scenarios (`tiltalloc scenarios --show NAME`).", font_size="7pt")
+    return src
 
 
-def _table_page(exp: Experiment, outs: list[RunOutcome], timings: bool):
-    rows = [o.metrics for o in outs]
-    groups, heads, cells = M.table_cells(rows, timings=timings)
-    notes = [f"{r.allocator}: {r.verdict} - {r.reason}" for r in rows]
-    notes.append("")
-    notes.append(f"RMS tail = RMS of the position error over t >= "
-                 f"{M._tail_start(exp.duration):g} s; split = angle of the net thrust from "
-                 "the mid line (0: equal thrusts, +-theta: one propeller); at limit = time "
-                 "with a propeller at omega_min / omega_max or an allocation bound; effort = "
-                 "time mean of omega1^2 + omega2^2.")
-    if timings:
-        notes.append(f"alloc med / worst: the allocator's Python allocate() timed on "
-                     f"{outs[0].spec.timing_samples} states sampled from the run (fastest of "
-                     f"{M.TIMING_REPEATS} calls each; includes the Python call overhead); "
-                     "speed: simulated steps per second of wall time, in a worker process.")
-    else:
-        notes.append("Wall-clock columns (allocation time per call, steps per second) are "
-                     "left out: SOURCE_DATE_EPOCH is set, so this PDF is reproducible; the "
-                     "terminal printed them.")
-    if exp.note:
-        notes.append(exp.note)
-    return F.table_page(f"Comparison: {exp.title}",
-                        f"scenario {exp.scenario}, {exp.duration:g} s; verdict rules in "
-                        "analysis.metrics (README: how to read the verdicts)",
-                        groups, heads, [r.allocator for r in rows], cells, notes)
+def _page_markup(page: Page, data: PageData, fig_path: str | None, first_in: Any) -> str:
+    parts = []
+    if first_in is not None:
+        parts.append(TS.heading(first_in.title, 1))
+        if first_in.intro:
+            parts.append(f"\n{first_in.intro}\n")
+    parts.append(TS.heading(page.title, 2))
+    if fig_path is not None:
+        cap = page.caption(data) if callable(page.caption) else page.caption
+        height = "84%" if page.landscape and first_in is None else (
+            "76%" if page.landscape else None)
+        parts.append(TS.figure(fig_path, cap, raw_caption=True,
+                               width="100%" if height is None else "auto",
+                               height=height))
+    if page.body is not None:
+        parts.append(page.body(data))
+    inner = "".join(parts)
+    if page.landscape:
+        return f"\n#landscape[{inner}]\n"
+    if page.new_sheet or first_in is not None:
+        return f"\n#pagebreak(weak: true)\n{inner}\n"
+    return f"\n#v(1.2em)\n{inner}\n"
 
 
-def _experiment_page(exp: Experiment, outs: list[RunOutcome]):
-    cols = [(o.metrics.allocator, o.result) for o in outs]
-    verdicts = {o.metrics.allocator: o.metrics.verdict for o in outs}
-    sub = (f"scenario {exp.scenario}, {exp.duration:g} s, columns: "
-           + ", ".join(c[0] for c in cols) + " (pinv is the paper's allocation); verdicts "
-           "from the comparison table")
-    return F.experiment_page(exp.title, sub, cols, exp.rows, exp.window, verdicts,
-                             note=exp.note)
+def _document(info: dict[str, Any], pages: list[Page], datas: dict[str, PageData],
+              figs: dict[str, str]) -> tuple[str, list[str]]:
+    src = [f'#import "report.typ": *\n#show: report-setup.with(title: "tiltalloc report", '
+           f"date: {_date_markup(info['date_obj'])})\n", _title_page(info, pages)]
+    seen: set[str] = set()
+    sections = []
+    for p in pages:
+        sec = next(s for s in SECTIONS if s.key == p.section)
+        first = None
+        if sec.key not in seen:
+            seen.add(sec.key)
+            sections.append(sec.title)
+            first = sec
+        src.append(_page_markup(p, datas[p.key], figs.get(p.key), first))
+        if p.key == "methods":
+            src.append("\n#pagebreak(weak: true)\n" + TS.heading("Scenario parameters", 2)
+                       + _scenario_table())
+    return "".join(src), sections
 
 
-def _run_analysis(module: str, func: str, kwargs: dict) -> dict[str, Any]:
-    """Call one analysis; return its dict and figure, or the error (never raise)."""
-    try:
-        mod = importlib.import_module(module)
-        res = getattr(mod, func)(**kwargs)
-        fig = res.plot()
-        try:
-            data = res.to_dict()
-        except Exception as exc:  # noqa: BLE001
-            data = {"to_dict_error": f"{type(exc).__name__}: {exc}"}
-        return {"ok": True, "figure": fig, "data": data}
-    except Exception as exc:  # noqa: BLE001 - a failed analysis is a page, not a crash
-        return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+# --- progress -----------------------------------------------------------------------------
 
+class _Progress:
+    """One bar on stderr over every task and the typesetting (only on a terminal)."""
 
-def _save(pdf, fig, title: str, pages: list[str], png_dir: Path | None = None) -> None:
-    pdf.savefig(fig)
-    pages.append(title)
-    if png_dir is not None:
-        fig.savefig(png_dir / f"page-{len(pages):02d}.png", dpi=110)
-    try:  # figures from pyplot (the analysis plots) must be released
-        import matplotlib.pyplot as plt
+    def __init__(self, enabled: bool):
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
 
-        plt.close(fig)
-    except Exception:  # noqa: BLE001
-        pass
+            tqdm.monitor_interval = 0  # no monitor thread: the pool forks
+            self.bar = tqdm(total=1, desc="report", unit="step", leave=False,
+                            bar_format="{desc} {bar} {n_fmt}/{total_fmt} [{elapsed}] "
+                                       "{postfix}", file=sys.stderr)
+            self.bar.set_postfix_str("planning")
+
+    def total(self, n: int) -> None:
+        if self.bar is not None:
+            self.bar.total = n
+            self.bar.refresh()
+
+    def step(self, what: str) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(what, refresh=False)
+            self.bar.update(1)
+
+    def note(self, what: str) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(what)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 # --- the report ---------------------------------------------------------------------------
@@ -344,7 +445,8 @@ def _save(pdf, fig, title: str, pages: list[str], png_dir: Path | None = None) -
 def build_report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
                  progress: bool = False, workers: int | None = None,
                  log: Callable[[str], None] | None = None,
-                 png_dir: str | Path | None = None) -> ReportInfo:
+                 png_dir: str | Path | None = None,
+                 source_dir: str | Path | None = None) -> ReportInfo:
     """Run the experiments and analyses and write the PDF report.
 
     Parameters
@@ -355,27 +457,33 @@ def build_report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
     quick : bool
         Shorter long runs and fewer saturation samples (same pages), for CI.
     progress : bool
-        A progress bar over the runs.
+        One progress bar (stderr) over every run, analysis, figure and the typesetting.
     workers : int, optional
-        Worker processes for the runs (default one per core).
+        Worker processes (default one per core); 1 does everything in this process.
     log : callable, optional
-        Receives one line per phase (the CLI prints them).
+        Receives the closing line (the CLI prints it).
     png_dir : str or Path, optional
-        Also save every page as ``page-NN.png`` there (for documentation).
+        Also write every sheet as ``page-NN.png`` there (for documentation).
+    source_dir : str or Path, optional
+        Keep the Typst source and the SVG figures there (to inspect or edit the layout).
 
     Returns
     -------
     ReportInfo
     """
-    import matplotlib
+    t_start = time.perf_counter()
+    bar = _Progress(progress)
+    try:
+        return _build(Path(out), quick, bar, workers, log or (lambda s: None), png_dir,
+                      source_dir, t_start)
+    finally:
+        bar.close()
 
-    matplotlib.use("Agg", force=False)
-    from matplotlib.backends.backend_pdf import PdfPages
 
+def _build(out: Path, quick: bool, bar: _Progress, workers: int | None, say, png_dir,
+           source_dir, t_start: float) -> ReportInfo:
     from tiltalloc.alloc import __version__
 
-    say = log or (lambda s: None)
-    out = Path(out)
     if not out.resolve().parent.is_dir() or out.is_dir():
         from tiltalloc.alloc.errors import ConfigError
 
@@ -383,109 +491,107 @@ def build_report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
                           + ("it is a directory" if out.is_dir() else
                              f"directory {out.resolve().parent} does not exist"))
     date, from_sde = source_date()
-    timings = not from_sde
-    times: dict[str, float] = {}
-    t_start = time.perf_counter()
+    cfg = ReportConfig(quick=quick, deterministic=from_sde)
+    pages = collect_pages(cfg)
+    tasks = _tasks(pages)
+    bar.total(len(tasks) + 1)
+    times: dict[str, float] = {"plan": time.perf_counter() - t_start}
+    busy: dict[str, float] = {"run": 0.0, "job": 0.0, "figure": 0.0}
 
-    experiments = plan(quick)
-    aplan = analysis_plan(quick)
-    timing_samples = 50 if quick else M.TIMING_SAMPLES
-    keep = PLOT_ROWS // 3 if quick else PLOT_ROWS
-    specs = [s for e in experiments for s in e.specs(timing_samples, keep)]
-    analyses: dict[str, dict[str, Any]] = {}
+    def done(t: _Task) -> None:
+        busy[t.kind] += t.seconds  # time inside the tasks, summed over the workers
+        times[f"done_{t.kind}"] = time.perf_counter() - t_start  # last one finished at
+        bar.step(t.label)
 
-    def do_analyses():
-        t0 = time.perf_counter()
-        for title, mod, fn, kw in aplan:
-            with F.report_style():
-                analyses[title] = _run_analysis(mod, fn, kw)
-        times["analyses"] = time.perf_counter() - t0
-
+    n = default_workers(len(tasks)) if workers is None else max(1, int(workers))
     t0 = time.perf_counter()
-    outs = run_many(specs, workers=workers, progress=progress, desc="report runs",
-                    meanwhile=do_analyses)
-    times["runs_and_analyses"] = time.perf_counter() - t0
-    by_exp: dict[str, list[RunOutcome]] = {}
-    k = 0
-    for e in experiments:
-        by_exp[e.key] = outs[k:k + len(e.columns)]
-        k += len(e.columns)
-    say(f"ran {len(specs)} simulations and {len(aplan)} analyses in "
-        f"{times['runs_and_analyses']:.1f} s (analyses {times.get('analyses', 0):.1f} s)")
-    for e in experiments:
-        for o in by_exp[e.key]:
-            m = o.metrics
-            say(f"  {e.key:9s} {m.allocator:12s} {m.verdict:9s} "
-                + (f"{m.steps_per_second / 1e6:5.2f} M steps/s, allocate() median "
-                   f"{m.alloc_median_us:.2g} us, worst {m.alloc_worst_us:.2g} us"
-                   if not m.error else m.error))
+    results = _execute(tasks, cfg, n, done)
+    times["work"] = time.perf_counter() - t0
 
-    facts = findings({e.key: [o.metrics for o in by_exp[e.key]] for e in experiments},
-                     {t: a.get("data") if a["ok"] else None for t, a in analyses.items()},
-                     {e.key: e for e in experiments})
-
+    datas = {p.key: _page_data(p, cfg, results) for p in pages}
+    for d in datas.values():
+        d.report = datas
+    bar.note("typesetting")
+    t0 = time.perf_counter()
     info = {
         "version": __version__, "commit": git_describe(), "quick": quick,
-        "date": date.strftime("%Y-%m-%d %H:%M:%S UTC"),
+        "date": date.strftime("%Y-%m-%d %H:%M:%S UTC"), "date_obj": date,
         "date_source": "SOURCE_DATE_EPOCH" if from_sde else "time of the run",
         "versions": _versions(),
-        "timing_note": ("timings are left out of this PDF (SOURCE_DATE_EPOCH set: "
-                        "reproducible build); the terminal printed them" if not timings else
-                        "wall-clock numbers (timing columns) vary run to run; set "
-                        "SOURCE_DATE_EPOCH for a byte-reproducible PDF without them"),
     }
-    pages: list[str] = []
-    png = Path(png_dir) if png_dir is not None else None
-    if png is not None:
-        png.mkdir(parents=True, exist_ok=True)
     out_dir = out.resolve().parent
+    work = Path(tempfile.mkdtemp(prefix=".tiltalloc-report-", dir=out_dir))
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out_dir)
     os.close(fd)
     tmp = Path(tmp_name)
-    t0 = time.perf_counter()
     try:
-        meta = {"Title": "tiltalloc report", "Author": "tiltalloc",
-                "Subject": "Control allocation in FL loops of a tilt vehicle",
-                "Creator": f"tiltalloc {__version__}", "CreationDate": date,
-                "ModDate": date}
-        with F.report_style(), PdfPages(tmp, metadata=meta) as pdf:
-            _save(pdf, _title_page(info, experiments, aplan), "What was run", pages, png)
-            for e in experiments:
-                _save(pdf, _experiment_page(e, by_exp[e.key]), e.title, pages, png)
-            for e in experiments:
-                _save(pdf, _table_page(e, by_exp[e.key], timings), f"Comparison: {e.title}",
-                      pages, png)
-            for title, mod, fn, _ in aplan:
-                a = analyses[title]
-                if a["ok"]:
-                    fig = F.frame_figure(a["figure"], title)
-                    _save(pdf, fig, title, pages, png)
-                else:
-                    _save(pdf, F.failure_page(title, f"{mod}.{fn} raised:", a["error"]),
-                          title + " (failed)", pages, png)
-            _save(pdf, F.text_page("Findings (generated from the measured numbers)",
-                                   [("", [f"- {s}" for s in facts])], width=150),
-                  "Findings", pages, png)
+        figs = {}
+        for p in pages:
+            svg = results.get("figure:" + p.key)
+            if svg:
+                (work / f"{p.key}.svg").write_bytes(svg)
+                figs[p.key] = f"{p.key}.svg"
+        source, sections = _document(info, pages, datas, figs)
+        shutil.copyfile(TS.TEMPLATE, work / "report.typ")
+        (work / "main.typ").write_text(source, encoding="utf-8")
+        pdf = TS.compile_pdf(work / "main.typ", date)
+        tmp.write_bytes(pdf)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp made it private; give it a normal mode
+        if png_dir is not None:
+            import typst
+
+            png = Path(png_dir)
+            png.mkdir(parents=True, exist_ok=True)
+            imgs = typst.compile(str(work / "main.typ"), root=str(work), format="png",
+                                 ppi=110, ignore_system_fonts=True,
+                                 timestamp=int(date.timestamp()))
+            for i, b in enumerate(imgs if isinstance(imgs, list) else [imgs]):
+                (png / f"page-{i + 1:02d}.png").write_bytes(b)
+        if source_dir is not None:
+            shutil.copytree(work, source_dir, dirs_exist_ok=True)
         os.replace(tmp, out)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    times["pdf"] = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    bar.step("typeset")
+    times["typeset"] = time.perf_counter() - t0
     times["total"] = time.perf_counter() - t_start
-    say(f"wrote {out} ({len(pages)} pages) in {times['total']:.1f} s "
-        f"(PDF pages {times['pdf']:.1f} s)")
-    return ReportInfo(out, pages, quick, from_sde, by_exp, analyses, facts, times)
+    times.update({f"busy_{k}": v for k, v in busy.items()})
+    n_sheets = count_pdf_pages(out)
+    say(f"wrote {out} ({n_sheets} pages) in {times['total']:.1f} s")
 
-
-if __name__ == "__main__":  # pragma: no cover
-    build_report(sys.argv[1] if len(sys.argv) > 1 else "tiltalloc-report.pdf",
-                 log=print)
+    outcomes = {}
+    analyses = {}
+    tables: dict[str, Any] = {}
+    facts: list[str] = []
+    for p in pages:
+        d = datas[p.key]
+        e = p.params.get("experiment")
+        if p.section == "experiments" and e is not None:
+            outcomes[e.key] = d.outcomes()
+        if p.section == "analysis" and "job" in p.params:
+            analyses[p.title] = d.jobs[p.params["job"]]
+        for k, v in d.tables.items():
+            if k == "findings":
+                facts = v
+            else:
+                tables[k] = v
+    titles = [p.title if not (p.section == "analysis" and not analyses.get(p.title, {})
+                              .get("ok", True)) else p.title + " (failed)" for p in pages]
+    return ReportInfo(out, titles, quick, from_sde, outcomes, analyses, facts, times, tables,
+                      sections, n_sheets)
 
 
 def report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
            progress: bool = False, log: Callable[[str], None] | None = None) -> ReportInfo:
     """Write the PDF report on the built-in scenarios (the API form of ``tiltalloc report``)."""
     return build_report(out, quick=quick, progress=progress, log=log)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    build_report(sys.argv[1] if len(sys.argv) > 1 else "tiltalloc-report.pdf", log=print)
+
