@@ -1,15 +1,23 @@
-"""The PDF report: pages present, tables filled from results, determinism, bad paths."""
+"""The PDF report: A4 sheets, outline, tables holding their numbers, determinism, figures."""
 
+import io
+import math
 import re
 
+import numpy as np
+import pypdf
 import pytest
 
+from tiltalloc.alloc.plotting import panel_thrust, thrust_series
 from tiltalloc.analysis import metrics as M
 from tiltalloc.cli import main
 from tiltalloc.reports import findings as FND
+from tiltalloc.reports import pages as PG
 from tiltalloc.reports import report as R
+from tiltalloc.reports import typeset as TS
 
 EPOCH = "1700000000"  # 2023-11-14 22:13:20 UTC
+A4 = (595.28, 841.89)  # points
 
 
 @pytest.fixture(scope="module")
@@ -27,28 +35,108 @@ def quick_pair(tmp_path_factory):
     return info, a, b, rc
 
 
-def test_pages_present(quick_pair):
+def _outline(reader):
+    """Top-level outline titles and, per entry, the titles under it."""
+    top, children = [], {}
+    last = None
+    for item in reader.outline:
+        if isinstance(item, list):
+            children[last] = [x.title for x in item if not isinstance(x, list)]
+        else:
+            last = item.title
+            top.append(last)
+    return top, children
+
+
+def test_every_page_is_a4_and_the_outline_has_one_entry_per_section(quick_pair):
     info, a, _, rc = quick_pair
     assert rc == 0 and a.is_file()
-    exps = R.plan(quick=True)
-    ana = R.analysis_plan(quick=True)
-    assert len(info.pages) == 1 + 2 * len(exps) + len(ana) + 1 == 17
-    assert R.count_pdf_pages(a) == len(info.pages)
-    assert info.pages[0] == "What was run" and info.pages[-1] == "Findings"
-    assert info.pages[1:1 + len(exps)] == [e.title for e in exps]
-    assert info.pages[1 + len(exps):1 + 2 * len(exps)] == [f"Comparison: {e.title}"
-                                                           for e in exps]
-    for (title, *_), page in zip(ana, info.pages[1 + 2 * len(exps):-1], strict=True):
-        assert page in (title, title + " (failed)")
-    titles = " ".join(info.pages)
-    for fig in ("Fig. 7-10", "Fig. 12-15", "Fig. 20-23", "Fig. 24-25"):
-        assert fig in titles
-    raw = a.read_bytes()
-    assert b"/Title (tiltalloc report)" in raw
-    assert b"D:20231114221320" in raw  # CreationDate from SOURCE_DATE_EPOCH
+    reader = pypdf.PdfReader(a)
+    assert len(reader.pages) == info.n_sheets == R.count_pdf_pages(a) > 10
+    for i, page in enumerate(reader.pages):
+        size = sorted((float(page.mediabox.width), float(page.mediabox.height)))
+        assert size == pytest.approx(A4, abs=0.5), (i, size)
+    # landscape sheets exist (the experiment pages) and portrait ones (tables, text)
+    orient = {float(p.mediabox.width) > float(p.mediabox.height) for p in reader.pages}
+    assert orient == {True, False}
+    top, children = _outline(reader)
+    sections = [s.title for s in PG.SECTIONS if s.title in info.sections]
+    assert info.sections == sections
+    assert [re.sub(r"^\d+\s+", "", t) for t in top] == sections
+    assert [t.split()[0] for t in top] == [str(i + 1) for i in range(len(sections))]
+    assert "Sweeps" not in info.sections  # no sweep page is registered yet
+    # each page is an entry under its section
+    exp = [e.title for e in R.plan(quick=True)]
+    under = [re.sub(r"^[\d.]+\s+", "", t) for t in children[top[sections.index("Experiments")]]]
+    assert under == exp
+    assert reader.metadata.title == "tiltalloc report"
+    assert reader.metadata.creation_date.year == 2023  # from SOURCE_DATE_EPOCH
 
 
-def test_tables_filled_from_results(quick_pair):
+def test_paper_figures_are_named_in_the_captions(quick_pair):
+    _, a, _, _ = quick_pair
+    text = " ".join(p.extract_text() for p in pypdf.PdfReader(a).pages)
+    text = re.sub(r"\s+", " ", text)
+    for fig in ("Fig. 7–10", "Fig. 12–15", "Fig. 20–23", "Fig. 24–25"):
+        assert f"Reproduces the paper’s {fig}" in text or f"Reproduces the paper's {fig}" in text
+    assert "FL4 over 10 s" in text
+    # the 10 s FL4 page does not claim the paper's long-run figures
+    i = text.rindex("2.4 FL4 over 10 s")  # the page, not its outline entry
+    assert "Reproduces" not in text[i:text.index("Figure", i) + 60]
+
+
+def _ulp(cell: str) -> float:
+    """Unit in the last place of a printed number: 2.2×10⁻⁷ -> 1e-8, 0.020 -> 0.001."""
+    m = cell.replace("\u2212", "-").replace("+", "").split("×10")[0]
+    dec = len(m.split(".")[1]) if "." in m else 0
+    exp = round(math.log10(abs(TS.parse_number(cell) / float(m)))) if "×10" in cell else 0
+    return 10.0 ** (exp - dec)
+
+
+@pytest.mark.parametrize("key", ["fl3-10", "fl4-long"])
+def test_table_text_holds_the_numbers_of_its_json(quick_pair, key):
+    """The table's rows, read back from the PDF's text, are the run's metrics (to_dict, the
+    JSON of ``compare --json``) to the printed precision."""
+    info, a, _, _ = quick_pair
+    tab = info.tables[key]
+    metrics = {o.metrics.allocator: o.metrics.to_dict() for o in info.outcomes[key]}
+    reader = pypdf.PdfReader(a)
+    pages = [p.extract_text() for p in reader.pages]
+    title = next(e.title for e in R.plan(quick=True) if e.key == key)
+    text = next(t for t in pages if f"{title}: scenario" in t)
+    lines = text.splitlines()
+    numeric = [c for c in tab["columns"] if c not in ("verdict", "fallbacks")]
+    checked = 0
+    for row, cells in zip(tab["rows"], tab["cells"], strict=True):
+        name = row["name"]
+        line = next(ln for ln in lines if ln.startswith(name + " ")
+                    and ln.split()[-1] == metrics[name]["verdict"])
+        printed = line[len(name):].split()
+        assert printed == cells[1:], (name, printed, cells)
+        for col, cell in zip(tab["columns"], printed, strict=True):
+            raw = metrics[name][col]
+            if col not in numeric:
+                assert cell == str(raw)
+                continue
+            if raw is None:
+                assert cell in ("never", "–")
+                continue
+            val = TS.parse_number(cell)
+            assert abs(val - raw) <= 0.51 * _ulp(cell) + 1e-300, (name, col, cell, raw)
+            checked += 1
+    assert checked >= 3 * len(numeric)
+
+
+def test_tables_have_units_and_no_wall_clock(quick_pair):
+    info = quick_pair[0]
+    cols = PG.comparison_columns()
+    assert not any(c.key in ("alloc_median_us", "alloc_worst_us", "steps_per_second")
+                   for c in cols)
+    assert all(c.unit for c in cols if c.key not in ("fallbacks", "verdict"))
+    assert "speed" not in info.tables  # deterministic build: no measurement at all
+
+
+def test_runs_and_verdicts(quick_pair):
     info = quick_pair[0]
     assert set(info.outcomes) == {"fl3-10", "fl3-long", "gait-10", "fl4-10", "fl4-long"}
     for key, outs in info.outcomes.items():
@@ -60,18 +148,58 @@ def test_tables_filled_from_results(quick_pair):
             res = o.result  # the thinned series the page plotted: same run
             assert res["t"][-1] == pytest.approx(m.duration)
             assert res["err"][-1] == pytest.approx(m.final_error)
-            assert res["split"][-1] == pytest.approx(m.final_split)
     by = {k: {o.metrics.allocator: o.metrics for o in v} for k, v in info.outcomes.items()}
-    # the paper's phenomena, read from the measured rows
     assert by["fl3-long"]["pinv"].verdict == "drifts"
     assert by["fl3-long"]["nullspace"].verdict == "tracks"
     assert by["gait-10"]["pinv"].verdict == "saturates"
     assert by["fl4-long"]["pinv"].verdict == "diverges"
     assert by["fl4-long"]["pinv, clamp"].verdict != "diverges"
-    # deterministic mode: the wall-clock columns are not in the tables
-    _, heads, cells = M.table_cells(list(by["fl3-10"].values()), timings=False)
-    assert not any("alloc" in h or "steps" in h for h in heads)
-    assert all(len(c) == len(heads) for c in cells)
+
+
+def test_fl4_thrust_panel_is_zero_after_the_crossing_under_clip(quick_pair):
+    """Fig. 25's row plots the thrust the clip plant gives: zero while omega < 0, where
+    omega^2 of the controller's omega climbs back."""
+    from matplotlib.figure import Figure
+
+    info = quick_pair[0]
+    res = next(o.result for o in info.outcomes["fl4-long"] if o.metrics.allocator == "pinv")
+    assert res.scenario.get("plant.saturation") == "clip"
+    ax = Figure().subplots()
+    panel_thrust(ax, res)
+    (l1, l2) = ax.lines[:2]
+    w = np.stack([res["omega1"], res["omega2"]])
+    neg = w < 0
+    assert neg.any(), "the pinv run must cross zero for this check"
+    for i, line in enumerate((l1, l2)):
+        t, F = line.get_data()
+        assert np.array_equal(t, res["t"])
+        assert np.all(F[neg[i]] == 0.0)
+        pos = ~neg[i]
+        np.testing.assert_allclose(F[pos], res.scenario.vehicle.k_f * w[i, pos] ** 2)
+    # after the crossing the controller's omega^2 grows again: the old panel's illusion
+    k = int(np.flatnonzero(neg.any(axis=1))[0])
+    j = np.flatnonzero(neg[k])
+    assert w[k, j[-1]] ** 2 > 100 * w[k, j[0]] ** 2
+    assert ax.lines[k].get_ydata()[j[-1]] == 0.0
+    # under clamp, the same function gives K_F omega^2 of the clamped omega
+    clamp = next(o.result for o in info.outcomes["fl4-long"]
+                 if o.metrics.allocator == "pinv, clamp")
+    d = thrust_series(clamp)
+    assert d["saturation"] == "clamp" and np.all(d["F2"] >= 0)
+
+
+def test_direction_panel_shows_a_difference(quick_pair):
+    """Fig. 15 (end window of the long FL3 run): the mid line of pinv sits visibly off the
+    direction to the centre, that of nullspace on it."""
+    from tiltalloc.alloc.plotting import direction_series
+
+    info = quick_pair[0]
+    by = {o.metrics.allocator: o for o in info.outcomes["fl3-long"]}
+    T = by["pinv"].metrics.duration
+    off = direction_series(by["pinv"].result, (T - 10, T))["mid"]
+    on = direction_series(by["nullspace"].result, (T - 10, T))["mid"]
+    assert np.all(np.abs(off) > 0.05) and np.all(np.abs(on) < 0.01)
+    assert np.ptp(off) < 0.05  # no wrapping jumps inside the window
 
 
 def test_findings_are_generated_from_numbers(quick_pair):
@@ -79,7 +207,7 @@ def test_findings_are_generated_from_numbers(quick_pair):
     p = next(o.metrics for o in info.outcomes["fl3-long"] if o.metrics.allocator == "pinv")
     text = " ".join(info.findings)
     assert f"{p.final_q1:.0f}" in text and f"{p.final_split:+.3f}" in text
-    # other numbers, other sentences: the wording follows the thresholds
+    assert "ω₁²" in text and "±" in text and "omega" not in text
     held = M.RunMetrics(**{**p.__dict__, "final_split": 0.0, "verdict": "tracks"})
     again = FND.findings({"fl3-long": [held]})
     assert any("no drift" in s for s in again) and not any("drifted" in s for s in again)
@@ -90,26 +218,94 @@ def test_deterministic(quick_pair):
     assert a.read_bytes() == b.read_bytes()
 
 
+def test_number_formats():
+    assert TS.fmt_sci(2)(2.243e-7) == "2.2×10⁻⁷"
+    assert TS.fmt_sci(2)(0.0) == "0"
+    assert TS.fmt_sci(3)(9182.4) == "9.18×10³"
+    assert TS.fmt_fixed(3, signed=True)(-0.0201) == "\u22120.020"
+    assert TS.parse_number("\u22122.2×10⁻⁷") == pytest.approx(-2.2e-7)
+    assert TS.parse_number("9.18×10³") == pytest.approx(9180.0)
+    assert TS.text("a*b_c #x $y") == r"a\*b\_c \#x \$y"
+
+
 def _small_plan(monkeypatch, analyses):
     full = R.plan
-
     monkeypatch.setattr(R, "plan", lambda quick=False: full(True)[:1])
     monkeypatch.setattr(R, "analysis_plan", lambda quick=False: analyses)
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)  # no speed measurement
 
 
-def test_failed_analysis_is_a_page(monkeypatch, tmp_path):
-    _small_plan(monkeypatch, [("Bogus analysis", "tiltalloc.analysis.no_such_module", "f", {})])
+def _sweep_job(n: int) -> dict:
+    return {"n": n, "squares": [i * i for i in range(n)]}
+
+
+def _sweep_body(data):
+    rows = [{"name": str(i), "sq": s} for i, s in enumerate(data.jobs["sweep"]["squares"])]
+    src, cells = TS.table([TS.Column("square", "1", "sq", TS.fmt_fixed(0))], rows,
+                          first="i", caption="squares")
+    data.tables["sweep"] = {"rows": rows, "cells": cells}
+    return src
+
+
+def test_a_registered_page_is_one_function_and_a_failed_analysis_is_a_page(
+        monkeypatch, tmp_path):
+    _small_plan(monkeypatch, [("Bogus analysis", "tiltalloc.analysis.no_such_module", "f",
+                               {})])
+
+    def sweep_pages(cfg):
+        return [PG.Page("sweep-demo", "sweeps", "A demo sweep",
+                        jobs=[PG.Job("sweep", _sweep_job, (("n", 4),))], body=_sweep_body)]
+
+    monkeypatch.setattr(PG, "PAGE_FACTORIES", [*PG.PAGE_FACTORIES, sweep_pages])
     info = R.build_report(tmp_path / "r.pdf", quick=True, workers=1)
-    assert info.pages[-2] == "Bogus analysis (failed)"
-    assert R.count_pdf_pages(tmp_path / "r.pdf") == 5
+    assert "Bogus analysis (failed)" in info.pages
     assert any("failed" in s and "Bogus" in s for s in info.findings)
+    assert info.sections.index("Sweeps") == info.sections.index("Analysis") + 1
+    assert info.tables["sweep"]["cells"][-1] == ["3", "9"]
+    top, _ = _outline(pypdf.PdfReader(tmp_path / "r.pdf"))
+    assert len(top) == len(info.sections)
+    text = " ".join(p.extract_text() for p in pypdf.PdfReader(tmp_path / "r.pdf").pages)
+    assert "A demo sweep" in text and "no_such_module" in text
+
+
+def test_cli_prints_one_short_line(monkeypatch, tmp_path, capsys):
+    _small_plan(monkeypatch, [])
+    assert main(["report", "--out", str(tmp_path / "r.pdf"), "--quick"]) == 0
+    out, err = capsys.readouterr()
+    assert re.fullmatch(r"wrote \S+r\.pdf \(\d+ pages\) in \d+\.\d s\n", out), out
+    assert err == ""  # no bar when stderr is not a terminal
+
+
+def test_progress_bar_covers_every_task(monkeypatch, tmp_path):
+    _small_plan(monkeypatch, [])
+    seen = []
+
+    class Bar(R._Progress):
+        def __init__(self, enabled):
+            self.bar = None
+            self.n = 0
+
+        def total(self, n):
+            seen.append(("total", n))
+
+        def step(self, what):
+            self.n += 1
+            seen.append(("step", what))
+
+    monkeypatch.setattr(R, "_Progress", Bar)
+    R.build_report(tmp_path / "r.pdf", quick=True, workers=1, progress=True)
+    total = seen[0]
+    assert total[0] == "total"
+    steps = [s for s in seen if s[0] == "step"]
+    assert len(steps) == total[1] and steps[-1] == ("step", "typeset")
+    assert sum("figure" in s[1] for s in steps) == 1 and len(steps) >= 6
 
 
 def test_unwritable_output_fails_before_any_simulation(monkeypatch, tmp_path, capsys):
     def boom(*a, **k):
         raise AssertionError("simulated although the output path is bad")
 
-    monkeypatch.setattr(R, "run_many", boom)
+    monkeypatch.setattr(R, "execute_run", boom)
     assert main(["report", "--out", str(tmp_path / "no" / "dir" / "r.pdf")]) == 2
     assert "cannot write" in capsys.readouterr().err
     assert main(["report", "--out", str(tmp_path)]) == 2  # a directory
@@ -126,7 +322,7 @@ def test_interrupt_leaves_no_half_written_pdf(monkeypatch, tmp_path):
     def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(R.F, "table_page", interrupted)  # after the first pages are written
+    monkeypatch.setattr(R.TS, "compile_pdf", interrupted)  # after every run and figure
     assert main(["report", "--out", str(target), "--quick"]) == 130
     assert target.read_bytes() == b"previous report"
     assert [p.name for p in tmp_path.iterdir()] == ["r.pdf"]  # no temporary file left
@@ -137,7 +333,11 @@ def test_interrupt_leaves_no_half_written_pdf(monkeypatch, tmp_path):
 
 
 def test_count_pdf_pages(tmp_path):
+    w = pypdf.PdfWriter()
+    for _ in range(3):
+        w.add_blank_page(*A4)
+    buf = io.BytesIO()
+    w.write(buf)
     p = tmp_path / "x.pdf"
-    p.write_bytes(b"<< /Type /Pages /Count 2 >> << /Type /Page >> <</Type/Page/Parent 1 0 R>>")
-    assert R.count_pdf_pages(p) == 2
-    assert re.search(rb"/Type\s*/Page(?![a-zA-Z])", b"/Type /Pages") is None
+    p.write_bytes(buf.getvalue())
+    assert R.count_pdf_pages(p) == 3
