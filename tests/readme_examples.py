@@ -1,0 +1,200 @@
+"""The README's usage examples: find them, run them, compare them with what the README shows.
+
+A usage example is an indented block of README.md whose first line is ``$ tiltalloc ...``;
+the lines after each ``$`` line, up to the next one, are the output the README shows.
+Install commands, the command synopsis and the development how-to do not start with ``$``
+and are not examples.
+
+Comparison (:func:`compare`):
+
+- timing fields are masked on both sides: ``1.82 M steps/s``, ``in 11.3 s``, and the
+  wall-clock columns (``alloc med``, ``alloc worst``, ``speed``) of a comparison table;
+- runs of spaces count as one (a table's alignment follows its widest cell), and blank
+  lines do not count;
+- a README line ``...`` stands for any number of output lines, and a line ending in
+  `` ...`` for one line that starts with what precedes it.  Nowhere else may the output
+  differ from the README.
+
+Maintainers, after a change of output::
+
+    python tests/readme_examples.py --show          # every example and what it prints now
+    python tests/readme_examples.py --show --diff   # only those that differ, with the diff
+
+then bring the README in line by hand.  The test (``tests/test_readme.py``) always compares
+with the README's text, never with a stored run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import os
+import re
+import shlex
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+
+TIMING_COLUMNS = ("alloc med", "alloc worst", "speed")
+_MASKS = [
+    (re.compile(r"\d+(?:\.\d+)?\s*M steps/s"), "<T> M steps/s"),
+    (re.compile(r"\bin \d+(?:\.\d+)? s\b"), "in <T> s"),
+]
+
+
+@dataclass
+class Example:
+    """One ``$ tiltalloc ...`` command of the README and the output shown under it."""
+
+    line: int            # 1-based line of the ``$`` in README.md
+    command: str         # without the ``$ ``
+    expected: list[str]  # the README's output lines, indentation removed
+
+    def argv(self) -> list[str]:
+        words = shlex.split(self.command)
+        assert words[0] == "tiltalloc", self.command
+        return [sys.executable, "-m", "tiltalloc", *words[1:]]
+
+
+def examples(text: str | None = None) -> list[Example]:
+    """Every usage example of the README, in order."""
+    lines = (README.read_text(encoding="utf-8") if text is None else text).splitlines()
+    out: list[Example] = []
+    i = 0
+    in_fence = False
+    while i < len(lines):
+        ln = lines[i]
+        if ln.startswith("```"):
+            in_fence = not in_fence
+        if not in_fence and ln.startswith("    $ tiltalloc"):
+            # the block: lines indented by 4, blank lines inside it included
+            j = i
+            block = []
+            while j < len(lines):
+                if lines[j].startswith("    ") and lines[j].strip():
+                    block.append((j, lines[j][4:]))
+                elif not lines[j].strip() and j + 1 < len(lines) and \
+                        lines[j + 1].startswith("    ") and lines[j + 1].strip():
+                    block.append((j, ""))
+                else:
+                    break
+                j += 1
+            cur: Example | None = None
+            for k, b in block:
+                if b.startswith("$ "):
+                    cur = Example(k + 1, b[2:].strip(), [])
+                    out.append(cur)
+                elif cur is not None:
+                    cur.expected.append(b)
+            i = j
+            continue
+        i += 1
+    return out
+
+
+def run(ex: Example, cwd: Path, timeout: float = 600.0) -> tuple[int, str]:
+    """Run one example as a user would (a fresh process, in ``cwd``): status, stdout."""
+    env = dict(os.environ)
+    env.pop("SOURCE_DATE_EPOCH", None)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
+                                     else "")
+    env["COLUMNS"] = "200"
+    # stdout only: progress bars and warnings go to stderr, which the README does not show
+    p = subprocess.run(ex.argv(), cwd=cwd, env=env, capture_output=True,
+                       text=True, timeout=timeout)
+    return p.returncode, p.stdout
+
+
+def _mask_table(lines: list[str]) -> list[str]:
+    """Blank the wall-clock columns of a comparison table (columns are 2+ spaces apart)."""
+    out, cols = [], None
+    for ln in lines:
+        cells = re.split(r"\s{2,}", ln.strip())
+        if any(c in cells for c in TIMING_COLUMNS) and "verdict" in cells:
+            cols = cells
+        elif cols is not None and ln.strip().startswith("verdicts:"):
+            cols = None
+        elif cols is not None and len(cells) == len(cols) + 1:
+            for c in TIMING_COLUMNS:
+                if c in cols:
+                    cells[1 + cols.index(c)] = "<T>"
+            ln = "  ".join(cells)
+        out.append(ln)
+    return out
+
+
+def normalise(lines: list[str]) -> list[str]:
+    """Masked, whitespace-collapsed lines, trailing blank lines dropped."""
+    out = []
+    for ln in _mask_table(lines):
+        for rx, rep in _MASKS:
+            ln = rx.sub(rep, ln)
+        ln = re.sub(r"\s+", " ", ln).strip()
+        if ln:  # blank lines separate groups; they carry no result
+            out.append(ln)
+    return out
+
+
+def compare(expected: list[str], actual: list[str]) -> str | None:
+    """``None`` when the output matches what the README shows, else why not."""
+    exp, act = normalise(expected), normalise(actual)
+
+    def match(i: int, j: int) -> bool:
+        # simple backtracking: "..." lines match any run of lines
+        while i < len(exp):
+            e = exp[i]
+            if e == "...":
+                return any(match(i + 1, k) for k in range(j, len(act) + 1))
+            if j >= len(act):
+                return False
+            a = act[j]
+            if e.endswith(" ...") and e != "...":
+                if not a.startswith(e[:-4]):
+                    return False
+            elif e != a:
+                return False
+            i, j = i + 1, j + 1
+        return j == len(act)
+
+    if match(0, 0):
+        return None
+    diff = difflib.unified_diff(exp, act, "README (masked)", "actual (masked)", lineterm="")
+    return "\n".join(diff)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="Run the README's usage examples and show what "
+                                             "they print now.")
+    ap.add_argument("--show", action="store_true", help="print every example's actual output")
+    ap.add_argument("--diff", action="store_true", help="only examples that differ, with a "
+                                                        "diff against the README")
+    ap.add_argument("-k", metavar="TEXT", help="only examples whose command contains TEXT")
+    a = ap.parse_args(argv)
+    bad = 0
+    with tempfile.TemporaryDirectory() as d:
+        for ex in examples():
+            if a.k and a.k not in ex.command:
+                continue
+            rc, out = run(ex, Path(d))
+            why = compare(ex.expected, out.splitlines())
+            bad += why is not None
+            if a.diff and why is None:
+                continue
+            print(f"--- README.md:{ex.line}: $ {ex.command}   (exit {rc}, "
+                  f"{'matches' if why is None else 'DIFFERS'})")
+            if a.show or a.diff:
+                print("\n".join("    " + ln for ln in out.rstrip("\n").splitlines()))
+            if a.diff and why:
+                print(why)
+            print()
+    print(f"{bad} example(s) differ from the README")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
