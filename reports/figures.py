@@ -48,7 +48,7 @@ REPORT_STYLE = {
     "path.simplify": True,
     "path.simplify_threshold": 0.5,
     "agg.path.chunksize": 20000,
-    "axes.formatter.limits": (-3, 4),
+    "axes.formatter.limits": (-3, 5),
     "axes.prop_cycle": __import__("cycler").cycler(
         color=["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf"]),
 }
@@ -97,9 +97,15 @@ def experiment_figure(columns: Sequence[tuple[str, Any]], rows: Sequence[tuple[s
     """
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=size, layout="constrained")
-    fig.get_layout_engine().set(h_pad=0.03, w_pad=0.03, hspace=0.02, wspace=0.02)
-    axs = fig.subplots(len(rows), len(columns), squeeze=False)
+    fig = Figure(figsize=size)
+    nr, nc = len(rows), len(columns)
+    # a fixed grid, not a layout engine: the panels are alike, and constrained layout
+    # costs about half of the drawing time of a page
+    top = 1.0 - 0.42 / size[1]
+    axs = fig.subplots(nr, nc, squeeze=False, gridspec_kw=dict(
+        left=0.62 / size[0], right=1.0 - 0.08 / size[0], top=top, bottom=0.42 / size[1],
+        hspace=0.8 * 4 / max(nr, 1) if nr > 1 else 0.0,
+        wspace=0.36 if nc > 1 else 0.0))
     for j, (head, res) in enumerate(columns):
         for i, (panel, figlabel) in enumerate(rows):
             ax = axs[i, j]
@@ -135,9 +141,10 @@ def svg_bytes(fig) -> bytes:
 
 
 def analysis_svg(result) -> bytes:
-    """An analysis result's own ``.plot()``, in the report's style, as SVG."""
+    """An analysis result's own ``.plot()``, in the report's style, as SVG (drawn into a
+    figure of the page's width, without pyplot)."""
+    from matplotlib.figure import Figure
+
     with report_style():
-        fig = result.plot()
-        fig.set_size_inches(PORTRAIT_FIGURE[0], PORTRAIT_FIGURE[0] * 0.42)
-        fig.tight_layout()
+        fig = result.plot(fig=Figure(figsize=(PORTRAIT_FIGURE[0], PORTRAIT_FIGURE[0] * 0.42)))
         return svg_bytes(fig)
