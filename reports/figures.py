@@ -58,6 +58,7 @@ REPORT_STYLE = {
 def report_style() -> Iterator[None]:
     """The toolkit's shared plot style (:func:`alloc.plotting.style`) plus print sizes."""
     import matplotlib as mpl
+
     from tiltalloc.alloc.plotting import style
 
     with style(), mpl.rc_context(REPORT_STYLE):
