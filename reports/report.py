@@ -416,7 +416,11 @@ class _Progress:
             from tqdm import tqdm
 
             tqdm.monitor_interval = 0  # no monitor thread: the pool forks
+            # a terminal that reports no size (some ptys) would get no bar at all
+            size = shutil.get_terminal_size((80, 24))
             self.bar = tqdm(total=1, desc="report", unit="step", leave=False,
+                            ncols=min(100, size.columns or 80), nrows=size.lines or 24,
+                            mininterval=0.2,
                             bar_format="{desc} {bar} {n_fmt}/{total_fmt} [{elapsed}] "
                                        "{postfix}", file=sys.stderr)
             self.bar.set_postfix_str("planning")
