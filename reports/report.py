@@ -227,6 +227,38 @@ def _tasks(pages: list[Page]) -> dict[str, _Task]:
     return tasks
 
 
+def _preload(tasks: dict[str, _Task]) -> None:
+    """Import what the tasks import and load the compiled kernels, once, before forking.
+
+    Forked workers inherit all of it: two workers no longer import control, cvxpy and
+    matplotlib twice, nor load (cold: compile) the same numba kernels each.  A preload that
+    fails is harmless: the task does the same again and reports its own error.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.backends.backend_svg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+
+    from tiltalloc.alloc import simulate
+
+    done: set[Any] = set()
+    for t in tasks.values():
+        try:
+            if t.kind == "job":
+                mod = dict(t.payload.kwargs).get("module")
+                if mod:
+                    importlib.import_module(mod)
+            elif t.kind == "run":
+                sp = t.payload
+                key = (sp.scenario, sp.allocator)
+                if key not in done:
+                    done.add(key)
+                    simulate(sp.scenario, sp.allocator, duration=0.02)
+        except Exception:  # noqa: BLE001 - see the docstring
+            pass
+
+
 def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
              on_done: Callable[[_Task], None]) -> dict[str, Any]:
     """Every task, dependencies first, the costliest ready task first."""
@@ -253,7 +285,10 @@ def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    fork = "fork" in mp.get_all_start_methods()
+    if fork:
+        _preload(tasks)
+    ctx = mp.get_context("fork" if fork else "spawn")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
     running: dict[Any, _Task] = {}
     try:
