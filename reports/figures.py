@@ -104,7 +104,7 @@ def experiment_figure(columns: Sequence[tuple[str, Any]], rows: Sequence[tuple[s
     # costs about half of the drawing time of a page
     top = 1.0 - 0.42 / size[1]
     axs = fig.subplots(nr, nc, squeeze=False, gridspec_kw=dict(
-        left=0.62 / size[0], right=1.0 - 0.08 / size[0], top=top, bottom=0.42 / size[1],
+        left=0.62 / size[0], right=1.0 - 0.3 / size[0], top=top, bottom=0.42 / size[1],
         hspace=0.95 * 4 / max(nr, 1) if nr > 1 else 0.0,
         wspace=0.36 if nc > 1 else 0.0))
     for j, (head, res) in enumerate(columns):
