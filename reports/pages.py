@@ -538,9 +538,17 @@ def _methods_body(data: PageData) -> str:
         "shorter run; the tail is the rest.\n"
         + T.bullets([
             f"*diverges*: the run stopped (singular or non-finite), or the final error is "
-            f"above {th['DIVERGE_ERROR']:g} m and no lower than at the end of the transient, "
-            f"or it grew past {th['GROWTH_FACTOR']:g} times its smallest value in the tail "
-            f"(and above {1000 * th['GROWTH_FLOOR']:g} mm).",
+            f"above {th['DIVERGE_ERROR']:g} m and growing (the mean error over the second "
+            f"half of the tail exceeds {1 + th.get('OFFSET_TOLERANCE', 0.1):g} times that "
+            f"over the first half), or it grew past {th['GROWTH_FACTOR']:g} times its "
+            f"smallest value in the tail (and above {1000 * th['GROWTH_FLOOR']:g} mm).",
+            *([f"*unrecovered*: after a propeller fault (`fault.time`) the error never came "
+               f"back below {th['RECOVERY_ERROR']:g} m (or twice the error at the fault) to "
+               "stay."] if "RECOVERY_ERROR" in th else []),
+            *([f"*offset*: the final error is above {th['DIVERGE_ERROR']:g} m but steady, "
+               "neither growing nor coming down: a bounded tracking error (a mass error, "
+               "wind) that the loop, without integral action, does not remove."]
+              if "OFFSET_TOLERANCE" in th else []),
             f"*saturates*: a propeller spent at least {100 * th['SATURATE_FRACTION']:g} % of "
             "the run at a limit (ω#sub[min], ω#sub[max] or an allocation bound); for that "
             "time the linearisation does not hold.",
