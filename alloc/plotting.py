@@ -118,9 +118,11 @@ def thrust_series(res) -> dict[str, np.ndarray]:
     sc = res.scenario
     k_f = np.asarray(sc.vehicle.k_f, dtype=float) * np.ones(2)
     try:  # a realism key may give the plant other coefficients than the controller's
-        k_f = np.asarray(sc.get("plant.k_f"), dtype=float) * np.ones(2)
-    except Exception:  # noqa: BLE001 - key absent in this version: the model's K_F
-        pass
+        plant_kf = sc.get("plant.k_f")
+    except Exception:  # noqa: BLE001 - key absent: the model's K_F
+        plant_kf = None
+    if plant_kf is not None:  # None: the plant uses the model's K_F
+        k_f = np.asarray(plant_kf, dtype=float) * np.ones(2)
     try:
         sat = str(sc.get("plant.saturation"))
     except Exception:  # noqa: BLE001
