@@ -23,7 +23,7 @@ from .loops import base as L
 from .references import REFERENCE_KINDS, Reference, get_reference_kind
 from .vehicle import Vehicle
 
-__all__ = ["Scenario", "load_scenario", "builtin_scenarios", "SCENARIO_KEYS"]
+__all__ = ["Scenario", "load_scenario", "resolve_scenario", "builtin_scenarios", "SCENARIO_KEYS"]
 
 
 _REQUIRED = object()  # a key every scenario file must give
@@ -505,6 +505,21 @@ def _resolve_base(data: dict[str, Any], seen: tuple[str, ...] = ()) -> dict[str,
         else:
             merged[key] = value
     return merged
+
+
+def resolve_scenario(scenario: str | Path | Scenario, allocator: str | None = None,
+                     overrides: list[str] | dict | None = None) -> Scenario:
+    """Load a scenario, apply ``overrides`` and set its allocator (``None`` keeps the
+    scenario's); :class:`ConfigError` if the allocator does not apply to the loop."""
+    from .allocators.base import make_allocator
+
+    sc = load_scenario(scenario)
+    if overrides:
+        sc = sc.with_overrides(overrides)
+    if allocator is not None:
+        sc = sc.with_overrides({"allocator.name": allocator})
+    make_allocator(sc.allocator_name, loop=sc.loop.name)  # ConfigError if it does not apply
+    return sc
 
 
 def load_scenario(name_or_path: str | Path | Scenario, overrides: list[str] | None = None

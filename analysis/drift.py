@@ -32,8 +32,19 @@ FL4: the family is two-dimensional, ``(delta, delta')``: the state follows from 
 and the allocator sets ``delta'' = -(1 - r) alpha''``.  The gait loop has no family (phi is
 prescribed): ``delta = 0`` and nothing drifts.
 
-Everything here evaluates the real loop (``alloc.loops.build_problem`` plus the allocator,
-through the simulator's own Python stepper), so it applies to any registered allocator.
+Any periodic path
+-----------------
+Off the circle (``reference.kind = fourier``) the family still exists -- ``q(delta, t)`` now
+under ``|a_r(t)|``, and ``delta = beta(t) - phi`` with ``beta`` the direction of the
+reference acceleration -- but its flow ``delta' = beta'(t) - (1 - r) alpha'`` depends on t,
+periodically.  The drift is slow against the period, so first-order averaging applies: the
+slow flow is ``delta_bar' = <f(delta_bar, t)>`` (the period average, :class:`SlowFlow`) and
+``delta = delta_bar + w(delta_bar, t)`` with ``w`` the zero-mean antiderivative of
+``f - <f>``.  On the circle ``f`` does not depend on t, ``w = 0``, and the average is ``f``.
+
+Everything here evaluates the real loop (the loop's problem plus the allocator, through the
+public :class:`~tiltalloc.alloc.ClosedLoop`), so it applies to any registered allocator; the
+family's layout comes from the loop's spec (``split_order``), never from which loop it is.
 """
 
 from __future__ import annotations
@@ -45,123 +56,137 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
-
-from tiltalloc.alloc import CircleReference, Vehicle
-from tiltalloc.alloc import loops as L
-from tiltalloc.alloc.allocators.base import STATUS_NAMES, make_allocator
-from tiltalloc.alloc.scenario import Scenario, load_scenario
+from tiltalloc.alloc.errors import ConfigError, SimulationError
+from tiltalloc.alloc.io import json_safe
+from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop, simulate
+from tiltalloc.alloc.status import Status
 
-__all__ = ["ClosedLoop", "Family", "DriftAnalysis", "drift_analysis", "drift_rate",
-           "weight_sweep", "resolve_scenario"]
+from .frames import Family, is_relative_equilibrium
 
+__all__ = ["Family", "DriftAnalysis", "drift_analysis", "drift_rate", "weight_sweep",
+           "SlowFlow", "N_AVERAGE"]
 
-def resolve_scenario(scenario: str | Scenario, allocator: str | None = None,
-                     overrides: list[str] | dict | None = None) -> Scenario:
-    """Load a scenario and set its allocator (``None`` keeps the scenario's default)."""
-    sc = load_scenario(scenario)
-    if overrides:
-        sc = sc.with_overrides(overrides)
-    if allocator is not None:
-        sc = sc.with_overrides({"allocator.name": allocator})
-    make_allocator(sc.allocator_name, loop=sc.loop.name)  # ConfigError if it does not apply
-    return sc
+# points per period of the average of f(delta, t) (trapezoid: exact for harmonics below this)
+N_AVERAGE = 48
 
 
-@dataclass(frozen=True)
-class Family:
-    """The split-angle family of relative equilibria of one scenario (module docstring)."""
+class SlowFlow:
+    """The split's flow on the family, averaged over the reference's period.
 
-    vehicle: Vehicle
-    reference: CircleReference
+    ``f(delta, [delta',] t)`` is what the allocator commands (:meth:`Family.flow`); on a
+    periodic path it is periodic in t and the slow flow is its period average (first-order
+    averaging); the oscillation about the average is :meth:`oscillation`.  On the circle f
+    does not depend on t (rotation invariance) and the average is f itself.
+    """
 
-    @classmethod
-    def of(cls, scenario: Scenario) -> Family:
-        return cls(scenario.vehicle, scenario.reference)
+    def __init__(self, cl: ClosedLoop, fam: Family, n: int | None = None):
+        self.cl, self.fam = cl, fam
+        self.order = cl.loop.split_order
+        if n is None:  # one sample is the exact average where f does not depend on t
+            n = 1 if is_relative_equilibrium(fam.reference) else N_AVERAGE
+        self.t = np.arange(n) * (fam.period / n)
 
-    # the constants the formulas below use, read from the model objects
-    mass = property(lambda self: self.vehicle.mass)
-    k_f = property(lambda self: self.vehicle.k_f)
-    theta = property(lambda self: self.vehicle.theta)
-    r = property(lambda self: self.vehicle.r)
-    radius = property(lambda self: self.reference.radius)
-    omega = property(lambda self: self.reference.omega)
+    def samples(self, delta: float, ddelta: float = 0.0) -> tuple[np.ndarray, int]:
+        vals = np.empty(len(self.t))
+        worst = 0
+        for i, t in enumerate(self.t):
+            vals[i], st = self.fam.flow(self.cl, delta, ddelta, float(t))
+            worst = max(worst, st)
+        return vals, worst
 
-    @property
-    def a_c(self) -> float:
-        """Centripetal acceleration R Omega^2 of the orbit."""
-        return self.radius * self.omega ** 2
+    def tabulate(self, degree: int = 48) -> None:
+        """Replace the first-order slow flow by its Chebyshev interpolant on the family
+        (``degree + 1`` nodes): each value costs 3 x ``N_AVERAGE`` allocations, and the
+        integration, the rate curve and the end state need thousands."""
+        if self.order != 1 or len(self.t) == 1:
+            return
+        from numpy.polynomial import chebyshev as C
 
-    def q(self, delta) -> np.ndarray:
-        """Squared speeds (q1, q2) on the family, shape ``(2,) + shape(delta)``."""
-        d = np.asarray(delta, dtype=float)
-        s = self.mass * self.a_c / self.k_f
-        su = s * np.cos(d) / math.cos(self.theta)
-        df = s * np.sin(d) / math.sin(self.theta)
-        return np.array([0.5 * (su + df), 0.5 * (su - df)])
+        edge = self.fam.theta * (1.0 - 1e-6)
+        x = np.cos(np.pi * (np.arange(degree + 1) + 0.5) / (degree + 1))
+        vals, sts = zip(*(self._slow(float(edge * xi)) for xi in x), strict=True)
+        self._cheb = C.Chebyshev.fit(edge * x, np.array(vals), degree, domain=[-edge, edge])
+        self._cheb_status = int(max(sts))
 
-    def dq(self, delta) -> np.ndarray:
-        """d q / d delta."""
-        d = np.asarray(delta, dtype=float)
-        s = self.mass * self.a_c / self.k_f
-        su = -s * np.sin(d) / math.cos(self.theta)
-        df = s * np.cos(d) / math.sin(self.theta)
-        return np.array([0.5 * (su + df), 0.5 * (su - df)])
+    def __call__(self, delta: float, ddelta: float = 0.0) -> tuple[float, int]:
+        """Slow ``d^k delta`` and the worst allocation status over the period."""
+        cheb = getattr(self, "_cheb", None)
+        if cheb is not None and abs(delta) <= self.fam.theta:
+            return float(cheb(delta)), self._cheb_status
+        return self._slow(delta, ddelta)
 
-    def delta_of_q(self, q1, q2):
-        """Split angle of the squared speeds (the simulator's ``split`` column)."""
-        return self.vehicle.split_angle(np.stack(np.broadcast_arrays(q1, q2), axis=-1))
+    def _slow(self, delta: float, ddelta: float = 0.0) -> tuple[float, int]:
+        """Slow ``d^k delta`` and the worst allocation status over the period.
 
-    def state(self, loop: L.Loop, delta: float, t: float = 0.0,
-              ddelta: float = 0.0) -> np.ndarray:
-        """The loop's state on the family at split ``delta`` (and rate ``ddelta``, FL4)."""
-        W = self.omega
-        ref = self.reference.evaluate(t)
-        base = [*ref[0], *ref[1]]  # on the reference: position and velocity
-        if loop.code == L.GAIT:
-            return np.array(base)
-        q = self.q(delta)
-        if np.any(q < 0):
-            raise ValueError(f"split angle {delta:.4g} outside the family |delta| <= theta")
-        w = np.sqrt(q)
-        alpha = (W * t - delta) / (1.0 - self.r)
-        if loop.code == L.FL3:
-            return np.array(base + [w[0], w[1], alpha])
-        dq = self.dq(delta) * ddelta
-        dw = dq / (2.0 * np.maximum(w, 1e-300))
-        dalpha = (W - ddelta) / (1.0 - self.r)
-        return np.array(base + [w[0], w[1], dw[0], dw[1], alpha, dalpha])
+        First order (one tilt state): second-order averaging,
+        ``<f> + <(d f~/d delta) w>`` with ``f~ = f - <f>`` and ``w`` its zero-mean
+        antiderivative -- the oscillation of the split about its average feeds back through
+        the slope of f, and on the ellipse that term is as large as ``<f>`` itself.  Second
+        order (FL4): the plain average.  Where f does not depend on t both are f.
+        """
+        vals, st = self.samples(delta, ddelta)
+        mean = float(np.mean(vals))
+        if len(vals) == 1 or self.order != 1:
+            return mean, st
+        h = 1e-6
+        fp, _ = self.samples(delta + h, ddelta)
+        fm, _ = self.samples(delta - h, ddelta)
+        slope = (fp - fm) / (2 * h)
+        w = self._antiderivative(vals - mean)
+        return mean + float(np.mean((slope - np.mean(slope)) * w)), st
+
+    def _antiderivative(self, ftilde: np.ndarray) -> np.ndarray:
+        """Zero-mean periodic antiderivative of zero-mean samples (spectral)."""
+        n = len(ftilde)
+        F = np.fft.rfft(ftilde)
+        k = np.arange(len(F))
+        W = 2.0 * math.pi / self.fam.period
+        G = np.zeros_like(F)
+        G[1:] = F[1:] / (1j * k[1:] * W)
+        if n % 2 == 0:
+            G[-1] = 0.0  # the Nyquist term has no antiderivative on the grid
+        return np.fft.irfft(G, n)
+
+    def oscillation(self, delta: float, t: float, ddelta: float = 0.0) -> float:
+        """The zero-mean periodic part ``w(delta, t)`` of the split about its average."""
+        vals, _ = self.samples(delta, ddelta)
+        if len(vals) == 1:
+            return 0.0
+        n = len(vals)
+        F = np.fft.rfft(vals - np.mean(vals))
+        W = 2.0 * math.pi / self.fam.period
+        out = 0.0
+        for kk in range(1, (n + 1) // 2):
+            c = F[kk] / n / (1j * kk * W)
+            out += 2.0 * float(np.real(c * np.exp(1j * kk * W * t)))
+        return out
 
 
-def _flow(cl: ClosedLoop, fam: Family, delta: float, ddelta: float = 0.0,
-          t: float = 0.0) -> tuple[float, int]:
-    """delta' (FL3) or delta'' (FL4) the allocator commands on the family, and its status."""
-    s = fam.state(cl.loop, delta, t, ddelta)
-    u, st = cl.control(t, s)
-    if cl.loop.code == L.FL3:
-        return fam.omega - (1.0 - fam.r) * u[2], st
-    if cl.loop.code == L.FL4:
-        return -(1.0 - fam.r) * u[2], st
-    return 0.0, st
+def _flow(sf: SlowFlow, delta: float, ddelta: float = 0.0) -> tuple[float, int]:
+    """Period-averaged delta' (first order) or delta'' (second order), and its status."""
+    return sf(delta, ddelta)
 
 
 def drift_rate(scenario: str | Scenario, allocator: str | None = None, delta=0.0,
                overrides: list[str] | dict | None = None) -> np.ndarray:
-    """Drift rate ``delta' = f(delta)`` [rad/s] the allocator induces on the family (FL3).
+    """Drift rate ``delta' = f(delta)`` [rad/s] the allocator induces on the family.
 
-    For FL4 this is ``delta''`` at ``delta' = 0`` (rad/s^2); for the gait loop it is zero.
-    Points where the allocation is singular (a propeller at rest) give NaN.
+    For a second-order family (FL4) this is ``delta''`` at ``delta' = 0`` (rad/s^2); for a
+    loop without a family (the gait plan) it is zero.  On a periodic path other than the
+    circle it is the period average.  Points where the allocation is singular (a propeller at
+    rest) give NaN.
     """
     sc = resolve_scenario(scenario, allocator, overrides)
-    cl, fam = ClosedLoop(sc), Family.of(sc)
+    sf = SlowFlow(ClosedLoop(sc), Family.of(sc))
     d = np.atleast_1d(np.asarray(delta, dtype=float))
     out = np.empty_like(d)
     for i, di in enumerate(d):
         try:
-            v, st = _flow(cl, fam, float(di))
+            v, st = _flow(sf, float(di))
         except ValueError:
             v, st = math.nan, 0
-        out[i] = v if st < 3 else math.nan  # 3 = SINGULAR
+        out[i] = v if st < Status.SINGULAR else math.nan
     return out if np.ndim(delta) else out[0]
 
 
@@ -179,12 +204,12 @@ def weight_sweep(scenario: str | Scenario = "fl3", tilt_weights=(0.1, 0.3, 1.0, 
     return {"tilt_weight": [float(w) for w in tilt_weights], "rate": rates}
 
 
-def _end_state(cl: ClosedLoop, fam: Family, delta0: float) -> dict[str, Any]:
+def _end_state(sf: SlowFlow, fam: Family, delta0: float) -> dict[str, Any]:
     """Where the first-order drift from delta0 stops: a zero of f, or one thrust alone."""
     th = fam.theta
-    f0, _ = _flow(cl, fam, delta0)
+    f0, _ = _flow(sf, delta0)
     if f0 == 0.0:
-        return _end_dict(cl, fam, delta0, "equilibrium")
+        return _end_dict(sf, fam, delta0, "equilibrium")
     sgn = 1.0 if f0 > 0 else -1.0
     end = sgn * th
     grid = np.linspace(delta0, end, 400)[1:]
@@ -192,27 +217,27 @@ def _end_state(cl: ClosedLoop, fam: Family, delta0: float) -> dict[str, Any]:
     for d in grid:
         if abs(abs(d) - th) < 1e-9:
             break
-        f, st = _flow(cl, fam, float(d))
-        if st >= 3:
+        f, st = _flow(sf, float(d))
+        if st >= Status.SINGULAR:
             break
         if np.sign(f) != np.sign(prev_f):
-            root = brentq(lambda x: _flow(cl, fam, x)[0], prev_d, float(d), xtol=1e-12)
-            return _end_dict(cl, fam, root, "equilibrium")
+            root = brentq(lambda x: _flow(sf, x)[0], prev_d, float(d), xtol=1e-12)
+            return _end_dict(sf, fam, root, "equilibrium")
         prev_d, prev_f = float(d), f
-    return _end_dict(cl, fam, end, "one thrust alone")
+    return _end_dict(sf, fam, end, "one thrust alone")
 
 
-def _end_dict(cl: ClosedLoop, fam: Family, delta: float, kind: str) -> dict[str, Any]:
+def _end_dict(sf: SlowFlow, fam: Family, delta: float, kind: str) -> dict[str, Any]:
     q = fam.q(delta)
-    st = 0
+    st = Status.OK
     if abs(abs(delta) - fam.theta) > 1e-9:
-        _, st = _flow(cl, fam, delta)
-        if kind == "equilibrium" and st == 1:  # AT_BOUND: the drift ends on a bound
+        st = Status(_flow(sf, delta)[1])
+        if kind == "equilibrium" and st == Status.AT_BOUND:  # the drift ends on a bound
             kind = "at a bound"
     else:
         q = np.where(np.abs(q) < 1e-9 * np.max(np.abs(q)), 0.0, q)
     return {"delta": float(delta), "q1": float(q[0]), "q2": float(q[1]), "kind": kind,
-            "allocation_status": STATUS_NAMES[st]}
+            "allocation_status": st.name.lower()}
 
 
 @dataclass
@@ -256,6 +281,8 @@ class DriftAnalysis:
     prediction_valid_until: float
     drifts: bool
     series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    reference_kind: str = "circle"
+    period: float = math.nan
 
     @property
     def max_rel_error(self) -> float:
@@ -264,7 +291,7 @@ class DriftAnalysis:
         return max(vals) if vals else math.nan
 
     def to_dict(self) -> dict[str, Any]:
-        return _clean({
+        return json_safe({
             "scenario": self.scenario, "loop": self.loop, "allocator": self.allocator,
             "t_start": self.t_start, "t_end": self.t_end, "order": self.order,
             "times": self.times, "predicted": self.predicted, "simulated": self.simulated,
@@ -273,6 +300,10 @@ class DriftAnalysis:
             "end_state": self.end_state, "weights": self.weights,
             "sim_status": self.sim_status,
             "prediction_valid_until": self.prediction_valid_until, "drifts": self.drifts,
+            "reference_kind": self.reference_kind, "period": self.period,
+            "slow_flow": ("the period average of f(delta, t) over the reference's period"
+                          if self.reference_kind != "circle" else "f(delta), exact (the "
+                          "circle's flow does not depend on t)"),
         })
 
     def plot(self, fig=None):
@@ -310,36 +341,24 @@ class DriftAnalysis:
         return fig
 
 
-def _clean(x):
-    """JSON-safe copy: numpy scalars to Python, NaN/inf to None."""
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _clean(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
-
 def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
                    t_start: float = 100.0, t_end: float = 2000.0) -> DriftAnalysis:
-    """Predict the state drift from the reduced flow and check it against a simulation.
+    """Predict the state drift from the slow flow and check it against a simulation.
+
+    On any periodic path (``reference.kind = circle`` or ``fourier``): the slow flow is the
+    period average of ``f(delta, t)`` (:class:`SlowFlow`), integrated from the simulated
+    split at ``t_start``; the predicted ``q`` at a time t is the family's at the averaged
+    split plus its periodic oscillation, under the reference's ``|a_r(t)|`` there.  On the
+    circle both reduce to the exact flow ``delta' = f(delta)``.
 
     Parameters
     ----------
     scenario : str or Scenario
-        ``"fl3"``, ``"gait"``, ``"fl4"`` or a loaded scenario.
+        ``"fl3"``, ``"gait"``, ``"fl4"``, ``"ellipse"`` or a loaded scenario.
     allocator : str, optional
         Registered allocator name; default the scenario's.
     t_start : float
-        When to leave the simulation for the reduced flow (after the transient).
+        When to leave the simulation for the slow flow (after the transient).
     t_end : float
         Last time of the prediction and of the simulation.
 
@@ -348,20 +367,17 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     DriftAnalysis
     """
     if not 0.0 < t_start < t_end:
-        from tiltalloc.alloc.errors import ConfigError
-
         raise ConfigError(f"drift analysis needs 0 < t_start < t_end, got {t_start}, {t_end}")
     sc = resolve_scenario(scenario, allocator)
     loop = sc.loop
     cl, fam = ClosedLoop(sc), Family.of(sc)
+    sf = SlowFlow(cl, fam)
+    sf.tabulate()
     dt = sc.get("sim.dt")
     every = max(1, int(round(1.0 / dt)))  # one row per second is plenty for a slow drift
     res = simulate(sc, duration=t_end, every=every)
     t_sim = res.t
     q1s, q2s = res.q1, res.q2
-    if loop.code == L.GAIT:  # the simulator records the clipped q of the gait loop
-        q1s = res["omega1"] ** 2
-        q2s = res["omega2"] ** 2
     d_sim = res["split"]
     times = [t for t in (t_start, 200.0, 500.0, 1000.0, 1500.0, t_end)
              if t_start <= t <= t_end]
@@ -369,17 +385,16 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
 
     i0 = int(np.searchsorted(t_sim, t_start - 1e-9))
     if i0 >= len(t_sim):
-        from tiltalloc.alloc.errors import SimulationError
-
         raise SimulationError(f"no drift to predict: the simulation stopped before t_start "
                               f"= {t_start:g} s ({res.message})", res)
     t0 = float(t_sim[i0])
     d0 = float(d_sim[i0])
-    order = {L.FL3: 1, L.FL4: 2, L.GAIT: 0}[loop.code]
+    order = loop.split_order
     th = fam.theta
     edge = th * (1.0 - 1e-6)
 
     sol = None
+    osc0 = 0.0
     if order == 0:
         t_pred = np.array([t0, t_end])
         d_pred = np.zeros(2)
@@ -387,16 +402,19 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
         rate0 = 0.0
     else:
         if order == 1:
-            y0 = [d0]
+            # the averaged split starts where the simulated one is, less its oscillation
+            osc0 = sf.oscillation(d0, t0)
+            y0 = [d0 - osc0]
 
             def rhs(t, y):
-                return [_flow(cl, fam, float(np.clip(y[0], -edge, edge)))[0]]
+                return [_flow(sf, float(np.clip(y[0], -edge, edge)))[0]]
         else:
-            dd0 = float(fam.omega - (1.0 - fam.r) * res["dalpha"][i0])
+            _, tilt = loop.family_names()
+            dd0 = float(fam.beta(t0)[1] - (1.0 - fam.r) * res[tilt[1]][i0])
             y0 = [d0, dd0]
 
             def rhs(t, y):
-                return [y[1], _flow(cl, fam, float(np.clip(y[0], -edge, edge)), y[1])[0]]
+                return [y[1], _flow(sf, float(np.clip(y[0], -edge, edge)), y[1])[0]]
 
         def hit_edge(t, y):
             return abs(y[0]) - edge
@@ -412,8 +430,12 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     def pred_at(t):
         if t > valid_until + 1e-9:
             return None
-        return float(np.interp(t, t_pred, d_pred)) if order == 0 else float(
-            sol.sol(t)[0])
+        if order == 0:
+            return float(np.interp(t, t_pred, d_pred))
+        d = float(sol.sol(t)[0])
+        if order == 1 and osc0 != 0.0:
+            d += sf.oscillation(d, t)
+        return d
 
     pred = {"delta": [], "q1": [], "q2": []}
     simd = {"delta": [], "q1": [], "q2": []}
@@ -421,8 +443,8 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     for t in times:
         j = int(np.argmin(np.abs(t_sim - t)))
         have_sim = abs(t_sim[j] - t) <= 0.5 * every * dt + 1e-9
-        dp = pred_at(t)
-        qp = fam.q(dp) if dp is not None else None
+        dp = pred_at(float(t_sim[j]) if have_sim else t)
+        qp = fam.q(dp, float(t_sim[j])) if dp is not None else None
         pred["delta"].append(dp)
         pred["q1"].append(None if qp is None else float(qp[0]))
         pred["q2"].append(None if qp is None else float(qp[1]))
@@ -439,17 +461,16 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     if order == 0:
         rates = np.zeros_like(grid)
     else:
-        rates = np.array([_safe_flow(cl, fam, float(d)) for d in grid])
-    equilibria = _equilibria(cl, fam, grid, rates) if order == 1 else []
-    end = _end_state(cl, fam, d0) if order == 1 else _end_state_2(fam, sol, valid_until,
+        rates = np.array([_safe_flow(sf, float(d)) for d in grid])
+    equilibria = _equilibria(sf, grid, rates) if order == 1 else []
+    end = _end_state(sf, fam, d0) if order == 1 else _end_state_2(fam, sol, valid_until,
                                                                    t_end, d_pred, order)
     weights = None
-    if loop.code == L.FL3 and "wpinv" in _names():
-        sweep = weight_sweep(sc, delta=d0)
-        weights = sweep
+    if order == 1 and "wpinv" in _names():
+        weights = weight_sweep(sc, delta=d0)
     drifts = bool(order > 0 and abs(d_pred[-1] - d_pred[0]) > 1e-3)
 
-    qs_pred = fam.q(d_pred)
+    qs_pred = fam.q(d_pred, t_pred)
     series = {"t_sim": t_sim, "q1_sim": q1s, "q2_sim": q2s, "delta_sim": d_sim,
               "t_pred": t_pred, "q1_pred": qs_pred[0], "q2_pred": qs_pred[1],
               "delta_pred": d_pred}
@@ -457,10 +478,11 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
                          order, [float(t) for t in times], pred, simd, rel, rate0,
                          {"delta": grid.tolist(), "rate": rates.tolist(),
                           "equilibria": equilibria}, end, weights,
-                         res.status, valid_until, drifts, series)
+                         res.status.name.lower(), valid_until, drifts, series,
+                         sc.get("reference.kind"), float(fam.period))
 
 
-def _equilibria(cl: ClosedLoop, fam: Family, grid: np.ndarray, rates: np.ndarray
+def _equilibria(sf: SlowFlow, grid: np.ndarray, rates: np.ndarray
                 ) -> list[dict[str, float | bool]]:
     """Zeros of the first-order flow inside the family, with their slope (stability)."""
     out = []
@@ -470,20 +492,19 @@ def _equilibria(cl: ClosedLoop, fam: Family, grid: np.ndarray, rates: np.ndarray
             continue
         if a == 0.0 or a * b < 0:
             d = float(grid[i]) if a == 0.0 else brentq(
-                lambda x: _flow(cl, fam, x)[0], float(grid[i]), float(grid[i + 1]),
-                xtol=1e-13)
+                lambda x: _flow(sf, x)[0], float(grid[i]), float(grid[i + 1]), xtol=1e-13)
             h = 1e-6
-            slope = (_flow(cl, fam, d + h)[0] - _flow(cl, fam, d - h)[0]) / (2 * h)
+            slope = (_flow(sf, d + h)[0] - _flow(sf, d - h)[0]) / (2 * h)
             out.append({"delta": d, "slope": float(slope), "stable": bool(slope < 0)})
     return out
 
 
-def _safe_flow(cl: ClosedLoop, fam: Family, d: float) -> float:
+def _safe_flow(sf: SlowFlow, d: float) -> float:
     try:
-        v, st = _flow(cl, fam, d)
+        v, st = _flow(sf, d)
     except ValueError:
         return math.nan
-    return v if st < 3 else math.nan
+    return v if st < Status.SINGULAR else math.nan
 
 
 def _end_state_2(fam: Family, sol, valid_until: float, t_end: float, d_pred: np.ndarray,

@@ -43,11 +43,11 @@ from typing import Any
 import control
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from tiltalloc.alloc.io import json_safe
+from tiltalloc.alloc.scenario import Scenario, resolve_scenario
+from tiltalloc.alloc.simulator import ClosedLoop
 
-from tiltalloc.alloc import loops as L
-from tiltalloc.alloc.scenario import Scenario
-
-from .drift import ClosedLoop, Family, _clean, _flow, resolve_scenario
+from .frames import Family, from_world, require_relative_equilibria, rotating_field
 
 __all__ = ["LinearAnalysis", "linear_analysis", "designed_polynomial", "designed_system",
            "loop_transfer", "rotating_jacobian", "sensitivity_peak"]
@@ -99,148 +99,6 @@ def _at_infinity(Lsys: control.TransferFunction) -> complex:
     return 1.0 / (1.0 + l_inf)
 
 
-# --- the full loop in the rotating frame ----------------------------------------------------
-
-def _rot(b: float) -> np.ndarray:
-    c, s = math.cos(b), math.sin(b)
-    return np.array([[c, -s], [s, c]])
-
-
-_S = np.array([[0.0, -1.0], [1.0, 0.0]])
-
-
-def _jmat(fam: Family) -> np.ndarray:
-    """(1/m) J_theta: disc-frame acceleration per unit q (the vehicle model, eq. 3-5)."""
-    return fam.vehicle.j_theta() / fam.mass
-
-
-def _ref(fam: Family, t: float) -> np.ndarray:
-    """Rows: position, velocity, acceleration, jerk, snap of the circle at t."""
-    return fam.reference.evaluate(t)
-
-
-def _kin(loop: L.Loop, fam: Family, x: np.ndarray, dx: np.ndarray | None):
-    """True acceleration, jerk (FL4 or with dx) and snap (FL4 with dx) of the plant.
-
-    Written from the vehicle model, not from the controller's ``B``: a wrong effectiveness
-    in the controller (``paper_eq27``) must show in the linearisation, not be assumed away.
-    """
-    one_r = 1.0 - fam.r
-    Jm = _jmat(fam)
-    if loop.code == L.FL3:
-        w, dw = x[4:6], None if dx is None else dx[4:6]
-        phi, dphi = one_r * x[6], None if dx is None else one_r * dx[6]
-        ddw = ddphi = None
-    else:
-        w, dw = x[4:6], x[6:8]
-        phi, dphi = one_r * x[8], one_r * x[9]
-        ddw = None if dx is None else dx[6:8]
-        ddphi = None if dx is None else one_r * dx[9]
-    wp = np.maximum(w, 0.0)  # clipped thrust; the orbit is far from the limit anyway
-    R = _rot(phi)
-    q = wp ** 2
-    a = R @ Jm @ q
-    j = sn = None
-    if dw is not None:
-        dq = 2.0 * wp * dw
-        b = R @ Jm @ dq
-        j = dphi * _S @ a + b
-        if ddw is not None:
-            ddq = 2.0 * dw ** 2 + 2.0 * wp * ddw
-            # d/dt (phi' S a + R J q') = phi'' S a + phi' S j + phi' S b + R J q''
-            sn = ddphi * _S @ a + dphi * _S @ j + dphi * _S @ b + R @ Jm @ ddq
-    return a, j, sn
-
-
-def _to_world(loop: L.Loop, fam: Family, y: np.ndarray, t: float) -> np.ndarray:
-    """World state from error coordinates (see :func:`_from_world`)."""
-    W = fam.omega
-    one_r = 1.0 - fam.r
-    b = W * t
-    Rb = _rot(b)
-    ref = _ref(fam, t)
-    x = np.empty(loop.n_state)
-    x[0:2] = ref[0] + Rb @ y[0:2]
-    x[2:4] = ref[1] + Rb @ y[2:4]
-    if loop.code == L.GAIT:
-        return x
-    Jm = _jmat(fam)
-    a = ref[2] + Rb @ y[4:6]
-    if loop.code == L.FL3:
-        psi = y[6]
-    else:
-        psi, dpsi = y[8], y[9]
-    phi = b - psi
-    q = np.linalg.solve(Jm, _rot(-phi) @ a)
-    w = np.sqrt(np.maximum(q, 0.0))
-    x[4:6] = w
-    if loop.code == L.FL3:
-        x[6] = phi / one_r
-        return x
-    j = ref[3] + Rb @ y[6:8]
-    dphi = W - dpsi
-    dq = np.linalg.solve(Jm, _rot(-phi) @ (j - dphi * _S @ a))
-    x[6:8] = dq / (2.0 * w)
-    x[8] = phi / one_r
-    x[9] = dphi / one_r
-    return x
-
-
-def _from_world(loop: L.Loop, fam: Family, x: np.ndarray, t: float) -> np.ndarray:
-    """Error coordinates in the rotating frame.
-
-    ``y = (R(-beta) e_p, R(-beta) e_v, [R(-beta) e_a, [R(-beta) e_j]], psi, [psi'])`` with
-    ``e = actual - reference`` and ``psi = beta - phi`` (the split angle on the orbit).  In
-    these coordinates the error block is exactly the designed one (rotated) at every point of
-    the family, equilibrium or not, so the eigenvalues separate cleanly.
-    """
-    W = fam.omega
-    one_r = 1.0 - fam.r
-    b = W * t
-    Rt = _rot(-b)
-    ref = _ref(fam, t)
-    n = loop.n_state
-    y = np.empty(n)
-    y[0:2] = Rt @ (x[0:2] - ref[0])
-    y[2:4] = Rt @ (x[2:4] - ref[1])
-    if loop.code == L.GAIT:
-        return y
-    a, j, _ = _kin(loop, fam, x, None)
-    y[4:6] = Rt @ (a - ref[2])
-    if loop.code == L.FL3:
-        y[6] = b - one_r * x[6]
-        return y
-    y[6:8] = Rt @ (j - ref[3])
-    y[8] = b - one_r * x[8]
-    y[9] = W - one_r * x[9]
-    return y
-
-
-def _rotating_field(cl: ClosedLoop, fam: Family, y: np.ndarray, t: float) -> np.ndarray:
-    """d y / dt of the full closed loop in rotating error coordinates (autonomous: any t)."""
-    loop = cl.loop
-    W = fam.omega
-    one_r = 1.0 - fam.r
-    x = _to_world(loop, fam, y, t)
-    dx = cl.field(t, x)
-    ref = _ref(fam, t)
-    Rt = _rot(-W * t)
-    d = np.empty_like(y)
-    d[0:2] = y[2:4] - W * _S @ y[0:2]
-    d[2:4] = Rt @ (dx[2:4] - ref[2]) - W * _S @ y[2:4]
-    if loop.code == L.GAIT:
-        return d
-    _, j, sn = _kin(loop, fam, x, dx)
-    d[4:6] = Rt @ (j - ref[3]) - W * _S @ y[4:6]
-    if loop.code == L.FL3:
-        d[6] = W - one_r * dx[6]
-        return d
-    d[6:8] = Rt @ (sn - ref[4]) - W * _S @ y[6:8]
-    d[8] = y[9]
-    d[9] = -one_r * dx[9]
-    return d
-
-
 def rotating_jacobian(scenario: str | Scenario, allocator: str | None = None,
                       delta: float = 0.0, t: float = 0.0,
                       rel_step: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:
@@ -250,6 +108,7 @@ def rotating_jacobian(scenario: str | Scenario, allocator: str | None = None,
     (zero for an exact relative equilibrium; the drift for ``pinv``).
     """
     sc = resolve_scenario(scenario, allocator)
+    require_relative_equilibria(sc, "the rotating-frame Jacobian")
     cl, fam = ClosedLoop(sc), Family.of(sc)
     return _jacobian(cl, fam, delta, t, rel_step)
 
@@ -258,16 +117,16 @@ def _jacobian(cl: ClosedLoop, fam: Family, delta: float, t: float,
               rel_step: float) -> tuple[np.ndarray, np.ndarray]:
     loop = cl.loop
     x0 = fam.state(loop, delta, t)
-    xi0 = _from_world(loop, fam, x0, t)
+    xi0 = from_world(loop, fam, x0, t)
     n = len(xi0)
     A = np.empty((n, n))
     for j in range(n):
         h = rel_step * max(1.0, abs(xi0[j]))
         e = np.zeros(n)
         e[j] = h
-        A[:, j] = (_rotating_field(cl, fam, xi0 + e, t)
-                   - _rotating_field(cl, fam, xi0 - e, t)) / (2 * h)
-    return A, _rotating_field(cl, fam, xi0, t)
+        A[:, j] = (rotating_field(cl, fam, xi0 + e, t)
+                   - rotating_field(cl, fam, xi0 - e, t)) / (2 * h)
+    return A, rotating_field(cl, fam, xi0, t)
 
 
 def _match(computed: np.ndarray, expected: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -351,7 +210,7 @@ class LinearAnalysis:
         return complex(self.extra[np.argmax(self.extra.real)])
 
     def to_dict(self) -> dict[str, Any]:
-        return _clean({
+        return json_safe({
             "scenario": self.scenario, "loop": self.loop, "allocator": self.allocator,
             "order": self.order, "gains": self.gains, "delta": self.delta,
             "designed_poles": _cplx(self.designed_poles), "wn": self.wn, "zeta": self.zeta,
@@ -418,6 +277,7 @@ def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
     LinearAnalysis
     """
     sc = resolve_scenario(scenario, allocator)
+    require_relative_equilibria(sc, "the linear analysis")
     loop = sc.loop
     gains = [float(g) for g in sc.get("controller.gains")]
     sys = designed_system(gains)
@@ -447,7 +307,7 @@ def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
 
     flow_modes, rate = _flow_modes(cl, fam, delta)
     curve = {"delta": [], "extra": []}
-    if loop.code != L.GAIT:
+    if loop.split_order:
         for d in (np.array([0.0, 0.25, 0.5, 0.75, 0.9]) * fam.theta):
             Ad, _ = _jacobian(cl, fam, float(d), 0.0, 1e-5)
             _, ex = _match(np.linalg.eigvals(Ad), expected)
@@ -475,16 +335,225 @@ def _cluster_error(matched: np.ndarray, expected: np.ndarray) -> float:
 
 def _flow_modes(cl: ClosedLoop, fam: Family, delta: float) -> tuple[np.ndarray, float]:
     """Eigenvalues of the reduced flow on the family at ``delta`` and its rate there."""
-    code = cl.loop.code
-    if code == L.GAIT:
+    k = cl.loop.split_order
+    if k == 0:
         return np.zeros(0, dtype=complex), 0.0
     h = 1e-6
-    f0 = _flow(cl, fam, delta)[0]
-    fp = _flow(cl, fam, delta + h)[0]
-    fm = _flow(cl, fam, delta - h)[0]
-    if code == L.FL3:
+    f0 = fam.flow(cl, delta)[0]
+    fp = fam.flow(cl, delta + h)[0]
+    fm = fam.flow(cl, delta - h)[0]
+    if k == 1:
         return np.array([(fp - fm) / (2 * h)], dtype=complex), float(f0)
     gd = (fp - fm) / (2 * h)
-    gv = (_flow(cl, fam, delta, h)[0] - _flow(cl, fam, delta, -h)[0]) / (2 * h)
+    gv = (fam.flow(cl, delta, h)[0] - fam.flow(cl, delta, -h)[0]) / (2 * h)
     J = np.array([[0.0, 1.0], [gd, gv]])
     return np.linalg.eigvals(J).astype(complex), float(f0)
+
+
+# --- python-control model of the real loop --------------------------------------------------
+
+def check_gains(sc: Scenario) -> list[float]:
+    """The scenario's gains, or :class:`ConfigError` if they do not make the design stable."""
+    gains = [float(g) for g in sc.get("controller.gains")]
+    roots = np.roots(designed_polynomial(gains))
+    if not np.all(roots.real < 0):
+        from tiltalloc.alloc.errors import ConfigError
+
+        raise ConfigError(f"controller.gains={','.join(f'{g:g}' for g in gains)} do not make "
+                          "s^n + k1 s^(n-1) + ... + kn Hurwitz (roots "
+                          f"{', '.join(f'{complex(r):.3g}' for r in roots)}): the analyses "
+                          "need a stable design; accepted: positive gains that satisfy the "
+                          "Routh-Hurwitz conditions, e.g. 3,3,1 (fl3), 2,1 (gait), "
+                          "8,24,32,16 (fl4)")
+    return gains
+
+
+@dataclass
+class RealLoop:
+    """The full loop linearised about the orbit (rotating frame), as python-control models.
+
+    ``plant``: ``y' = A_p y + B_p du + B_f f`` with the allocated inputs held at the orbit's
+    ``u0``; ``K``: the linearised control law (problem + allocator), ``du = K y``;
+    ``closed_loop``: the loop closed, with named inputs (``f_x, f_y`` a force disturbance
+    [N] in the rotating frame, ``d_<input>`` a perturbation added at each actuator input) and
+    outputs (``e_px, e_py`` position error, ``psi`` split angle where the loop has one,
+    ``omega1, omega2``).
+    """
+
+    A_p: np.ndarray
+    B_p: np.ndarray
+    B_f: np.ndarray
+    K: np.ndarray
+    A: np.ndarray
+    B_u: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    u0: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+
+    @property
+    def closed_loop(self) -> control.StateSpace:
+        return control.ss(self.A, np.hstack([self.B_f, self.B_u]), self.C, self.D,
+                          states=list(self.state_names),
+                          inputs=["f_x", "f_y"] + [f"d_{n}" for n in self.input_names],
+                          outputs=list(self.output_names), name="real_loop")
+
+    @property
+    def plant(self) -> control.StateSpace:
+        """The loop opened at every actuator: inputs ``d_<input>``, outputs the states."""
+        return control.ss(self.A_p, self.B_p, np.eye(len(self.A_p)),
+                          np.zeros((len(self.A_p), self.B_p.shape[1])),
+                          states=list(self.state_names),
+                          inputs=[f"d_{n}" for n in self.input_names],
+                          outputs=list(self.state_names), name="plant")
+
+    def broken_at(self, i: int) -> control.StateSpace:
+        """The SISO loop broken at actuator ``i``, the others closed: negative-feedback
+        form ``L_i = -K_i (sI - A_p - sum_{j != i} B_j K_j)^-1 B_i``."""
+        A = self.A_p.copy()
+        for j in range(self.B_p.shape[1]):
+            if j != i:
+                A = A + np.outer(self.B_p[:, j], self.K[j])
+        return control.ss(A, self.B_p[:, [i]], -self.K[[i]], np.zeros((1, 1)))
+
+    def input_loop(self) -> control.StateSpace:
+        """The MIMO loop broken at the plant input: ``L_I = -K (sI - A_p)^-1 B_p``."""
+        m = self.B_p.shape[1]
+        return control.ss(self.A_p, self.B_p, -self.K, np.zeros((m, m)))
+
+    def with_gain(self, i: int, k: float) -> np.ndarray:
+        """Closed-loop matrix with actuator ``i``'s loop gain scaled by ``k``."""
+        return self.A_p + self.B_p @ self.K + (k - 1.0) * np.outer(self.B_p[:, i], self.K[i])
+
+
+def real_loop(scenario: str | Scenario, allocator: str | None = None, delta: float = 0.0,
+              rel_step: float = 1e-6) -> RealLoop:
+    """Linearise the full nonlinear loop (controller, allocator, plant) about the orbit of
+    split ``delta``, by central differences in the rotating frame."""
+    from tiltalloc.alloc.loops import dispatch as D
+
+    from .frames import coordinate_names, to_world
+
+    sc = resolve_scenario(scenario, allocator)
+    require_relative_equilibria(sc, "the real-loop model")
+    cl, fam = ClosedLoop(sc), Family.of(sc)
+    loop = cl.loop
+    t = 0.0
+    y0 = from_world(loop, fam, fam.state(loop, delta, t), t)
+    m = loop.n_input
+    u0, _ = cl.control(t, to_world(loop, fam, y0, t))
+
+    def speeds(y, du, closed=True):
+        x = to_world(loop, fam, y, t)
+        u = (cl.control(t, x)[0] if closed else u0) + du
+        uu = np.zeros(3)
+        uu[:m] = u
+        return np.array(D.speeds(loop.code, x, uu, cl.P))
+
+    def out(y, du):
+        parts = [y[0:2]]
+        if loop.split_order:
+            parts.append(y[2 * loop.order:2 * loop.order + 1])
+        parts.append(speeds(y, du))
+        return np.concatenate(parts)
+
+    def jac(fun, x0, scale):
+        cols = []
+        for j in range(len(x0)):
+            h = rel_step * max(1.0, abs(x0[j])) * scale
+            e = np.zeros(len(x0))
+            e[j] = h
+            cols.append((fun(x0 + e) - fun(x0 - e)) / (2 * h))
+        return np.array(cols).T
+
+    zu, zf = np.zeros(m), np.zeros(2)
+    A = jac(lambda y: rotating_field(cl, fam, y, t), y0, 10.0)
+    A_p = jac(lambda y: rotating_field(cl, fam, y, t, u=u0), y0, 10.0)
+    B_p = jac(lambda du: rotating_field(cl, fam, y0, t, u=u0 + du), zu, 10.0)
+    B_u = jac(lambda du: rotating_field(cl, fam, y0, t, du=du), zu, 10.0)
+    B_f = jac(lambda f: rotating_field(cl, fam, y0, t, force=f), zf, 10.0)
+    K = jac(lambda y: cl.control(t, to_world(loop, fam, y, t))[0], y0, 10.0)
+    C = jac(lambda y: out(y, zu), y0, 10.0)
+    Dm = np.hstack([np.zeros((C.shape[0], 2)), jac(lambda du: out(y0, du), zu, 10.0)])
+    outs = ("e_px", "e_py") + (("psi",) if loop.split_order else ()) + ("omega1", "omega2")
+    return RealLoop(A_p, B_p, B_f, K, A, B_u, C, Dm, np.asarray(u0, dtype=float),
+                    coordinate_names(loop), tuple(loop.input_names), outs)
+
+
+def _stable(A: np.ndarray, tol: float = 1e-7) -> bool:
+    return bool(np.max(np.linalg.eigvals(A).real) < tol)
+
+
+def gain_interval(rl: RealLoop, i: int, k_max: float = 1e3) -> tuple[float, float]:
+    """The interval of loop gains ``k`` at actuator i around 1 for which the linearised
+    loop stays stable, from its eigenvalues (bisection; inf if beyond ``k_max``)."""
+    if not _stable(rl.with_gain(i, 1.0)):
+        return math.nan, math.nan
+
+    def edge(lo, hi):
+        if _stable(rl.with_gain(i, hi)):
+            return hi
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if _stable(rl.with_gain(i, mid)):
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    up = edge(1.0, k_max)
+    low = edge(1.0, 0.0)
+    return (low, math.inf if up >= k_max else up)
+
+
+def actuator_margins(rl: RealLoop, omega=None) -> list[dict[str, Any]]:
+    """Loop-at-a-time margins at each actuator (the loop broken at that input).
+
+    ``gain_margin_upper``: the factor by which the actuator's gain may grow before the loop
+    is unstable; ``gain_margin_lower``: the factor it may shrink to (a gain-*reduction*
+    margin, < 1; 0 if the loop stays stable down to zero gain).  Both from the phase
+    crossovers of python-control's ``stability_margins(returnall=True)``, and checked
+    against the closed loop's eigenvalues (``gain_interval``).  Disk margins from
+    ``control.disk_margins`` (balanced, skew 0).
+    """
+    w = np.logspace(-3, 3, 3000) if omega is None else np.asarray(omega)
+    out = []
+    for i, name in enumerate(rl.input_names):
+        Li = rl.broken_at(i)
+        if not np.any(rl.K[i]):
+            out.append({"input": name, "note": "the control law does not use this input"})
+            continue
+        gms, pms, sms, wpcs, wgcs, _ = control.stability_margins(Li, returnall=True)
+        gms, pms = np.atleast_1d(gms), np.atleast_1d(pms)
+        wpcs, wgcs = np.atleast_1d(wpcs), np.atleast_1d(wgcs)
+        lo_f, hi_f = gain_interval(rl, i)
+        up = [g for g in gms if g > 1.0]
+        lo = [g for g in gms if g < 1.0]
+        pm = float(np.min(np.abs(pms))) if len(pms) else math.inf
+        dm, dgm, dpm = control.disk_margins(Li, w)
+        out.append({
+            "input": name,
+            "gain_margin_upper": float(min(up)) if up else math.inf,
+            "gain_margin_lower": float(max(lo)) if lo else 0.0,
+            "gain_interval_eig": [lo_f, hi_f],
+            "phase_margin_deg": pm,
+            "gain_crossover": float(wgcs[np.argmin(np.abs(pms))]) if len(pms) else None,
+            "phase_crossovers": [float(v) for v in wpcs],
+            "disk_margin": float(dm), "disk_gain_margin": float(dgm),
+            "disk_phase_margin_deg": float(dpm),
+        })
+    return out
+
+
+def input_sensitivity_peak(rl: RealLoop, omega=None) -> tuple[float, float]:
+    """Peak of ``sigma_max (I + L_I(jw))^-1`` at the plant input, and its frequency."""
+    w = np.logspace(-3, 3, 3000) if omega is None else np.asarray(omega)
+    Li = rl.input_loop()
+    resp = np.asarray(control.frequency_response(Li, w).complex)  # (m, m, n_w)
+    m = resp.shape[0]
+    peaks = np.array([np.linalg.norm(np.linalg.inv(np.eye(m) + resp[:, :, k]), 2)
+                      for k in range(len(w))])
+    j = int(np.argmax(peaks))
+    return float(peaks[j]), float(w[j])

@@ -9,8 +9,12 @@ import pytest
 from scipy.optimize import brentq
 
 from tiltalloc.alloc.allocators import available_allocators
-from tiltalloc.analysis.drift import ClosedLoop, Family, resolve_scenario
-from tiltalloc.analysis.linear import _from_world, _rotating_field, _to_world
+from tiltalloc.alloc.scenario import resolve_scenario
+from tiltalloc.alloc.simulator import ClosedLoop
+from tiltalloc.analysis.frames import Family
+from tiltalloc.analysis.frames import from_world as _from_world
+from tiltalloc.analysis.frames import rotating_field as _rotating_field
+from tiltalloc.analysis.frames import to_world as _to_world
 from tiltalloc.analysis.saturation import (
     SaturatedModel,
     circle_criterion,

@@ -70,6 +70,12 @@ class LoopSpec:
         Highest derivative of the reference the loop reads (its ``nu`` and preference).
     tilt_scheduled : bool
         True when the tilt is prescribed (the gait plan) rather than a state.
+    split_order : int
+        How the family of relative equilibria is laid out (read by the analyses): the state
+        holds ``omega1, omega2`` and ``alpha`` with their first ``split_order - 1``
+        derivatives (``domega1, domega2, dalpha``), and the input ``d^split_order alpha``
+        (:attr:`tilt_input`); the split then obeys a flow of that order.  0: no family (the
+        tilt is prescribed).
     """
 
     name: str
@@ -82,6 +88,7 @@ class LoopSpec:
     reference_order: int
     tilt_scheduled: bool
     description: str
+    split_order: int = 0
     index: dict[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -98,6 +105,31 @@ class LoopSpec:
     @property
     def n_gains(self) -> int:
         return self.order
+
+    @property
+    def tilt_input(self) -> int | None:
+        """Index of the input that sets ``d^split_order alpha`` (None without a family)."""
+        if self.split_order == 0:
+            return None
+        return self.input_names.index("d" * self.split_order + "alpha")
+
+    def family_names(self) -> tuple[list[str], list[str]]:
+        """State names of the speed chain and of the tilt chain, lowest derivative first:
+        ``(["omega", "domega"], ["alpha", "dalpha"])`` cut to :attr:`split_order` levels
+        (the speed names without their propeller number)."""
+        k = self.split_order
+        return (["d" * i + "omega" for i in range(k)], ["d" * i + "alpha" for i in range(k)])
+
+    def initial_values(self, s: np.ndarray) -> dict[str, Any]:
+        """The ``[initial]`` table whose :meth:`initial_state` is ``s`` (its inverse)."""
+        s = np.asarray(s, dtype=float)
+        out: dict[str, Any] = {}
+        i = 0
+        for key in self.initial_keys:
+            n = _INITIAL_SIZES.get(key, 1)
+            out[key] = [float(v) for v in s[i:i + n]] if n > 1 else float(s[i])
+            i += n
+        return out
 
     def has(self, name: str) -> bool:
         """Whether ``name`` is a state of this loop (e.g. ``"alpha"``, ``"domega1"``)."""
@@ -134,6 +166,9 @@ class LoopSpec:
         status."""
         return common + self.input_names + self.extra_columns + realism + ("split", "status")
 
+
+# entries per ``[initial]`` key (the rest are scalars)
+_INITIAL_SIZES = {"position": 2, "velocity": 2, "omega": 2, "domega": 2}
 
 LOOPS: dict[str, LoopSpec] = {}
 

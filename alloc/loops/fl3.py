@@ -59,7 +59,7 @@ FL3_SPEC = register_loop(LoopSpec(
     input_names=("domega1", "domega2", "dalpha"),
     extra_columns=(),
     initial_keys=("position", "velocity", "omega", "alpha"),
-    reference_order=3, tilt_scheduled=False,
+    reference_order=3, tilt_scheduled=False, split_order=1,
     description="third-derivative FL, inputs (omega1', omega2', alpha') (paper eq. 7-14)"))
 
 W1, W2, ALPHA = 4, 5, 6

@@ -59,7 +59,7 @@ FL4_SPEC = register_loop(LoopSpec(
     input_names=("ddomega1", "ddomega2", "ddalpha"),
     extra_columns=("domega1", "domega2", "dalpha"),
     initial_keys=("position", "velocity", "omega", "domega", "alpha", "dalpha"),
-    reference_order=4, tilt_scheduled=False,
+    reference_order=4, tilt_scheduled=False, split_order=2,
     description="fourth-derivative FL, inputs (omega1'', omega2'', alpha'') (paper eq. 21-29)"))
 
 W1, W2, DW1, DW2, ALPHA, DALPHA = 4, 5, 6, 7, 8, 9

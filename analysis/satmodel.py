@@ -1,0 +1,172 @@
+"""The saturated model ``x' = A x + B sat(K x)`` the saturation tools work on.
+
+In the frame that rotates with the reference (:mod:`analysis.frames`), the saturation
+normalised to the level 1.
+
+* **gait** (exact: a loop whose tilt is prescribed).  With ``phi = beta``,
+  ``xi_p = R(-beta)(p - p_r)`` and ``xi_v = R(-beta)(v - v_r)``, the loop is exactly ::
+
+      xi_p' = xi_v - Omega S xi_p,   xi_v' = (1/m) J_theta w - Omega S xi_v,
+      w = max(q_ss + v, 0) - q_ss,   v = K x = -m J_theta^-1 (k2 xi_p + k1 xi_v)
+
+  where ``q_ss`` is the orbit's squared speed: the clip ``q >= 0`` of the plant is a one-sided
+  saturation of the feedback at ``-q_ss`` (and ``w_max^2 - q_ss`` above).
+* **fl3 / fl4** (an approximation, said so in the result: the *designed chain*).  The chain of
+  integrators in the world frame, with the feedback part of the virtual command saturated at
+  ``rho / sqrt(2)`` per axis, where ``rho`` is how far the virtual command can move from the
+  orbit's before the allocator meets a bound; the thrust cone adds the state limit
+  ``|e_a| <= a_c sin(theta)`` (split held).  It leaves out the split mode and the allocator,
+  so it is no certificate of the loop that runs: :mod:`analysis.verify` says what holds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from tiltalloc.alloc.allocators.base import AllocationProblem
+from tiltalloc.alloc.scenario import Scenario, resolve_scenario
+from tiltalloc.alloc.simulator import ClosedLoop
+
+from .frames import S90, Family, require_relative_equilibria
+
+__all__ = ["SaturatedModel", "saturated_model", "feasible_radius"]
+
+
+@dataclass
+class SaturatedModel:
+    """``x' = A x + B sat(K x)``, saturation normalised to ``[lower, upper]`` per channel.
+
+    ``scale`` is the physical saturation level per channel (``v_phys = scale * v``);
+    ``exact`` says whether the model is the loop itself (gait) or an approximation.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    K: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    scale: np.ndarray
+    state_names: tuple[str, ...]
+    channel_names: tuple[str, ...]
+    exact: bool
+    description: str
+    E: np.ndarray | None = None  # state constraint |E x| <= r (a disc), if any
+    r: float = math.inf
+
+    @property
+    def n_channels(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def A_cl(self) -> np.ndarray:
+        return self.A + self.B @ self.K
+
+    def channel_loop(self, i: int) -> control.StateSpace:
+        """SISO loop seen by channel ``i`` (others closed linearly), negative feedback form.
+
+        The loop is ``w_i = sat(v_i)``, ``v_i = G_i w_i``; python-control's convention is
+        ``u = -F(y)``, ``y = H u``, hence ``H = -G_i``.
+        """
+        m = self.B.shape[1]
+        A = self.A.copy()
+        for j in range(m):
+            if j != i:
+                A = A + np.outer(self.B[:, j], self.K[j])
+        return control.ss(A, self.B[:, [i]], -self.K[[i]], np.zeros((1, 1)))
+
+
+def saturated_model(scenario: str | Scenario, allocator: str | None = None
+                    ) -> tuple[SaturatedModel | None, str]:
+    """The scenario's saturated model, or ``None`` and the reason there is none."""
+    sc = resolve_scenario(scenario, allocator)
+    require_relative_equilibria(sc, "the saturation analysis")
+    fam = Family.of(sc)
+    loop = sc.loop
+    W = fam.beta(0.0)[1]
+    k = np.asarray(sc.get("controller.gains"), dtype=float)
+    n = len(k)
+    Sk = np.kron(np.eye(n), W * S90)
+    A = np.kron(np.eye(n, k=1), np.eye(2)) - Sk
+    names = ("xi_px", "xi_py", "xi_vx", "xi_vy", "xi_ax", "xi_ay", "xi_jx", "xi_jy")[:2 * n]
+    if loop.tilt_scheduled:
+        Jm = fam.jm
+        q_ss = np.linalg.solve(Jm, np.array([fam.a_c, 0.0]))
+        wmax = sc.get("limits.omega_max")
+        wmin = sc.get("limits.omega_min")
+        lo_phys = wmin ** 2 - q_ss
+        hi_phys = (wmax ** 2 - q_ss) if math.isfinite(wmax) else np.full(2, np.inf)
+        scale = -lo_phys  # normalise the (nearer) lower limit to -1
+        Kp = -np.linalg.solve(Jm, np.hstack([k[1] * np.eye(2), k[0] * np.eye(2)]))
+        B = np.vstack([np.zeros((2, 2)), Jm @ np.diag(scale)])
+        K = np.diag(1.0 / scale) @ Kp
+        # the model is the loop when the allocator inverts B exactly and the plant clips;
+        # a bounded allocator (qp, rpi) saturates inside its own solve instead
+        exact = sc.allocator_name in ("pinv", "wpinv")
+        desc = (f"gait loop, {'exact' if exact else 'approximate'}: one-sided saturation of "
+                f"omega^2 at 0 (the plant's clip), level q_ss = {q_ss[0]:.6g} per propeller"
+                + ("" if exact else f"; {sc.allocator_name} bounds q in its own solve"))
+        return SaturatedModel(A, B, K, lo_phys / scale, hi_phys / scale, scale, names,
+                              ("q1", "q2"), exact, desc), ""
+    # fl3 / fl4: the designed chain, world frame (LTI there; both limits below are discs,
+    # so rotation invariant), state order (p, v, a[, j]) in blocks of (x, y)
+    A = np.kron(np.eye(n, k=1), np.eye(2))
+    names = ("e_px", "e_py", "e_vx", "e_vy", "e_ax", "e_ay", "e_jx", "e_jy")[:2 * n]
+    E = np.hstack([np.zeros((2, 4)), np.eye(2), np.zeros((2, 2 * n - 6))])
+    r_cone = fam.a_c * math.sin(fam.theta)  # |a - a_r| <= a_c sin(theta) keeps q >= 0
+    Kp = -np.hstack([k[n - 1 - i] * np.eye(2) for i in range(n)])
+    cone = (f"acceleration error within {r_cone:.3g} m/s^2 (the thrust cone at the orbit's "
+            "split, assumed held)")
+    rho = feasible_radius(sc, fam)
+    unit = "m/s^3" if n == 3 else "m/s^4"
+    if not math.isfinite(rho):
+        desc = (f"{loop.name} + {sc.allocator_name}, approximate: no input bound on the orbit "
+                f"(the loop stays linear until a propeller stops); state limit: {cone}")
+        A_lin = A + np.kron(np.eye(n)[:, -1:], np.eye(2)) @ Kp  # the loop, never saturated
+        return SaturatedModel(A_lin, np.zeros((2 * n, 0)), np.zeros((0, 2 * n)), np.zeros(0),
+                              np.zeros(0), np.zeros(0), names, (), False, desc, E,
+                              r_cone), ""
+    u0 = rho / math.sqrt(2.0)
+    B = np.kron(np.eye(n)[:, -1:], np.eye(2)) * u0
+    desc = (f"{loop.name} + {sc.allocator_name}, approximate: designed chain with the virtual "
+            f"command's feedback saturated at {u0:.4g} {unit} per axis (worst-direction "
+            f"distance {rho:.4g} {unit} to the allocator's first bound, / sqrt 2); state "
+            f"limit: {cone}")
+    return SaturatedModel(A, B, Kp / u0, -np.ones(2), np.ones(2), np.full(2, u0), names,
+                          ("x", "y"), False, desc, E, r_cone), ""
+
+
+def feasible_radius(sc: Scenario, fam: Family, n_dir: int = 72, cap: float = 1e7) -> float:
+    """Smallest distance, over directions, that nu can move before a bound becomes active."""
+    cl = ClosedLoop(sc)
+    x0 = fam.state(cl.loop, 0.0, 0.0)
+    prob = cl.problem(0.0, x0)
+    B, nu0, lo, hi, up = prob.B, prob.nu, prob.lo, prob.hi, prob.u_pref
+
+    def free(v):
+        res = cl.allocator.allocate(AllocationProblem(B, v, lo, hi, up, 0.0))
+        u = np.asarray(res.u, dtype=float)
+        # pinv-like methods ignore lo/hi, so only a status or an inexact solve is a bound
+        exact = np.linalg.norm(B @ u - v) <= 1e-3 * (1.0 + np.linalg.norm(v))
+        return res.status == 0 and exact
+
+    best = math.inf
+    for a in np.linspace(0, 2 * np.pi, n_dir, endpoint=False):
+        d = np.array([math.cos(a), math.sin(a)])
+        if free(nu0 + cap * d):
+            continue
+        lo_s, hi_s = 0.0, cap
+        for _ in range(60):
+            mid = 0.5 * (lo_s + hi_s)
+            if free(nu0 + mid * d):
+                lo_s = mid
+            else:
+                hi_s = mid
+            if hi_s - lo_s < 1e-6 * hi_s:
+                break
+        best = min(best, lo_s)
+    return best
+
+
