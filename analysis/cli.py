@@ -11,11 +11,13 @@ import math
 from pathlib import Path
 from typing import Any
 
-from tiltalloc.alloc.errors import ConfigError, SimulationError
-from tiltalloc.alloc.scenario import load_scenario
+from tiltalloc.alloc.errors import SimulationError
+from tiltalloc.alloc.io import check_output_path, json_safe
+from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
 
-from .drift import drift_analysis, resolve_scenario
-from .linear import linear_analysis
+from .drift import drift_analysis
+from .frames import is_relative_equilibrium
+from .linear import check_gains, linear_analysis
 from .saturation import saturation_analysis
 
 __all__ = ["run_cli", "analyze", "format_summary"]
@@ -28,15 +30,30 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
     A drift analysis whose simulation stops before ``t_start`` gives its
     :class:`~alloc.errors.SimulationError` under ``"drift"`` instead of a result.
     """
-    out: dict[str, Any] = {
-        "linear": linear_analysis(scenario, allocator),
-        "saturation": saturation_analysis(scenario, allocator, n_samples=n_samples,
-                                          seed=seed)}
+    sc = resolve_scenario(scenario, allocator)
+    check_gains(sc)
+    out: dict[str, Any] = {}
+    if is_relative_equilibrium(sc.reference):
+        out["linear"] = linear_analysis(sc)
+        out["saturation"] = saturation_analysis(sc, n_samples=n_samples, seed=seed)
+    else:  # the circle-only analyses say so, in one line each
+        kind = sc.get("reference.kind")
+        for k in ("linear", "saturation"):
+            out[k] = NotApplicable(f"{k} analysis: does not apply to reference.kind={kind} "
+                                   "(it linearises about the circle's relative equilibria)")
+    scenario, allocator = sc, None
     try:
         out["drift"] = drift_analysis(scenario, allocator, t_start=t_start, t_end=t_end)
     except SimulationError as exc:
         out["drift"] = exc
     return out
+
+
+class NotApplicable(str):
+    """An analysis that does not apply to the scenario, with the one-line reason."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"applicable": False, "reason": str(self)}
 
 
 def _c(z) -> str:
@@ -55,6 +72,11 @@ def _g(x, fmt: str = ".4g") -> str:
 def format_summary(results: dict[str, Any]) -> str:
     """The human-readable summary ``tiltalloc analyze`` prints."""
     lin, sat, dr = results["linear"], results["saturation"], results["drift"]
+    if isinstance(lin, NotApplicable):
+        out = [f"{dr.scenario} + {dr.allocator} (loop {dr.loop}, reference "
+               f"{dr.reference_kind})" if not isinstance(dr, Exception) else "", "",
+               "linear", f"  {lin}", "", "saturation", f"  {sat}"]
+        return "\n".join(out + _drift_lines(dr))
     out = [f"{lin.scenario} + {lin.allocator} (loop {lin.loop}, order {lin.order}, "
            f"gains {', '.join(f'{g:g}' for g in lin.gains)})", "", "linear"]
     p = lin.designed_poles
@@ -63,7 +85,8 @@ def format_summary(results: dict[str, Any]) -> str:
     out.append(f"  designed poles     {', '.join(_c(z) for z in p)}   (wn/zeta "
                + ", ".join(f"{w:g}/{z:g}" for w, z in pairs) + ")")
     m = lin.margins
-    out.append(f"  loop L(s)          gain margin {_g(m['gain_margin'])} "
+    gm_kind = "lower (gain-reduction)" if m["gain_margin"] < 1 else "upper"
+    out.append(f"  design L(s)=k/s^n  {gm_kind} gain margin {_g(m['gain_margin'])} "
                f"(at {_g(m['phase_crossover'])} rad/s), phase margin "
                f"{_g(m['phase_margin_deg'], '.1f')} deg (at {_g(m['gain_crossover'])} rad/s), "
                f"Ms {_g(m['Ms'])}")
@@ -82,6 +105,24 @@ def format_summary(results: dict[str, Any]) -> str:
                    f"|d xi/dt| = {lin.equilibrium_residual:.3g} ({what})")
     else:
         out.append("  extra (split) mode none: the loop has no null space")
+    if lin.real is not None:
+        cl = lin.closed_loop
+        out.append(f"  real loop model    control.StateSpace, {cl.nstates} states; inputs "
+                   f"{', '.join(cl.input_labels)}; outputs {', '.join(cl.output_labels)}")
+        for a in lin.actuator_margins:
+            if "note" in a:
+                out.append(f"  at {a['input']:<15s} {a['note']}")
+                continue
+            out.append(f"  at {a['input']:<15s} gain margin lower {_g(a['gain_margin_lower'])}"
+                       f" / upper {_g(a['gain_margin_upper'])}, phase margin "
+                       f"{_g(a['phase_margin_deg'], '.1f')} deg, disk margin "
+                       f"{_g(a['disk_margin'], '.3g')} (gain x{_g(a['disk_gain_margin'], '.3g')}"
+                       f", phase {_g(a['disk_phase_margin_deg'], '.1f')} deg)")
+        si, dm = lin.input_sensitivity, lin.input_disk_margin
+        out.append(f"  plant input        peak sensitivity {si['peak']:.4g} at "
+                   f"{si['frequency']:.3g} rad/s; MIMO disk margin {dm['disk_margin']:.3g} "
+                   f"(gain x{_g(dm['disk_gain_margin'], '.3g')}, phase "
+                   f"{dm['disk_phase_margin_deg']:.1f} deg, from the sensitivity)")
     out += ["", "saturation"]
     if not sat.applicable:
         out.append(f"  {sat.reason}")
@@ -105,12 +146,13 @@ def format_summary(results: dict[str, Any]) -> str:
             out.append(f"  circle crit. {c['channel']:>6s} {txt}")
         e = sat.ellipsoid
         if e.get("W") is not None:
-            out.append(f"  ROA ellipsoid      LMI {e['status']} ({e.get('solver')}), semi-axes "
+            out.append(f"  model's ellipsoid  LMI {e['status']} ({e.get('solver')}), semi-axes "
                        f"{', '.join(f'{a:.3g}' for a in e['semi_axes'])}; "
                        f"|e_p| <= {e['max_position_error']:.3g} m, "
                        f"|e_v| <= {e['max_velocity_error']:.3g} m/s")
-            out.append(f"  verification       {sat.n_converged}/{sat.n_samples} initial errors "
-                       f"inside converge in the full loop ({100 * sat.verified_fraction:.1f} %)")
+            out.append(f"  its verification   {sat.n_converged}/{sat.n_samples} initial errors "
+                       f"inside converge in the full loop ({100 * sat.verified_fraction:.1f} %)"
+                       f": {e.get('claim', '')}")
             o = sat.outside_scale
             where = "inside" if e["initial_level"] <= 1 else "outside"
             out.append(f"  beyond it          along {o['n_directions']} directions convergence "
@@ -125,11 +167,26 @@ def format_summary(results: dict[str, Any]) -> str:
             out.append(f"  scenario start     at level {e['initial_level']:.3g} of the ellipsoid "
                        f"({where})")
         else:
-            out.append(f"  ROA ellipsoid      {e.get('status')}")
+            out.append(f"  model's ellipsoid  {e.get('status')}")
+        c = sat.certificate
+        out.append(f"  certificate        {c.get('status', 'none').upper()}: {c.get('reason')}")
+        cov = c.get("coverage")
+        if cov:
+            out.append("  split coverage     " + (cov["note"] if "note" in cov else
+                       f"max |psi| sampled {cov['max_abs_psi']:.3g} of semi-axis "
+                       f"{cov['psi_semi_axis']:.3g} rad; "
+                       f"{100 * cov['fraction_beyond_tenth']:.0f} % of the samples beyond a "
+                       "tenth of it"))
+    return "\n".join(out + _drift_lines(dr))
+
+
+def _drift_lines(dr) -> list[str]:
+    out: list[str] = []
     if isinstance(dr, Exception):
-        out += ["", "drift", f"  {dr}"]
-        return "\n".join(out)
-    out += ["", f"drift (from t = {dr.t_start:g} s)"]
+        return ["", "drift", f"  {dr}"]
+    slow = ("" if dr.reference_kind == "circle" else
+            f", slow flow = period average over {dr.period:.4g} s")
+    out += ["", f"drift (from t = {dr.t_start:g} s{slow})"]
     out.append("  t [s]     q1 pred     q1 sim      q2 pred     q2 sim      rel err")
     for i, t in enumerate(dr.times):
         errs = [v for v in (dr.rel_error["q1"][i], dr.rel_error["q2"][i]) if v is not None]
@@ -148,16 +205,14 @@ def format_summary(results: dict[str, Any]) -> str:
         out.append("  wpinv tilt weight  " + ", ".join(
             f"{w:g}: {r:.3g}" for w, r in zip(dr.weights["tilt_weight"], dr.weights["rate"],
                                                  strict=True)))
-    return "\n".join(out)
+    return out
 
 
 def run_cli(args) -> int:
     """Entry point of ``tiltalloc analyze`` (``args``: scenario, allocator, sets, json)."""
     path = getattr(args, "json", None)
     if path:
-        d = Path(path).resolve().parent
-        if not d.is_dir():
-            raise ConfigError(f"cannot write {path}: directory {d} does not exist")
+        check_output_path(path)
     sc = load_scenario(args.scenario, list(getattr(args, "sets", []) or []))
     sc = resolve_scenario(sc, getattr(args, "allocator", None))
     results = analyze(sc)
@@ -168,6 +223,6 @@ def run_cli(args) -> int:
                "overrides": sc.overrides,
                **{k: ({"error": str(v)} if isinstance(v, Exception) else v.to_dict())
                   for k, v in results.items()}}
-        Path(path).write_text(json.dumps(doc, indent=1, allow_nan=False))
+        Path(path).write_text(json.dumps(json_safe(doc), indent=1, allow_nan=False))
         print(f"\nwrote {path}")
     return 1 if failed else 0

@@ -201,6 +201,16 @@ class LinearAnalysis:
     flow_rate: float
     equilibrium_residual: float
     extra_curve: dict[str, Any]
+    real: RealLoop | None = field(default=None, repr=False)
+    actuator_margins: list[dict[str, Any]] = field(default_factory=list)
+    input_sensitivity: dict[str, Any] = field(default_factory=dict)
+    input_disk_margin: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def closed_loop(self) -> control.StateSpace | None:
+        """The full linearised loop about the orbit as a named ``control.StateSpace``
+        (:class:`RealLoop`)."""
+        return None if self.real is None else self.real.closed_loop
 
     @property
     def extra_mode(self) -> complex | None:
@@ -221,6 +231,15 @@ class LinearAnalysis:
             "flow_modes": _cplx(self.flow_modes), "flow_rate": self.flow_rate,
             "equilibrium_residual": self.equilibrium_residual,
             "extra_curve": self.extra_curve,
+            "design_margins_note": "margins of the designed chain L(s) = k(s)/s^n (the "
+                                   "design's), not of the real loop",
+            "real_loop": None if self.real is None else {
+                "inputs": list(self.closed_loop.input_labels),
+                "outputs": list(self.closed_loop.output_labels),
+                "poles": _cplx(control.poles(self.closed_loop)),
+                "actuator_margins": self.actuator_margins,
+                "input_sensitivity_peak": self.input_sensitivity,
+                "input_disk_margin": self.input_disk_margin},
         })
 
     def plot(self, fig=None):
@@ -279,7 +298,7 @@ def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
     sc = resolve_scenario(scenario, allocator)
     require_relative_equilibria(sc, "the linear analysis")
     loop = sc.loop
-    gains = [float(g) for g in sc.get("controller.gains")]
+    gains = check_gains(sc)
     sys = designed_system(gains)
     wn1, zeta1, _ = control.damp(sys, doprint=False)  # both axes: 2n entries
     p1 = np.roots(designed_polynomial(gains))
@@ -313,10 +332,24 @@ def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
             _, ex = _match(np.linalg.eigvals(Ad), expected)
             curve["delta"].append(float(d))
             curve["extra"].append(_cplx(ex))
+    rl = real_loop(sc, delta=delta)
+    am = actuator_margins(rl)
+    ms_in, w_in = input_sensitivity_peak(rl)
+    wgrid = np.logspace(-3, 3, 3000)
+    dm, dgm, dpm = input_disk_margin(rl, wgrid)
     return LinearAnalysis(sc.name, loop.name, sc.allocator_name, loop.order, gains,
                           float(delta), W, sys, Lsys, p1, wn1, zeta1, step, margins, eig,
                           expected, matched, extra, pole_err, cl_err, flow_modes, rate,
-                          float(np.linalg.norm(resid)), curve)
+                          float(np.linalg.norm(resid)), curve, rl, am,
+                          {"peak": ms_in, "frequency": w_in,
+                           "how": "max over a log grid 1e-3..1e3 rad/s of sigma_max "
+                                  "(I + L_I(jw))^-1, L_I the loop broken at every actuator"},
+                          {"disk_margin": float(dm), "disk_gain_margin": float(dgm),
+                           "disk_phase_margin_deg": float(dpm),
+                           "how": "balanced (skew 0) MIMO disk margin at the plant input, "
+                                  "computed from the sensitivity: alpha = 1 / max_w "
+                                  "sigma_max(S - I/2) (python-control's MIMO disk_margins "
+                                  "needs slycot, not installed)"})
 
 
 def _cluster_error(matched: np.ndarray, expected: np.ndarray) -> float:
@@ -557,3 +590,18 @@ def input_sensitivity_peak(rl: RealLoop, omega=None) -> tuple[float, float]:
                       for k in range(len(w))])
     j = int(np.argmax(peaks))
     return float(peaks[j]), float(w[j])
+
+
+def input_disk_margin(rl: RealLoop, omega) -> tuple[float, float, float]:
+    """Balanced (skew 0) MIMO disk margin at the plant input from the sensitivity:
+    ``alpha = 1 / max_w sigma_max(S(jw) - I/2)`` (Seiler, Packard, Gahinet 2020), with the
+    disk-based gain margin ``(2 + alpha)/(2 - alpha)`` and phase margin
+    ``2 atan(alpha/2)`` [deg]."""
+    w = np.asarray(omega)
+    resp = np.asarray(control.frequency_response(rl.input_loop(), w).complex)
+    m = resp.shape[0]
+    top = max(np.linalg.norm(np.linalg.inv(np.eye(m) + resp[:, :, k]) - 0.5 * np.eye(m), 2)
+              for k in range(len(w)))
+    alpha = 1.0 / top
+    dgm = (2 + alpha) / (2 - alpha) if alpha < 2 else math.inf
+    return alpha, dgm, math.degrees(2 * math.atan(alpha / 2))

@@ -1,0 +1,154 @@
+"""Issue 11: true certificates, python-control models of the real loop, periodic drift."""
+
+import math
+import subprocess
+import sys
+
+import control
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from tiltalloc.alloc import simulate
+from tiltalloc.alloc.allocators.base import Allocator, make_allocator
+from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.scenario import resolve_scenario
+from tiltalloc.alloc.simulator import ClosedLoop
+from tiltalloc.analysis.drift import drift_analysis
+from tiltalloc.analysis.frames import Family, from_world, rotating_field
+from tiltalloc.analysis.linear import linear_analysis, real_loop, rotating_jacobian
+from tiltalloc.analysis.saturation import saturation_analysis
+from tiltalloc.analysis.verify import verify_region
+
+
+def test_gait_certificate_holds_on_500_samples_and_a_tripled_one_is_refuted():
+    sa = saturation_analysis("gait", None, n_samples=10, seed=0, n_directions=2)
+    c = sa.certificate
+    assert c["status"] == "certified"
+    assert c["n_samples"] >= 500 and c["n_boundary"] >= 50
+    assert c["n_converged"] == c["n_samples"]
+    assert sa.to_dict()["status"] == "certified"
+    sc = resolve_scenario("gait")
+    v = verify_region(sc, Family.of(sc), 9.0 * np.asarray(c["W"]), 500,
+                      np.random.default_rng(3), 40.0, stop_at_first=True)
+    assert v["refuted"]  # the ellipsoid scaled x3: a start inside diverges
+
+
+def test_fl4_pinv_is_not_certified_and_says_why():
+    sa = saturation_analysis("fl4", "pinv", n_samples=10, seed=0, n_directions=1)
+    d = sa.to_dict()
+    assert d["status"] == "none"
+    assert "not an equilibrium" in d["reason"] or "not asymptotically stable" in d["reason"]
+
+
+def test_fl3_nullspace_is_verified_on_500_samples_with_the_split_covered():
+    sa = saturation_analysis("fl3", "nullspace", n_samples=10, seed=0, n_directions=1)
+    c = sa.certificate
+    assert c["status"] == "verified"
+    assert c["n_samples"] >= 500 and c["n_converged"] == c["n_samples"]
+    cov = c["coverage"]
+    assert cov["split_coordinates"] == 1
+    assert cov["max_abs_psi"] > 0.5 * cov["psi_semi_axis"]  # psi != 0 is sampled
+
+
+@pytest.mark.parametrize("scenario,allocator", [("fl3", "nullspace"), ("gait", None),
+                                                ("fl4", "gait")])
+def test_real_loop_model_poles_are_the_jacobian_eigenvalues(scenario, allocator):
+    la = linear_analysis(scenario, allocator)
+    cl = la.closed_loop
+    assert isinstance(cl, control.StateSpace)
+    assert "f_x" in cl.input_labels and "e_px" in cl.output_labels
+    A, _ = rotating_jacobian(scenario, allocator, rel_step=1e-6)
+    # the Jacobian computed with its own step: its eigenvalues, matched one to one
+    p = np.sort_complex(control.poles(cl))
+    e = np.sort_complex(np.linalg.eigvals(cl.A))
+    assert np.max(np.abs(p - e)) < 1e-9
+    # and the loop assembled from its parts (plant, control law) is the loop
+    rl = la.real
+    assert np.allclose(rl.A_p + rl.B_p @ rl.K, rl.A, rtol=1e-6, atol=1e-6)
+    assert np.allclose(A, rl.A, rtol=1e-5, atol=1e-5)
+
+
+def test_real_loop_step_response_matches_a_small_nonlinear_simulation():
+    sc = resolve_scenario("fl3", "nullspace")
+    rl = real_loop(sc)
+    cl, fam = ClosedLoop(sc), Family.of(sc)
+    f0 = 1e-3  # N, rotating frame x
+    t = np.linspace(0, 5, 101)
+    lin = control.forced_response(rl.closed_loop, t, np.vstack(
+        [np.full_like(t, f0), np.zeros((1 + rl.B_u.shape[1], len(t)))])).outputs[:2]
+    y0 = from_world(sc.loop, fam, fam.state(sc.loop, 0.0), 0.0)
+    sol = solve_ivp(lambda tt, y: rotating_field(cl, fam, y, 0.0, force=np.array([f0, 0.0])),
+                    (0, 5), y0, t_eval=t, rtol=1e-10, atol=1e-13)
+    nl = sol.y[:2]
+    scale = np.max(np.abs(lin))
+    assert scale > 0
+    assert np.max(np.abs(nl - lin)) < 0.01 * scale
+
+
+class _Scaled(Allocator):
+    """The gait loop's inversion with actuator i's deviation from the orbit scaled by k."""
+
+    name = "scaled"
+    loops = ("gait",)
+
+    def __init__(self, k, i, u0):
+        super().__init__()
+        self.inner, self.k, self.i, self.u0 = make_allocator("pinv", loop="gait"), k, i, u0
+
+    def allocate(self, problem):
+        res = self.inner.allocate(problem)
+        u = np.array(res.u, dtype=float)
+        u[self.i] = self.u0[self.i] + self.k * (u[self.i] - self.u0[self.i])
+        return type(res)(u, res.status)
+
+
+def _grows(k, i, u0):
+    res = simulate("gait", _Scaled(k, i, u0), duration=60.0, compiled=False, every=10,
+                   overrides={"initial.position": [0.05, 0.0], "initial.velocity": [0.0, -10.0],
+                              "plant.saturation": "none"})
+    e, t = res["err"], res.t
+    return np.max(e[t > 50]) > np.max(e[(t > 10) & (t < 20)])
+
+
+def test_actuator_gain_margin_agrees_with_a_gain_search_in_simulation():
+    la = linear_analysis("gait", None)
+    m = la.actuator_margins[1]
+    k_lo = m["gain_margin_lower"]
+    assert 0.05 < k_lo < 0.95  # a finite gain-reduction margin at omega2^2
+    assert m["gain_interval_eig"][0] == pytest.approx(k_lo, rel=1e-3)
+    u0 = la.real.u0
+    assert _grows(0.95 * k_lo, 1, u0)       # below the margin the simulated loop is lost
+    assert not _grows(1.05 * k_lo, 1, u0)   # above it, it recovers
+
+
+def test_ellipse_drift_predicted_within_half_a_percent():
+    d = drift_analysis("ellipse", "pinv", t_start=100.0, t_end=2000.0)
+    for t in (500.0, 1000.0, 2000.0):
+        i = d.times.index(t)
+        for q in ("q1", "q2"):
+            assert d.rel_error[q][i] < 5e-3, (t, q, d.rel_error[q][i])
+    assert d.drifts and d.reference_kind == "fourier"
+
+
+def test_circle_only_analyses_refuse_a_fourier_path():
+    with pytest.raises(ConfigError, match="does not apply to reference.kind=fourier"):
+        linear_analysis("ellipse")
+    with pytest.raises(ConfigError, match="does not apply to reference.kind=fourier"):
+        saturation_analysis("ellipse")
+
+
+@pytest.mark.parametrize("args", [["fl3", "--set", "controller.gains=-3,3,1"],
+                                  ["gait", "--allocator", "nullspace"]])
+def test_analyze_bad_input_is_one_line_and_exit_2(args):
+    r = subprocess.run([sys.executable, "-m", "tiltalloc", "analyze", *args],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_ellipse_orbit_is_not_a_relative_equilibrium_but_the_circle_is():
+    from tiltalloc.analysis.frames import is_relative_equilibrium
+
+    assert is_relative_equilibrium(resolve_scenario("fl3").reference)
+    assert not is_relative_equilibrium(resolve_scenario("ellipse").reference)
+    assert math.isfinite(Family.of(resolve_scenario("ellipse")).period)
