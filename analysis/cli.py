@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tiltalloc.alloc.errors import SimulationError
 from tiltalloc.alloc.io import check_output_path, json_safe
 from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
@@ -109,6 +110,10 @@ def format_summary(results: dict[str, Any]) -> str:
         cl = lin.closed_loop
         out.append(f"  real loop model    control.StateSpace, {cl.nstates} states; inputs "
                    f"{', '.join(cl.input_labels)}; outputs {', '.join(cl.output_labels)}")
+        top = float(np.max(np.real(lin.eigenvalues)))
+        if top > -1e-6:
+            out.append(f"  note               the loop has a marginal mode (max Re {top:+.2g}: the "
+                       "split); margins that read 1 or 0 deg are that mode's, not robustness")
         for a in lin.actuator_margins:
             if "note" in a:
                 out.append(f"  at {a['input']:<15s} {a['note']}")
@@ -123,6 +128,19 @@ def format_summary(results: dict[str, Any]) -> str:
                    f"{si['frequency']:.3g} rad/s; MIMO disk margin {dm['disk_margin']:.3g} "
                    f"(gain x{_g(dm['disk_gain_margin'], '.3g')}, phase "
                    f"{dm['disk_phase_margin_deg']:.1f} deg, from the sensitivity)")
+        rp = lin.realism
+        if rp:
+            k = rp["largest_stable_delay_samples"]
+            ktxt = ("unstable without delay" if k == -1 else "beyond 400" if k is None
+                    else f"{k} samples ({1000 * rp['largest_stable_delay_s']:.0f} ms)")
+            out.append(f"  sampled (ZOH)      largest stable delay at {rp['rate_Hz']:g} Hz: "
+                       f"{ktxt}; lowest stable rate, no delay: "
+                       f"{_g(rp['lowest_stable_rate_Hz'], '.4g')} Hz")
+            tau = rp["motor_lag_boundary_s"]
+            ttxt = ("stable for every tau up to 10 s" if tau == math.inf else
+                    f"stable for tau < {tau:.4g} s")
+            out.append(f"  motor lag          {ttxt} (first-order lag on "
+                       f"{', '.join(rp['lagged_inputs'])})")
     out += ["", "saturation"]
     if not sat.applicable:
         out.append(f"  {sat.reason}")

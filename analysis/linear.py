@@ -205,6 +205,7 @@ class LinearAnalysis:
     actuator_margins: list[dict[str, Any]] = field(default_factory=list)
     input_sensitivity: dict[str, Any] = field(default_factory=dict)
     input_disk_margin: dict[str, Any] = field(default_factory=dict)
+    realism: dict[str, Any] = field(default_factory=dict)
 
     @property
     def closed_loop(self) -> control.StateSpace | None:
@@ -239,7 +240,8 @@ class LinearAnalysis:
                 "poles": _cplx(control.poles(self.closed_loop)),
                 "actuator_margins": self.actuator_margins,
                 "input_sensitivity_peak": self.input_sensitivity,
-                "input_disk_margin": self.input_disk_margin},
+                "input_disk_margin": self.input_disk_margin,
+                "realism_predictions": self.realism},
         })
 
     def plot(self, fig=None):
@@ -337,6 +339,10 @@ def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
     ms_in, w_in = input_sensitivity_peak(rl)
     wgrid = np.logspace(-3, 3, 3000)
     dm, dgm, dpm = input_disk_margin(rl, wgrid)
+    from .sampled import realism_predictions
+
+    lagged = [i for i in range(loop.n_input) if i != loop.tilt_input]
+    pred = realism_predictions(rl, lagged)
     return LinearAnalysis(sc.name, loop.name, sc.allocator_name, loop.order, gains,
                           float(delta), W, sys, Lsys, p1, wn1, zeta1, step, margins, eig,
                           expected, matched, extra, pole_err, cl_err, flow_modes, rate,
@@ -349,7 +355,7 @@ def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
                            "how": "balanced (skew 0) MIMO disk margin at the plant input, "
                                   "computed from the sensitivity: alpha = 1 / max_w "
                                   "sigma_max(S - I/2) (python-control's MIMO disk_margins "
-                                  "needs slycot, not installed)"})
+                                  "needs slycot, not installed)"}, pred)
 
 
 def _cluster_error(matched: np.ndarray, expected: np.ndarray) -> float:

@@ -152,3 +152,50 @@ def test_ellipse_orbit_is_not_a_relative_equilibrium_but_the_circle_is():
     assert is_relative_equilibrium(resolve_scenario("fl3").reference)
     assert not is_relative_equilibrium(resolve_scenario("ellipse").reference)
     assert math.isfinite(Family.of(resolve_scenario("ellipse")).period)
+
+
+def _discrete_grows(Phi, Gam, K, k, n_steps=4000):
+    """The sampled loop y[n+1] = Phi y[n] + Gam K y[n-k], iterated directly."""
+    rng = np.random.default_rng(0)
+    hist = [rng.standard_normal(len(Phi)) * 1e-3 for _ in range(k + 1)]
+    y = hist[-1]
+    first = None
+    for i in range(n_steps):
+        y = Phi @ y + Gam @ (K @ hist[-1 - k])
+        hist.append(y)
+        hist = hist[-(k + 1):]
+        if i == n_steps // 4:
+            first = np.linalg.norm(y)
+    return np.linalg.norm(y) > first
+
+
+def test_sampled_delay_boundary_against_a_direct_recursion():
+    from scipy.signal import cont2discrete
+    from tiltalloc.analysis.sampled import largest_stable_delay
+
+    rl = real_loop("fl3", "nullspace")
+    k = largest_stable_delay(rl, 100.0)
+    assert 5 < k < 100
+    Phi, Gam, *_ = cont2discrete((rl.A_p, rl.B_p, np.eye(len(rl.A_p)), 0 * rl.B_p), 0.01,
+                                 method="zoh")
+    assert not _discrete_grows(Phi, Gam, rl.K, k)
+    assert _discrete_grows(Phi, Gam, rl.K, k + 1)
+
+
+def test_motor_lag_boundary_against_the_exact_gait_model():
+    # the gait loop is exactly x' = A x + B w with w = K x (unsaturated): a lag on w from
+    # the analytic model must lose stability at the tau the linearised real loop predicts
+    from tiltalloc.analysis.sampled import motor_lag_boundary
+    from tiltalloc.analysis.satmodel import saturated_model
+
+    rl = real_loop("gait")
+    tau = motor_lag_boundary(rl, [0, 1])
+    m, _ = saturated_model("gait")
+    n, k = m.A.shape[0], m.B.shape[1]
+
+    def top(t):
+        M = np.block([[m.A, m.B], [m.K / t, -np.eye(k) / t]])
+        return np.max(np.linalg.eigvals(M).real)
+
+    assert math.isfinite(tau) and top(0.99 * tau) < 0 < top(1.01 * tau)
+    assert n == 4
