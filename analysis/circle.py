@@ -16,6 +16,7 @@ from typing import Any
 
 import control
 import numpy as np
+
 from tiltalloc.alloc.io import json_safe
 
 __all__ = ["CircleCriterion", "circle_criterion", "largest_sector", "frequency_response"]

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from tiltalloc.alloc.errors import SimulationError
 from tiltalloc.alloc.io import check_output_path, json_safe
 from tiltalloc.alloc.scenario import load_scenario, resolve_scenario

@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
+
 from tiltalloc.alloc.errors import ConfigError, SimulationError
 from tiltalloc.alloc.io import json_safe
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario

@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from tiltalloc.alloc import Vehicle
 from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.loops import LoopSpec

@@ -43,6 +43,7 @@ from typing import Any
 import control
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+
 from tiltalloc.alloc.io import json_safe
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
+
 from tiltalloc.alloc.allocators.base import AllocationProblem
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop

@@ -22,6 +22,7 @@ from typing import Any
 
 import control
 import numpy as np
+
 from tiltalloc.alloc.io import json_safe
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 

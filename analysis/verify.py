@@ -21,6 +21,7 @@ import math
 from typing import Any
 
 import numpy as np
+
 from tiltalloc.alloc.scenario import Scenario
 from tiltalloc.alloc.simulator import simulate
 

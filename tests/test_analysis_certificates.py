@@ -8,6 +8,7 @@ import control
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+
 from tiltalloc.alloc import simulate
 from tiltalloc.alloc.allocators.base import Allocator, make_allocator
 from tiltalloc.alloc.errors import ConfigError
@@ -171,6 +172,7 @@ def _discrete_grows(Phi, Gam, K, k, n_steps=4000):
 
 def test_sampled_delay_boundary_against_a_direct_recursion():
     from scipy.signal import cont2discrete
+
     from tiltalloc.analysis.sampled import largest_stable_delay
 
     rl = real_loop("fl3", "nullspace")
