@@ -112,26 +112,31 @@ def motor_lag_closed_loop(rl: RealLoop, tau: float, lagged: list[int]) -> np.nda
     return A
 
 
-def motor_lag_boundary(rl: RealLoop, lagged: list[int], lo: float = 1e-5, hi: float = 10.0,
+def motor_lag_boundary(rl: RealLoop, lagged: list[int], lo: float = 1e-4, hi: float = 10.0,
                        rel: float = 1e-4) -> float:
-    """The motor time constant [s] at which the loop loses stability (inf: never below
-    ``hi``)."""
+    """The smallest motor time constant [s] at which the loop loses stability (inf: none
+    below ``hi``).  Scanned upwards first: stability need not come back monotonically -- FL3
+    with ``nullspace`` is unstable for tau between about 1 and 3 s and stable again above."""
     def stable(tau):
         return bool(np.max(np.linalg.eigvals(motor_lag_closed_loop(rl, tau, lagged)).real)
                     < MARGINAL)
 
-    if stable(hi):
-        return math.inf
-    if not stable(lo):
+    grid = np.geomspace(lo, hi, 300)
+    if not stable(grid[0]):
         return 0.0
-    a, b = lo, hi
-    while b / a > 1 + rel:
-        mid = math.sqrt(a * b)
-        if stable(mid):
-            a = mid
-        else:
-            b = mid
-    return a
+    prev = grid[0]
+    for tau in grid[1:]:
+        if not stable(tau):
+            a, b = float(prev), float(tau)
+            while b / a > 1 + rel:
+                mid = math.sqrt(a * b)
+                if stable(mid):
+                    a = mid
+                else:
+                    b = mid
+            return a
+        prev = tau
+    return math.inf
 
 
 def realism_predictions(rl: RealLoop, lagged: list[int], rate: float = 100.0
