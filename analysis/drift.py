@@ -466,6 +466,8 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     equilibria = _equilibria(sf, grid, rates) if order == 1 else []
     end = _end_state(sf, fam, d0) if order == 1 else _end_state_2(fam, sol, valid_until,
                                                                    t_end, d_pred, order)
+    if end.get("kind") == "one thrust alone":
+        end["after"] = _after_one_thrust(sc.get("plant.saturation"))
     weights = None
     if order == 1 and "wpinv" in _names():
         weights = weight_sweep(sc, delta=d0)
@@ -526,6 +528,25 @@ def _end_state_2(fam: Family, sol, valid_until: float, t_end: float, d_pred: np.
     return {"delta": d, "q1": float(q[0]), "q2": float(q[1]),
             "kind": "drifting at t_end" if abs(rate) > 1e-6 else "equilibrium",
             "rate": rate, "allocation_status": "ok"}
+
+
+_AFTER = {
+    "clip": ("plant.saturation = clip: the controller keeps integrating the stopped "
+             "propeller's omega below zero while the plant's thrust uses max(omega, 0) -- a "
+             "controller-plant mismatch; a divergence after this point (FL4 + pinv) is caused "
+             "by that mismatch, not by the drift alone"),
+    "clamp": ("plant.saturation = clamp: the propeller stops at zero and the controller sees "
+              "it: no mismatch, the loop can keep tracking on one thrust"),
+    "none": ("plant.saturation = none: omega may go negative with thrust K omega^2 >= 0 and "
+             "the controller's model stays the plant's: no mismatch"),
+}
+
+
+def _after_one_thrust(model: str) -> dict[str, str]:
+    """What happens once the drift has stopped a propeller, by the plant's saturation model
+    (the cause the findings name for a divergence that follows)."""
+    return {"plant_saturation": model, "mismatch": model == "clip",
+            "cause": _AFTER.get(model, model)}
 
 
 def _names() -> list[str]:

@@ -338,7 +338,7 @@ def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
     rl = real_loop(sc, delta=delta)
     am = actuator_margins(rl)
     ms_in, w_in = input_sensitivity_peak(rl)
-    wgrid = np.logspace(-3, 3, 3000)
+    wgrid = np.logspace(-3, 3, 1200)
     dm, dgm, dpm = input_disk_margin(rl, wgrid)
     from .sampled import realism_predictions
 
@@ -558,7 +558,7 @@ def actuator_margins(rl: RealLoop, omega=None) -> list[dict[str, Any]]:
     against the closed loop's eigenvalues (``gain_interval``).  Disk margins from
     ``control.disk_margins`` (balanced, skew 0).
     """
-    w = np.logspace(-3, 3, 3000) if omega is None else np.asarray(omega)
+    w = np.logspace(-3, 3, 1200) if omega is None else np.asarray(omega)
     out = []
     for i, name in enumerate(rl.input_names):
         Li = rl.broken_at(i)
@@ -589,7 +589,7 @@ def actuator_margins(rl: RealLoop, omega=None) -> list[dict[str, Any]]:
 
 def input_sensitivity_peak(rl: RealLoop, omega=None) -> tuple[float, float]:
     """Peak of ``sigma_max (I + L_I(jw))^-1`` at the plant input, and its frequency."""
-    w = np.logspace(-3, 3, 3000) if omega is None else np.asarray(omega)
+    w = np.logspace(-3, 3, 1200) if omega is None else np.asarray(omega)
     Li = rl.input_loop()
     resp = np.asarray(control.frequency_response(Li, w).complex)  # (m, m, n_w)
     m = resp.shape[0]

@@ -34,9 +34,7 @@ __all__ = ["sampled_closed_loop", "sampled_stable", "largest_stable_delay",
 def sampled_closed_loop(rl: RealLoop, rate: float, delay: int = 0) -> np.ndarray:
     """Closed-loop matrix of the sampled loop: state ``(y[n], u[n-1], .., u[n-k])``."""
     n, m = rl.B_p.shape
-    plant = control.ss(rl.A_p, rl.B_p, np.eye(n), np.zeros((n, m)))
-    d = control.sample_system(plant, 1.0 / rate, method="zoh")
-    Phi, Gam = np.asarray(d.A), np.asarray(d.B)
+    Phi, Gam = _zoh(rl, rate)
     if delay == 0:
         return Phi + Gam @ rl.K
     N = n + delay * m
@@ -47,6 +45,18 @@ def sampled_closed_loop(rl: RealLoop, rate: float, delay: int = 0) -> np.ndarray
     for j in range(1, delay):                  # shift the chain by one sample
         M[n + j * m:n + (j + 1) * m, n + (j - 1) * m:n + j * m] = np.eye(m)
     return M
+
+
+def _zoh(rl: RealLoop, rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """ZOH discretisation of the plant at ``rate`` (``control.sample_system``), kept on the
+    RealLoop: the delay scan reuses one rate many times."""
+    cache = rl.__dict__.setdefault("_zoh", {})
+    if rate not in cache:
+        n, m = rl.B_p.shape
+        plant = control.ss(rl.A_p, rl.B_p, np.eye(n), np.zeros((n, m)))
+        d = control.sample_system(plant, 1.0 / rate, method="zoh")
+        cache[rate] = (np.asarray(d.A), np.asarray(d.B))
+    return cache[rate]
 
 
 def _radius(M: np.ndarray) -> float:
@@ -75,11 +85,11 @@ def largest_stable_delay(rl: RealLoop, rate: float = 100.0, k_max: int = 400) ->
 
 
 def lowest_stable_rate(rl: RealLoop, lo: float = 0.01, hi: float = 1e4,
-                       rel: float = 1e-4) -> float:
+                       rel: float = 1e-3) -> float:
     """Lowest controller rate [Hz] (no delay) with the sampled loop stable: bisection in log
     rate between an unstable and a stable rate (scanned first, so a stable window below an
     unstable one is not missed silently: the highest unstable rate found bounds it)."""
-    grid = np.geomspace(lo, hi, 200)
+    grid = np.geomspace(lo, hi, 40)
     ok = np.array([sampled_stable(rl, f) for f in grid])
     if not ok[-1]:
         return math.inf
