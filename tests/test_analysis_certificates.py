@@ -201,3 +201,65 @@ def test_motor_lag_boundary_against_the_exact_gait_model():
 
     assert math.isfinite(tau) and top(0.99 * tau) < 0 < top(1.01 * tau)
     assert n == 4
+
+
+# --- predictions against the simulator's sampled, delayed and motor-lag modes --------------
+# (the realism keys: these run once controller.rate / controller.delay / motor.time_constant
+# exist in the scenario schema)
+
+def _has_realism():
+    from tiltalloc.alloc.scenario import SCENARIO_KEYS
+
+    return all(k in SCENARIO_KEYS for k in ("controller.rate", "controller.delay",
+                                            "motor.time_constant"))
+
+
+needs_realism = pytest.mark.skipif(not _has_realism(), reason="realism keys not on this branch")
+
+_NEAR = {"fl3": {"initial.omega": [75.98356856515926] * 2, "initial.alpha": 0.0},
+         "gait": {"initial.omega": [75.98356856515926] * 2}}
+
+
+def _sim_unstable(scenario, allocator, ov, T=200.0):
+    """Started 5 cm off the orbit: does the error grow (or the run stop) in the full loop?"""
+    o = {"initial.position": [0.05, 0.0], "initial.velocity": [0.0, -10.0],
+         **_NEAR[scenario], **ov}
+    res = simulate(scenario, allocator, duration=T, every=10, overrides=o)
+    if not res.ok:
+        return True
+    e, t = res["err"], res.t
+    late, mid = np.max(e[t > 0.8 * T]), np.max(e[(t > 0.3 * T) & (t < 0.45 * T)])
+    return bool(late > 0.5 or late > 1.5 * mid)
+
+
+@needs_realism
+def test_largest_stable_delay_at_100_hz_matches_the_sampled_simulator():
+    from tiltalloc.analysis.sampled import largest_stable_delay
+
+    k = largest_stable_delay(real_loop("fl3", "nullspace"), 100.0)
+    assert not _sim_unstable("fl3", "nullspace", {"controller.rate": 100.0,
+                                                  "controller.delay": k})
+    assert _sim_unstable("fl3", "nullspace", {"controller.rate": 100.0,
+                                              "controller.delay": k + 1})
+
+
+@needs_realism
+def test_lowest_stable_rate_matches_the_sampled_simulator_to_5_percent():
+    from tiltalloc.analysis.sampled import lowest_stable_rate
+
+    f = lowest_stable_rate(real_loop("fl3", "nullspace"))
+    for g, unstable in ((0.95 * f, True), (1.05 * f, False)):
+        dt = 1.0 / g / round(1.0 / g / 0.001)  # the period a whole number of steps
+        assert _sim_unstable("fl3", "nullspace", {"controller.rate": g, "sim.dt": dt}) \
+            == unstable
+
+
+@needs_realism
+@pytest.mark.parametrize("scenario,allocator", [("fl3", "nullspace"), ("gait", "pinv")])
+def test_motor_lag_boundary_matches_the_simulator_to_5_percent(scenario, allocator):
+    from tiltalloc.analysis.sampled import motor_lag_boundary
+
+    tau = motor_lag_boundary(real_loop(scenario, allocator), [0, 1])
+    assert math.isfinite(tau)
+    assert not _sim_unstable(scenario, allocator, {"motor.time_constant": 0.95 * tau})
+    assert _sim_unstable(scenario, allocator, {"motor.time_constant": 1.05 * tau})
