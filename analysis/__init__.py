@@ -6,8 +6,16 @@ or broken analysis does not take the others down):
 - :mod:`analysis.metrics` -- the numbers of one run and the verdict with its thresholds;
 - :mod:`analysis.compare` -- one scenario with several allocators, in parallel
   (``tiltalloc compare``);
-- :mod:`analysis.linear`, :mod:`analysis.saturation`, :mod:`analysis.drift` -- poles and
-  margins, saturation stability, state-drift theory (``tiltalloc analyze``).
+- :mod:`analysis.frames` -- the family of relative equilibria and the rotating frame (read
+  from the loop's spec), shared by the analyses below;
+- :mod:`analysis.linear` -- the design's poles and margins, and the real loop linearised on
+  the orbit as a python-control model with its margins; :mod:`analysis.sampled` -- that loop
+  sampled, delayed and with motor lag;
+- :mod:`analysis.saturation` -- stability under saturation, composed of
+  :mod:`analysis.satmodel` (the model), :mod:`analysis.circle` (circle criterion),
+  :mod:`analysis.describing` (describing function), :mod:`analysis.roa` (LMI regions) and
+  :mod:`analysis.verify` (the full loop's check and the certificate statuses);
+- :mod:`analysis.drift` -- state-drift theory on any periodic path (``tiltalloc analyze``).
 
 This package may import :mod:`alloc`, never :mod:`reports`.
 """
@@ -17,7 +25,8 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__all__ = ["metrics", "compare", "linear", "saturation", "drift"]
+__all__ = ["metrics", "compare", "frames", "linear", "sampled", "saturation", "satmodel",
+           "circle", "describing", "roa", "verify", "drift"]
 
 
 def __getattr__(name: str) -> Any:

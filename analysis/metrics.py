@@ -146,10 +146,11 @@ class RunMetrics:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict (JSON-ready: NaN becomes None)."""
-        d = asdict(self)
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in d.items()}
+        """Plain dict, JSON-ready through the toolkit's one sanitiser
+        (:func:`tiltalloc.alloc.io.json_safe`: NaN becomes None, inf ``"inf"``)."""
+        from tiltalloc.alloc.io import json_safe
+
+        return json_safe(asdict(self))
 
 
 def _tail_start(duration: float) -> float:
