@@ -97,7 +97,8 @@ def format_summary(results: dict[str, Any]) -> str:
                f"{_g(st['SettlingTime'])} s, overshoot {_g(st['Overshoot'], '.1f')} %")
     out.append(f"  linearised loop    {len(lin.eigenvalues)} eigenvalues in the rotating frame; "
                f"designed +- i{lin.omega_ref:g} matched to {lin.cluster_error:.1e} "
-               f"(cluster means), {lin.pole_error:.1e} (each)")
+               f"(cluster means; single ones {lin.pole_error:.1e} apart: the numerical "
+               "splitting of a repeated, defective eigenvalue)")
     if len(lin.extra):
         out.append(f"  extra (split) mode {', '.join(_c(z) for z in lin.extra)}   "
                    f"(drift flow: {', '.join(_c(z) for z in lin.flow_modes)})")
@@ -160,8 +161,9 @@ def format_summary(results: dict[str, Any]) -> str:
             elif b is None:
                 txt = f"fails for every sector [k1, 1] ({c['global']['reason']})"
             else:
-                txt = (f"global [0, 1] fails ({c['global']['reason']}); holds on "
-                       f"[{b['k1']:.3g}, 1], i.e. up to |v| = {_g(c['valid_amplitude'])}")
+                txt = (f"global [0, 1] fails ({c['global']['reason']}); holds for the sector "
+                       f"[{b['k1']:.3g}, 1]: local and for this channel alone (the others "
+                       f"linear), while |v| <= {_g(c['valid_amplitude'])}")
             out.append(f"  circle crit. {c['channel']:>6s} {txt}")
         e = sat.ellipsoid
         if e.get("W") is not None:
@@ -213,9 +215,12 @@ def _drift_lines(dr) -> list[str]:
         out.append(f"  {t:7g}  {_g(pr['q1'][i], '10.2f')}  {_g(sm['q1'][i], '10.2f')}  "
                    f"{_g(pr['q2'][i], '10.2f')}  {_g(sm['q2'][i], '10.2f')}  "
                    f"{_g(max(errs) if errs else None, '.2e')}")
-    unit = "rad/s" if dr.order == 1 else "rad/s (delta')"
-    out.append(f"  drift rate at start {dr.rate_at_start:+.4g} {unit}; "
-               f"{'drifts' if dr.drifts else 'no drift'}")
+    if dr.order == 0:
+        out.append("  drift rate         none: the tilt is prescribed, no family to drift on")
+    else:
+        what = "delta'" if dr.order == 1 else "delta' (a second-order flow)"
+        out.append(f"  drift rate at start {what} = {dr.rate_at_start:+.4g} rad/s; "
+                   f"{'drifts' if dr.drifts else 'no drift'}")
     es = dr.end_state
     out.append(f"  end state          {es['kind']}: delta = {es['delta']:+.4g} rad, "
                f"q = ({es['q1']:.6g}, {es['q2']:.6g})"

@@ -289,9 +289,11 @@ def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int
     eig = np.linalg.eigvals(rl.A)
     top = float(np.max(eig.real))
     if resid > 1e-8:
-        return {"status": "none", "reason": "the orbit is not an equilibrium of the loop: "
-                f"the split drifts (|dy/dt| = {resid:.3g} at the orbit; the drift mode, see "
-                "the drift analysis)", "max_real_eigenvalue": top}
+        why = ("the split drifts (the drift mode, see the drift analysis)" if loop.split_order
+               else f"{sc.allocator_name} solves B u = nu only up to its regularisation, so "
+               "the loop settles at an offset from it; no region was computed about that")
+        return {"status": "none", "reason": "the orbit is not an equilibrium of the loop "
+                f"(|dy/dt| = {resid:.3g} there): {why}", "max_real_eigenvalue": top}
     if top >= -1e-6:
         return {"status": "none", "reason": "the orbit is not asymptotically stable: the "
                 f"full linearised loop has an eigenvalue with real part {top:.3g} (the split "
