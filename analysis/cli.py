@@ -11,11 +11,15 @@ import math
 from pathlib import Path
 from typing import Any
 
-from tiltalloc.alloc.errors import ConfigError, SimulationError
-from tiltalloc.alloc.scenario import load_scenario
+import numpy as np
 
-from .drift import drift_analysis, resolve_scenario
-from .linear import linear_analysis
+from tiltalloc.alloc.errors import SimulationError
+from tiltalloc.alloc.io import check_output_path, json_safe
+from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
+
+from .drift import drift_analysis
+from .frames import is_relative_equilibrium
+from .linear import check_gains, linear_analysis
 from .saturation import saturation_analysis
 
 __all__ = ["run_cli", "analyze", "format_summary"]
@@ -28,15 +32,30 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
     A drift analysis whose simulation stops before ``t_start`` gives its
     :class:`~alloc.errors.SimulationError` under ``"drift"`` instead of a result.
     """
-    out: dict[str, Any] = {
-        "linear": linear_analysis(scenario, allocator),
-        "saturation": saturation_analysis(scenario, allocator, n_samples=n_samples,
-                                          seed=seed)}
+    sc = resolve_scenario(scenario, allocator)
+    check_gains(sc)
+    out: dict[str, Any] = {}
+    if is_relative_equilibrium(sc.reference):
+        out["linear"] = linear_analysis(sc)
+        out["saturation"] = saturation_analysis(sc, n_samples=n_samples, seed=seed)
+    else:  # the circle-only analyses say so, in one line each
+        kind = sc.get("reference.kind")
+        for k in ("linear", "saturation"):
+            out[k] = NotApplicable(f"{k} analysis: does not apply to reference.kind={kind} "
+                                   "(it linearises about the circle's relative equilibria)")
+    scenario, allocator = sc, None
     try:
         out["drift"] = drift_analysis(scenario, allocator, t_start=t_start, t_end=t_end)
     except SimulationError as exc:
         out["drift"] = exc
     return out
+
+
+class NotApplicable(str):
+    """An analysis that does not apply to the scenario, with the one-line reason."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"applicable": False, "reason": str(self)}
 
 
 def _c(z) -> str:
@@ -55,6 +74,11 @@ def _g(x, fmt: str = ".4g") -> str:
 def format_summary(results: dict[str, Any]) -> str:
     """The human-readable summary ``tiltalloc analyze`` prints."""
     lin, sat, dr = results["linear"], results["saturation"], results["drift"]
+    if isinstance(lin, NotApplicable):
+        out = [f"{dr.scenario} + {dr.allocator} (loop {dr.loop}, reference "
+               f"{dr.reference_kind})" if not isinstance(dr, Exception) else "", "",
+               "linear", f"  {lin}", "", "saturation", f"  {sat}"]
+        return "\n".join(out + _drift_lines(dr))
     out = [f"{lin.scenario} + {lin.allocator} (loop {lin.loop}, order {lin.order}, "
            f"gains {', '.join(f'{g:g}' for g in lin.gains)})", "", "linear"]
     p = lin.designed_poles
@@ -63,7 +87,8 @@ def format_summary(results: dict[str, Any]) -> str:
     out.append(f"  designed poles     {', '.join(_c(z) for z in p)}   (wn/zeta "
                + ", ".join(f"{w:g}/{z:g}" for w, z in pairs) + ")")
     m = lin.margins
-    out.append(f"  loop L(s)          gain margin {_g(m['gain_margin'])} "
+    gm_kind = "lower (gain-reduction)" if m["gain_margin"] < 1 else "upper"
+    out.append(f"  design L(s)=k/s^n  {gm_kind} gain margin {_g(m['gain_margin'])} "
                f"(at {_g(m['phase_crossover'])} rad/s), phase margin "
                f"{_g(m['phase_margin_deg'], '.1f')} deg (at {_g(m['gain_crossover'])} rad/s), "
                f"Ms {_g(m['Ms'])}")
@@ -72,7 +97,8 @@ def format_summary(results: dict[str, Any]) -> str:
                f"{_g(st['SettlingTime'])} s, overshoot {_g(st['Overshoot'], '.1f')} %")
     out.append(f"  linearised loop    {len(lin.eigenvalues)} eigenvalues in the rotating frame; "
                f"designed +- i{lin.omega_ref:g} matched to {lin.cluster_error:.1e} "
-               f"(cluster means), {lin.pole_error:.1e} (each)")
+               f"(cluster means; single ones {lin.pole_error:.1e} apart: the numerical "
+               "splitting of a repeated, defective eigenvalue)")
     if len(lin.extra):
         out.append(f"  extra (split) mode {', '.join(_c(z) for z in lin.extra)}   "
                    f"(drift flow: {', '.join(_c(z) for z in lin.flow_modes)})")
@@ -82,6 +108,41 @@ def format_summary(results: dict[str, Any]) -> str:
                    f"|d xi/dt| = {lin.equilibrium_residual:.3g} ({what})")
     else:
         out.append("  extra (split) mode none: the loop has no null space")
+    if lin.real is not None:
+        cl = lin.closed_loop
+        out.append(f"  real loop model    control.StateSpace, {cl.nstates} states; inputs "
+                   f"{', '.join(cl.input_labels)}; outputs {', '.join(cl.output_labels)}")
+        top = float(np.max(np.real(lin.eigenvalues)))
+        if top > -1e-6:
+            out.append(f"  note               the loop has a marginal mode (max Re {top:+.2g}: the "
+                       "split); margins that read 1 or 0 deg are that mode's, not robustness")
+        for a in lin.actuator_margins:
+            if "note" in a:
+                out.append(f"  at {a['input']:<15s} {a['note']}")
+                continue
+            out.append(f"  at {a['input']:<15s} gain margin lower {_g(a['gain_margin_lower'])}"
+                       f" / upper {_g(a['gain_margin_upper'])}, phase margin "
+                       f"{_g(a['phase_margin_deg'], '.1f')} deg, disk margin "
+                       f"{_g(a['disk_margin'], '.3g')} (gain x{_g(a['disk_gain_margin'], '.3g')}"
+                       f", phase {_g(a['disk_phase_margin_deg'], '.1f')} deg)")
+        si, dm = lin.input_sensitivity, lin.input_disk_margin
+        out.append(f"  plant input        peak sensitivity {si['peak']:.4g} at "
+                   f"{si['frequency']:.3g} rad/s; MIMO disk margin {dm['disk_margin']:.3g} "
+                   f"(gain x{_g(dm['disk_gain_margin'], '.3g')}, phase "
+                   f"{dm['disk_phase_margin_deg']:.1f} deg, from the sensitivity)")
+        rp = lin.realism
+        if rp:
+            k = rp["largest_stable_delay_samples"]
+            ktxt = ("unstable without delay" if k == -1 else "beyond 400" if k is None
+                    else f"{k} samples ({1000 * rp['largest_stable_delay_s']:.0f} ms)")
+            out.append(f"  sampled (ZOH)      largest stable delay at {rp['rate_Hz']:g} Hz: "
+                       f"{ktxt}; lowest stable rate, no delay: "
+                       f"{_g(rp['lowest_stable_rate_Hz'], '.4g')} Hz")
+            tau = rp["motor_lag_boundary_s"]
+            ttxt = ("stable for every tau up to 10 s" if tau == math.inf else
+                    f"stable for tau < {tau:.4g} s")
+            out.append(f"  motor lag          {ttxt} (first-order lag on "
+                       f"{', '.join(rp['lagged_inputs'])})")
     out += ["", "saturation"]
     if not sat.applicable:
         out.append(f"  {sat.reason}")
@@ -100,17 +161,19 @@ def format_summary(results: dict[str, Any]) -> str:
             elif b is None:
                 txt = f"fails for every sector [k1, 1] ({c['global']['reason']})"
             else:
-                txt = (f"global [0, 1] fails ({c['global']['reason']}); holds on "
-                       f"[{b['k1']:.3g}, 1], i.e. up to |v| = {_g(c['valid_amplitude'])}")
+                txt = (f"global [0, 1] fails ({c['global']['reason']}); holds for the sector "
+                       f"[{b['k1']:.3g}, 1]: local and for this channel alone (the others "
+                       f"linear), while |v| <= {_g(c['valid_amplitude'])}")
             out.append(f"  circle crit. {c['channel']:>6s} {txt}")
         e = sat.ellipsoid
         if e.get("W") is not None:
-            out.append(f"  ROA ellipsoid      LMI {e['status']} ({e.get('solver')}), semi-axes "
+            out.append(f"  model's ellipsoid  LMI {e['status']} ({e.get('solver')}), semi-axes "
                        f"{', '.join(f'{a:.3g}' for a in e['semi_axes'])}; "
                        f"|e_p| <= {e['max_position_error']:.3g} m, "
                        f"|e_v| <= {e['max_velocity_error']:.3g} m/s")
-            out.append(f"  verification       {sat.n_converged}/{sat.n_samples} initial errors "
-                       f"inside converge in the full loop ({100 * sat.verified_fraction:.1f} %)")
+            out.append(f"  its verification   {sat.n_converged}/{sat.n_samples} initial errors "
+                       f"inside converge in the full loop ({100 * sat.verified_fraction:.1f} %)"
+                       f": {e.get('claim', '')}")
             o = sat.outside_scale
             where = "inside" if e["initial_level"] <= 1 else "outside"
             out.append(f"  beyond it          along {o['n_directions']} directions convergence "
@@ -125,11 +188,26 @@ def format_summary(results: dict[str, Any]) -> str:
             out.append(f"  scenario start     at level {e['initial_level']:.3g} of the ellipsoid "
                        f"({where})")
         else:
-            out.append(f"  ROA ellipsoid      {e.get('status')}")
+            out.append(f"  model's ellipsoid  {e.get('status')}")
+        c = sat.certificate
+        out.append(f"  certificate        {c.get('status', 'none').upper()}: {c.get('reason')}")
+        cov = c.get("coverage")
+        if cov:
+            out.append("  split coverage     " + (cov["note"] if "note" in cov else
+                       f"max |psi| sampled {cov['max_abs_psi']:.3g} of semi-axis "
+                       f"{cov['psi_semi_axis']:.3g} rad; "
+                       f"{100 * cov['fraction_beyond_tenth']:.0f} % of the samples beyond a "
+                       "tenth of it"))
+    return "\n".join(out + _drift_lines(dr))
+
+
+def _drift_lines(dr) -> list[str]:
+    out: list[str] = []
     if isinstance(dr, Exception):
-        out += ["", "drift", f"  {dr}"]
-        return "\n".join(out)
-    out += ["", f"drift (from t = {dr.t_start:g} s)"]
+        return ["", "drift", f"  {dr}"]
+    slow = ("" if dr.reference_kind == "circle" else
+            f", slow flow = period average over {dr.period:.4g} s")
+    out += ["", f"drift (from t = {dr.t_start:g} s{slow})"]
     out.append("  t [s]     q1 pred     q1 sim      q2 pred     q2 sim      rel err")
     for i, t in enumerate(dr.times):
         errs = [v for v in (dr.rel_error["q1"][i], dr.rel_error["q2"][i]) if v is not None]
@@ -137,9 +215,12 @@ def format_summary(results: dict[str, Any]) -> str:
         out.append(f"  {t:7g}  {_g(pr['q1'][i], '10.2f')}  {_g(sm['q1'][i], '10.2f')}  "
                    f"{_g(pr['q2'][i], '10.2f')}  {_g(sm['q2'][i], '10.2f')}  "
                    f"{_g(max(errs) if errs else None, '.2e')}")
-    unit = "rad/s" if dr.order == 1 else "rad/s (delta')"
-    out.append(f"  drift rate at start {dr.rate_at_start:+.4g} {unit}; "
-               f"{'drifts' if dr.drifts else 'no drift'}")
+    if dr.order == 0:
+        out.append("  drift rate         none: the tilt is prescribed, no family to drift on")
+    else:
+        what = "delta'" if dr.order == 1 else "delta' (a second-order flow)"
+        out.append(f"  drift rate at start {what} = {dr.rate_at_start:+.4g} rad/s; "
+                   f"{'drifts' if dr.drifts else 'no drift'}")
     es = dr.end_state
     out.append(f"  end state          {es['kind']}: delta = {es['delta']:+.4g} rad, "
                f"q = ({es['q1']:.6g}, {es['q2']:.6g})"
@@ -148,16 +229,14 @@ def format_summary(results: dict[str, Any]) -> str:
         out.append("  wpinv tilt weight  " + ", ".join(
             f"{w:g}: {r:.3g}" for w, r in zip(dr.weights["tilt_weight"], dr.weights["rate"],
                                                  strict=True)))
-    return "\n".join(out)
+    return out
 
 
 def run_cli(args) -> int:
     """Entry point of ``tiltalloc analyze`` (``args``: scenario, allocator, sets, json)."""
     path = getattr(args, "json", None)
     if path:
-        d = Path(path).resolve().parent
-        if not d.is_dir():
-            raise ConfigError(f"cannot write {path}: directory {d} does not exist")
+        check_output_path(path)
     sc = load_scenario(args.scenario, list(getattr(args, "sets", []) or []))
     sc = resolve_scenario(sc, getattr(args, "allocator", None))
     results = analyze(sc)
@@ -168,6 +247,6 @@ def run_cli(args) -> int:
                "overrides": sc.overrides,
                **{k: ({"error": str(v)} if isinstance(v, Exception) else v.to_dict())
                   for k, v in results.items()}}
-        Path(path).write_text(json.dumps(doc, indent=1, allow_nan=False))
+        Path(path).write_text(json.dumps(json_safe(doc), indent=1, allow_nan=False))
         print(f"\nwrote {path}")
     return 1 if failed else 0
