@@ -1,10 +1,10 @@
 """Run one scenario with several allocators, in parallel, and tabulate the metrics.
 
 ``tiltalloc compare SCENARIO --allocators A,B,...`` is :func:`run_cli`; the report builds
-its tables (and gets its time series) through :func:`run_many`.  Runs go to a process pool
-over the machine's cores (the compiled kernels come from numba's on-disk cache in each
-worker); a run that raises becomes a table row saying so, never a crash.  Every number is
-computed by :mod:`analysis.metrics`.
+its tables (and gets its time series) through :func:`run_many`.  Runs go to the sweep
+engine (:func:`analysis.sweep.execute`: Dask workers, or this process when the runs are too
+short to pay for a cluster); a run that raises becomes a table row saying so, never a
+crash.  Every number is computed by :mod:`analysis.metrics`.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy as np
 from . import metrics as M
 
 __all__ = ["RunSpec", "RunOutcome", "Comparison", "run_many", "compare", "check_allocators",
-           "run_cli", "default_workers"]
+           "run_cli", "default_workers", "runs_in_process", "STEP_SECONDS"]
 
 
 @dataclass
@@ -119,10 +119,31 @@ def _run_one(spec: RunSpec) -> RunOutcome:
     return RunOutcome(spec, m, _thin(res, spec.keep) if spec.keep > 0 else None)
 
 
+#: estimated compute per simulated step [s] (compiled kernels; a Python allocator is slower)
+STEP_SECONDS = 1.5e-6
+
+
+def _estimate(specs: Sequence[RunSpec]) -> float:
+    """Estimated compute time of the runs [s], from their step counts."""
+    total = 0.0
+    for sp in specs:
+        dt = getattr(sp.scenario, "get", None)
+        h = float(dt("sim.dt")) if callable(dt) else 0.01
+        total += (sp.duration or 100.0) / h * STEP_SECONDS
+    return total
+
+
 def run_many(specs: Sequence[RunSpec], workers: int | None = None, progress: bool = False,
-             desc: str = "runs", meanwhile: Callable[[], Any] | None = None
-             ) -> list[RunOutcome]:
-    """Do every run, in parallel over the cores, and return the outcomes in ``specs`` order.
+             desc: str = "runs", meanwhile: Callable[[], Any] | None = None,
+             scheduler: str | None = None) -> list[RunOutcome]:
+    """Do every run on the sweep engine and return the outcomes in ``specs`` order.
+
+    The runs go to the Dask engine of :func:`analysis.sweep.execute`, one task per run
+    (longest first): an embedded LocalCluster (one single-threaded worker process per
+    core) or the cluster at ``scheduler``.  They run in this process instead when
+    ``workers == 1``, when there is one run, or when their estimated compute
+    (``STEP_SECONDS`` per step) is below :data:`analysis.sweep.IN_PROCESS_SECONDS`,
+    because a cluster costs about that much to start.
 
     Parameters
     ----------
@@ -135,57 +156,69 @@ def run_many(specs: Sequence[RunSpec], workers: int | None = None, progress: boo
         The bar's label.
     meanwhile : callable, optional
         Called in this process once the runs are submitted (other work overlapped with
-        the pool, e.g. the report's analyses); its exceptions propagate.
+        the workers, e.g. the report's analyses); its exceptions propagate.
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of an existing Dask scheduler.
 
     Returns
     -------
     list of RunOutcome
     """
-    from tqdm import tqdm
+    from .sweep import execute
 
     specs = list(specs)
     workers = default_workers(len(specs)) if workers is None else max(1, int(workers))
     out: list[RunOutcome | None] = [None] * len(specs)
-    # longest runs first, so that the pool finishes together
+    # longest runs first, so that the workers finish together
     order = sorted(range(len(specs)), key=lambda i: -(specs[i].duration or 0.0))
-    if workers == 1 or len(specs) <= 1:
-        if meanwhile is not None:
-            meanwhile()
-        with tqdm(total=len(specs), desc=desc, unit="run", disable=not progress,
-                  leave=False) as bar:
-            for i in order:
-                out[i] = _run_one(specs[i])
-                bar.update(1)
-        return out  # type: ignore[return-value]
+    in_process = runs_in_process(specs, workers, scheduler)
+    if not in_process and scheduler is None:
+        _warm(specs)  # numba #4807: compile here, once, before the workers start
 
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    def done(task, outcome):
+        out[task[0]] = outcome
+        return 1
 
-    methods = mp.get_all_start_methods()
-    ctx = mp.get_context("fork" if "fork" in methods else "spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-    try:
-        futures = {pool.submit(_run_one, specs[i]): i for i in order}
-        if meanwhile is not None:
-            meanwhile()
-        with tqdm(total=len(specs), desc=desc, unit="run", disable=not progress,
-                  leave=False) as bar:
-            for fut in as_completed(futures):
-                i = futures[fut]
-                try:
-                    out[i] = fut.result()
-                except Exception as exc:  # noqa: BLE001 - e.g. a worker killed
-                    sp = specs[i]
-                    name = getattr(sp.scenario, "name", str(sp.scenario))
-                    out[i] = RunOutcome(sp, M.failed_metrics(
-                        name, sp.name, float(sp.duration or math.nan),
-                        f"{type(exc).__name__}: {exc}"))
-                bar.update(1)
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
+    def failed(task, exc):  # e.g. a worker killed too often (KilledWorker)
+        i, sp = task
+        name = getattr(sp.scenario, "name", str(sp.scenario))
+        out[i] = RunOutcome(sp, M.failed_metrics(name, sp.name, float(sp.duration or math.nan),
+                                                 f"{type(exc).__name__}: {exc}"))
+        return 1
+
+    execute(_run_indexed, [(i, specs[i]) for i in order], done, scheduler=scheduler,
+            workers=workers, in_process=in_process, on_error=failed, progress=progress,
+            desc=desc, meanwhile=meanwhile)
     return out  # type: ignore[return-value]
+
+
+def _run_indexed(i: int, spec: RunSpec) -> RunOutcome:
+    return _run_one(spec)
+
+
+def runs_in_process(specs: Sequence[RunSpec], workers: int, scheduler: str | None = None
+                    ) -> bool:
+    """Whether :func:`run_many` runs ``specs`` in this process (the rule in its docstring)."""
+    from .sweep import IN_PROCESS_SECONDS
+
+    return scheduler is None and (workers == 1 or len(specs) <= 1
+                                  or _estimate(specs) < IN_PROCESS_SECONDS)
+
+
+def _warm(specs) -> None:
+    """Compile or load each allocator's kernel here (a one-step run) before workers start."""
+    from tiltalloc.alloc import load_scenario, simulate
+
+    seen = set()
+    for sp in specs:
+        if sp.allocator in seen:
+            continue
+        seen.add(sp.allocator)
+        try:
+            sc = load_scenario(sp.scenario)
+            simulate(sc, sp.allocator, duration=float(sc.get("sim.dt")))
+        except Exception:  # noqa: BLE001 - the run itself will report it as its row
+            pass
 
 
 def check_allocators(scenario, names: Sequence[str]) -> list[str]:
@@ -232,8 +265,9 @@ class Comparison:
         """The table as text (see :func:`analysis.metrics.format_table`)."""
         title = (f"{self.scenario}: {self.duration:g} s at dt = {self.dt:g} s"
                  + (f", {' '.join(self.overrides)}" if self.overrides else "")
-                 + f"; {len(self.rows)} runs on {self.workers} worker process"
-                 + ("es" if self.workers != 1 else ""))
+                 + f"; {len(self.rows)} runs "
+                 + (f"on {self.workers} worker processes" if self.workers != 1
+                    else "in one process"))
         notes = [f"tail = t >= {M._tail_start(self.duration):g} s; split = angle of the net "
                  "thrust from the mid line; at limit = time with a propeller at a limit"]
         if timings:
@@ -287,6 +321,8 @@ def compare(scenario, allocators: Sequence[str], duration: float | None = None,
     specs = [RunSpec(sc, n, dur, keep=keep, timing_samples=timing_samples) for n in names]
     w = default_workers(len(specs)) if workers is None else workers
     outs = run_many(specs, workers=w, progress=progress, desc=f"compare {sc.name}")
+    if runs_in_process(specs, w):
+        w = 1
     return Comparison(sc.name, dur, float(sc.get("sim.dt")), list(sc.overrides),
                       [o.metrics for o in outs],
                       {o.metrics.allocator: o.result for o in outs if o.result is not None},

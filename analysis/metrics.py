@@ -61,8 +61,9 @@ import numpy as np
 
 from tiltalloc.alloc.simulator.result import RECOVERY_ERROR
 
-__all__ = ["RunMetrics", "compute_metrics", "verdict", "time_allocation", "format_table",
-           "failed_metrics", "table_cells", "TABLE_COLUMNS", "VERDICTS", "TRANSIENT_TIME",
+__all__ = ["RunMetrics", "compute_metrics", "integral_squared_error", "verdict",
+           "time_allocation", "format_table", "failed_metrics", "table_cells", "TABLE_COLUMNS",
+           "VERDICTS", "TRANSIENT_TIME",
            "TRANSIENT_FRACTION", "DIVERGE_ERROR", "GROWTH_FACTOR", "GROWTH_FLOOR",
            "SATURATE_FRACTION", "DRIFT_ANGLE", "DRIFT_RATE", "DRIFT_WINDOW",
            "OFFSET_TOLERANCE", "RECOVERY_ERROR",
@@ -218,6 +219,19 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         m.alloc_median_us, m.alloc_worst_us = timing[0] * 1e6, timing[1] * 1e6
     m.verdict, m.reason = verdict(m)
     return m
+
+
+def integral_squared_error(result) -> float:
+    """ISE = integral of e(t)^2 dt over the recorded run (trapezoid rule) [m^2 s].
+
+    The recorded rows are every step unless the run was thinned (``sim.every``); a run that
+    stopped integrates up to its stop.
+    """
+    t, err = result["t"], result["err"]
+    if t.size < 2:
+        return 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(np.trapezoid(err ** 2, t))
 
 
 def failed_metrics(scenario: str, allocator: str, duration: float, error: str) -> RunMetrics:

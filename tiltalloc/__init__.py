@@ -49,6 +49,7 @@ _API = {
     "TiltallocError": "tiltalloc.alloc.errors",
     "UnknownAllocatorError": "tiltalloc.alloc.errors",
     "compare": "tiltalloc.analysis.compare",
+    "sweep": "tiltalloc.analysis.sweep",
     "analyze": "tiltalloc.analysis.cli",
     "report": "tiltalloc.reports.report",
 }

@@ -2,8 +2,8 @@
 
 Bad input exits with status 2 and one line saying what is wrong and what is accepted; a run
 that stops on a numerical failure exits with status 1 after writing what it has.  This is
-the top layer: ``compare`` and ``analyze`` come from :mod:`tiltalloc.analysis`, ``report``
-from :mod:`tiltalloc.reports`, each imported only when its command runs.
+the top layer: ``compare``, ``sweep`` and ``analyze`` come from :mod:`tiltalloc.analysis`,
+``report`` from :mod:`tiltalloc.reports`, each imported only when its command runs.
 """
 
 from __future__ import annotations
@@ -77,6 +77,21 @@ def build_parser() -> argparse.ArgumentParser:
     a = sub.add_parser("analyze", help="linear, saturation and drift analysis of a scenario")
     common(a)
     a.add_argument("--json", metavar="FILE", help="write the analysis as JSON")
+
+    w = sub.add_parser("sweep", help="a grid / Monte Carlo sweep on Dask, rows to Parquet")
+    w.add_argument("spec", metavar="SPEC.toml", help="the sweep spec (see the README)")
+    w.add_argument("--out", metavar="DIR", help="output directory (default SPEC-sweep)")
+    w.add_argument("--scheduler", metavar="ADDRESS",
+                   help="tcp://HOST:PORT of a running Dask scheduler (default: a local "
+                        "cluster, or this process for small sweeps; 'local' or "
+                        "'inprocess' force one)")
+    w.add_argument("--workers", type=_positive_int, help="local worker processes "
+                   "(default one per core)")
+    w.add_argument("--resume", action="store_true", help="run only the rows missing in --out")
+    w.add_argument("--plot", metavar="FILE", help="write a figure of the sweep (PNG/PDF)")
+    w.add_argument("--batch-size", type=_positive_int, metavar="N",
+                   help="runs per task (default: about 0.5 s of work)")
+    w.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     r = sub.add_parser("report", help="write the PDF report on the built-in scenarios")
     r.add_argument("--out", default="tiltalloc-report.pdf", metavar="FILE", help="PDF path")
@@ -161,6 +176,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_simulate(args)
         if args.command == "compare":
             from .analysis.compare import run_cli
+            return int(run_cli(args) or 0)
+        if args.command == "sweep":
+            from .analysis.sweep import run_cli
             return int(run_cli(args) or 0)
         if args.command == "analyze":
             from .analysis.cli import run_cli
