@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import json
 import logging
 import math
@@ -605,7 +606,7 @@ def execute(fn: Callable, tasks: Iterable[tuple], on_result: Callable[[tuple, An
                 futures.append(f)
                 return f, t
 
-            first = [submit(t) for t, _ in zip(todo, range(win), strict=False)]
+            first = [submit(t) for t in itertools.islice(todo, win)]
             of = {f.key: t for f, t in first}
             ac = as_completed([f for f, _ in first])
             if meanwhile is not None:
@@ -669,7 +670,7 @@ def _prepare_out(out: Path, spec: SweepSpec, resume: bool) -> np.ndarray:
     parts = sorted(out.glob("part-*.parquet"))
     meta = out / "_sweep.json"
     want = json.loads(json.dumps(spec.to_dict()))
-    if parts or meta.exists():
+    if parts:
         if not resume:
             raise _err(f"--out {out} already holds a sweep; pass --resume to finish it or "
                        "choose another directory")
@@ -944,6 +945,8 @@ def sweep(spec: str | os.PathLike | dict | SweepSpec, out: str | os.PathLike | N
         raise _err(f"batch_size = {batch_size} must be >= 1")
     if scheduler not in (None, "local", "inprocess") and "://" not in str(scheduler):
         raise _err(f"--scheduler {scheduler!r}: expected tcp://HOST:PORT, local or inprocess")
+    if scheduler not in (None, "local", "inprocess"):
+        _check_scheduler(str(scheduler))
     done = _prepare_out(out, sp, resume)
     missing = np.flatnonzero(~done)
     schema = _schema(sp)
@@ -998,6 +1001,31 @@ def sweep(spec: str | os.PathLike | dict | SweepSpec, out: str | os.PathLike | N
     if interrupted:
         raise _Interrupted(res)
     return res
+
+
+def _check_scheduler(address: str) -> None:
+    """Raise ConfigError unless a TCP connection to ``address`` opens within
+    :data:`CONNECT_TIMEOUT` (retrying: a scheduler may be starting)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    u = urlsplit(address)
+    if u.scheme not in ("tcp", "tls") or not u.hostname or not u.port:
+        raise _err(f"--scheduler {address!r}: expected tcp://HOST:PORT")
+    deadline = time.monotonic() + CONNECT_TIMEOUT
+    why = ""
+    while True:
+        try:
+            with socket.create_connection((u.hostname, u.port),
+                                          timeout=max(0.1, deadline - time.monotonic())):
+                return
+        except OSError as exc:
+            why = exc.strerror or type(exc).__name__
+        if time.monotonic() >= deadline:
+            raise _err(f"cannot reach the Dask scheduler at {address} within "
+                       f"{CONNECT_TIMEOUT:g} s ({why}); start one with `dask scheduler` and "
+                       "`dask worker ADDRESS`, or omit --scheduler for a local cluster")
+        time.sleep(0.2)
 
 
 class _Interrupted(KeyboardInterrupt):
