@@ -800,7 +800,7 @@ class Sweep:
                  f"({self.new_runs} new, on {self.where}, batches of {self.batch_size}, "
                  f"{self.wall_time:.1f} s)"]
         if self.n_written == 0:
-            return lines[0]
+            return "\n".join(lines + ["interrupted: nothing written yet"] * self.interrupted)
         counts = self.verdict_counts()
         vs = list(M.VERDICTS) + ["failed"]
         wn = max(9, *(len(n) for n in counts))
@@ -981,7 +981,8 @@ def sweep(spec: str | os.PathLike | dict | SweepSpec, out: str | os.PathLike | N
     def warm(client):
         client.submit(_warm, spec_json, pure=False).result()
 
-    where = "this process"
+    where = ("this process" if in_process else f"the cluster at {address}" if address
+             else f"a local cluster of {n_workers} worker processes")
     tasks = ((spec_json, b) for b in _batches(missing, batch_size))
     try:
         where = execute(_run_batch, tasks, on_result, scheduler=address, workers=n_workers,
