@@ -508,9 +508,15 @@ class _Cluster:
         for name in ("distributed", "tornado"):  # the cluster's chatter stays off the terminal
             logging.getLogger(name).setLevel(logging.ERROR)
         if scheduler is None:
-            self.cluster = LocalCluster(n_workers=workers or default_workers(),
-                                        threads_per_worker=1, processes=True,
-                                        dashboard_address=None, silence_logs=logging.ERROR)
+            import dask
+
+            # no dashboard, so no use for the workers' statistical profiler (a thread that
+            # samples the task's stack every 10 ms)
+            with dask.config.set({"distributed.worker.profile.enabled": False}):
+                self.cluster = LocalCluster(n_workers=workers or default_workers(),
+                                            threads_per_worker=1, processes=True,
+                                            dashboard_address=None,
+                                            silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
             self.where = f"a local cluster of {workers or default_workers()} worker processes"
         else:
@@ -561,7 +567,8 @@ def execute(fn: Callable, tasks: Iterable[tuple], on_result: Callable[[tuple, An
         its workers kept dying: ``KilledWorker``); default: raise.
     total, initial, progress, desc : progress bar (runs, runs/s and the ETA, on stderr).
     meanwhile : callable, optional
-        Called here once the tasks are submitted (overlapped work).
+        Other work overlapped with the tasks: called first when in process, else in a
+        thread of this process while the cluster starts and runs; its exceptions propagate.
     warm : callable, optional
         ``warm(client)`` before any task of an external cluster (kernel cache).
 
@@ -590,10 +597,26 @@ def execute(fn: Callable, tasks: Iterable[tuple], on_result: Callable[[tuple, An
                     continue
                 bar.update(on_result(t, res))
             return "this process"
+        import threading
+
         from distributed import as_completed
 
+        # the overlapped work starts now, beside the cluster's start-up (seconds)
+        side: dict[str, Any] = {}
+
+        def side_work():
+            try:
+                meanwhile()
+            except BaseException as exc:  # noqa: BLE001 - re-raised in this thread below
+                side["error"] = exc
+
+        thread = None
+        if meanwhile is not None:
+            thread = threading.Thread(target=side_work, name="tiltalloc-meanwhile",
+                                      daemon=True)
+            thread.start()
         cl = _Cluster(scheduler, workers)
-        futures: list = []
+        flight: dict[str, tuple[Any, tuple]] = {}   # key -> (future, task): in flight only
         try:
             client = cl.client
             if warm is not None and scheduler is not None:
@@ -603,16 +626,12 @@ def execute(fn: Callable, tasks: Iterable[tuple], on_result: Callable[[tuple, An
 
             def submit(t):
                 f = client.submit(fn, *t, pure=False)
-                futures.append(f)
-                return f, t
+                flight[f.key] = (f, t)
+                return f
 
-            first = [submit(t) for t in itertools.islice(todo, win)]
-            of = {f.key: t for f, t in first}
-            ac = as_completed([f for f, _ in first])
-            if meanwhile is not None:
-                meanwhile()
+            ac = as_completed([submit(t) for t in itertools.islice(todo, win)])
             for fut in ac:
-                t = of.pop(fut.key)
+                _, t = flight.pop(fut.key)
                 try:
                     res = fut.result()
                 except Exception as exc:
@@ -624,13 +643,15 @@ def execute(fn: Callable, tasks: Iterable[tuple], on_result: Callable[[tuple, An
                 fut.release()
                 nxt = next(todo, None)
                 if nxt is not None:
-                    f, tt = submit(nxt)
-                    of[f.key] = tt
-                    ac.add(f)
+                    ac.add(submit(nxt))
+            if thread is not None:
+                thread.join()
+                if "error" in side:
+                    raise side["error"]
             return cl.where
         except BaseException:
             with contextlib.suppress(Exception):
-                cl.client.cancel(futures)
+                cl.client.cancel([f for f, _ in flight.values()])
             raise
         finally:
             cl.close()
