@@ -160,7 +160,7 @@ def test_resume_after_sigkill(tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "tiltalloc", "sweep", str(spec), "--out", str(out),
            "--batch-size", "2", "--no-progress"]
-    p = subprocess.Popen(cmd + ["--scheduler", "local", "--workers", "2"], env=ENV,
+    p = subprocess.Popen(cmd + ["--scheduler", "inprocess"], env=ENV,
                          start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         k = _wait_parts(out, 3, p)
