@@ -317,6 +317,7 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
     if isinstance(spec, SweepSpec):
         return spec
     text = ""
+    spec_dir = None
     if isinstance(spec, dict):
         raw = spec
     else:
@@ -326,6 +327,7 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
             if not p.is_file():
                 raise _err(f"cannot read the sweep spec {s}: no such file")
             text = p.read_text()
+            spec_dir = p.resolve().parent
         else:
             text = s
         try:
@@ -340,7 +342,11 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
         raise _err("the sweep spec needs scenario = NAME or PATH")
     if "allocators" not in raw:
         raise _err("the sweep spec needs allocators = [NAME, ...]")
-    sc = load_scenario(raw["scenario"])
+    scen = raw["scenario"]
+    if (isinstance(scen, str) and scen.endswith(".toml") and spec_dir is not None
+            and not Path(scen).is_absolute() and (spec_dir / scen).is_file()):
+        scen = str(spec_dir / scen)  # a path in the spec is relative to the spec's folder
+    sc = load_scenario(scen)
     sets = raw.get("set", {})
     for name in ("set", "grid", "random"):
         if not isinstance(raw.get(name, {}), dict):
@@ -365,6 +371,10 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
     samples = raw.get("samples", 0)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 0:
         raise _err(f"samples = {samples!r} must be an integer >= 0")
+    for k in list(raw.get("grid", {})) + list(raw.get("random", {})):
+        if k == "allocator.name":
+            raise _err("allocator.name cannot be an axis; list the methods in allocators = "
+                       "[...] (every run is done with each)")
     grid = tuple(_grid_axis(sc, k, v) for k, v in raw.get("grid", {}).items())
     rnd = tuple(_random_axis(sc, k, v) for k, v in raw.get("random", {}).items())
     dup = {a.key for a in grid} & {a.key for a in rnd}
@@ -376,7 +386,7 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
     if samples and not rnd:
         raise _err(f"samples = {samples} without [random] axes would repeat identical runs; "
                    "add random axes or set samples = 0")
-    return SweepSpec(raw["scenario"], names, dur, seed, samples, dict(sets), grid, rnd,
+    return SweepSpec(scen, names, dur, seed, samples, dict(sets), grid, rnd,
                      base=json.loads(json.dumps(sc.data)), text=text)
 
 
@@ -440,16 +450,15 @@ class _Plan:
             row.update(_columns_of(k, v))
         try:
             sc = self.base.with_overrides(vals) if vals else self.base
-            res = simulate(sc, name, duration=self.duration)
+            res = simulate(sc, name, duration=float(vals.get("sim.duration", self.duration)))
             m = M.compute_metrics(res)
             ise = M.integral_squared_error(res)
         except Exception as exc:  # noqa: BLE001 - a failing run is a row, not a crash
             m = M.failed_metrics(self.base.name, name, self.duration,
                                  f"{type(exc).__name__}: {exc}")
             ise = math.nan
-        d = dataclasses.asdict(m)
-        for col, _ in ROW_METRICS:
-            row[col] = d.get(col)
+        for col, _ in ROW_METRICS[:-1]:  # all but ise (not a RunMetrics field)
+            row[col] = getattr(m, col)
         row["status"] = str(getattr(m.status, "name", m.status)).lower()
         row["ise"] = ise
         return row
@@ -528,7 +537,10 @@ class _Cluster:
                            "`dask scheduler` and `dask worker ADDRESS`, or omit --scheduler "
                            "for a local cluster") from None
             n = len(self.client.scheduler_info(n_workers=-1).get("workers", {}))
-            self.where = f"the cluster at {scheduler} ({n} workers now)"
+            if n == 0:
+                print(f"tiltalloc: the cluster at {scheduler} has no workers yet; waiting for "
+                      "them (start some with `dask worker ADDRESS`)", file=sys.stderr)
+            self.where = f"the cluster at {scheduler} ({n} workers at the start)"
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
@@ -792,27 +804,30 @@ class Sweep:
         return self.rows(["index", name]).column(name).to_numpy(zero_copy_only=False)
 
     def verdict_counts(self) -> dict[str, dict[str, int]]:
-        """Verdict counts per allocator."""
-        t = self.rows(["allocator", "verdict"])
-        a = t.column("allocator").to_pylist()
-        v = t.column("verdict").to_pylist()
+        """Verdict counts per allocator (counted by Arrow, not row by row)."""
+        t = self.rows(["allocator", "verdict"]).group_by(["allocator", "verdict"]).aggregate(
+            [([], "count_all")])
         out: dict[str, dict[str, int]] = {n: {} for n in self.spec.allocators}
-        for x, y in zip(a, v, strict=True):
-            out[x][y] = out[x].get(y, 0) + 1
+        for a, v, c in zip(t.column("allocator").to_pylist(), t.column("verdict").to_pylist(),
+                           t.column("count_all").to_pylist(), strict=True):
+            out[a][v] = int(c)
         return out
 
     def quantiles(self, qs: Sequence[float] = (0.05, 0.25, 0.5, 0.75, 0.95)
                   ) -> dict[str, dict[str, list[float]]]:
         """Per allocator and metric: quantiles of the finite values (one column at a time)."""
-        alloc = np.array(self.rows(["allocator"]).column(0).to_pylist(), dtype=object)
-        out: dict[str, dict[str, list[float]]] = {}
+        import pyarrow.compute as pc
+        import pyarrow.parquet as pq
+
+        out: dict[str, dict[str, list[float]]] = {n: {} for n in self.spec.allocators}
         for metric in _QUANTILE_METRICS:
-            col = self.rows([metric]).column(0).to_numpy(zero_copy_only=False)
-            col = np.asarray(col, dtype=float)
+            t = pq.read_table(self.path, columns=["allocator", metric])
             for n in self.spec.allocators:
-                x = col[(alloc == n) & np.isfinite(col)]
-                out.setdefault(n, {})[metric] = ([float(v) for v in np.quantile(x, qs)]
-                                                 if x.size else [math.nan] * len(qs))
+                col = t.filter(pc.equal(t.column("allocator"), n)).column(metric)
+                x = col.to_numpy(zero_copy_only=False).astype(float)
+                x = x[np.isfinite(x)]
+                out[n][metric] = ([float(v) for v in np.quantile(x, qs)] if x.size
+                                  else [math.nan] * len(qs))
         return out
 
     def summary(self) -> str:
@@ -1065,7 +1080,10 @@ def run_cli(args) -> int:
     def term(signum, frame):  # SIGTERM ends like Ctrl-C: cluster closed, rows kept
         raise KeyboardInterrupt
 
-    old = signal.signal(signal.SIGTERM, term)
+    import threading
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, term) if main_thread else None
     try:
         res = sweep(args.spec, args.out, scheduler=args.scheduler, workers=args.workers,
                     resume=args.resume, batch_size=args.batch_size,
@@ -1074,7 +1092,8 @@ def run_cli(args) -> int:
         print(exc.sweep.summary())
         raise KeyboardInterrupt from None
     finally:
-        signal.signal(signal.SIGTERM, old)
+        if main_thread:
+            signal.signal(signal.SIGTERM, old)
     print(res.summary())
     if args.plot:
         print(f"wrote {args.plot}")

@@ -7,8 +7,9 @@ and the memory of a large sweep against a small one.  Run by hand, not by CI::
 The work: 1000 runs of FL3 + pinv, 100 s each (10 000 steps), every run a different random
 initial position offset.  Measured side by side in one run:
 
-* in-process baseline: the same 1000 runs as a plain loop of ``simulate`` (and of
-  ``simulate`` + ``compute_metrics``, which is what a row needs);
+* in-process baseline: the same 1000 runs as a plain loop of
+  ``simulate(base, "pinv", duration=100, overrides=run's values)`` (and of that plus
+  ``compute_metrics``, which is what a row needs);
 * the engine on a LocalCluster of 1 and of 2 single-threaded workers, started and warmed
   before the clock starts (its start-up is reported on its own), and end to end with the
   embedded cluster ``tiltalloc sweep`` starts itself;
@@ -52,16 +53,16 @@ def baseline(spec) -> tuple[float, float, int, float, float]:
     sp = load_spec(spec)
     plan = _plan(json.dumps(sp.to_dict()))
     base = load_scenario(spec["scenario"])
-    scs = [base.with_overrides(plan.values(p)) for p in range(sp.n_points)]
-    simulate(scs[0], "pinv", duration=DURATION)  # kernels loaded
+    ovs = [plan.values(p) for p in range(sp.n_points)]  # the draws are not timed
+    simulate(base, "pinv", duration=DURATION)  # kernels loaded
     t0, c0 = time.perf_counter(), time.process_time()
     steps = 0
-    for sc in scs:
-        steps += simulate(sc, "pinv", duration=DURATION).steps_done
+    for ov in ovs:
+        steps += simulate(base, "pinv", duration=DURATION, overrides=ov).steps_done
     t_sim, c_sim = time.perf_counter() - t0, time.process_time() - c0
     t0, c0 = time.perf_counter(), time.process_time()
-    for sc in scs:
-        r = simulate(sc, "pinv", duration=DURATION)
+    for ov in ovs:
+        r = simulate(base, "pinv", duration=DURATION, overrides=ov)
         M.compute_metrics(r)
         M.integral_squared_error(r)
     return (t_sim, time.perf_counter() - t0, steps, c_sim, time.process_time() - c0)

@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from tiltalloc.alloc import load_scenario, simulate
+from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.analysis import metrics as M
 from tiltalloc.analysis import sweep as S
 
@@ -306,3 +307,20 @@ def test_api_name():
     import tiltalloc
 
     assert tiltalloc.sweep is S.sweep
+
+
+def test_scenario_path_relative_to_the_spec_and_duration_axis(tmp_path):
+    d = tmp_path / "specs"
+    d.mkdir()
+    (d / "my.toml").write_text((ROOT / "alloc" / "scenarios" / "fl3.toml").read_text()
+                               .replace('name = "fl3"', 'name = "mine"'))
+    (d / "s.toml").write_text('scenario = "my.toml"\nallocators = ["pinv"]\n'
+                              '[grid]\n"sim.duration" = [1.0, 2.5]\n')
+    res = S.sweep(d / "s.toml", tmp_path / "o", scheduler="inprocess")
+    t = res.rows()
+    assert t.column("duration").to_pylist() == [1.0, 2.5]  # the axis sets the run's length
+    # a grid over the allocator's name is refused: that is what allocators = [...] is for
+    (d / "b.toml").write_text('scenario = "fl3"\nallocators = ["pinv"]\n'
+                              '[grid]\n"allocator.name" = ["pinv", "qp"]\n')
+    with pytest.raises(ConfigError, match="allocators"):
+        S.load_spec(d / "b.toml")
