@@ -43,6 +43,7 @@ class Study:
     data: dict[str, Any]
     finding: str
     _plot: Any = field(default=None, repr=False)
+    _figsize: tuple[float, float] = field(default=(9.0, 3.8), repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         from tiltalloc.alloc.io import json_safe
@@ -54,7 +55,7 @@ class Study:
         """The study's figure (matplotlib)."""
         import matplotlib.pyplot as plt
 
-        fig = fig or plt.figure(figsize=(9.0, 3.8), layout="constrained")
+        fig = fig or plt.figure(figsize=self._figsize, layout="constrained")
         self._plot(self, fig)
         fig.suptitle(self.title, fontsize=10)
         return fig
@@ -421,7 +422,7 @@ def convergence_region(scenario: str = "gait", allocator: str = "pinv", extent: 
             "inner_square": r_ok, "ellipse": W}
     return Study("convergence_region", f"{scenario} + {allocator}: empirical region of "
                  "convergence", {"duration": duration, "tol": tol, "spec": spec}, data,
-                 finding, _plot_roc)
+                 finding, _plot_roc, (5.6, 4.6))
 
 
 def _plot_roc(st: Study, fig) -> None:

@@ -488,6 +488,7 @@ def _warm(spec_json: str, duration: float | None = None) -> float:
 
 def _schema(spec: SweepSpec):
     import pyarrow as pa
+
     from tiltalloc.alloc.scenario import Scenario
 
     base = Scenario(json.loads(json.dumps(spec.base)))
@@ -522,9 +523,12 @@ class _Cluster:
             # no dashboard, so no use for the workers' statistical profiler (a thread that
             # samples the task's stack every 10 ms)
             with dask.config.set({"distributed.worker.profile.enabled": False}):
+                # dashboard off; the scheduler's small HTTP server (health, metrics) on a
+                # free port, not on 8787 where another cluster may sit and draw a warning
                 self.cluster = LocalCluster(n_workers=workers or default_workers(),
                                             threads_per_worker=1, processes=True,
                                             dashboard_address=None,
+                                            scheduler_kwargs={"dashboard_address": ":0"},
                                             silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
             self.where = f"a local cluster of {workers or default_workers()} worker processes"

@@ -75,6 +75,7 @@ def engine(spec, workers: int) -> tuple[float, float, float, float]:
 
     import dask
     from distributed import Client, LocalCluster
+
     from tiltalloc.analysis.sweep import _warm, load_spec, sweep
 
     t0 = time.perf_counter()
@@ -167,8 +168,10 @@ def main() -> None:
     print(f"overhead per run, 1 worker against in-process simulate + metrics:  "
           f"{100 * over_row:+.1f} %")
     print(f"CPU overhead per run (workers + driver), 1 worker, against simulate: "
-          f"{100 * cpu_sim:+.1f} %; against simulate + metrics: {100 * cpu_row:+.1f} %  (CPU "
-          "time is what a shared machine does not distort)")
+          f"{100 * cpu_sim:+.1f} %; against simulate + metrics: {100 * cpu_row:+.1f} %")
+    print("  (CPU time is less distorted than wall time by other load, not free of it: the "
+          "Dask threads beside the task -- heartbeats, monitors -- cost CPU per second of wall "
+          "time, so a loaded machine inflates their share)")
     for w in (1, 2):
         t = end_to_end(SPEC, w)
         print(f"end to end, embedded LocalCluster of {w}: {t:6.2f} s  {N_RUNS / t:7.1f} runs/s "

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+
 from tiltalloc.alloc import load_scenario, simulate
 from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.scenario import SCENARIO_KEYS

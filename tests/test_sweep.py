@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+
 from tiltalloc.alloc import load_scenario, simulate
 from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.analysis import metrics as M
 from tiltalloc.analysis import sweep as S
-
 from tiltalloc.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
