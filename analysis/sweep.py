@@ -449,8 +449,10 @@ class _Plan:
         for k, v in vals.items():
             row.update(_columns_of(k, v))
         try:
-            sc = self.base.with_overrides(vals) if vals else self.base
-            res = simulate(sc, name, duration=float(vals.get("sim.duration", self.duration)))
+            # one validation per run (a scenario's validation checks the path, ~1 ms): the
+            # run's values, its length and its allocator in a single set of overrides
+            ov = {"sim.duration": self.duration, **vals, "allocator.name": name}
+            res = simulate(self.base.with_overrides(ov))
             m = M.compute_metrics(res)
             ise = M.integral_squared_error(res)
         except Exception as exc:  # noqa: BLE001 - a failing run is a row, not a crash

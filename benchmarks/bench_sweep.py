@@ -137,6 +137,7 @@ def memory(n_runs: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="memory sweep of 20 000, not 100 000")
+    ap.add_argument("--no-memory", action="store_true", help="skip the memory sweeps")
     args = ap.parse_args()
 
     print(f"work: {N_RUNS} runs of FL3 + pinv, {DURATION:g} s each; {os.cpu_count()} cores; "
@@ -177,6 +178,8 @@ def main() -> None:
         print(f"end to end, embedded LocalCluster of {w}: {t:6.2f} s  {N_RUNS / t:7.1f} runs/s "
               f"(start-up included; {load()})")
 
+    if args.no_memory:
+        return
     big = 20_000 if args.quick else 100_000
     small, large = memory(1000), memory(big)
     print(f"memory, sweep of 1 s runs on 2 workers   ({load()}):")
