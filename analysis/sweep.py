@@ -98,8 +98,8 @@ WALL_CLOCK_METRICS = ("alloc_median_us", "alloc_worst_us", "steps_per_second")
 _NOT_ROW = ("scenario", "allocator", "extra") + WALL_CLOCK_METRICS
 #: the metric columns of a row, in order, with their Arrow type names
 ROW_METRICS: tuple[tuple[str, str], ...] = tuple(
-    (f.name, {"float": "float64", "float | None": "float64", "int": "int64", "bool": "bool",
-              "str": "string"}[str(f.type)])
+    (f.name, {"float": "float64", "int": "int64", "bool": "bool", "str": "string"}[
+        str(f.type).removesuffix(" | None")])   # None (not applicable) becomes a null
     for f in dataclasses.fields(M.RunMetrics) if f.name not in _NOT_ROW
 ) + (("ise", "float64"),)
 _DISTRIBUTIONS = ("uniform", "normal", "choice")

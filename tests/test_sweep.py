@@ -75,14 +75,14 @@ def test_40_rows_equal_40_simulate_calls(sweep40):
               "initial.velocity": [r["initial.velocity[0]"], r["initial.velocity[1]"]],
               "plant.saturation": r["plant.saturation"]}
         sim = simulate(base.with_overrides(ov), r["allocator"], duration=5.0)
-        m = M.compute_metrics(sim).to_dict()
+        m = M.compute_metrics(sim)
         for col, _ in S.ROW_METRICS:
             if col == "ise":
                 want = float(np.trapezoid(sim["err"] ** 2, sim["t"]))
+            elif col == "status":
+                want = str(m.status).lower()
             else:
-                want = m[col]
-                want = math.nan if want is None and col not in ("stop_time",
-                                                                "first_limit_time") else want
+                want = getattr(m, col)
             assert _same(r[col], want), (i, col, r[col], want)
     # wall-clock numbers are not in the rows
     assert not set(S.WALL_CLOCK_METRICS) & set(rows[0])
