@@ -6,6 +6,10 @@ or broken analysis does not take the others down):
 - :mod:`analysis.metrics` -- the numbers of one run and the verdict with its thresholds;
 - :mod:`analysis.compare` -- one scenario with several allocators, in parallel
   (``tiltalloc compare``);
+- :mod:`analysis.sweep` -- grid and Monte Carlo sweeps on Dask, rows to Parquet
+  (``tiltalloc sweep``); the engine ``compare`` runs on;
+- :mod:`analysis.studies` -- the studies built from sweeps (gait NNLS vs clipping, drift
+  rate, model mismatch, region of convergence);
 - :mod:`analysis.frames` -- the family of relative equilibria and the rotating frame (read
   from the loop's spec), shared by the analyses below;
 - :mod:`analysis.linear` -- the design's poles and margins, and the real loop linearised on
@@ -25,8 +29,8 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__all__ = ["metrics", "compare", "frames", "linear", "sampled", "saturation", "satmodel",
-           "circle", "describing", "roa", "verify", "drift"]
+__all__ = ["metrics", "compare", "sweep", "studies", "frames", "linear", "sampled",
+           "saturation", "satmodel", "circle", "describing", "roa", "verify", "drift"]
 
 
 def __getattr__(name: str) -> Any:
