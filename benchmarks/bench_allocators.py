@@ -30,10 +30,10 @@ import warnings
 import numpy as np
 from numba import njit
 
-import tiltalloc.alloc.allocators.external as ext
 from tiltalloc import alloc
 from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.allocators import kernel as K
+from tiltalloc.alloc.allocators import library as ext
 from tiltalloc.alloc.allocators.base import (
     AT_BOUND,
     OK,

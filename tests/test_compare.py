@@ -115,8 +115,7 @@ def test_failing_allocator_is_a_row(monkeypatch, capsys, tmp_path):
         def allocate(self, problem):
             raise RuntimeError("kaput")
 
-    monkeypatch.setitem(base._REGISTRY, "boom", Boom)
-    monkeypatch.setitem(base._DESCRIPTIONS, "boom", "raises")
+    monkeypatch.setitem(base._REGISTRY, "boom", base.Registration("boom", Boom, "raises"))
     out = tmp_path / "cmp.json"
     rc = main(["compare", "gait", "--allocators", "pinv,boom", "--duration", "5",
                "--json", str(out), "--no-progress"])

@@ -16,8 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import tiltalloc.alloc.allocators.external as ext
 from tiltalloc import alloc
+from tiltalloc.alloc.allocators import library as ext
 from tiltalloc.alloc.allocators.base import (
     AT_BOUND,
     FALLBACK,

@@ -1,22 +1,33 @@
-"""Allocation methods: one problem form, a registry, compiled kernels and library references."""
+"""Allocation methods: one problem form, a registry, compiled kernels and library references.
+
+The built-in methods are in :mod:`.builtin`, their compiled kernels in :mod:`.kernel`; the
+library-backed references, one module per library (:mod:`.osqp_`, :mod:`.qpsolvers_`,
+:mod:`.cvxpy_`, sharing :mod:`.library`), are imported only when first built.
+"""
 
 from .base import (
-                   AT_BOUND,
-                   FALLBACK,
-                   NONFINITE,
-                   OK,
-                   SINGULAR,
-                   STATUS_NAMES,
-                   AllocationProblem,
-                   AllocationResult,
-                   Allocator,
-                   CompiledAllocator,
-                   available_allocators,
-                   describe_allocators,
-                   make_allocator,
-                   register,
+    ALL_LOOPS,
+    AT_BOUND,
+    FALLBACK,
+    NONFINITE,
+    OK,
+    SINGULAR,
+    STATUS_NAMES,
+    AllocationProblem,
+    AllocationResult,
+    Allocator,
+    CompiledAllocator,
+    Registration,
+    available_allocators,
+    check_allocator_arg,
+    describe_allocators,
+    make_allocator,
+    register,
+    registrations,
+    unregister,
 )
 
 __all__ = ["AllocationProblem", "AllocationResult", "Allocator", "CompiledAllocator",
-           "register", "available_allocators", "describe_allocators", "make_allocator",
+           "Registration", "register", "unregister", "registrations", "available_allocators",
+           "describe_allocators", "make_allocator", "check_allocator_arg", "ALL_LOOPS",
            "OK", "AT_BOUND", "FALLBACK", "SINGULAR", "NONFINITE", "STATUS_NAMES"]

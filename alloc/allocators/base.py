@@ -14,14 +14,29 @@ To add a method, subclass :class:`Allocator` in one file and decorate it with
         def allocate(self, problem):
             u = np.linalg.lstsq(problem.B, problem.nu, rcond=None)[0]
             return AllocationResult(u, OK)
+
+A name is taken once: :func:`register` refuses a registered name unless ``replace=True``,
+and :func:`unregister` removes one.  A method that needs a library is registered by import
+string, so that listing the registry imports nothing (the library backends of
+:mod:`.builtin` are registered this way)::
+
+    register("qp-mine", "my QP backend", target="mypackage.mine:MineAllocator",
+             requires=("minelib",))
+
+It is listed only where ``minelib`` is installed, and imported by the first
+``make_allocator("qp-mine")``.
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
+import reprlib
+import sys
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -31,7 +46,9 @@ from . import kernel
 from .kernel import AT_BOUND, FALLBACK, NONFINITE, OK, SINGULAR, STATUS_NAMES
 
 __all__ = ["AllocationProblem", "AllocationResult", "Allocator", "CompiledAllocator",
-           "register", "available_allocators", "make_allocator", "describe_allocators",
+           "Registration", "register", "unregister", "registrations", "available_allocators",
+           "make_allocator", "describe_allocators", "check_allocator_arg", "library_backends",
+           "ALL_LOOPS",
            "OK", "AT_BOUND", "FALLBACK", "SINGULAR", "NONFINITE", "STATUS_NAMES"]
 
 
@@ -136,53 +153,318 @@ class CompiledAllocator(Allocator):
         return AllocationResult(u[:n].copy(), int(status))
 
 
-_REGISTRY: dict[str, Callable[..., Allocator]] = {}
-_DESCRIPTIONS: dict[str, str] = {}
+# --- the registry ------------------------------------------------------------------------------
+
+ALL_LOOPS: tuple[str, ...] = ("fl3", "gait", "fl4")
+
+_FOUND: dict[str, bool] = {}
 
 
-def register(name: str, description: str | None = None):
-    """Class decorator (or plain call with a factory) adding an allocator to the registry."""
+def _module_found(module: str) -> bool:
+    """Whether ``module`` can be imported, found without importing it (cached)."""
+    found = _FOUND.get(module)
+    if found is None:
+        if module in sys.modules:
+            found = True
+        else:
+            try:
+                found = importlib.util.find_spec(module) is not None
+            except (ImportError, ValueError):  # a missing parent package, a broken spec
+                found = False
+        _FOUND[module] = found
+    return found
+
+
+@dataclass(frozen=True)
+class Registration:
+    """One entry of the allocator registry: a name, what it applies to, how to build it.
+
+    Parameters
+    ----------
+    name : str
+        The registered name (``--allocator NAME``, ``make_allocator(NAME)``).
+    target : class, callable or str
+        The :class:`Allocator` subclass (or any factory returning an Allocator, called with
+        the scenario's ``[allocator]`` options), or an import string
+        ``"package.module:attribute"`` naming it: then nothing is imported until the
+        allocator is first built.
+    description : str
+        One line for ``tiltalloc scenarios``.
+    loops : tuple of str
+        The loops it applies to.
+    requires : tuple of str
+        Top-level modules it needs.  The entry is listed only when every one of them is
+        installed, which is checked with :func:`importlib.util.find_spec`, without importing.
+    library : str
+        The library it solves through (e.g. ``"osqp"``, ``"qpsolvers/daqp"``); empty for
+        the toolkit's own methods.
+    """
+
+    name: str
+    target: Callable[..., Allocator] | str
+    description: str = ""
+    loops: tuple[str, ...] = ALL_LOOPS
+    requires: tuple[str, ...] = ()
+    library: str = ""
+
+    @property
+    def available(self) -> bool:
+        """Whether every module in ``requires`` is installed."""
+        return all(_module_found(m) for m in self.requires)
+
+    @property
+    def missing(self) -> list[str]:
+        """The modules in ``requires`` that are not installed."""
+        return [m for m in self.requires if not _module_found(m)]
+
+    def load(self) -> Callable[..., Allocator]:
+        """The allocator class or factory, imported now if ``target`` is an import string.
+
+        Raises
+        ------
+        UnknownAllocatorError
+            When the import fails (a library that is installed but broken).
+        """
+        obj = self.target
+        if isinstance(obj, str):
+            module, _, attr = obj.partition(":")
+            try:
+                obj = importlib.import_module(module)
+                for part in attr.split("."):
+                    obj = getattr(obj, part)
+            except (ImportError, AttributeError, ValueError) as exc:
+                raise UnknownAllocatorError(
+                    f"allocator {self.name!r} could not be loaded from {self.target!r}: "
+                    f"{type(exc).__name__}: {exc}") from exc
+        if isinstance(obj, type):
+            # the registry is the one source of the name and the listed description
+            obj.name = self.name
+            if self.description and not vars(obj).get("description"):
+                obj.description = self.description
+        return obj
+
+
+_REGISTRY: dict[str, Registration] = {}
+_BUILTINS_LOADED = False
+
+
+def _fill() -> None:
+    """Register the built-in methods (and the library backends' entries) once.
+
+    They are registered on first use rather than at import, because :mod:`.builtin` itself
+    imports this module.
+    """
+    global _BUILTINS_LOADED
+    if not _BUILTINS_LOADED:
+        _BUILTINS_LOADED = True  # first, so that builtin's own register() calls skip this
+        try:
+            from . import builtin  # noqa: F401  (fills the registry)
+        except BaseException:
+            _BUILTINS_LOADED = False
+            raise
+
+
+def _refuse_taken(name: str, replace: bool) -> None:
+    """A ``ConfigError`` if ``name`` is in use (registered and available) and not ``replace``.
+
+    An entry whose library is not installed does not hold its name: it is not listed.
+    """
+    _fill()
+    old = _REGISTRY.get(name)
+    if old is not None and old.available and not replace:
+        raise ConfigError(f"allocator {name!r} is already registered "
+                          f"({old.description or old.target!r}); pass replace=True to "
+                          f"replace it, or unregister({name!r}) first")
+
+
+def _add(entry: Registration, replace: bool) -> None:
+    _refuse_taken(entry.name, replace)
+    _REGISTRY[entry.name] = entry
+
+
+def register(name: str, description: str | None = None, *,
+             target: str | Callable[..., Allocator] | None = None,
+             loops: Sequence[str] | None = None, requires: Sequence[str] = (),
+             library: str = "", replace: bool = False):
+    """Add an allocator to the registry, under ``name``.
+
+    As a class decorator (or called with a factory)::
+
+        @register("mine", description="my method")
+        class Mine(Allocator): ...
+
+    or, with ``target``, directly, for a backend imported only when first built::
+
+        register("qp-mine", "my QP backend", target="mypackage.mine:MineAllocator",
+                 requires=("minelib",))
+
+    Parameters
+    ----------
+    name : str
+        Non-empty; the name ``make_allocator`` and ``--allocator`` take.
+    description : str, optional
+        One line for ``tiltalloc scenarios``; default the class's ``description``.
+    target : str or callable, optional
+        An import string ``"package.module:attribute"`` or the class/factory itself; without
+        it, ``register`` returns a decorator.
+    loops : sequence of str, optional
+        The loops it applies to; default the class's ``loops`` (all loops for a lazy target).
+    requires : sequence of str
+        Top-level modules it needs (checked without importing them): the name is listed
+        only where all are installed.
+    library : str
+        The library it solves through, if any.
+    replace : bool
+        Replace an existing registration of ``name``; without it, an existing name (one
+        that is available) is refused.
+
+    Returns
+    -------
+    Registration or decorator
+        The new entry when ``target`` is given, else a decorator returning its argument.
+
+    Raises
+    ------
+    ConfigError
+        When ``name`` is already registered and ``replace`` is false.
+    TypeError
+        When ``name`` is not a non-empty string, or the decorated object is not callable.
+    """
+    if not isinstance(name, str) or not name:
+        raise TypeError(f"an allocator name must be a non-empty str, not {name!r}")
+
+    def entry_for(obj) -> Registration:
+        if not (isinstance(obj, str) or callable(obj)):
+            raise TypeError(f"register({name!r}) takes an Allocator subclass, a factory or "
+                            f"an import string 'module:attribute', not {reprlib.repr(obj)}")
+        if isinstance(obj, str):
+            desc, lps = description or "", tuple(loops) if loops is not None else ALL_LOOPS
+        else:
+            desc = description or getattr(obj, "description", "")
+            lps = tuple(loops if loops is not None else getattr(obj, "loops", ALL_LOOPS))
+        return Registration(name, obj, desc, lps, tuple(requires), library)
+
+    if target is not None:
+        entry = entry_for(target)
+        _add(entry, replace)
+        return entry
+    _refuse_taken(name, replace)  # at the call, not only once the class is decorated
 
     def deco(obj):
+        entry = entry_for(obj)
+        _add(entry, replace)
         if isinstance(obj, type):
             obj.name = name
-        _REGISTRY[name] = obj
-        _DESCRIPTIONS[name] = description or getattr(obj, "description", "")
         return obj
 
     return deco
 
 
-def available_allocators(loop: str | None = None) -> list[str]:
-    """Registered allocator names (those that apply to ``loop`` if given)."""
-    from . import builtin  # noqa: F401  (fills the registry)
+def unregister(name: str) -> None:
+    """Remove ``name`` from the registry (a built-in name too).
 
-    names = sorted(_REGISTRY)
-    if loop is None:
-        return names
-    return [n for n in names if loop in getattr(_REGISTRY[n], "loops", ("fl3", "gait", "fl4"))]
+    Raises
+    ------
+    UnknownAllocatorError
+        When no allocator of that name is registered.
+    """
+    _fill()
+    if name not in _REGISTRY:
+        raise UnknownAllocatorError(f"cannot unregister {name!r}: no allocator of that name "
+                                    f"is registered; registered: {', '.join(sorted(_REGISTRY))}")
+    del _REGISTRY[name]
+
+
+def registrations() -> dict[str, Registration]:
+    """Every registry entry by name, installed or not, in registration order (a copy)."""
+    _fill()
+    return dict(_REGISTRY)
+
+
+def library_backends() -> dict[str, str]:
+    """Name -> library of every registered library-backed allocator that is installed."""
+    return {n: e.library for n, e in registrations().items() if e.library and e.available}
+
+
+def available_allocators(loop: str | None = None) -> list[str]:
+    """Registered allocator names whose libraries are installed (those for ``loop`` if given).
+
+    Nothing is imported: the library backends are found with ``importlib.util.find_spec``.
+    """
+    _fill()
+    return sorted(n for n, e in _REGISTRY.items()
+                  if e.available and (loop is None or loop in e.loops))
 
 
 def describe_allocators() -> dict[str, str]:
-    available_allocators()
-    return {n: _DESCRIPTIONS[n] for n in sorted(_REGISTRY)}
+    """Name -> one-line description of every available allocator (nothing imported)."""
+    _fill()
+    return {n: _REGISTRY[n].description for n in available_allocators()}
+
+
+def check_allocator_arg(value: Any, *, optional: bool = False) -> str | Allocator | None:
+    """Return ``value`` if it is a valid allocator argument, else raise a ``TypeError``.
+
+    Valid: a registered name (``str``), an :class:`Allocator` instance, or ``None`` when
+    ``optional`` (meaning "the scenario's allocator").  Whether the name is registered is
+    :func:`make_allocator`'s check.
+    """
+    if isinstance(value, (str, Allocator)) or (optional and value is None):
+        return value
+    accepted = ("an allocator name (str)" + (", None" if optional else "")
+                + " or an Allocator instance")
+    if isinstance(value, type) and issubclass(value, Allocator):
+        got = (f"the class {value.__name__}: pass an instance, {value.__name__}(), or "
+               f"register it and pass its name")
+    else:
+        got = f"{type(value).__name__} {reprlib.repr(value)}"
+    raise TypeError(f"allocator must be {accepted}, not {got}")
 
 
 def make_allocator(name: str | Allocator, loop: str | None = None, **options) -> Allocator:
-    """Build the allocator called ``name``; raise a :class:`ConfigError` naming the choices."""
+    """Build the allocator called ``name`` (importing its library now if it has one).
+
+    Parameters
+    ----------
+    name : str or Allocator
+        A registered name, or an instance (returned as it is).
+    loop : str, optional
+        The loop it is for; an allocator that does not apply to it is refused.
+    **options
+        The scenario's ``[allocator]`` table.
+
+    Raises
+    ------
+    UnknownAllocatorError
+        For a name that is not registered, or whose library is not installed (the message
+        lists the available names).
+    ConfigError
+        When it does not apply to ``loop``.
+    TypeError
+        When ``name`` is neither a string nor an Allocator instance.
+    """
+    check_allocator_arg(name)
     if isinstance(name, Allocator):
         alloc = name
     else:
-        names = available_allocators()
-        if name not in _REGISTRY:
+        _fill()
+        entry = _REGISTRY.get(name)
+        if entry is None or not entry.available:
             hint = ""
             if name.startswith("qp-"):
                 hint = " (a qp-<backend> needs that qpsolvers backend installed)"
+            what = (f"unknown allocator {name!r}" if entry is None else
+                    f"allocator {name!r} needs {', '.join(entry.missing)}, not installed")
             raise UnknownAllocatorError(
-                f"unknown allocator {name!r}{hint}; available: {', '.join(names)}")
-        alloc = _REGISTRY[name](**options)
+                f"{what}{hint}; available: {', '.join(available_allocators())}")
+        if loop is not None and loop not in entry.loops:  # before importing anything
+            raise ConfigError(f"allocator {name!r} does not apply to the {loop} loop; "
+                              f"it applies to: {', '.join(entry.loops)}")
+        alloc = entry.load()(**options)
+        if not isinstance(alloc, Allocator):
+            raise TypeError(f"the factory registered as {name!r} returned "
+                            f"{type(alloc).__name__}, not an Allocator")
     if loop is not None and loop not in alloc.loops:
         raise ConfigError(f"allocator {alloc.name!r} does not apply to the {loop} loop; "
                           f"it applies to: {', '.join(alloc.loops)}")
     return alloc
-

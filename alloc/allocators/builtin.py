@@ -5,7 +5,8 @@ from __future__ import annotations
 from . import kernel
 from .base import CompiledAllocator, register
 
-__all__ = ["Pinv", "WeightedPinv", "NullSpace", "GaitSchedule", "ActiveSetQP", "RedistributedPinv"]
+__all__ = ["Pinv", "WeightedPinv", "NullSpace", "GaitSchedule", "ActiveSetQP", "RedistributedPinv",
+           "QPSOLVERS_MODULES"]
 
 
 @register("pinv")
@@ -88,10 +89,49 @@ class RedistributedPinv(CompiledAllocator):
     honours_limits = True
 
 
-# The library-backed references (qp-osqp, qp-<qpsolvers backend>, qp-cvxpy) register
-# themselves where their imports succeed.
-try:
-    from . import external  # noqa: F401,E402
-except ModuleNotFoundError as exc:  # pragma: no cover - only while the module is absent
-    if exc.name != f"{__package__}.external":
-        raise
+# --- the library-backed references: listed here, imported on first use ---------------------
+#
+# Each lives in its own module (qpsolvers' layout) that imports its library at the top; the
+# registry names the class by import string and lists it only where the library is found
+# (importlib.util.find_spec), so that listing the allocators imports none of them.
+
+_PKG = "tiltalloc.alloc.allocators"
+
+QPSOLVERS_MODULES: dict[str, str] = {
+    "clarabel": "clarabel",
+    "copt": "coptpy",
+    "cvxopt": "cvxopt",
+    "daqp": "daqp",
+    "ecos": "ecos",
+    "gurobi": "gurobipy",
+    "highs": "highspy",
+    "hpipm": "hpipm_python",
+    "jaxopt_osqp": "jaxopt",
+    "kvxopt": "kvxopt",
+    "mosek": "mosek",
+    "nppro": "nppro",
+    "pdhcg": "pdhcg",
+    "piqp": "piqp",
+    "proxqp": "proxsuite",
+    "pyqpmad": "pyqpmad",
+    "qpalm": "qpalm",
+    "qpax": "qpax",
+    "qpoases": "qpoases",
+    "qpswift": "qpSWIFT",
+    "qtqp": "qtqp",
+    "quadprog": "quadprog",
+    "scs": "scs",
+    "sip": "sip_qp_python",
+}
+"""qpsolvers backend -> the module it imports (qpsolvers 4.13's ``solvers/``); ``osqp`` is
+left out, since ``qp-osqp`` drives OSQP directly.  A backend missing here is not listed; the
+test ``test_qpsolvers_table_matches_qpsolvers`` compares this table with qpsolvers' own list."""
+
+register("qp-osqp", "bounded QP through OSQP (sparse, warm-started, polished), Python loop",
+         target=f"{_PKG}.osqp_:OSQPAllocator", requires=("osqp", "scipy"), library="osqp")
+for _backend, _module in QPSOLVERS_MODULES.items():
+    register(f"qp-{_backend}", f"bounded QP through qpsolvers/{_backend}, Python loop",
+             target=f"{_PKG}.qpsolvers_:Qpsolvers_{_backend}",
+             requires=("qpsolvers", _module), library=f"qpsolvers/{_backend}")
+register("qp-cvxpy", "bounded QP as a DPP CVXPY problem (CLARABEL), Python loop, slow",
+         target=f"{_PKG}.cvxpy_:CvxpyAllocator", requires=("cvxpy",), library="cvxpy")

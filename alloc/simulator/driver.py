@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..allocators import kernel as K
-from ..allocators.base import AllocationProblem, Allocator, make_allocator
+from ..allocators.base import AllocationProblem, Allocator, check_allocator_arg, make_allocator
 from ..errors import ConfigError
 from ..loops import dispatch as D
 from ..loops import realism as RL
@@ -221,6 +221,7 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     -------
     SimulationResult
     """
+    check_allocator_arg(allocator, optional=True)  # TypeError, not a silent default
     sc = load_scenario(scenario, None)
     sets: dict[str, Any] = {}
     if overrides:
