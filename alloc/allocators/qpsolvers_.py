@@ -122,6 +122,10 @@ def backend_class(solver: str) -> type[QpsolversAllocator]:
 
 
 def __getattr__(name: str) -> Any:
-    if name.startswith(_PREFIX) and name[len(_PREFIX):] in qpsolvers.available_solvers:
-        return backend_class(name[len(_PREFIX):])
+    # ``Qpsolvers_<backend>``: what the registry's import strings and pickle look up
+    if name.startswith(_PREFIX):
+        try:
+            return backend_class(name[len(_PREFIX):])
+        except ValueError as exc:
+            raise AttributeError(str(exc)) from None
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
