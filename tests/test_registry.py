@@ -209,7 +209,9 @@ def test_register_rejects_bad_names_and_targets():
         register(3)  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="Allocator subclass, a factory or an import string"):
         register("not-callable")(42)
-    assert "not-callable" not in registrations()
+    with pytest.raises(ValueError, match="not an import string"):
+        register("no-colon", target="tiltalloc.alloc.allocators.osqp_.OSQPAllocator")
+    assert "not-callable" not in registrations() and "no-colon" not in registrations()
 
 
 def test_factory_must_return_an_allocator(scratch):

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import re
 import reprlib
 import sys
 from abc import ABC, abstractmethod
@@ -164,7 +165,7 @@ def _module_found(module: str) -> bool:
     """Whether ``module`` can be imported, found without importing it (cached)."""
     found = _FOUND.get(module)
     if found is None:
-        if module in sys.modules:
+        if sys.modules.get(module) is not None:
             found = True
         else:
             try:
@@ -246,6 +247,7 @@ class Registration:
 
 _REGISTRY: dict[str, Registration] = {}
 _BUILTINS_LOADED = False
+_IMPORT_STRING = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 
 def _fill() -> None:
@@ -337,6 +339,9 @@ def register(name: str, description: str | None = None, *,
         if not (isinstance(obj, str) or callable(obj)):
             raise TypeError(f"register({name!r}) takes an Allocator subclass, a factory or "
                             f"an import string 'module:attribute', not {reprlib.repr(obj)}")
+        if isinstance(obj, str) and not _IMPORT_STRING.fullmatch(obj):
+            raise ValueError(f"register({name!r}): {obj!r} is not an import string "
+                             "'package.module:attribute'")
         if isinstance(obj, str):
             desc, lps = description or "", tuple(loops) if loops is not None else ALL_LOOPS
         else:

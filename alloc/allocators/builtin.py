@@ -128,7 +128,7 @@ left out, since ``qp-osqp`` drives OSQP directly.  A backend missing here is not
 test ``test_qpsolvers_table_matches_qpsolvers`` compares this table with qpsolvers' own list."""
 
 register("qp-osqp", "bounded QP through OSQP (sparse, warm-started, polished), Python loop",
-         target=f"{_PKG}.osqp_:OSQPAllocator", requires=("osqp", "scipy"), library="osqp")
+         target=f"{_PKG}.osqp_:OSQPAllocator", requires=("osqp",), library="osqp")
 for _backend, _module in QPSOLVERS_MODULES.items():
     register(f"qp-{_backend}", f"bounded QP through qpsolvers/{_backend}, Python loop",
              target=f"{_PKG}.qpsolvers_:Qpsolvers_{_backend}",
