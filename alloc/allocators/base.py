@@ -334,6 +334,10 @@ def register(name: str, description: str | None = None, *,
     """
     if not isinstance(name, str) or not name:
         raise TypeError(f"an allocator name must be a non-empty str, not {name!r}")
+    if isinstance(loops, str):  # one loop, not its letters
+        loops = (loops,)
+    if isinstance(requires, str):
+        requires = (requires,)
 
     def entry_for(obj) -> Registration:
         if not (isinstance(obj, str) or callable(obj)):
