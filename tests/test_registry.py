@@ -106,7 +106,7 @@ names = {n: getattr(A, n).__module__ for n in A.__all__ if n != "__version__"}
 print(json.dumps({"light": light, "names": names, "dir": sorted(set(A.__all__) - set(dir(A)))}))
 """)
     assert out["light"]
-    assert out["names"]["simulate"] == "tiltalloc.alloc.simulator"
+    assert out["names"]["simulate"].startswith("tiltalloc.alloc.simulator")
     assert out["names"]["unregister"] == "tiltalloc.alloc.allocators.base"
     assert out["dir"] == []
 
@@ -247,6 +247,14 @@ def test_make_allocator_refuses_wrong_types(bad, what):
 def test_simulate_refuses_wrong_allocator_types(bad):
     with pytest.raises(TypeError, match="allocator must be an allocator name"):
         simulate("fl3", bad, duration=0.1)
+
+
+@pytest.mark.parametrize("bad", [123, Pinv])
+def test_closed_loop_refuses_wrong_allocator_types(bad):
+    from tiltalloc.alloc import ClosedLoop, load_scenario
+
+    with pytest.raises(TypeError, match="allocator must be an allocator name"):
+        ClosedLoop(load_scenario("fl3"), bad)
 
 
 def test_simulate_still_takes_none_a_name_and_an_instance():

@@ -60,6 +60,7 @@ class ClosedLoop:
         self.P = scenario.parameter_vector()
         self.X = RL.new_state(self.P)
         self.RP = scenario.reference_parameters()
+        check_allocator_arg(allocator, optional=True)
         if allocator is None or isinstance(allocator, str):
             allocator = make_allocator(allocator or scenario.allocator_name,
                                        loop=self.loop.name, **scenario.allocator_options())
