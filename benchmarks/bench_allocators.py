@@ -31,7 +31,6 @@ import numpy as np
 from numba import njit
 
 from tiltalloc import alloc
-from tiltalloc.alloc import loops as L
 from tiltalloc.alloc.allocators import kernel as K
 from tiltalloc.alloc.allocators import library as ext
 from tiltalloc.alloc.allocators.base import (
@@ -43,6 +42,7 @@ from tiltalloc.alloc.allocators.base import (
     available_allocators,
     make_allocator,
 )
+from tiltalloc.alloc.loops import dispatch as D
 
 LIMITS = {"limits.omega_min": 20.0}
 
@@ -74,7 +74,8 @@ def sample_problems(count: int) -> tuple[list[AllocationProblem], dict]:
     for i in rows:
         row = res.data[i]
         s = np.array([row[cols.index(c)] for c in sc.loop.state_names])
-        n = L.build_problem(sc.loop.code, row[0], s, P, ref, B, nu, lo, hi, up)
+        n = D.build_problem(sc.loop.code, row[0], s, P, sc.reference_parameters(), ref, B,
+                            nu, lo, hi, up, True)
         probs.append(AllocationProblem(B[:, :n].copy(), nu.copy(), lo[:n].copy(),
                                        hi[:n].copy(), up[:n].copy(), float(row[0])))
     return probs, {"at_bound_rows": int(at.size), "rows": len(rows)}
