@@ -7,7 +7,8 @@ checkout first on ``PYTHONPATH`` (``python -m tiltalloc ...``, what the ``tiltal
 script runs), after one untimed warm-up run each, so numba's cache and the bytecode cache
 are warm (``PYTHONDONTWRITEBYTECODE`` is dropped for the child processes).  Printed: the
 median wall time over ``N`` runs (the machine is shared: the runs are interleaved, and the
-spread is shown as min-max), its ratio to ``python -c pass`` and to the targets of issue 8:
+spread is shown as min-max), its ratio to ``python -c pass`` and to the targets of issue 8,
+and the median CPU time (user + system) of the process:
 
 - ``tiltalloc scenarios`` <= 0.7 s;
 - ``tiltalloc simulate fl3 --duration 10`` <= 1.5 s.
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -50,11 +52,17 @@ def _env(root: Path) -> dict[str, str]:
     return env
 
 
-def _run(root: Path, args: list[str]) -> float:
-    t0 = time.perf_counter()
+def _cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _run(root: Path, args: list[str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system) of one fresh process."""
+    c0, t0 = _cpu(), time.perf_counter()
     subprocess.run([sys.executable, *args], env=_env(root), cwd=root, check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _cpu() - c0
 
 
 def _imports(root: Path, args: list[str], top: int) -> tuple[list[str], list[tuple[float, str]]]:
@@ -90,9 +98,12 @@ def main() -> None:
     for _, root, _, cmd in jobs:  # warm numba's cache, the bytecode and the OS file cache
         _run(root, cmd)
     times: dict[tuple[str, str], list[float]] = {(tag, label): [] for tag, _, label, _ in jobs}
+    cpu: dict[tuple[str, str], list[float]] = {(tag, label): [] for tag, _, label, _ in jobs}
     for _ in range(args.runs):  # interleaved, so that a busy moment hits every command
         for tag, root, label, cmd in jobs:
-            times[tag, label].append(_run(root, cmd))
+            wall, used = _run(root, cmd)
+            times[tag, label].append(wall)
+            cpu[tag, label].append(used)
 
     base = statistics.median(times["this", COMMANDS[0][0]])
     print(f"whole-process wall time, median of {args.runs} interleaved runs (warm caches), "
@@ -100,19 +111,23 @@ def main() -> None:
     if "baseline" in roots:
         print(f"this checkout: {ROOT}\nbaseline:      {roots['baseline']}")
     head = f"{'command':32s} {'median':>8s} {'min-max':>13s} {'x pass':>7s} {'target':>7s}" \
-           f" {'x target':>8s}"
-    print(head + (f" {'baseline':>8s} {'x base':>7s}" if "baseline" in roots else ""))
+           f" {'x target':>8s} {'cpu':>8s}"
+    print(head + (f" {'baseline':>8s} {'x base':>7s} {'cpu':>8s}" if "baseline" in roots
+                  else ""))
     for label, _, target in COMMANDS:
         ts = times["this", label]
         med = statistics.median(ts)
         tgt = f"{target:.2f} s" if target else ""
         rel = f"{med / target:8.2f}" if target else " " * 8
         line = (f"{label:32s} {med:6.3f} s {min(ts):5.3f}-{max(ts):5.3f} s {med / base:7.1f}"
-                f" {tgt:>7s} {rel}")
+                f" {tgt:>7s} {rel} {statistics.median(cpu['this', label]):6.3f} s")
         if ("baseline", label) in times:
             old = statistics.median(times["baseline", label])
-            line += f" {old:6.3f} s {med / old:7.2f}"
+            line += (f" {old:6.3f} s {med / old:7.2f}"
+                     f" {statistics.median(cpu['baseline', label]):6.3f} s")
         print(line)
+    print("(cpu: median user + system time of the process, less sensitive than wall time to "
+          "a busy machine)")
 
     if args.imports:
         for label, cmd, _ in COMMANDS[1:]:
