@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..allocators import kernel as K
-from ..allocators.base import AllocationProblem, Allocator, make_allocator
+from ..allocators.base import AllocationProblem, Allocator, check_allocator_arg, make_allocator
 from ..errors import ConfigError
 from ..loops import dispatch as D
 from ..loops import realism as RL
@@ -60,6 +60,7 @@ class ClosedLoop:
         self.P = scenario.parameter_vector()
         self.X = RL.new_state(self.P)
         self.RP = scenario.reference_parameters()
+        check_allocator_arg(allocator, optional=True)
         if allocator is None or isinstance(allocator, str):
             allocator = make_allocator(allocator or scenario.allocator_name,
                                        loop=self.loop.name, **scenario.allocator_options())
@@ -221,6 +222,7 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     -------
     SimulationResult
     """
+    check_allocator_arg(allocator, optional=True)  # TypeError, not a silent default
     sc = load_scenario(scenario, None)
     sets: dict[str, Any] = {}
     if overrides:
