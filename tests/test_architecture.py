@@ -258,9 +258,6 @@ def test_every_loop_is_a_spec_with_named_state():
         assert spec.columns(("t",))[-2:] == ("split", "status")
 
 
-@pytest.mark.xfail(strict=True, reason="analysis/ no longer branches on the loop; "
-                   "tiltalloc/testing.py (the battery) still does -- its owner removes this "
-                   "marker")
 def test_only_the_dispatch_branches_on_a_loop():
     """No module outside a loop's own compares a loop code or name with a literal loop."""
     import re

@@ -177,7 +177,7 @@ def assert_tracks(result, tol: float = TRACK_TOL, after: float = TRACK_AFTER) ->
 def _limit_rows(result) -> list[tuple[str, np.ndarray, np.ndarray, bool]]:
     """(what, value, bound, is_lower) for every limit of the result's loop (design section 6)."""
     sc = result.scenario
-    loop = sc.loop.name
+    spec = sc.loop
     wmin = float(sc.get("limits.omega_min"))
     wmax = float(sc.get("limits.omega_max"))
     g = float(sc.get("limits.rate_gain"))
@@ -187,7 +187,7 @@ def _limit_rows(result) -> list[tuple[str, np.ndarray, np.ndarray, bool]]:
     def const(v: float, like: np.ndarray) -> np.ndarray:
         return np.full_like(like, v)
 
-    if loop == "gait":
+    if spec.tilt_scheduled:  # the scheduled loop's inputs are the squared speeds
         for i in (1, 2):
             q = result[f"q{i}_cmd"]
             rows.append((f"q{i}_cmd = omega{i}^2 (limits.omega_min^2)", q,
@@ -201,14 +201,14 @@ def _limit_rows(result) -> list[tuple[str, np.ndarray, np.ndarray, bool]]:
         rows.append((f"omega{i} (limits.omega_min)", w, const(wmin, w), True))
         if math.isfinite(wmax):
             rows.append((f"omega{i} (limits.omega_max)", w, const(wmax, w), False))
-        if loop == "fl3":
+        if spec.order == 3:  # input omega': the first-order rate bound
             d = result[f"domega{i}"]
             rows.append((f"omega{i}' (rate cap -gamma (omega - omega_min))", d,
                          -g * (w - wmin), True))
             if math.isfinite(wmax):
                 rows.append((f"omega{i}' (rate cap gamma (omega_max - omega))", d,
                              g * (wmax - w), False))
-        else:
+        else:  # input omega'': its second-order form
             dw, dd = result[f"domega{i}"], result[f"ddomega{i}"]
             rows.append((f"omega{i}'' (rate cap -2 gamma omega' - gamma^2 (omega - omega_min))",
                          dd, -2 * g * dw - g * g * (w - wmin), True))
@@ -216,8 +216,9 @@ def _limit_rows(result) -> list[tuple[str, np.ndarray, np.ndarray, bool]]:
                 rows.append((f"omega{i}'' (rate cap -2 gamma omega' + gamma^2 (omega_max - "
                              "omega))", dd, -2 * g * dw + g * g * (wmax - w), False))
     if math.isfinite(tilt):
-        a = result["dalpha"] if loop == "fl3" else result["ddalpha"]
-        name = "alpha'" if loop == "fl3" else "alpha''"
+        tilt_input = spec.input_names[-1]  # dalpha (fl3) or ddalpha (fl4)
+        a = result[tilt_input]
+        name = "alpha" + "'" * (spec.order - 2)
         rows.append((f"{name} (limits.tilt_rate)", a, const(-tilt, a), True))
         rows.append((f"{name} (limits.tilt_rate)", a, const(tilt, a), False))
     return rows
@@ -592,9 +593,16 @@ def _problem(B, nu, lo, hi, up):
                              np.asarray(up, dtype=float))
 
 
+def _thrust_inputs(loop: str) -> bool:
+    """Whether ``loop``'s inputs are the squared speeds (the scheduled loop: q >= 0)."""
+    from tiltalloc.alloc.loops import get_loop
+
+    return get_loop(loop).tilt_scheduled
+
+
 def _shape(loop: str) -> tuple[int, np.ndarray, float]:
     """Inputs, typical column scale of B and of nu in ``loop``'s problems."""
-    if loop == "gait":  # a = (1/m) R J q: entries ~ k_f/m, nu ~ the circle's acceleration
+    if _thrust_inputs(loop):  # a = (1/m) R J q: entries ~ k_f/m, nu ~ the acceleration
         return 2, np.array([1e-3, 1e-3]), 10.0
     # FL3/FL4: speed columns 2 omega k_f/m ~ 0.3, the tilt column ~ |a| ~ 10
     return 3, np.array([0.3, 0.3, 10.0]), 30.0
@@ -619,13 +627,14 @@ def random_problems(loop: str = "fl3", count: int = N_RANDOM_PROBLEMS, seed: int
         u0 = np.linalg.lstsq(B, nu, rcond=None)[0]  # where an unbounded method would go
         if bounded:
             width = np.abs(u0) + 1e-3
-            if loop == "gait":
+            thrusts = _thrust_inputs(loop)
+            if thrusts:
                 lo = rng.uniform(0.0, 1.0, n) * width
             else:
                 lo = -rng.uniform(0.0, 1.5, n) * width
             hi = lo + rng.uniform(0.2, 2.0, n) * width
             open_ = rng.random((2, n)) < 0.2
-            lo = np.where(open_[0] & (loop != "gait"), -np.inf, lo)
+            lo = np.where(open_[0] & (not thrusts), -np.inf, lo)
             hi = np.where(open_[1], np.inf, hi)
             # u_pref inside the box (an infinite side replaced by a finite stand-in)
             a = np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, u0) - width)
@@ -650,11 +659,10 @@ def degenerate_problems(loop: str, case: str) -> list:
     a = np.array([1.0, 2.0])
     b = np.array([1.0, -0.5, 0.25])[:n] * cs
     good = np.array([[1.0, 0.3, -0.4], [0.2, 1.0, 0.5]])[:, :n] * cs
-    box = (np.zeros(n), np.full(n, 1e4)) if loop == "gait" else (np.full(n, -50.0),
-                                                                  np.full(n, 50.0))
-    free = (np.zeros(n), np.full(n, inf)) if loop == "gait" else (np.full(n, -inf),
-                                                                  np.full(n, inf))
-    up = np.zeros(n) if loop != "gait" else np.full(n, 100.0)
+    thrusts = _thrust_inputs(loop)
+    box = (np.zeros(n), np.full(n, 1e4)) if thrusts else (np.full(n, -50.0), np.full(n, 50.0))
+    free = (np.zeros(n), np.full(n, inf)) if thrusts else (np.full(n, -inf), np.full(n, inf))
+    up = np.full(n, 100.0) if thrusts else np.zeros(n)
     cases: dict[str, list] = {"singular-B": [], "nonfinite-nu": [], "nonfinite-B": [],
                               "empty-box": []}
     for B in (np.outer(a, b), np.zeros((2, n))):
