@@ -7,7 +7,8 @@ so that what was computed before the failure is never lost.
 
 from __future__ import annotations
 
-__all__ = ["TiltallocError", "ConfigError", "UnknownAllocatorError", "SimulationError"]
+__all__ = ["TiltallocError", "ConfigError", "UnknownAllocatorError", "SimulationError",
+           "OutputError", "shorten"]
 
 
 class TiltallocError(Exception):
@@ -28,3 +29,17 @@ class SimulationError(TiltallocError, RuntimeError):
     def __init__(self, message: str, result=None):
         super().__init__(message)
         self.result = result
+
+
+class OutputError(TiltallocError, OSError):
+    """An output file could not be written (e.g. the disk is full); nothing partial is left
+    at its path."""
+
+
+def shorten(value: object, limit: int = 60) -> str:
+    """``repr(value)``, cut to about ``limit`` characters for an error message (a value of
+    100 kB is not echoed whole)."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text)} characters)"

@@ -1,35 +1,172 @@
-"""Output files: the path check every command runs before any work, and strict JSON.
+"""Output files: the path check every command runs before any work, the one atomic writer,
+and strict JSON.
 
-Every writer of the toolkit goes through here, so that one rule holds for all of them.
+Every writer of the toolkit goes through here, so that one rule holds for all of them:
+
+- a path is checked before any run (:func:`check_output_path`): only a new path or an
+  existing regular file may be written; a directory, a device, a FIFO or a symbolic link is
+  bad input (replacing a link would replace the link, not its target; replacing a device
+  would put a regular file in its place);
+- a file is written to a temporary file in the same directory and moved over the target
+  with :func:`os.replace` only once complete (:func:`atomic_writer`), so an interrupt, a
+  signal or a full disk leaves either the complete new file or the old one, never a
+  truncated one;
+- ``-`` means standard output where a command accepts it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
-from typing import Any
+import stat
+import sys
+import tempfile
+from collections.abc import Iterator
+from typing import IO, Any
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, OutputError
 
-__all__ = ["check_output_path", "json_safe"]
+__all__ = ["check_output_path", "check_output_paths", "atomic_writer", "write_text",
+           "json_safe", "STDOUT"]
+
+STDOUT = "-"
 
 
-def check_output_path(path: str | os.PathLike) -> None:
+def _kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def check_output_path(path: str | os.PathLike, allow_stdout: bool = False) -> None:
     """Raise :class:`ConfigError` when ``path`` cannot be written, before any run.
 
-    A new path in an existing, writable directory or an existing regular file that may be
-    written is accepted; a directory is not.
+    Accepted: a new path in an existing, writable directory, or an existing regular file
+    (not a symbolic link) that may be written; ``-`` (standard output) when
+    ``allow_stdout``.  The directory is probed by creating (and removing) a temporary file
+    in it, which is what the atomic writer will do.
     """
     path = os.fspath(path)
-    if os.path.isdir(path):
-        raise ConfigError(f"cannot write {path}: it is a directory; give a file name")
+    if path == STDOUT and allow_stdout:
+        return
+    if not path:
+        raise ConfigError("cannot write '': give a file name")
+    name = os.path.basename(path)
+    if os.path.lexists(path):
+        st = os.lstat(path)
+        if stat.S_ISLNK(st.st_mode):
+            raise ConfigError(f"cannot write {path}: it is a symbolic link; give the path of "
+                              f"its target ({os.path.realpath(path)}) or a new file name")
+        if stat.S_ISDIR(st.st_mode):
+            raise ConfigError(f"cannot write {path}: it is a directory; give a file name")
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"cannot write {path}: it is {_kind(st.st_mode)}, not a regular "
+                              "file; give a regular file or a new path")
+        if not os.access(path, os.W_OK):
+            raise ConfigError(f"cannot write {path}: permission denied")
+    elif not name or name in (".", ".."):
+        raise ConfigError(f"cannot write {path}: give a file name")
     d = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(d):
         raise ConfigError(f"cannot write {path}: directory {d} does not exist")
-    if not os.access(d, os.W_OK) or (os.path.exists(path) and not os.access(path, os.W_OK)):
-        raise ConfigError(f"cannot write {path}: permission denied")
+    try:
+        name_max = os.pathconf(d, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    if len(os.fsencode(name)) + 16 > name_max:  # room for the temporary file's affixes
+        raise ConfigError(f"cannot write {path[:80]}...: the file name is too long "
+                          f"({len(os.fsencode(name))} bytes; at most {name_max - 16})")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{name}.", suffix=".part", dir=d)
+    except OSError as exc:
+        raise ConfigError(f"cannot write {path}: {exc.strerror or exc} (in {d})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def check_output_paths(paths: dict[str, str | os.PathLike | None],
+                       allow_stdout: bool = False) -> None:
+    """Check several outputs of one command (option name -> path); no two may be the same
+    file, and at most one may be standard output."""
+    seen: dict[str, str] = {}
+    for opt, path in paths.items():
+        if not path:
+            continue
+        check_output_path(path, allow_stdout=allow_stdout)
+        key = STDOUT if os.fspath(path) == STDOUT else os.path.realpath(path)
+        if key in seen:
+            what = "standard output" if key == STDOUT else f"the same file {path}"
+            raise ConfigError(f"{seen[key]} and {opt} both name {what}; give two different "
+                              "files")
+        seen[key] = opt
+
+
+@contextlib.contextmanager
+def atomic_writer(path: str | os.PathLike, mode: str = "w", **open_kw) -> Iterator[IO]:
+    """Open ``path`` for writing through a temporary file in its directory.
+
+    On success the temporary file is moved over ``path`` (:func:`os.replace`); on any
+    exception, KeyboardInterrupt included, it is removed and ``path`` is left as it was.
+    ``-`` writes to standard output (not atomic: a pipe has no old content to keep).
+
+    Raises
+    ------
+    ConfigError
+        When ``path`` is not a regular file or a new path (checked again here: the target
+        may have changed since :func:`check_output_path`).
+    OutputError
+        When writing fails (e.g. the disk is full); the message names the file.
+    """
+    path = os.fspath(path)
+    if path == STDOUT:
+        stream = sys.stdout.buffer if "b" in mode else sys.stdout
+        yield stream
+        stream.flush()
+        return
+    check_output_path(path)
+    d = os.path.dirname(os.path.abspath(path))
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".part",
+                                   dir=d)
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    try:
+        try:
+            with os.fdopen(fd, mode, **open_kw) as fh:
+                yield fh
+                fh.flush()
+                os.fsync(fh.fileno())
+            if os.path.lexists(path):
+                st = os.lstat(path)
+                if not stat.S_ISREG(st.st_mode):
+                    raise ConfigError(f"cannot write {path}: it is {_kind(st.st_mode)} now")
+                os.chmod(tmp, stat.S_IMODE(st.st_mode))
+            else:
+                umask = os.umask(0)
+                os.umask(umask)
+                os.chmod(tmp, 0o666 & ~umask)  # mkstemp made it private
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (or to standard output for ``-``)."""
+    with atomic_writer(path, "w", encoding="utf-8", newline="") as fh:
+        fh.write(text)
 
 
 def json_safe(x: Any) -> Any:
@@ -37,6 +174,8 @@ def json_safe(x: Any) -> Any:
 
     Infinite values become the strings ``"inf"``/``"-inf"`` (a limit that is not set) and NaN
     becomes ``None``: JSON has neither.  Enums (statuses) become their lowercase names.
+    The numeric arrays of results never reach here with non-finite values (runs keep only
+    finite rows), so ``None`` and ``"inf"`` appear only where a value is absent or unset.
     """
     from enum import Enum
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -17,13 +18,23 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, shorten
 from .loops import SATURATION_MODELS, LoopSpec, get_loop
 from .loops import base as L
 from .references import REFERENCE_KINDS, Reference, get_reference_kind
 from .vehicle import Vehicle
 
-__all__ = ["Scenario", "load_scenario", "builtin_scenarios", "SCENARIO_KEYS"]
+__all__ = ["Scenario", "load_scenario", "builtin_scenarios", "SCENARIO_KEYS", "to_toml"]
+
+# keys of a scenario file besides its [sections]; ``base`` is resolved before validation
+TOP_LEVEL = ("name", "description", "loop")
+
+
+def _fmt(v: float) -> str:
+    """A bound as short as it can be shown without changing its value (``pi/2`` is not
+    1.5708: that value lies beyond it)."""
+    g = f"{v:g}"
+    return g if float(g) == v else repr(float(v))
 
 
 _REQUIRED = object()  # a key every scenario file must give
@@ -35,29 +46,33 @@ class _Field:
     lo: float = -math.inf
     hi: float = math.inf
     lo_open: bool = False     # lo itself not accepted
+    hi_open: bool = False     # hi itself not accepted
     length: int | None = None  # for floats; None = the loop's number of gains, -1 = any
     choices: tuple[str, ...] = ()
     allow_inf: bool = False
     unit: str = ""            # shown by `tiltalloc scenarios`
     help: str = ""
     default: Any = _REQUIRED  # a key a file may leave out (None: "the controller's value")
+    what: str = ""            # describes a str field without choices
 
     def describe(self) -> str:
         if self.kind == "str" and self.choices:
             return "one of " + ", ".join(self.choices)
+        if self.kind == "str":
+            return self.what or "a string"
         if self.kind == "bool":
             return "true or false"
         rng = ""
         if self.lo > -math.inf:
-            rng = f" {'>' if self.lo_open else '>='} {self.lo:g}"
+            rng = f" {'>' if self.lo_open else '>='} {_fmt(self.lo)}"
         if self.hi < math.inf:
-            rng += f"{' and' if rng else ''} <= {self.hi:g}"
+            rng += f"{' and' if rng else ''} {'<' if self.hi_open else '<='} {_fmt(self.hi)}"
         if self.kind == "floats":
             n = ("the loop's number of" if self.length is None
                  else "one or more" if self.length == -1 else str(self.length))
             return f"{n} comma-separated numbers{',' if rng else ''}{' each' + rng if rng else ''}"
         what = "an integer" if self.kind == "int" else "a number"
-        return what + rng
+        return what + rng + (" or inf" if self.allow_inf else "")
 
     def explain(self) -> str:
         """Accepted values, unit, meaning and default (the ``tiltalloc scenarios`` line)."""
@@ -80,7 +95,7 @@ SCENARIO_KEYS: dict[str, _Field] = {
     "vehicle.k_f": _Field("float", **POS),
     "vehicle.inertia_top": _Field("float", **POS),
     "vehicle.inertia_bottom": _Field("float", **POS),
-    "vehicle.theta": _Field("float", lo=0.0, lo_open=True, hi=math.pi / 2 - 1e-9),
+    "vehicle.theta": _Field("float", lo=0.0, lo_open=True, hi=math.pi / 2, hi_open=True),
     "reference.kind": _Field("str", choices=("circle", "fourier")),
     "controller.gains": _Field("floats", length=None),
     "controller.effectiveness": _Field("str", choices=("exact", "paper_eq27")),
@@ -100,13 +115,13 @@ SCENARIO_KEYS: dict[str, _Field] = {
     "initial.dalpha": _Field("float"),
     "sim.dt": _Field("float", lo=0.0, lo_open=True, hi=1.0),
     "sim.duration": _Field("float", lo=0.0, lo_open=True),
-    "sim.every": _Field("int", lo=0),
-    "allocator.name": _Field("str"),
+    "sim.every": _Field("int", lo=0, hi=1e18),
+    "allocator.name": _Field("str", what="an allocator name (see allocators above)"),
     "allocator.epsilon": _Field("float", lo=0.0, lo_open=True),
     "allocator.weights": _Field("floats", length=3, lo=0.0, lo_open=True),
     "allocator.output_weights": _Field("floats", length=2, lo=0.0, lo_open=True),
     "allocator.use_preference": _Field("bool"),
-    "allocator.max_iter": _Field("int", lo=1),
+    "allocator.max_iter": _Field("int", lo=1, hi=1e6),
     # --- realism (alloc/loops/realism.py): every one off by default ----------------------
     "plant.mass": _Field("float", **POS, unit="kg", default=None,
                          help="the plant's mass (left out: vehicle.mass)"),
@@ -180,7 +195,8 @@ def reference_keys(kind: str) -> dict[str, _Field]:
 
 def _parse(key: str, f: _Field, raw: Any, n_gains: int) -> Any:
     """Turn a TOML value or a --set string into the field's type, checking its range."""
-    bad = f"{key}={raw!r} is not valid: expected {f.describe()}"
+    shown = shorten(raw)
+    bad = f"{key}={shown} is not valid: expected {f.describe()}"
     if raw is None and f.default is None:
         return None  # "the controller's value"
     if f.kind == "str":
@@ -195,15 +211,21 @@ def _parse(key: str, f: _Field, raw: Any, n_gains: int) -> Any:
         raise ConfigError(bad)
 
     def number(x: Any) -> float:
-        if isinstance(x, bool):
+        def why(text: str) -> ConfigError:
+            return ConfigError(f"{key}={shown} is not valid: {text}; expected {f.describe()}")
+
+        if isinstance(x, bool) or not isinstance(x, (int, float, str)):
             raise ConfigError(bad)
         try:
             v = float(x)
-        except (TypeError, ValueError):
-            raise ConfigError(bad) from None
-        if math.isnan(v) or (math.isinf(v) and not f.allow_inf):
-            raise ConfigError(bad)
-        if v < f.lo or (f.lo_open and v == f.lo) or v > f.hi:
+        except (TypeError, ValueError, OverflowError):
+            raise why(f"{shorten(x, 30)} is not a number") from None
+        if math.isnan(v):
+            raise why("nan is not a finite number")
+        if math.isinf(v) and not f.allow_inf:
+            raise why(f"{shorten(x, 30)} is not a finite number")
+        if (v < f.lo or (f.lo_open and v == f.lo) or v > f.hi
+                or (f.hi_open and v == f.hi)):
             raise ConfigError(bad)
         return v
 
@@ -216,7 +238,7 @@ def _parse(key: str, f: _Field, raw: Any, n_gains: int) -> Any:
             if not items:
                 raise ConfigError(bad)
         elif len(items) != want:
-            raise ConfigError(f"{key}={raw!r} is not valid: expected {want} comma-separated "
+            raise ConfigError(f"{key}={shown} is not valid: expected {want} comma-separated "
                               f"numbers, got {len(items)}")
         return [number(x) for x in items]
     v = number(raw)
@@ -305,26 +327,48 @@ class Scenario:
 
     # -- validation and overrides --------------------------------------------------------
     def validate(self) -> None:
-        loop = get_loop(self.data.get("loop", ""))
-        ref = self.data.setdefault("reference", {})
+        """Check every key as strictly as ``--set`` does: unknown keys and sections, values
+        of the wrong type or out of range are :class:`ConfigError` (with "did you mean")."""
+        d = self.data
+        if not isinstance(d, dict):
+            raise ConfigError(f"a scenario is a TOML table, got {shorten(d)}")
+        _check_structure(d)
+        for k in ("name", "description"):
+            if not isinstance(d.get(k, ""), str):
+                raise ConfigError(f"{k} = {shorten(d[k])} is not valid: expected a string")
+        if "name" not in d:
+            raise ConfigError("the scenario has no name; give name = \"...\"")
+        d.setdefault("description", "")
+        if "loop" not in d:
+            raise ConfigError(f"scenario {d['name']!r} lacks the key loop (start from a "
+                              f"built-in with base = \"fl3\" to give only what differs)")
+        if not isinstance(d["loop"], str):
+            raise ConfigError(f"loop = {shorten(d['loop'])} is not valid: expected one of "
+                              + ", ".join(_loop_names()))
+        loop = get_loop(d["loop"])
+        ref = d.setdefault("reference", {})
         ref.setdefault("kind", "circle")  # the paper's, and the first landing's files
+        ref["kind"] = _parse("reference.kind", SCENARIO_KEYS["reference.kind"], ref["kind"], 0)
         for key, f in SCENARIO_KEYS.items():
             sec, _, k = key.partition(".")
-            if (sec not in self.data or k not in self.data[sec]) and f.default is not _REQUIRED:
-                if not isinstance(self.data.setdefault(sec, {}), dict):
-                    raise ConfigError(f"[{sec}] must be a table of keys")
-                self.data[sec][k] = copy.deepcopy(f.default)
-            if sec not in self.data or k not in self.data[sec]:
-                raise ConfigError(f"scenario {self.data.get('name')!r} lacks the key {key}")
-            self.data[sec][k] = _parse(key, f, self.data[sec][k], loop.n_gains)
+            table = d.setdefault(sec, {})
+            if not isinstance(table, dict):
+                raise ConfigError(f"[{sec}] must be a table of keys")
+            if k not in table:
+                if f.default is _REQUIRED:
+                    raise ConfigError(f"scenario {d['name']!r} lacks the key {key} (start from "
+                                      "a built-in with base = \"fl3\" to give only what "
+                                      "differs)")
+                table[k] = copy.deepcopy(f.default)
+            table[k] = _parse(key, f, table[k], loop.n_gains)
         rkeys = reference_keys(ref["kind"])
         for k in list(ref):
             key = f"reference.{k}"
             if k == "kind":
                 continue
             if key not in rkeys:
-                raise ConfigError(f"{key} does not apply to reference.kind={ref['kind']}; "
-                                  f"its keys: {', '.join(rkeys)}")
+                raise ConfigError(f"{shorten(key)} does not apply to reference.kind="
+                                  f"{ref['kind']}; its keys: {', '.join(rkeys)}")
             ref[k] = _parse(key, rkeys[key], ref[k], loop.n_gains)
         self.__dict__.pop("_reference", None)
         self.reference.check_flyable()
@@ -388,9 +432,9 @@ class Scenario:
                     data["reference"]["kind"]))
                 close = difflib.get_close_matches(key, accepted, n=1)
                 hint = f" (did you mean {close[0]}?)" if close else ""
-                raise ConfigError(f"unknown key {key!r}{hint}; accepted: "
+                raise ConfigError(f"unknown key {shorten(key)}{hint}; accepted: "
                                   + ", ".join(accepted))
-            data[sec][k] = value
+            data.setdefault(sec, {})[k] = value
             done.append(f"{key}={value}")
         return Scenario(data, done)
 
@@ -475,11 +519,115 @@ def _split_assignment(text: str) -> tuple[str, str]:
     return key.strip(), value.strip()
 
 
+def _loop_names() -> list[str]:
+    from .loops import LOOPS
+
+    return list(LOOPS)
+
+
+def _sections() -> dict[str, set[str]]:
+    out: dict[str, set[str]] = {"reference": set()}
+    for key in SCENARIO_KEYS:
+        sec, _, k = key.partition(".")
+        out.setdefault(sec, set()).add(k)
+    for kind in REFERENCE_KINDS:
+        out["reference"] |= {k.partition(".")[2] for k in reference_keys(kind)}
+    out["reference"].add("kind")
+    return out
+
+
+def _check_structure(d: dict[str, Any]) -> None:
+    """Unknown top-level keys and sections, and sections that are not tables, are errors."""
+    sections = _sections()
+    leaves = {k: f"[{sec}] {k}" for sec, ks in sections.items() for k in ks}
+    for top, value in d.items():
+        if top in TOP_LEVEL:
+            continue
+        if top in sections:
+            if not isinstance(value, dict):
+                raise ConfigError(f"{top} = {shorten(value)} is not valid: expected a table "
+                                  f"[{top}] with keys {', '.join(sorted(sections[top]))}")
+            for k in value:
+                if k not in sections[top]:
+                    names = [f"{top}.{x}" for x in sorted(sections[top])]
+                    close = difflib.get_close_matches(f"{top}.{k}", names, n=1)
+                    hint = f" (did you mean {close[0]}?)" if close else ""
+                    raise ConfigError(f"unknown key {shorten(f'{top}.{k}')} in the scenario "
+                                      f"file{hint}; [{top}] accepts: {', '.join(names)}")
+            continue
+        if isinstance(value, dict):
+            close = difflib.get_close_matches(top, list(sections), n=1)
+            hint = f" (did you mean [{close[0]}]?)" if close else ""
+            raise ConfigError(f"unknown section [{shorten(top, 40)}]{hint}; accepted: "
+                              + ", ".join(f"[{x}]" for x in sections))
+        close = difflib.get_close_matches(top, list(TOP_LEVEL) + ["base"], n=1)
+        if not close:
+            close = [leaves[c] for c in difflib.get_close_matches(top, list(leaves), n=1)]
+        hint = f" (did you mean {close[0]}?)" if close else ""
+        raise ConfigError(f"unknown key {shorten(top, 40)} in the scenario file{hint}; "
+                          "accepted at the top: base, " + ", ".join(TOP_LEVEL)
+                          + ", then the sections " + ", ".join(f"[{x}]" for x in sections))
+
+
 def _read_toml(path: Path) -> dict[str, Any]:
     try:
-        return tomllib.loads(path.read_text())
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"cannot read scenario file {path}: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"scenario file {path} is not UTF-8 text (byte "
+                          f"0x{raw[exc.start]:02x} at offset {exc.start}); TOML files are "
+                          "UTF-8") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"scenario file {path} is not valid TOML: {exc}") from None
+        raise ConfigError(f"scenario file {path} is not valid TOML: "
+                          + str(exc).replace("\n", " ")) from None
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        import json
+
+        return json.dumps(v)  # a JSON string is a TOML basic string
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {type(v).__name__}")
+
+
+def _toml_key(k: str) -> str:
+    import json
+    import re
+
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
+def to_toml(data: dict[str, Any]) -> str:
+    """A scenario's nested dict as TOML text (that :func:`load_scenario` reads back equal)."""
+    lines = []
+    for k, v in data.items():
+        if not isinstance(v, dict):
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines.append(f"\n[{_toml_key(k)}]")
+            for kk, vv in v.items():
+                if isinstance(vv, dict):
+                    continue  # a scenario has no sub-tables
+                lines.append(f"{_toml_key(kk)} = {_toml_value(vv)}")
+    return "\n".join(lines) + "\n"
 
 
 def _resolve_base(data: dict[str, Any], seen: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -492,14 +640,15 @@ def _resolve_base(data: dict[str, Any], seen: tuple[str, ...] = ()) -> dict[str,
                           "scenario")
     files = builtin_scenarios()
     if base not in files or base in seen:
-        raise ConfigError(f"base = {base!r} is not valid: expected one of {', '.join(files)}"
+        raise ConfigError(f"base = {shorten(base)} is not valid: expected one of "
+                          f"{', '.join(files)}"
                           + (" (a scenario cannot be its own base)" if base in seen else ""))
     merged = _resolve_base(_read_toml(files[base]), seen + (base,))
     for key, value in data.items():
         if isinstance(value, dict) and isinstance(merged.get(key), dict):
             sec = merged[key]
             if key == "reference" and value.get("kind", sec.get("kind", "circle")) != \
-                    sec.get("kind", "circle"):
+                    sec.get("kind", "circle") and isinstance(value.get("kind"), str):
                 sec = {}  # another kind of path: none of the base's keys apply
             merged[key] = {**sec, **value}
         else:
@@ -515,13 +664,25 @@ def load_scenario(name_or_path: str | Path | Scenario, overrides: list[str] | No
     else:
         files = builtin_scenarios()
         path = files.get(str(name_or_path))
+        builtin = path is not None
         if path is None:
             p = Path(name_or_path)
-            if p.suffix == ".toml" and p.is_file():
+            text = str(name_or_path)
+            if p.suffix == ".toml" or "/" in text or os.sep in text or p.exists():
+                if not p.exists():
+                    raise ConfigError(f"scenario file {shorten(text, 200)} does not exist; "
+                                      f"give an existing .toml file or one of "
+                                      f"{', '.join(files)}")
+                if p.is_dir():
+                    raise ConfigError(f"cannot read scenario file {p}: it is a directory")
                 path = p
             else:
-                raise ConfigError(f"unknown scenario {str(name_or_path)!r}; accepted: "
+                raise ConfigError(f"unknown scenario {shorten(text)}; accepted: "
                                   f"{', '.join(files)} or a path to a .toml file")
-        sc = Scenario(_resolve_base(_read_toml(path), (path.stem,) if path in files.values()
-                                    else ()))
+        data = _read_toml(path)
+        if not builtin:
+            data.setdefault("name", path.stem)  # the file's own name, not its base's
+            if "base" in data:
+                data.setdefault("description", f"{path.name}: {data['base']} with changes")
+        sc = Scenario(_resolve_base(data, (path.stem,) if builtin else ()))
     return sc.with_overrides(overrides) if overrides else sc

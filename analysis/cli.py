@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
+import sys
 from typing import Any
 
-from tiltalloc.alloc.errors import ConfigError, SimulationError
+from tiltalloc.alloc.errors import SimulationError
+from tiltalloc.alloc.io import check_output_path, json_safe, write_text
 from tiltalloc.alloc.scenario import load_scenario
 
 from .drift import drift_analysis, resolve_scenario
@@ -155,19 +156,22 @@ def run_cli(args) -> int:
     """Entry point of ``tiltalloc analyze`` (``args``: scenario, allocator, sets, json)."""
     path = getattr(args, "json", None)
     if path:
-        d = Path(path).resolve().parent
-        if not d.is_dir():
-            raise ConfigError(f"cannot write {path}: directory {d} does not exist")
+        check_output_path(path)
+    quiet = getattr(args, "quiet", False)
     sc = load_scenario(args.scenario, list(getattr(args, "sets", []) or []))
     sc = resolve_scenario(sc, getattr(args, "allocator", None))
     results = analyze(sc)
-    print(format_summary(results))
+    if not quiet:
+        print(format_summary(results))
     failed = isinstance(results["drift"], Exception)
     if path:
         doc = {"scenario": sc.name, "allocator": sc.allocator_name,
                "overrides": sc.overrides,
                **{k: ({"error": str(v)} if isinstance(v, Exception) else v.to_dict())
                   for k, v in results.items()}}
-        Path(path).write_text(json.dumps(doc, indent=1, allow_nan=False))
-        print(f"\nwrote {path}")
+        write_text(path, json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n")
+        if not quiet:
+            print(f"\nwrote {path}")
+    if failed:
+        print(f"tiltalloc: the drift analysis failed: {results['drift']}", file=sys.stderr)
     return 1 if failed else 0

@@ -16,7 +16,6 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -300,16 +299,22 @@ def run_cli(args) -> int:
     """
     from tiltalloc.alloc import load_scenario
     from tiltalloc.alloc.io import check_output_path as _check_writable
+    from tiltalloc.alloc.io import json_safe, write_text
 
-    sc = load_scenario(args.scenario, args.sets)
-    names = check_allocators(sc, args.allocators.split(","))
     if args.json:
         _check_writable(args.json)
-    cmp = compare(sc, names, duration=args.duration, progress=not args.no_progress)
-    print(cmp.table())
+    sc = load_scenario(args.scenario, args.sets)
+    names = check_allocators(sc, args.allocators.split(","))
+    quiet = getattr(args, "quiet", False)
+    cmp = compare(sc, names, duration=args.duration,
+                  progress=not args.no_progress and not quiet and sys.stderr.isatty())
+    if not quiet:
+        print(cmp.table())
     if args.json:
-        Path(args.json).write_text(json.dumps(cmp.to_dict(), indent=1, allow_nan=False))
-        print(f"wrote {args.json}")
+        write_text(args.json, json.dumps(json_safe(cmp.to_dict()), indent=1, allow_nan=False)
+                   + "\n")
+        if not quiet:
+            print(f"wrote {args.json}")
     failed = [r for r in cmp.rows if r.error]
     if failed:
         print(f"tiltalloc: {len(failed)} run(s) failed: "

@@ -210,14 +210,19 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         final_split=float(split[-1]), split_rate=rate,
         final_dq=float(abs(q1[-1] - q2[-1])), final_q1=float(q1[-1]), final_q2=float(q2[-1]),
         first_limit_time=s["first_limit_time"], time_at_limit=float(s["time_at_limit"]),
-        min_omega=float(s["min_omega"]), mean_effort=mean_effort,
-        steps_per_second=float(s["steps_per_second"]), fallbacks=int(s["fallbacks"]),
+        min_omega=_num(s["min_omega"]), mean_effort=mean_effort,
+        steps_per_second=_num(s["steps_per_second"]), fallbacks=int(s["fallbacks"]),
         compiled=bool(s["compiled"]),
     )
     if timing is not None:
         m.alloc_median_us, m.alloc_worst_us = timing[0] * 1e6, timing[1] * 1e6
     m.verdict, m.reason = verdict(m)
     return m
+
+
+def _num(x) -> float:
+    """A summary number; the summary says None where a value does not exist."""
+    return math.nan if x is None else float(x)
 
 
 def failed_metrics(scenario: str, allocator: str, duration: float, error: str) -> RunMetrics:

@@ -30,9 +30,14 @@ def run_cli(args) -> int:
         raise ConfigError(f"cannot write {out}: it is a directory; give a file name "
                           "such as report.pdf")
     _check_writable(out)
+    if os.environ.get("SOURCE_DATE_EPOCH") == "":
+        # empty means unset (as most tools read it); the PDF writer would choke on it
+        del os.environ["SOURCE_DATE_EPOCH"]
     source_date()  # a bad SOURCE_DATE_EPOCH fails here, before any simulation
+    quiet = getattr(args, "quiet", False)
+    say = (lambda *a, **k: None) if quiet else print
     info = build_report(out, quick=bool(args.quick),
-                        progress=not getattr(args, "no_progress", False) and sys.stderr.isatty(),
-                        log=print)
-    print(f"{len(info.pages)} pages: " + "; ".join(info.pages))
+                        progress=not getattr(args, "no_progress", False) and not quiet
+                        and sys.stderr.isatty(), log=say)
+    say(f"{len(info.pages)} pages: " + "; ".join(info.pages))
     return 0

@@ -1,7 +1,10 @@
 """The ``tiltalloc`` command line (design section 9).
 
 Bad input exits with status 2 and one line saying what is wrong and what is accepted; a run
-that stops on a numerical failure exits with status 1 after writing what it has.  This is
+that stops on a numerical failure exits with status 1 after writing what it has.  SIGINT and
+SIGTERM end any command alike: child processes are stopped, every output is either complete
+or absent, and the exit status is 130 or 143 with the one line ``tiltalloc: interrupted``.
+A closed standard output (``| head``) ends the command quietly.  This is
 the top layer: ``compare`` and ``analyze`` come from :mod:`tiltalloc.analysis`, ``report``
 from :mod:`tiltalloc.reports`, each imported only when its command runs.
 """
@@ -9,10 +12,14 @@ from :mod:`tiltalloc.reports`, each imported only when its command runs.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
 import sys
+import time
 from collections.abc import Sequence
 
-from .alloc.errors import ConfigError, TiltallocError
+from .alloc.errors import ConfigError, TiltallocError, shorten
 
 __all__ = ["main", "build_parser"]
 
@@ -26,7 +33,7 @@ def _positive_float(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        raise argparse.ArgumentTypeError(f"{shorten(text)} is not a number") from None
     if not v > 0 or v != v or v == float("inf"):
         raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
     return v
@@ -36,9 +43,20 @@ def _positive_int(text: str) -> int:
     try:
         v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        raise argparse.ArgumentTypeError(f"{shorten(text)} is not an integer") from None
     if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 1")
+        raise argparse.ArgumentTypeError(f"{shorten(text)} must be an integer >= 1")
+    return v
+
+
+def _every(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{shorten(text)} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{shorten(text)} must be an integer >= 0 "
+                                         "(0: automatic)")
     return v
 
 
@@ -49,7 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p.add_argument("--version", action="version", version=f"tiltalloc {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    sub.add_parser("scenarios", help="list the built-in scenarios, allocators and --set keys")
+    sc = sub.add_parser("scenarios", help="list the built-in scenarios, allocators and --set "
+                        "keys")
+    sc.add_argument("--show", metavar="NAME", help="print a scenario (built-in or file), fully "
+                    "resolved, as TOML that loads back unchanged")
 
     def common(sp, allocator=True):
         sp.add_argument("scenario", help="fl3, gait, fl4 or a path to a scenario .toml")
@@ -62,10 +83,12 @@ def build_parser() -> argparse.ArgumentParser:
     common(s)
     s.add_argument("--duration", type=_positive_float, help="simulated time [s]")
     s.add_argument("--dt", type=_positive_float, help="ode3 step [s]")
-    s.add_argument("--every", type=_positive_int, help="record every N-th step")
-    s.add_argument("--csv", metavar="FILE", help="write the time series as CSV")
-    s.add_argument("--json", metavar="FILE", help="write summary, parameters and series as JSON")
+    s.add_argument("--every", type=_every, help="record every N-th step (0: automatic)")
+    s.add_argument("--csv", metavar="FILE", help="write the time series as CSV (- for stdout)")
+    s.add_argument("--json", metavar="FILE", help="write summary, parameters and series as JSON "
+                   "(- for stdout)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.add_argument("--quiet", action="store_true", help="print only errors")
 
     c = sub.add_parser("compare", help="run one scenario with several allocators")
     common(c, allocator=False)
@@ -73,21 +96,30 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--duration", type=_positive_float, help="simulated time [s]")
     c.add_argument("--json", metavar="FILE", help="write the table as JSON")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    c.add_argument("--quiet", action="store_true", help="print only errors")
 
     a = sub.add_parser("analyze", help="linear, saturation and drift analysis of a scenario")
     common(a)
     a.add_argument("--json", metavar="FILE", help="write the analysis as JSON")
+    a.add_argument("--quiet", action="store_true", help="print only errors")
 
     r = sub.add_parser("report", help="write the PDF report on the built-in scenarios")
     r.add_argument("--out", default="tiltalloc-report.pdf", metavar="FILE", help="PDF path")
     r.add_argument("--quick", action="store_true", help="shorter runs (for CI)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--quiet", action="store_true", help="print only errors")
     return p
 
 
 def _cmd_scenarios(args) -> int:
     from .alloc.allocators import describe_allocators
-    from .alloc.scenario import SCENARIO_KEYS, builtin_scenarios, load_scenario
+    from .alloc.scenario import SCENARIO_KEYS, builtin_scenarios, load_scenario, to_toml
 
+    if args.show:
+        sc = load_scenario(args.show)
+        print(f"# {sc.name}, fully resolved (tiltalloc scenarios --show {args.show})")
+        print(to_toml(sc.data), end="")
+        return 0
     print("scenarios:")
     for name in builtin_scenarios():
         sc = load_scenario(name)
@@ -109,51 +141,234 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from .alloc.io import check_output_path
+    from .alloc.io import STDOUT, check_output_paths
     from .alloc.scenario import load_scenario
     from .alloc.simulator import simulate
+    from .alloc.status import Status
 
     sc = load_scenario(args.scenario, args.sets)
-    for path in (args.csv, args.json):
-        if path:
-            check_output_path(path)
+    check_output_paths({"--csv": args.csv, "--json": args.json}, allow_stdout=True)
+    to_stdout = STDOUT in (args.csv, args.json)
     res = simulate(sc, args.allocator, duration=args.duration, dt=args.dt, every=args.every,
-                   progress=not args.no_progress)
+                   progress=_progress(args))
+    # the summary goes to stderr when stdout carries a file
+    say = _say(args, sys.stderr if to_stdout else sys.stdout)
     s = res.summary()
     lim = ("never" if s["first_limit_time"] is None
            else f"{s['time_at_limit']:.4g} s (first at t = {s['first_limit_time']:.4g} s)")
-    print(f"{s['scenario']} + {s['allocator']}: {s['status']}, t_end = {s['t_end']:.6g} s, "
-          f"{s['steps']} steps at {s['steps_per_second'] / 1e6:.2f} M steps/s"
-          f"{'' if s['compiled'] else ' (Python allocator loop)'}")
-    print(f"  final error     {s['final_error']:.3e} m   (max {s['max_error']:.3g} m)")
-    print(f"  omega^2 final   {s['final_q1']:.6g}, {s['final_q2']:.6g}   "
-          f"|q1-q2|/(q1+q2) = {s['final_split_ratio']:.4f}")
-    print(f"  split angle     {s['final_split_angle']:+.4f} rad   min omega {s['min_omega']:.4g}")
-    print(f"  at a limit      {lim}")
-    print(f"  allocations     {s['allocations']} ({s['fallbacks']} fallbacks, "
-          f"{s['at_bound']} at a bound)")
-    if s["fault_time"] is not None:
+    say(f"{s['scenario']} + {s['allocator']}: {s['status']}, t_end = {_f(s['t_end'], '.6g')} s, "
+        f"{s['steps']} steps{_speed(s['steps_per_second'], s['steps'])}"
+        f"{'' if s['compiled'] else ' (Python allocator loop)'}")
+    say(f"  final error     {_f(s['final_error'], '.3e')} m   (max {_f(s['max_error'], '.3g')} m)")
+    say(f"  omega^2 final   {_f(s['final_q1'], '.6g')}, {_f(s['final_q2'], '.6g')}   "
+        f"|q1-q2|/(q1+q2) = {_f(s['final_split_ratio'], '.4f')}")
+    say(f"  split angle     {_f(s['final_split_angle'], '+.4f')} rad   min omega "
+        f"{_f(s['min_omega'], '.4g')}")
+    say(f"  at a limit      {lim}")
+    say(f"  allocations     {s['allocations']} ({s['fallbacks']} fallbacks, "
+        f"{s['at_bound']} at a bound)")
+    if s.get("fault_time") is not None:
         if s["fault_recovered"]:
-            print(f"  fault           at t = {s['fault_time']:.4g} s, recovered after "
-                  f"{s['recovery_time']:.4g} s (peak error {s['fault_peak_error']:.3g} m, "
-                  f"then RMS {s['recovered_error']:.3g} m)")
+            say(f"  fault           at t = {s['fault_time']:.4g} s, recovered after "
+                f"{_f(s['recovery_time'], '.4g')} s (peak error "
+                f"{_f(s['fault_peak_error'], '.3g')} m, then RMS {_f(s['recovered_error'], '.3g')} m)")
         else:
-            print(f"  fault           at t = {s['fault_time']:.4g} s, NOT recovered "
-                  f"(peak error {s['fault_peak_error']:.3g} m, final {s['final_error']:.3g} m)")
-    if args.csv:
-        res.to_csv(args.csv)
-        print(f"  wrote {args.csv} ({len(res.data)} rows)")
-    if args.json:
-        res.to_json(args.json)
-        print(f"  wrote {args.json}")
+            say(f"  fault           at t = {s['fault_time']:.4g} s, NOT recovered "
+                f"(peak error {_f(s['fault_peak_error'], '.3g')} m, final "
+                f"{_f(s['final_error'], '.3g')} m)")
+    failed = []
+    # each output on its own: a CSV that cannot be written does not cost the JSON
+    for path, write, what in ((args.csv, res.to_csv, f"({len(res.data)} rows)"),
+                              (args.json, res.to_json, "")):
+        if not path:
+            continue
+        try:
+            write(path)
+        except (TiltallocError, OSError) as exc:
+            failed.append(str(exc) if isinstance(exc, TiltallocError)
+                          else f"cannot write {path}: {exc.strerror or exc}")
+            continue
+        if path != STDOUT:
+            say(f"  wrote {path} {what}".rstrip())
+    for msg in failed:
+        print(f"tiltalloc: {msg}", file=sys.stderr)
+    if res.status == Status.INTERRUPTED:
+        raise KeyboardInterrupt  # outputs are written (complete, up to the interrupt)
     if not res.ok:
         print(f"tiltalloc: {res.message}", file=sys.stderr)
         return 1
-    return 0
+    if res.message:  # e.g. a user allocator's bad results, taken as fallbacks
+        print(f"tiltalloc: warning: {res.message}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _f(x, fmt: str) -> str:
+    """A summary number, ``-`` where it does not exist (never ``nan``)."""
+    return "-" if x is None else format(x, fmt)
+
+
+def _speed(sps, steps) -> str:
+    if sps is None or not steps:
+        return ""
+    if sps >= 1e6:
+        return f" at {sps / 1e6:.2f} M steps/s"
+    if sps >= 1e3:
+        return f" at {sps / 1e3:.3g} k steps/s"
+    return f" at {sps:.3g} steps/s"
+
+
+def _progress(args) -> bool:
+    """Progress bars only on a terminal, and not with --no-progress or --quiet."""
+    return (not getattr(args, "no_progress", False) and not getattr(args, "quiet", False)
+            and sys.stderr.isatty())
+
+
+def _say(args, stream=None):
+    if getattr(args, "quiet", False):
+        return lambda *a, **k: None
+    return lambda text="": print(text, file=stream or sys.stdout)
+
+
+# -- signals ----------------------------------------------------------------------------
+
+class _Signals:
+    """SIGTERM behaves as SIGINT (a KeyboardInterrupt in the main thread), and the signal
+    received is remembered, so that an interrupt a library swallowed, or that surfaced as
+    another exception, still ends the command as interrupted."""
+
+    def __init__(self):
+        self.received: int | None = None
+        self._old: dict[int, object] = {}
+
+    def _handler(self, signum, frame):
+        if self.received is None:
+            self.received = signum
+        raise KeyboardInterrupt
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(ValueError, OSError):  # not the main thread
+                old = signal.getsignal(sig)
+                if sig == signal.SIGINT and old is signal.SIG_IGN:
+                    continue  # started in the background with SIGINT ignored: keep it so
+                self._old[sig] = old
+                signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            with contextlib.suppress(ValueError, OSError, TypeError):
+                signal.signal(sig, old)
+        return False
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (Linux /proc; elsewhere multiprocessing's children)."""
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        import multiprocessing
+
+        return [p.pid for p in multiprocessing.active_children()]
+    parent: dict[int, int] = {}
+    for name in entries:
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat") as fh:
+                parent[int(name)] = int(fh.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out += kids
+        todo += kids
+    return out
+
+
+def _stop_children(grace: float = 3.0) -> None:
+    """Stop every process this command started (whatever engine started them): SIGTERM,
+    then SIGKILL after ``grace`` seconds; reap our own children."""
+    me = os.getpid()
+    kids = _descendants(me)
+    if not kids:
+        return
+    for k in kids:
+        with contextlib.suppress(OSError):
+            os.kill(k, signal.SIGTERM)
+    deadline = time.monotonic() + grace
+    while time.monotonic() < deadline:
+        _reap()
+        alive = [k for k in kids if _alive(k)]
+        if not alive:
+            return
+        time.sleep(0.05)
+    for k in kids:
+        with contextlib.suppress(OSError):
+            os.kill(k, signal.SIGKILL)
+    time.sleep(0.05)
+    _reap()
+
+
+def _reap() -> None:
+    with contextlib.suppress(ChildProcessError, OSError):
+        while os.waitpid(-1, os.WNOHANG)[0] > 0:
+            pass
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        try:
+            os.kill(pid, 0)
+        except OSError:
+            return False
+        return True
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: point stdout at /dev/null so that the final flush is silent."""
+    with contextlib.suppress(Exception):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    with _Signals() as sigs:
+        try:
+            rc = _dispatch(args)
+        except KeyboardInterrupt:
+            rc = -1
+        except BrokenPipeError:
+            _quiet_stdout()
+            return 141
+        except ConfigError as exc:
+            if sigs.received is None:
+                print(f"tiltalloc: error: {exc}", file=sys.stderr)
+                return 2
+            rc = -1
+        except Exception:
+            if sigs.received is None:
+                raise
+            rc = -1  # the interrupt surfaced as another error (e.g. zlib.error in a writer)
+        if rc == -1 or sigs.received is not None:
+            # interrupted, or an interrupt a library swallowed: stop what we started, and
+            # exit as interrupted (outputs are complete or absent: the writers are atomic)
+            with contextlib.suppress(KeyboardInterrupt):
+                _stop_children()
+            sig = sigs.received or signal.SIGINT
+            with contextlib.suppress(Exception):
+                print("tiltalloc: interrupted", file=sys.stderr)
+            return 128 + int(sig)
+        return rc
+
+
+def _dispatch(args) -> int:
     try:
         if args.command == "scenarios":
             return _cmd_scenarios(args)
@@ -168,15 +383,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "report":
             from .reports.cli import run_cli
             return int(run_cli(args) or 0)
-    except ConfigError as exc:
-        print(f"tiltalloc: error: {exc}", file=sys.stderr)
-        return 2
+    except ConfigError:
+        raise
     except TiltallocError as exc:
         print(f"tiltalloc: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("tiltalloc: interrupted", file=sys.stderr)
-        return 130
     return 0
 
 

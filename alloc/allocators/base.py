@@ -25,7 +25,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..errors import ConfigError, UnknownAllocatorError
+from ..errors import ConfigError, UnknownAllocatorError, shorten
 from ..status import Status
 from . import kernel
 from .kernel import AT_BOUND, FALLBACK, NONFINITE, OK, SINGULAR, STATUS_NAMES
@@ -179,7 +179,7 @@ def make_allocator(name: str | Allocator, loop: str | None = None, **options) ->
             if name.startswith("qp-"):
                 hint = " (a qp-<backend> needs that qpsolvers backend installed)"
             raise UnknownAllocatorError(
-                f"unknown allocator {name!r}{hint}; available: {', '.join(names)}")
+                f"unknown allocator {shorten(name)}{hint}; available: {', '.join(names)}")
         alloc = _REGISTRY[name](**options)
     if loop is not None and loop not in alloc.loops:
         raise ConfigError(f"allocator {alloc.name!r} does not apply to the {loop} loop; "

@@ -308,6 +308,15 @@ try:
 except ImportError:  # pragma: no cover - osqp is a declared dependency
     _osqp = None
 
+
+def _raise_if_interrupted(res) -> None:
+    """OSQP installs its own SIGINT handler for the length of a solve and reports a Ctrl-C
+    as the status OSQP_SIGINT instead of letting Python see it (a documented behaviour of
+    its interrupt listener); without this the interrupt would be lost and the run go on."""
+    if res.info.status_val == _osqp.SolverStatus.OSQP_SIGINT:
+        raise KeyboardInterrupt
+
+
 if _osqp is not None:
 
     @register("qp-osqp")
@@ -402,6 +411,7 @@ if _osqp is not None:
                 Ax[idx] = wv[:, None] * B
                 s.update(q=q, l=lo_x, u=hi_x, Px=Px, Ax=Ax)
             res = s.solve(raise_error=False)
+            _raise_if_interrupted(res)
             if res.info.status_val != _osqp.SolverStatus.OSQP_SOLVED:
                 # ADMM stalled short of 1e-10 (curvature ratios reach ~1e11 with eps = 1e-6
                 # and small weights): once more from a cold start with a looser ADMM
@@ -412,6 +422,7 @@ if _osqp is not None:
                                   alpha=1.0)
                 s.warm_start(x=np.zeros(n + 2), y=np.zeros(n + 2))
                 res = s.solve(raise_error=False)
+                _raise_if_interrupted(res)
                 s.update_settings(eps_abs=self._settings["eps_abs"],
                                   eps_rel=self._settings["eps_rel"],
                                   alpha=self._settings.get("alpha", 1.6))

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..allocators import kernel as K
 from ..allocators.base import AllocationProblem, Allocator, make_allocator
-from ..errors import ConfigError
+from ..errors import ConfigError, shorten
 from ..loops import dispatch as D
 from ..loops import realism as RL
 from ..loops.base import P_MEASURE, P_PERIOD, P_RECX, P_STEPX
@@ -27,10 +27,15 @@ from ..status import Status
 from . import integrator as I
 from .result import SimulationResult
 
-__all__ = ["simulate", "ClosedLoop", "MAX_AUTO_ROWS"]
+__all__ = ["simulate", "ClosedLoop", "MAX_AUTO_ROWS", "MAX_STEPS", "MAX_ROWS", "MAX_BYTES"]
 
 MAX_AUTO_ROWS = 200_000
 CHUNK_STEPS = 200_000
+# Ceilings of one run (README "Limits"): past them a run is bad input, refused before it
+# starts, with a message saying which option lowers it.
+MAX_STEPS = 10**9
+MAX_ROWS = 5 * 10**7
+MAX_BYTES = 4 * 2**30
 
 _WHY = {
     Status.SINGULAR: "the effectiveness B became singular (B B^T not invertible: both "
@@ -73,6 +78,8 @@ class ClosedLoop:
         n_state = len(scenario.initial_state())
         self._ds = np.zeros(n_state)
         self._m = np.zeros(n_state)
+        self._sing_tol = float(K.default_parameters()[K.A_SING_TOL])
+        self.problems: list[str] = []
 
     @property
     def n_input(self) -> int:
@@ -91,17 +98,61 @@ class ClosedLoop:
                                  self.hi[:n].copy(), self.up[:n].copy(), float(t))
 
     def step_control(self, t: float, s: np.ndarray) -> Status:
-        """Allocate at (t, s) into ``self.u``; return the status (never integrate NaN).  The
-        controller sees the measured state."""
+        """Allocate at (t, s) into ``self.u``; return the status (never integrate NaN).
+        The controller sees the measured state.
+
+        The checks every method shares come first (non-finite problem, singular
+        effectiveness: the compiled kernels make the same ones); a result the method
+        returns that cannot be used -- not an :class:`AllocationResult`, ``u`` of the wrong
+        shape or not finite, a status outside :class:`Status`, or an exception -- is a
+        ``FALLBACK`` to the pseudo-inverse clipped to the bounds, and :attr:`problems`
+        keeps the first message, naming the method.
+        """
         prob = self.problem(t, s, measured=True)
-        res = self.allocator.allocate(prob)
         n = prob.n
-        u = np.asarray(res.u, dtype=float)
-        status = Status(int(res.status))
-        if u.shape != (n,) or not np.all(np.isfinite(u)):
-            # a user's method returned something unusable: never integrate NaN
-            status = Status.NONFINITE
-            u = np.zeros(n)
+        if not (np.all(np.isfinite(prob.B)) and np.all(np.isfinite(prob.nu))):
+            self.u[:n] = np.clip(0.0, prob.lo, prob.hi) if np.all(prob.lo <= prob.hi) else 0.0
+            return Status.NONFINITE
+        if K.effectiveness_singular(n, np.ascontiguousarray(prob.B), self._sing_tol):
+            self.u[:n] = 0.0
+            return Status.SINGULAR
+        why = ""
+        try:
+            res = self.allocator.allocate(prob)
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as exc:  # noqa: BLE001 - a method's failure is a fallback
+            res, why = None, f"raised {type(exc).__name__}: {exc}"
+        status = Status.FALLBACK
+        if not why:
+            u = getattr(res, "u", None)
+            code = getattr(res, "status", None)
+            if res is None or u is None or code is None:
+                why = f"returned {shorten(res, 40)}, not an AllocationResult"
+            else:
+                try:
+                    u = np.asarray(u, dtype=float)
+                except (TypeError, ValueError):
+                    u = None
+                if u is None or u.shape != (n,):
+                    why = (f"returned u of shape {getattr(u, 'shape', '?')}, expected "
+                           f"({n},)")
+                elif not np.all(np.isfinite(u)):
+                    why = "returned a u that is not finite"
+                elif (isinstance(code, bool) or not isinstance(code, (int, np.integer))
+                      or int(code) not in _RESULT_CODES):
+                    why = (f"returned status {shorten(code, 20)}, expected one of "
+                           + ", ".join(f"{int(c)} ({c.label})" for c in _RESULT_CODES))
+                else:
+                    status = Status(int(code))
+        if why:
+            if not self.problems:
+                who = self.allocator.name or type(self.allocator).__name__
+                self.problems.append(f"allocator {who!r} {why} at t = {t:.6g} s: used the "
+                                     "pseudo-inverse clipped to the bounds (status fallback)")
+            u = np.clip(np.linalg.pinv(prob.B) @ prob.nu, prob.lo, prob.hi)
+            if not np.all(np.isfinite(u)):
+                u = np.zeros(n)
         self.u[:n] = u
         return status
 
@@ -243,12 +294,11 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     alloc.reset()
 
     h = sc.get("sim.dt")
-    n_steps = max(1, int(round(sc.get("sim.duration") / h)))
-    ev = sc.get("sim.every") or max(1, math.ceil(n_steps / MAX_AUTO_ROWS))
-    n_rows = n_steps // ev + 2
     P = sc.parameter_vector()
     X = RL.new_state(P)
     cols = loop.columns(I.COMMON_COLUMNS, I.REALISM_COLUMNS if P[P_RECX] != 0.0 else ())
+    n_steps, ev = _check_size(sc.get("sim.duration"), h, sc.get("sim.every"), len(cols))
+    n_rows = n_steps // ev + 2
     out = np.zeros((n_rows + 1, len(cols)))
     info = I.new_info()
     RP = sc.reference_parameters()
@@ -302,11 +352,23 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     else:
         steps_done = int(round(info[I.I_STOP_T] / h))
 
+    # A stop on a non-finite state keeps the last finite state: rows whose derived columns
+    # overflowed (omega^2 of a huge omega, ...) are dropped, so no file gets nan or inf.
+    dropped = 0
+    while rows > 0 and not np.all(np.isfinite(out[rows - 1])):
+        rows -= 1
+        dropped += 1
+    if dropped and stop == Status.OK:
+        stop = Status.NONFINITE
+        info[I.I_STOP_T] = out[rows, 0]
     stop_time, message = None, ""
     if stop != Status.OK:
         stop_time = float(info[I.I_STOP_T])
         message = (f"run stopped at t = {stop_time:.4g} s: {_WHY[stop]}; kept {rows} rows up "
-                   "to there")
+                   "to there" + (f" ({dropped} row(s) with non-finite values left out)" if dropped
+                                  else ""))
+    if not use_kernel and stepper.problems:
+        message = "; ".join(filter(None, [message, *stepper.problems]))
     counters = {
         "allocations": int(info[I.I_NALLOC]),
         "fallbacks": int(info[I.I_NFALLBACK]),
@@ -321,6 +383,32 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     return SimulationResult(sc, alloc.name or type(alloc).__name__, cols, out[:rows].copy(), h,
                             ev, n_steps, steps_done, wall, stop, stop_time, message, counters,
                             use_kernel)
+
+
+_RESULT_CODES = (Status.OK, Status.AT_BOUND, Status.FALLBACK, Status.SINGULAR,
+                 Status.NONFINITE)
+
+
+def _check_size(duration: float, dt: float, every: int, n_cols: int) -> tuple[int, int]:
+    """Steps and recording interval of a run, refused past :data:`MAX_STEPS`,
+    :data:`MAX_ROWS` or :data:`MAX_BYTES` (bad input, before any work)."""
+    steps = duration / dt
+    if not steps < MAX_STEPS + 0.5:  # also inf and nan
+        raise ConfigError(f"sim.duration / sim.dt = {duration:g} / {dt:g} = {steps:.3g} steps "
+                          f"exceeds the ceiling of {MAX_STEPS:.0e} steps; lower sim.duration "
+                          "(--duration) or raise sim.dt (--dt)")
+    n_steps = max(1, int(round(steps)))
+    ev = int(every) if every else max(1, math.ceil(n_steps / MAX_AUTO_ROWS))
+    ev = min(ev, n_steps)  # every beyond the run records its first and last rows only
+    n_rows = n_steps // ev + 2
+    n_bytes = (n_rows + 1) * n_cols * 8
+    if n_rows > MAX_ROWS or n_bytes > MAX_BYTES:
+        least = max(math.ceil(n_steps / MAX_ROWS), math.ceil(n_steps * n_cols * 8 / MAX_BYTES))
+        raise ConfigError(f"recording every {ev} step(s) of {n_steps} steps gives {n_rows} rows "
+                          f"({n_bytes / 2**30:.3g} GiB), beyond the ceiling of {MAX_ROWS:.0e} "
+                          f"rows or {MAX_BYTES // 2**30} GiB; raise sim.every (--every) to at "
+                          f"least {least}, or give 0 for automatic")
+    return n_steps, ev
 
 
 def _progress(total: int, enabled: bool, desc: str):

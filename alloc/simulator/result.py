@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import SimulationError
-from ..io import json_safe
+from ..io import atomic_writer, json_safe, write_text
 from ..scenario import Scenario
 from ..status import Status
 
@@ -112,12 +112,26 @@ class SimulationResult:
         return self
 
     def summary(self) -> dict[str, Any]:
-        """The headline numbers of the run (what ``tiltalloc simulate`` prints)."""
-        last = self.data[-1]
-        col = {c: last[i] for i, c in enumerate(self.columns)}
-        q1, q2 = col["omega1"] ** 2, col["omega2"] ** 2
+        """The headline numbers of the run (what ``tiltalloc simulate`` prints).
+
+        A value that does not exist (a run stopped before its first row, an omega^2 that
+        overflows) is ``None``, never nan or inf.
+        """
+        with np.errstate(all="ignore"):
+            return self._summary()
+
+    def _summary(self) -> dict[str, Any]:
         c = self.counters
-        return {
+        if len(self.data) == 0:
+            col = {name: math.nan for name in self.columns}
+            max_err, min_w = math.nan, math.nan
+        else:
+            col = {name: float(v) for name, v in zip(self.columns, self.data[-1], strict=True)}
+            max_err = float(np.max(self["err"]))
+            min_w = float(min(np.min(self["omega1"]), np.min(self["omega2"])))
+        q1, q2 = col["omega1"] ** 2, col["omega2"] ** 2
+        ratio = abs(q1 - q2) / (q1 + q2) if q1 + q2 > 0 else 0.0
+        out = {
             "scenario": self.scenario.name,
             "loop": self.scenario.loop.name,
             "allocator": self.allocator,
@@ -126,13 +140,12 @@ class SimulationResult:
             "message": self.message,
             "t_end": float(col["t"]),
             "final_error": float(col["err"]),
-            "max_error": float(np.max(self["err"])),
+            "max_error": max_err,
             "final_q1": float(q1),
             "final_q2": float(q2),
-            "final_split_ratio": float(abs(q1 - q2) / (q1 + q2)) if q1 + q2 > 0 else 0.0,
+            "final_split_ratio": float(ratio),
             "final_split_angle": float(col["split"]),
-            "min_omega": (c["min_omega"] if c.get("min_omega") is not None
-                          else float(min(np.min(self["omega1"]), np.min(self["omega2"])))),
+            "min_omega": c["min_omega"] if c.get("min_omega") is not None else min_w,
             "time_at_limit": c.get("time_at_limit", 0.0),
             "first_limit_time": c.get("first_limit_time"),
             "allocations": c.get("allocations", 0),
@@ -146,15 +159,17 @@ class SimulationResult:
             **fault_summary(self["t"], self["err"], self.scenario.get("fault.time"),
                             self.status != Status.OK),
         }
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in out.items()}
 
     def to_csv(self, path: str | Path) -> Path:
-        path = Path(path)
-        with path.open("w", newline="") as fh:
+        """Write the time series as CSV (atomically; ``-`` writes to standard output)."""
+        with atomic_writer(path, "w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh)
             w.writerow(self.columns)
             for row in self.data:
                 w.writerow([repr(float(v)) if i else f"{v:.10g}" for i, v in enumerate(row)])
-        return path
+        return Path(path)
 
     def to_json(self, path: str | Path | None = None, series: bool = True) -> dict[str, Any]:
         out = {"summary": self.summary(), "parameters": self.scenario.flat(),
@@ -163,7 +178,7 @@ class SimulationResult:
             out["data"] = {c: self.data[:, i].tolist() for i, c in enumerate(self.columns)}
         out = json_safe(out)
         if path is not None:
-            Path(path).write_text(json.dumps(out, indent=1, allow_nan=False))
+            write_text(path, json.dumps(out, indent=1, allow_nan=False) + "\n")
         return out
 
     def plot(self, fig=None):

@@ -1,0 +1,701 @@
+"""Issue 12: nothing lost, nothing replaced, no traceback; scenario files that cannot lie.
+
+Each test is named after the defect it pins (``d05b`` = item 5, second bullet of the issue)
+and runs the command the issue shows, or its API equivalent.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import shutil
+import signal
+import stat
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tiltalloc.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+ENV.pop("SOURCE_DATE_EPOCH", None)
+
+
+def run(*args, env=None, **kw):
+    return subprocess.run([sys.executable, "-m", "tiltalloc", *args], capture_output=True,
+                          text=True, env=env or ENV, cwd=kw.pop("cwd", REPO), **kw)
+
+
+def call(*args) -> tuple[int, str, str]:
+    """main() in this process: (exit status, stdout, stderr); a traceback fails the test."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(list(args))
+        except SystemExit as exc:  # argparse
+            rc = exc.code
+    return rc, out.getvalue(), err.getvalue()
+
+
+def one_line_error(rc, err, *words, status=2):
+    assert rc == status, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+# -- 1: the numba cache ------------------------------------------------------------------
+
+def _copy_package(dst: Path) -> Path:
+    """A non-editable, read-only copy of the package: tiltalloc/ with the layers inside, as
+    setuptools' package-dir installs them."""
+    pkg = dst / "tiltalloc"
+    shutil.copytree(REPO / "tiltalloc", pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    for layer in ("alloc", "analysis", "reports"):
+        shutil.copytree(REPO / layer, pkg / layer, ignore=shutil.ignore_patterns(
+            "__pycache__", "*.nbi", "*.nbc"))
+    for p in [dst, *dst.rglob("*")]:
+        p.chmod(0o555 if p.is_dir() else 0o444)
+    return dst
+
+
+def test_d01_no_writable_cache_locator_never_crashes():
+    """`tiltalloc --help` and a run, with neither the package directory nor a user cache
+    directory writable (HOME=/nonexistent, NUMBA_CACHE_DIR unwritable)."""
+    root = Path(tempfile.mkdtemp(prefix="tiltalloc-ro-"))
+    try:
+        os.chmod(root, 0o755)
+        site = _copy_package(root / "site")
+        blocked = root / "blocked"
+        blocked.mkdir(mode=0o555)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA")}
+        env.update(HOME="/nonexistent", PYTHONPATH=str(site), NUMBA_CACHE_DIR=str(blocked / "x"),
+                   XDG_CACHE_HOME=str(blocked / "y"), TMPDIR=str(root))
+        prefix = []
+        if os.geteuid() == 0:  # root writes anywhere: run as nobody, as the issue did
+            setpriv = shutil.which("setpriv")
+            if setpriv is None:
+                pytest.skip("setpriv is needed to drop root")
+            prefix = [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"]
+            probe = subprocess.run(prefix + [sys.executable, "-c", "import numba"], env=env,
+                                   capture_output=True, cwd=root)
+            if probe.returncode != 0:
+                pytest.skip("this interpreter cannot be run by uid 65534")
+        for args in (["--help"], ["simulate", "fl3", "--duration", "0.05", "--no-progress"]):
+            p = subprocess.run(prefix + [sys.executable, "-m", "tiltalloc", *args], env=env,
+                               capture_output=True, text=True, cwd=root, timeout=600)
+            assert p.returncode == 0, p.stderr
+            assert "Traceback" not in p.stderr
+            warnings = [ln for ln in p.stderr.splitlines() if "cache" in ln]
+            assert len(warnings) <= 1, p.stderr
+    finally:
+        for p in [root, *root.rglob("*")]:
+            with contextlib.suppress(OSError):
+                p.chmod(0o755 if p.is_dir() else 0o644)
+        shutil.rmtree(root, ignore_errors=True)
+
+
+_NO_LOCATOR = """
+import sys
+import numba.core.caching as c
+# what numba finds when neither the package directory nor a user cache directory can be
+# written (numba then raises "cannot cache function ...: no locator available"): only the
+# NUMBA_CACHE_DIR locator is left, and NUMBA_CACHE_DIR is unset ({keep}), or none at all
+c._CacheImpl._locator_classes = [c.UserProvidedCacheLocator] if {keep} else []
+from tiltalloc.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("keep", [True, False], ids=["temporary-cache", "uncached"])
+def test_d01_no_locator_available_as_root_too(tmp_path, keep):
+    """The same situation made in-process, so that it also runs where the tests run as root
+    (root can write a read-only directory): the toolkit warns once and runs."""
+    env = {k: v for k, v in ENV.items() if not k.startswith("NUMBA")}
+    env["TMPDIR"] = str(tmp_path)
+    for args in (["--help"], ["simulate", "fl3", "--duration", "0.05", "--no-progress"]):
+        p = subprocess.run([sys.executable, "-c", _NO_LOCATOR.format(keep=keep), *args],
+                           env=env, capture_output=True, text=True, cwd=tmp_path, timeout=900)
+        assert p.returncode == 0, p.stderr
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and "numba cache" in lines[0], p.stderr
+    if keep:
+        assert any(tmp_path.glob("tiltalloc-numba-*/**/*.nbi"))
+
+
+# -- 2, 10a: output paths are checked before any run and only regular files replaced --------
+
+def _device(d: Path, name: str = "null") -> str:
+    """A character device like /dev/null (or, without root, a FIFO) made in ``d``: the
+    tests never point a writer at the real /dev/null -- the defect replaced it."""
+    path = d / name
+    try:
+        os.mknod(path, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+    except (PermissionError, AttributeError):
+        os.mkfifo(path)
+    return str(path)
+
+
+def test_d02_report_out_refuses_device_and_symlink(tmp_path):
+    target = tmp_path / "real.pdf"
+    target.write_bytes(b"keep me")
+    link = tmp_path / "link.pdf"
+    link.symlink_to(target)
+    dev = _device(tmp_path)
+    for out, what in ((dev, "not a regular file"), (str(link), "symbolic link")):
+        p = run("report", "--quick", "--out", out, timeout=600)
+        one_line_error(p.returncode, p.stderr, "cannot write", what)
+    assert link.is_symlink() and target.read_bytes() == b"keep me"
+    assert not stat.S_ISREG(os.lstat(dev).st_mode)
+
+
+@pytest.mark.parametrize("make, what", [
+    (lambda d: str(d), "directory"),
+    (lambda d: _device(d, "full"), "not a regular file"),
+    (lambda d: "/proc/x", "cannot write"),
+    (lambda d: str(d / ("n" * 300 + ".csv")), "too long"),
+])
+@pytest.mark.parametrize("cmd", [
+    ["simulate", "fl3", "--duration", "0.05", "--csv"],
+    ["simulate", "fl3", "--duration", "0.05", "--json"],
+    ["analyze", "fl3", "--json"],
+    ["compare", "fl3", "--allocators", "pinv", "--duration", "0.05", "--json"],
+    ["report", "--quick", "--out"],
+])
+def test_d10a_every_output_is_checked_before_any_run(tmp_path, cmd, make, what):
+    rc, out, err = call(*cmd, make(tmp_path))
+    one_line_error(rc, err, "cannot write", what)
+    assert out == ""  # nothing ran
+
+
+def test_d10b_a_failed_csv_still_writes_the_json(tmp_path, monkeypatch):
+    from tiltalloc.alloc.simulator import result
+
+    def broken(self, path):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(result.SimulationResult, "to_csv", broken)
+    rc, out, err = call("simulate", "fl3", "--duration", "0.1", "--no-progress",
+                        "--csv", str(tmp_path / "a.csv"), "--json", str(tmp_path / "a.json"))
+    assert rc == 1 and "No space left" in err and "Traceback" not in err
+    assert not (tmp_path / "a.csv").exists()
+    assert json.loads((tmp_path / "a.json").read_text())["summary"]["status"] == "ok"
+
+
+def test_d10c_same_path_for_csv_and_json_is_bad_input(tmp_path):
+    p = tmp_path / "same"
+    rc, out, err = call("simulate", "fl3", "--duration", "0.05", "--csv", str(p),
+                        "--json", str(tmp_path / "." / "same"))
+    one_line_error(rc, err, "same file")
+    assert out == "" and not p.exists()
+
+
+# -- 3, 4, 9: signals and atomic writes ---------------------------------------------------
+
+def _descendants(pid: int) -> list[int]:
+    kids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(d.name))
+    return kids + [g for k in kids for g in _descendants(k)]
+
+
+def _signal_during(args, sig, wait_for, timeout=240):
+    p = subprocess.Popen([sys.executable, "-m", "tiltalloc", *args], env=ENV, cwd=REPO,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    kids: list[int] = []
+    while time.monotonic() - t0 < timeout and p.poll() is None:
+        kids = _descendants(p.pid)
+        if wait_for(kids, time.monotonic() - t0):
+            break
+        time.sleep(0.2)
+    assert p.poll() is None, p.communicate()
+    os.kill(p.pid, sig)
+    out, err = p.communicate(timeout=60)
+    time.sleep(1.0)
+    left = [k for k in kids if Path(f"/proc/{k}").exists()
+            and "Z" not in Path(f"/proc/{k}/stat").read_text().rsplit(")", 1)[1][:3]]
+    return p.returncode, out, err, left
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("cmd", ["compare", "report"])
+def test_d03_d09a_signals_stop_workers_and_leave_complete_or_no_output(tmp_path, sig, cmd):
+    """SIGTERM behaves as SIGINT: exit 143/130, one line, no worker left, no output."""
+    out = tmp_path / ("t.json" if cmd == "compare" else "r.pdf")
+    if cmd == "compare":
+        args = ["compare", "fl3", "--allocators", "pinv,qp,nullspace", "--duration", "200000",
+                "--json", str(out), "--no-progress"]
+    else:
+        args = ["report", "--quick", "--out", str(out)]
+    rc, _, err, left = _signal_during(args, sig, lambda kids, t: len(kids) >= 1 and t > 6)
+    assert rc == 128 + sig, err
+    assert err.strip().splitlines() == ["tiltalloc: interrupted"], err
+    assert left == []
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+@pytest.mark.slow
+def test_d09a_interrupt_in_the_report_pdf_phase_is_not_lost(tmp_path):
+    """SIGINT once the simulations are done (their workers gone): the PDF phase.  Before,
+    it was sometimes swallowed (exit 0) or ended in a zlib.error traceback."""
+    out = tmp_path / "r.pdf"
+    seen = {"kids": False}
+
+    def pdf_phase(kids, t):
+        seen["kids"] = seen["kids"] or bool(kids)
+        return seen["kids"] and not kids
+
+    rc, _, err, left = _signal_during(["report", "--quick", "--out", str(out)], signal.SIGINT,
+                                      pdf_phase)
+    assert rc == 130, err
+    assert err.strip().splitlines() == ["tiltalloc: interrupted"], err
+    assert not out.exists() and not list(tmp_path.iterdir()) and left == []
+
+
+@pytest.mark.slow
+def test_d04_interrupt_during_csv_write_leaves_old_file_or_complete(tmp_path):
+    """SIGTERM while a 2e6-row CSV is written: the old file stays whole, no temp left."""
+    out = tmp_path / "big.csv"
+    out.write_text("old\n")
+    args = ["simulate", "fl3", "--duration", "20000", "--every", "1", "--csv", str(out),
+            "--no-progress"]
+
+    def writing(kids, t):
+        return any(p.name.startswith(".big.csv") for p in tmp_path.iterdir())
+
+    rc, stdout, err, _ = _signal_during(args, signal.SIGTERM, writing)
+    assert rc == 143 and "Traceback" not in err
+    assert out.read_text() == "old\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["big.csv"]
+
+
+def test_d04_full_disk_leaves_no_partial_file(tmp_path, monkeypatch):
+    from tiltalloc.alloc import io as aio
+
+    target = tmp_path / "run.csv"
+    target.write_text("previous\n")
+    def fake_replace(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(aio.os, "replace", fake_replace)
+    rc, out, err = call("simulate", "fl3", "--duration", "0.1", "--no-progress",
+                        "--csv", str(target))
+    assert rc == 1 and "No space left on device" in err and "Traceback" not in err
+    assert target.read_text() == "previous\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["run.csv"]
+
+
+def test_d09b_osqp_sigint_is_an_interrupt():
+    """OSQP catches SIGINT during its solve and returns OSQP_SIGINT: that must interrupt."""
+    osqp = pytest.importorskip("osqp")
+    from tiltalloc.alloc.allocators import make_allocator
+    from tiltalloc.alloc.allocators.base import AllocationProblem
+
+    alloc = make_allocator("qp-osqp", loop="fl3")
+    prob = AllocationProblem(np.array([[1.0, 2.0, 0.5], [0.3, -1.0, 2.0]]),
+                             np.array([1.0, 2.0]), np.zeros(3), np.full(3, 5.0), np.zeros(3))
+    alloc.allocate(prob)
+    # the solve as OSQP reports an interrupt it swallowed
+    real = osqp.OSQP.solve
+
+    def interrupted(self, *a, **k):
+        res = real(self, *a, **k)
+        res.info.status_val = osqp.SolverStatus.OSQP_SIGINT
+        return res
+
+    osqp.OSQP.solve = interrupted
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            alloc.allocate(prob)
+    finally:
+        osqp.OSQP.solve = real
+
+
+# -- 5: overflows and unbounded work ------------------------------------------------------
+
+@pytest.mark.parametrize("args", [
+    ["--duration", "1e308"], ["--dt", "1e-320"], ["--every", "99999999999999999999"],
+    ["--set", "sim.every=1e20"], ["--set", "sim.every=99999999999999999999"],
+])
+def test_d05a_overflowing_numbers_are_bad_input_or_run(args):
+    rc, out, err = call("simulate", "fl3", "--no-progress", "--duration", "0.05", *args)
+    if rc == 0:
+        assert "every" in " ".join(args)  # a huge --every records the first and last rows
+    else:
+        one_line_error(rc, err)
+
+
+def test_d05b_step_ceiling():
+    rc, out, err = call("simulate", "fl3", "--dt", "1e-9", "--duration", "1e6")
+    line = one_line_error(rc, err, "1e+15 steps", "1e+09")
+    assert "--duration" in line or "--dt" in line
+
+
+def test_d05c_row_ceiling():
+    rc, out, err = call("simulate", "fl3", "--duration", "1e7", "--every", "1")
+    line = one_line_error(rc, err, "rows")
+    assert "--every" in line and out == ""
+
+
+# -- 6: zero thrust -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("allocator", ["pinv", "wpinv", "nullspace", "qp", "rpi", "gait",
+                                       "qp-osqp", "user"])
+def test_d06_zero_effectiveness_is_singular_for_every_allocator(allocator):
+    from tiltalloc.alloc import simulate
+    from tiltalloc.alloc.allocators import AllocationResult, Allocator
+
+    class Lstsq(Allocator):
+        name = "lstsq"
+
+        def allocate(self, p):
+            return AllocationResult(np.linalg.lstsq(p.B, p.nu, rcond=None)[0], 0)
+
+    alloc = Lstsq() if allocator == "user" else allocator
+    res = simulate("fl3", alloc, duration=1.0, overrides={"initial.omega": [0.0, 0.0]})
+    assert res.status == "singular" and res.stop_time == 0.0
+    rc, out, err = call("simulate", "fl3", "--allocator",
+                        "pinv" if allocator == "user" else allocator, "--set",
+                        "initial.omega=0,0", "--duration", "1", "--no-progress")
+    assert rc == 1 and "singular" in err
+
+
+# -- 7: non-finite runs -------------------------------------------------------------------
+
+def test_d07_nonfinite_run_writes_no_nan(tmp_path):
+    csv_p, json_p = tmp_path / "nf.csv", tmp_path / "nf.json"
+    p = run("simulate", "fl3", "--set", "initial.omega=1e200,1e200", "--duration", "1",
+            "--csv", str(csv_p), "--json", str(json_p), "--no-progress")
+    assert p.returncode == 1
+    # 7c: no nan on stdout, no numpy warning
+    assert "nan" not in p.stdout.lower() and "RuntimeWarning" not in p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith("tiltalloc: run stopped")
+    assert "non-finite" in p.stderr
+    # 7a: every CSV field a finite number; the stop row (if any) has a stopping status
+    rows = list(csv.reader(csv_p.open()))
+    assert all(math.isfinite(float(v)) for r in rows[1:] for v in r)
+    # 7b: no null/"inf" inside the numeric arrays; the cause in the summary
+    d = json.loads(json_p.read_text())
+    assert d["summary"]["status"] == "nonfinite" and "non-finite" in d["summary"]["message"]
+    for col, vals in d["data"].items():
+        assert all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals), col
+    assert d["parameters"]["limits.omega_max"] == "inf"  # unset limits as documented
+
+
+def test_d07_stop_row_is_the_last_finite_state():
+    from tiltalloc.alloc import simulate
+    from tiltalloc.alloc.allocators import AllocationResult, Allocator
+
+    class Blows(Allocator):
+        """The pseudo-inverse, then from t = 0.5 s a huge (finite) input: the state
+        overflows within a step or two."""
+
+        name = "blows"
+
+        def allocate(self, p):
+            u = np.linalg.pinv(p.B) @ p.nu
+            return AllocationResult(u if p.t < 0.5 else np.full(p.n, 1e300), 0)
+
+    res = simulate("fl3", Blows(), duration=2.0, every=1)
+    assert res.status == "nonfinite" and 0.5 <= res.stop_time < 0.6
+    assert len(res.data) >= 50
+    assert np.all(np.isfinite(res.data))
+    assert res["t"][-1] <= res.stop_time
+    s = res.summary()
+    assert all(v is None or not isinstance(v, float) or math.isfinite(v) for v in s.values())
+
+
+# -- 11, 13, 14: scenario files and messages ----------------------------------------------
+
+FL3_MIN = 'base = "fl3"\n'
+
+
+@pytest.mark.parametrize("content, what", [
+    (b"\x00\x01\xff\xfe binary", "not UTF-8"),
+    ("name = 'caf\xe9'\n".encode("latin-1"), "not UTF-8"),
+    (b'base = "fl3"\nvehicle = 3\n', "vehicle"),
+    (b'base = "fl3"\nloop = [1, 2]\n', "loop"),
+    (b'base = "fl3"\nmas = 3\n', "did you mean"),
+    (b'base = "fl3"\n[vehicel]\nmass = 2.0\n', "did you mean [vehicle]"),
+    (b'base = "fl3"\n[vehicle]\nmas = 2.0\n', "did you mean vehicle.mass"),
+    (b'loop = "fl3"\n', "lacks"),
+    (b"[[vehicle]]\nmass = 1\n", "vehicle"),
+    (b"x = [1, 'a'\n", "not valid TOML"),
+])
+def test_d11_d13_bad_scenario_files_are_one_line(tmp_path, content, what):
+    f = tmp_path / "s.toml"
+    f.write_bytes(content)
+    rc, out, err = call("simulate", str(f), "--duration", "0.05", "--no-progress")
+    one_line_error(rc, err, what)
+
+
+def test_d11_unreadable_and_missing_name(tmp_path):
+    f = tmp_path / "mine.toml"
+    f.write_text(FL3_MIN + "[vehicle]\nmass = 2.0\n")
+    rc, out, err = call("simulate", str(f), "--duration", "0.05", "--no-progress")
+    assert rc == 0 and out.startswith("mine + pinv"), err  # the name defaults to the stem
+    d = tmp_path / "dir.toml"
+    d.mkdir()
+    one_line_error(*call("simulate", str(d))[::2], "cannot read")
+    if os.geteuid() != 0:
+        f.chmod(0)
+        one_line_error(*call("simulate", str(f))[::2], "cannot read")
+
+
+def test_d13_file_gives_only_what_differs_and_show_round_trips(tmp_path):
+    from tiltalloc.alloc import load_scenario
+
+    f = tmp_path / "heavy.toml"
+    f.write_text(FL3_MIN + 'name = "heavy"\n[vehicle]\nmass = 2.0\n')
+    sc = load_scenario(f)
+    assert sc.get("vehicle.mass") == 2.0 and sc.get("vehicle.k_f") == 0.001
+    for name in ("fl3", "gait", "fl4", "ellipse", str(f)):
+        rc, out, err = call("scenarios", "--show", name)
+        assert rc == 0, err
+        g = tmp_path / "shown.toml"
+        g.write_text(out)
+        back = load_scenario(g)
+        assert back.data == load_scenario(name).data
+
+
+def test_d14a_nan_is_named():
+    rc, out, err = call("simulate", "fl3", "--set", "initial.omega=nan,nan")
+    one_line_error(rc, err, "nan", "finite")
+
+
+def test_d14b_theta_bound_is_shown_exactly():
+    rc, out, err = call("simulate", "fl3", "--set", "vehicle.theta=1.5708")
+    line = one_line_error(rc, err, "vehicle.theta")
+    assert "<= 1.5708" not in line and "1.5707963" in line
+    rc, out, err = call("simulate", "fl3", "--set", "vehicle.theta=1.5707", "--duration",
+                        "0.02", "--no-progress")
+    assert rc in (0, 1) and "Traceback" not in err
+
+
+def test_d14c_missing_toml_file_says_so(tmp_path):
+    rc, out, err = call("simulate", str(tmp_path / "nope.toml"))
+    line = one_line_error(rc, err, "does not exist")
+    assert "unknown scenario" not in line
+
+
+def test_d14d_analyze_failure_says_why(monkeypatch):
+    from tiltalloc.alloc.errors import SimulationError
+    from tiltalloc.analysis import cli as acli
+
+    def fake(sc, *a, **k):
+        return {"linear": None, "saturation": None,
+                "drift": SimulationError("run stopped at t = 3 s: singular")}
+
+    monkeypatch.setattr(acli, "analyze", fake)
+    monkeypatch.setattr(acli, "format_summary", lambda r: "summary")
+    rc, out, err = call("analyze", "fl3")
+    one_line_error(rc, err, "drift", "singular", status=1)
+
+
+@pytest.mark.parametrize("bad, what", [
+    (lambda p: None, "returned None"),
+    (lambda p: __import__("tiltalloc").AllocationResult(np.zeros(p.n), 7), "status 7"),
+    (lambda p: __import__("tiltalloc").AllocationResult(np.zeros(p.n + 1), 0), "shape"),
+    (lambda p: __import__("tiltalloc").AllocationResult(np.full(p.n, np.nan), 0), "finite"),
+    (lambda p: 1 / 0, "ZeroDivisionError"),
+])
+def test_d14e_bad_allocator_result_is_a_fallback_naming_the_method(bad, what):
+    from tiltalloc.alloc import simulate
+    from tiltalloc.alloc.allocators import Allocator
+
+    class Broken(Allocator):
+        name = "broken"
+
+        def allocate(self, p):
+            return bad(p)
+
+    res = simulate("fl3", Broken(), duration=0.05)
+    s = res.summary()
+    assert s["fallbacks"] == s["allocations"] > 0
+    assert res.status in ("ok", "singular") and res.status != "interrupted"
+    assert "broken" in res.message and what in res.message
+
+
+def test_d14f_allocator_name_is_not_a_number():
+    rc, out, err = call("scenarios")
+    line = next(ln for ln in out.splitlines() if "allocator.name" in ln)
+    assert "a number" not in line
+
+
+def test_d14g_long_values_are_not_echoed_whole():
+    big = "9" * 100_000 + "x"
+    for args in (["--set", f"vehicle.mass={big}"], ["--allocator", big],
+                 ["--set", f"allocator.name={big}"], ["--set", f"{big}=1"]):
+        rc, out, err = call("simulate", "fl3", *args)
+        line = one_line_error(rc, err)
+        assert len(line) < 2000
+
+
+def test_d14h_every_zero_is_automatic():
+    rc, out, err = call("simulate", "fl3", "--every", "0", "--duration", "0.5", "--no-progress")
+    assert rc == 0, err
+    rc2, out2, _ = call("simulate", "fl3", "--set", "sim.every=0", "--duration", "0.5",
+                        "--no-progress")
+    assert rc2 == 0 and out.splitlines()[1] == out2.splitlines()[1]
+
+
+def test_d14i_python_loop_speed_is_not_zero():
+    rc, out, err = call("simulate", "fl3", "--allocator", "qp-osqp", "--duration", "0.2",
+                        "--no-progress")
+    assert rc == 0, err
+    assert "0.00 M steps/s" not in out and "steps/s" in out
+
+
+# -- 12: other tracebacks -----------------------------------------------------------------
+
+def test_d12a_empty_source_date_epoch(tmp_path):
+    from tiltalloc.reports.report import source_date
+
+    os.environ["SOURCE_DATE_EPOCH"] = ""
+    try:
+        date, from_sde = source_date()
+        assert not from_sde
+    finally:
+        del os.environ["SOURCE_DATE_EPOCH"]
+    p = run("report", "--out", str(tmp_path / "d"), env={**ENV, "SOURCE_DATE_EPOCH": "x"})
+    one_line_error(p.returncode, p.stderr, "SOURCE_DATE_EPOCH")
+
+
+def test_d12b_broken_pipe_is_quiet():
+    for args in (["scenarios"], ["simulate", "fl3", "--duration", "1", "--csv", "-"]):
+        p = subprocess.Popen([sys.executable, "-m", "tiltalloc", *args], env=ENV, cwd=REPO,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        p.stdout.readline()
+        p.stdout.close()
+        err = p.stderr.read().decode()
+        p.wait(timeout=120)
+        assert "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+# -- stdout, quiet, progress ----------------------------------------------------------------
+
+def test_dash_means_stdout_and_summary_goes_to_stderr():
+    p = run("simulate", "fl3", "--duration", "1", "--csv", "-")
+    assert p.returncode == 0
+    rows = list(csv.reader(io.StringIO(p.stdout)))
+    assert rows[0][0] == "t" and len(rows) == 102
+    assert "fl3 + pinv" in p.stderr
+    p = run("simulate", "fl3", "--duration", "1", "--json", "-")
+    assert json.loads(p.stdout)["summary"]["status"] == "ok"
+
+
+def test_quiet_prints_only_errors():
+    p = run("simulate", "fl3", "--duration", "0.5", "--quiet")
+    assert p.returncode == 0 and p.stdout == "" and p.stderr == ""
+    p = run("simulate", "fl3", "--duration", "0.5", "--quiet", "--set", "initial.omega=0,0")
+    assert p.returncode == 1 and p.stdout == "" and "singular" in p.stderr
+
+
+# -- hypothesis: the --set grammar and random TOML documents --------------------------------
+
+hyp = pytest.importorskip("hypothesis")
+from tiltalloc.alloc.scenario import SCENARIO_KEYS  # noqa: E402
+
+_KEYS = list(SCENARIO_KEYS) + ["reference.radius", "reference.speed", "reference.kind",
+                               "reference.period", "reference.cos_x"]
+_number = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr),
+                    st.integers(min_value=-10**30, max_value=10**30).map(str),
+                    st.sampled_from(["0", "-0", "1e999", "nan", "inf", "-inf", "0x10", "1_0",
+                                     "", " ", "true", "1,2", "1,2,3", "3,3,1", ",", "1e-320"]))
+_value = st.one_of(_number, st.text(max_size=12),
+                   st.lists(_number, min_size=1, max_size=4).map(",".join))
+_key = st.one_of(st.sampled_from(_KEYS), st.text(max_size=15),
+                 st.sampled_from(_KEYS).map(lambda k: k.upper()),
+                 st.sampled_from(_KEYS).map(lambda k: k + "x"))
+_assignment = st.one_of(st.tuples(_key, _value).map(lambda kv: f"{kv[0]}={kv[1]}"),
+                        st.text(max_size=20))
+
+
+def _allowed(rc, err):
+    assert "Traceback" not in err, err
+    if rc == 0:
+        return
+    assert rc in (1, 2), (rc, err)
+    lines = err.strip().splitlines()
+    assert lines, "exit without a reason"
+    if rc == 2:
+        assert len(lines) == 1, err
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.lists(_assignment, min_size=1, max_size=4))
+def test_hypothesis_set_grammar(assignments):
+    args = ["simulate", "fl3", "--no-progress", "--quiet"]
+    for a in assignments:
+        args += ["--set", a]
+    rc, out, err = call(*args, "--duration", "0.03", "--dt", "0.01")
+    _allowed(rc, err)
+
+
+_toml_scalar = st.one_of(st.floats(allow_nan=False), st.integers(-10**6, 10**6),
+                         st.booleans(), st.text(max_size=8),
+                         st.lists(st.floats(-1e3, 1e3), max_size=4))
+_sections = ["vehicle", "reference", "controller", "plant", "limits", "initial", "sim",
+             "allocator", "vehicel", "extra"]
+
+
+@st.composite
+def _toml_documents(draw):
+    from tiltalloc.alloc.scenario import to_toml
+
+    doc: dict = {}
+    if draw(st.booleans()):
+        doc["base"] = draw(st.sampled_from(["fl3", "gait", "fl4", "ellipse", "nope", 3]))
+    for _ in range(draw(st.integers(0, 4))):
+        sec = draw(st.sampled_from(_sections))
+        keys = [k.split(".", 1)[1] for k in _KEYS if k.startswith(sec + ".")] or ["x"]
+        table = doc.setdefault(sec, {})
+        for _ in range(draw(st.integers(0, 3))):
+            table[draw(st.one_of(st.sampled_from(keys), st.text(min_size=1, max_size=6)))] = \
+                draw(_toml_scalar)
+    for k in draw(st.lists(st.sampled_from(["name", "loop", "description", "mas"]),
+                           max_size=2)):
+        doc[k] = draw(st.one_of(st.sampled_from(["fl3", "gait", "fl4", "x"]), _toml_scalar))
+    text = to_toml(doc)
+    if draw(st.booleans()):  # damage it
+        cut = draw(st.integers(0, len(text)))
+        text = text[:cut] + draw(st.text(max_size=5)) + text[cut:]
+    return text
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+@given(_toml_documents())
+def test_hypothesis_random_toml_documents(text):
+    d = Path(tempfile.mkdtemp(prefix="tiltalloc-hyp-"))
+    try:
+        f = d / "s.toml"
+        f.write_text(text, encoding="utf-8", errors="surrogatepass")
+        rc, out, err = call("simulate", str(f), "--no-progress", "--quiet", "--duration",
+                            "0.03", "--dt", "0.01")
+        _allowed(rc, err)
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
