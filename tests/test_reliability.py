@@ -116,7 +116,7 @@ import numba.core.caching as c
 # what numba finds when neither the package directory nor a user cache directory can be
 # written (numba then raises "cannot cache function ...: no locator available"): only the
 # NUMBA_CACHE_DIR locator is left, and NUMBA_CACHE_DIR is unset ({keep}), or none at all
-c._CacheImpl._locator_classes = [c.UserProvidedCacheLocator] if {keep} else []
+c.CacheImpl._locator_classes = [c.UserProvidedCacheLocator] if {keep} else []
 from tiltalloc.cli import main
 sys.exit(main(sys.argv[1:]))
 """
@@ -312,8 +312,29 @@ def test_d04_full_disk_leaves_no_partial_file(tmp_path, monkeypatch):
 def test_d09b_osqp_sigint_is_an_interrupt():
     """OSQP catches SIGINT during its solve and returns OSQP_SIGINT: that must interrupt."""
     osqp = pytest.importorskip("osqp")
+    # the premise, on OSQP itself: a SIGINT during a long solve gives no KeyboardInterrupt,
+    # only the status "interrupted"
+    import threading
+
+    import scipy.sparse as sp
+
     from tiltalloc.alloc.allocators import make_allocator
     from tiltalloc.alloc.allocators.base import AllocationProblem
+
+    n = 2000
+    M = sp.random(n, n, density=0.01, random_state=0, format="csc")
+    A = sp.random(2 * n, n, density=0.01, random_state=1, format="csc")
+    solver = osqp.OSQP()
+    solver.setup((M @ M.T + sp.eye(n)).tocsc(), np.ones(n), A, -np.ones(2 * n),
+                 np.ones(2 * n), verbose=False, max_iter=10**7, eps_abs=1e-14, eps_rel=1e-14,
+                 polishing=False)
+    threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+    try:
+        r = solver.solve(raise_error=False)
+    except KeyboardInterrupt:  # pragma: no cover - an OSQP that lets it through
+        r = None
+    if r is not None:
+        assert r.info.status_val == osqp.SolverStatus.OSQP_SIGINT
 
     alloc = make_allocator("qp-osqp", loop="fl3")
     prob = AllocationProblem(np.array([[1.0, 2.0, 0.5], [0.3, -1.0, 2.0]]),
@@ -384,6 +405,31 @@ def test_d06_zero_effectiveness_is_singular_for_every_allocator(allocator):
     assert rc == 1 and "singular" in err
 
 
+# -- 8: the API never silently runs something else ----------------------------------------
+
+def test_d08_wrong_allocator_argument_and_register():
+    import tiltalloc
+    from tiltalloc.alloc.allocators import Allocator, available_allocators, register, unregister
+    from tiltalloc.alloc.allocators.builtin import Pinv
+
+    for bad in (123, ["qp"], Allocator, Pinv):
+        with pytest.raises(TypeError, match="Allocator"):
+            tiltalloc.simulate("fl3", bad, duration=0.05)
+    with pytest.raises(ValueError, match="pinv"):
+        register("pinv")(Pinv)
+    assert available_allocators().count("pinv") == 1
+
+    class Mine(Pinv):
+        description = "a copy"
+
+    register("reliability-mine")(Mine)
+    with pytest.raises(ValueError):
+        register("reliability-mine")(Pinv)
+    register("reliability-mine", replace=True)(Mine)
+    unregister("reliability-mine")
+    assert "reliability-mine" not in available_allocators()
+
+
 # -- 7: non-finite runs -------------------------------------------------------------------
 
 def test_d07_nonfinite_run_writes_no_nan(tmp_path):
@@ -439,6 +485,7 @@ FL3_MIN = 'base = "fl3"\n'
     ("name = 'caf\xe9'\n".encode("latin-1"), "not UTF-8"),
     (b'base = "fl3"\nvehicle = 3\n', "vehicle"),
     (b'base = "fl3"\nloop = [1, 2]\n', "loop"),
+    (b'name = "x"\nloop = [1, 2]\n[vehicle]\nmass = 1.0\n', "loop"),
     (b'base = "fl3"\nmas = 3\n', "did you mean"),
     (b'base = "fl3"\n[vehicel]\nmass = 2.0\n', "did you mean [vehicle]"),
     (b'base = "fl3"\n[vehicle]\nmas = 2.0\n', "did you mean vehicle.mass"),
@@ -572,15 +619,15 @@ def test_d14i_python_loop_speed_is_not_zero():
 
 # -- 12: other tracebacks -----------------------------------------------------------------
 
+@pytest.mark.slow
 def test_d12a_empty_source_date_epoch(tmp_path):
-    from tiltalloc.reports.report import source_date
-
-    os.environ["SOURCE_DATE_EPOCH"] = ""
-    try:
-        date, from_sde = source_date()
-        assert not from_sde
-    finally:
-        del os.environ["SOURCE_DATE_EPOCH"]
+    """An empty SOURCE_DATE_EPOCH means unset (numpy.f2py, imported on the way, died on
+    int(''))."""
+    out = tmp_path / "r.pdf"
+    p = run("report", "--quick", "--out", str(out), env={**ENV, "SOURCE_DATE_EPOCH": ""},
+            timeout=900)
+    assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr
+    assert out.read_bytes()[:5] == b"%PDF-"
     p = run("report", "--out", str(tmp_path / "d"), env={**ENV, "SOURCE_DATE_EPOCH": "x"})
     one_line_error(p.returncode, p.stderr, "SOURCE_DATE_EPOCH")
 

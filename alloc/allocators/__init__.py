@@ -15,8 +15,10 @@ from .base import (
                    describe_allocators,
                    make_allocator,
                    register,
+                   unregister,
 )
 
 __all__ = ["AllocationProblem", "AllocationResult", "Allocator", "CompiledAllocator",
-           "register", "available_allocators", "describe_allocators", "make_allocator",
+           "register", "unregister", "available_allocators", "describe_allocators",
+           "make_allocator",
            "OK", "AT_BOUND", "FALLBACK", "SINGULAR", "NONFINITE", "STATUS_NAMES"]

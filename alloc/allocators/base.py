@@ -31,7 +31,8 @@ from . import kernel
 from .kernel import AT_BOUND, FALLBACK, NONFINITE, OK, SINGULAR, STATUS_NAMES
 
 __all__ = ["AllocationProblem", "AllocationResult", "Allocator", "CompiledAllocator",
-           "register", "available_allocators", "make_allocator", "describe_allocators",
+           "register", "unregister", "available_allocators", "make_allocator",
+           "describe_allocators",
            "OK", "AT_BOUND", "FALLBACK", "SINGULAR", "NONFINITE", "STATUS_NAMES"]
 
 
@@ -140,10 +141,23 @@ _REGISTRY: dict[str, Callable[..., Allocator]] = {}
 _DESCRIPTIONS: dict[str, str] = {}
 
 
-def register(name: str, description: str | None = None):
-    """Class decorator (or plain call with a factory) adding an allocator to the registry."""
+def register(name: str, description: str | None = None, *, replace: bool = False):
+    """Class decorator (or plain call with a factory) adding an allocator to the registry.
+
+    A name is taken once: registering a name in use raises :class:`ConfigError` unless
+    ``replace=True`` (see also :func:`unregister`).
+    """
+    if not isinstance(name, str) or not name:
+        raise TypeError(f"register() takes a non-empty allocator name (str), got "
+                        f"{shorten(name)}")
 
     def deco(obj):
+        if not callable(obj):
+            raise TypeError(f"register({name!r}) takes an Allocator subclass or a factory, "
+                            f"got {shorten(obj)}")
+        if name in _REGISTRY and not replace:
+            raise ConfigError(f"allocator name {name!r} is taken; pass replace=True to "
+                              f"replace it, or unregister({name!r}) first")
         if isinstance(obj, type):
             obj.name = name
         _REGISTRY[name] = obj
@@ -151,6 +165,16 @@ def register(name: str, description: str | None = None):
         return obj
 
     return deco
+
+
+def unregister(name: str) -> None:
+    """Remove an allocator from the registry (raises :class:`UnknownAllocatorError`)."""
+    available_allocators()
+    if name not in _REGISTRY:
+        raise UnknownAllocatorError(f"unknown allocator {shorten(name)}; available: "
+                                    + ", ".join(sorted(_REGISTRY)))
+    del _REGISTRY[name]
+    _DESCRIPTIONS.pop(name, None)
 
 
 def available_allocators(loop: str | None = None) -> list[str]:
@@ -172,6 +196,11 @@ def make_allocator(name: str | Allocator, loop: str | None = None, **options) ->
     """Build the allocator called ``name``; raise a :class:`ConfigError` naming the choices."""
     if isinstance(name, Allocator):
         alloc = name
+    elif not isinstance(name, str):
+        what = (f"the class {name.__name__} (pass an instance: {name.__name__}())"
+                if isinstance(name, type) else shorten(name))
+        raise TypeError(f"allocator must be a registered name (str) or an Allocator "
+                        f"instance, got {what}")
     else:
         names = available_allocators()
         if name not in _REGISTRY:

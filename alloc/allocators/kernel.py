@@ -58,9 +58,10 @@ def _finite2(nu):
 @inlined
 def effectiveness_singular(n, B, tol):
     """True when the effectiveness is zero (every entry of B, e.g. both propellers
-    stopped): no input moves the output, whatever the method.  Checked for every method
-    before it runs; a rank-deficient but non-zero B is left to the method (pinv calls it
-    singular, the regularised qp and rpi solve it in the least-squares sense)."""
+    stopped): no input moves the output, whatever the method.  The simulator checks it
+    for every method before allocating (the run stops as singular); a rank-deficient but
+    non-zero B is left to the method (pinv calls it singular, the regularised qp and rpi
+    solve it in the least-squares sense)."""
     for j in range(n):
         if B[0, j] != 0.0 or B[1, j] != 0.0:
             return False
@@ -369,12 +370,6 @@ def allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u):
             u[j] = min(max(0.0, lo[j]), hi[j]) if lo[j] <= hi[j] else 0.0
         return NONFINITE
     tol = AP[A_SING_TOL]
-    if effectiveness_singular(n, B, tol):
-        # zero effectiveness: no method can produce nu, whatever its bounds or
-        # regularisation -- the same verdict for every allocator
-        for j in range(n):
-            u[j] = min(max(0.0, lo[j]), hi[j]) if lo[j] <= hi[j] else 0.0
-        return SINGULAR
     if method == PINV or method == WPINV or method == NULLSPACE:
         return weighted_pinv(n, B, nu, AP, method != PINV, up, use_pref, tol, u)
     p = ws[0:3]

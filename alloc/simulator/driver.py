@@ -68,6 +68,8 @@ class ClosedLoop:
         if allocator is None or isinstance(allocator, str):
             allocator = make_allocator(allocator or scenario.allocator_name,
                                        loop=self.loop.name, **scenario.allocator_options())
+        elif not isinstance(allocator, Allocator):
+            make_allocator(allocator)  # raises the TypeError naming what is accepted
         self.allocator = allocator
         self.allocator.reset()
         self.ref = np.zeros((5, 2))
@@ -272,6 +274,8 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     -------
     SimulationResult
     """
+    if allocator is not None and not isinstance(allocator, (str, Allocator)):
+        make_allocator(allocator)  # raises the TypeError naming what is accepted
     sc = load_scenario(scenario, None)
     sets: dict[str, Any] = {}
     if overrides:

@@ -104,6 +104,12 @@ def _control(loop, method, need_pref, t, s, P, X, RP, AP, ref, B, nu, lo, hi, up
         n = D.build_problem_x(loop, t, m, P, X, RP, ref, B, nu, lo, hi, up, need_pref)
     else:
         n = D.build_problem_x(loop, t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref)
+    if K.effectiveness_singular(n, B, AP[K.A_SING_TOL]) and K._finite2(nu):
+        # zero effectiveness stops the run for every method alike (an allocator asked
+        # on its own may still return its regularised answer, u = 0)
+        for j in range(n):
+            u[j] = 0.0
+        return _STOPPING
     return K.allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u)
 
 
