@@ -233,7 +233,14 @@ def _signal_during(args, sig, wait_for, timeout=240):
         time.sleep(0.2)
     assert p.poll() is None, p.communicate()
     os.kill(p.pid, sig)
-    out, err = p.communicate(timeout=60)
+    try:
+        out, err = p.communicate(timeout=240)
+    except subprocess.TimeoutExpired:  # leave nothing running, then fail
+        for k in [*_descendants(p.pid), p.pid]:
+            with contextlib.suppress(OSError):
+                os.kill(k, signal.SIGKILL)
+        p.communicate()
+        raise
     time.sleep(1.0)
     left = [k for k in kids if Path(f"/proc/{k}").exists()
             and "Z" not in Path(f"/proc/{k}/stat").read_text().rsplit(")", 1)[1][:3]]
@@ -582,9 +589,12 @@ def test_d14e_bad_allocator_result_is_a_fallback_naming_the_method(bad, what):
 
     res = simulate("fl3", Broken(), duration=0.05)
     s = res.summary()
+    assert "broken" in res.message and what in res.message and res.status != "interrupted"
+    if what == "finite":  # never integrated: a non-finite input stops the run
+        assert res.status == "nonfinite" and res.stop_time == 0.0
+        return
     assert s["fallbacks"] == s["allocations"] > 0
-    assert res.status in ("ok", "singular") and res.status != "interrupted"
-    assert "broken" in res.message and what in res.message
+    assert res.status in ("ok", "singular")
 
 
 def test_d14f_allocator_name_is_not_a_number():

@@ -140,6 +140,9 @@ class ClosedLoop:
                     why = (f"returned u of shape {getattr(u, 'shape', '?')}, expected "
                            f"({n},)")
                 elif not np.all(np.isfinite(u)):
+                    # never integrate NaN: a non-finite input stops the run, as a non-finite
+                    # state does (the message still names the method)
+                    status = Status.NONFINITE
                     why = "returned a u that is not finite"
                 elif (isinstance(code, bool) or not isinstance(code, (int, np.integer))
                       or int(code) not in _RESULT_CODES):
@@ -147,6 +150,12 @@ class ClosedLoop:
                            + ", ".join(f"{int(c)} ({c.label})" for c in _RESULT_CODES))
                 else:
                     status = Status(int(code))
+        if why and status == Status.NONFINITE:
+            if not self.problems:
+                who = self.allocator.name or type(self.allocator).__name__
+                self.problems.append(f"allocator {who!r} {why} at t = {t:.6g} s")
+            self.u[:n] = 0.0
+            return status
         if why:
             if not self.problems:
                 who = self.allocator.name or type(self.allocator).__name__
