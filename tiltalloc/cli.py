@@ -171,7 +171,8 @@ def _cmd_simulate(args) -> int:
         if s["fault_recovered"]:
             say(f"  fault           at t = {s['fault_time']:.4g} s, recovered after "
                 f"{_f(s['recovery_time'], '.4g')} s (peak error "
-                f"{_f(s['fault_peak_error'], '.3g')} m, then RMS {_f(s['recovered_error'], '.3g')} m)")
+                f"{_f(s['fault_peak_error'], '.3g')} m, then RMS "
+                f"{_f(s['recovered_error'], '.3g')} m)")
         else:
             say(f"  fault           at t = {s['fault_time']:.4g} s, NOT recovered "
                 f"(peak error {_f(s['fault_peak_error'], '.3g')} m, final "
