@@ -618,14 +618,14 @@ def to_toml(data: dict[str, Any]) -> str:
     """A scenario's nested dict as TOML text (that :func:`load_scenario` reads back equal)."""
     lines = []
     for k, v in data.items():
-        if not isinstance(v, dict):
+        if not isinstance(v, dict) and v is not None:
             lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
     for k, v in data.items():
         if isinstance(v, dict):
             lines.append(f"\n[{_toml_key(k)}]")
             for kk, vv in v.items():
-                if isinstance(vv, dict):
-                    continue  # a scenario has no sub-tables
+                if isinstance(vv, dict) or vv is None:
+                    continue  # no sub-tables; None = left out (the key's default)
                 lines.append(f"{_toml_key(kk)} = {_toml_value(vv)}")
     return "\n".join(lines) + "\n"
 

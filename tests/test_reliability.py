@@ -527,7 +527,9 @@ def test_d13_file_gives_only_what_differs_and_show_round_trips(tmp_path):
     f.write_text(FL3_MIN + 'name = "heavy"\n[vehicle]\nmass = 2.0\n')
     sc = load_scenario(f)
     assert sc.get("vehicle.mass") == 2.0 and sc.get("vehicle.k_f") == 0.001
-    for name in ("fl3", "gait", "fl4", "ellipse", str(f)):
+    from tiltalloc.alloc.scenario import builtin_scenarios
+
+    for name in [*builtin_scenarios(), str(f)]:
         rc, out, err = call("scenarios", "--show", name)
         assert rc == 0, err
         g = tmp_path / "shown.toml"
