@@ -262,7 +262,11 @@ def test_d03_d09a_signals_stop_workers_and_leave_complete_or_no_output(tmp_path,
     assert rc == 128 + sig, err
     assert err.strip().splitlines() == ["tiltalloc: interrupted"], err
     assert left == []
-    assert not out.exists() and not list(tmp_path.iterdir())
+    # complete or absent: a signal that came after the PDF was in place leaves it whole
+    assert [p.name for p in tmp_path.iterdir()] in ([], [out.name])
+    if out.exists():
+        data = out.read_bytes()
+        assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF")
 
 
 @pytest.mark.slow
