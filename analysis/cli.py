@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
+import sys
 from typing import Any
 
 import numpy as np
 
 from tiltalloc.alloc.errors import SimulationError
-from tiltalloc.alloc.io import check_output_path, json_safe
+from tiltalloc.alloc.io import check_output_path, json_safe, write_text
 from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
 
 from .drift import drift_analysis
@@ -237,16 +237,21 @@ def run_cli(args) -> int:
     path = getattr(args, "json", None)
     if path:
         check_output_path(path)
+    quiet = getattr(args, "quiet", False)
     sc = load_scenario(args.scenario, list(getattr(args, "sets", []) or []))
     sc = resolve_scenario(sc, getattr(args, "allocator", None))
     results = analyze(sc)
-    print(format_summary(results))
+    if not quiet:
+        print(format_summary(results))
     failed = isinstance(results["drift"], Exception)
     if path:
         doc = {"scenario": sc.name, "allocator": sc.allocator_name,
                "overrides": sc.overrides,
                **{k: ({"error": str(v)} if isinstance(v, Exception) else v.to_dict())
                   for k, v in results.items()}}
-        Path(path).write_text(json.dumps(json_safe(doc), indent=1, allow_nan=False))
-        print(f"\nwrote {path}")
+        write_text(path, json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n")
+        if not quiet:
+            print(f"\nwrote {path}")
+    if failed:
+        print(f"tiltalloc: the drift analysis failed: {results['drift']}", file=sys.stderr)
     return 1 if failed else 0

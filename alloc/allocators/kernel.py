@@ -56,6 +56,19 @@ def _finite2(nu):
 
 
 @inlined
+def effectiveness_singular(n, B, tol):
+    """True when the effectiveness is zero (every entry of B, e.g. both propellers
+    stopped): no input moves the output, whatever the method.  The simulator checks it
+    for every method before allocating (the run stops as singular); a rank-deficient but
+    non-zero B is left to the method (pinv calls it singular, the regularised qp and rpi
+    solve it in the least-squares sense)."""
+    for j in range(n):
+        if B[0, j] != 0.0 or B[1, j] != 0.0:
+            return False
+    return True
+
+
+@inlined
 def weighted_pinv(n, B, nu, AP, weighted, up, use_pref, tol, u):
     """u = u_p + W^-2 B^T (B W^-2 B^T)^-1 (nu - B u_p); returns OK or SINGULAR.
 
