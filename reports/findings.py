@@ -122,7 +122,9 @@ def _fl4(rows: list[M.RunMetrics], T: float) -> list[str]:
              f"the error ends at {p.final_error:.3g} m (smallest after the transient "
              f"{p.min_tail_error:.2g} m, min omega {p.min_omega:.3g} rad/s)")
         if p.verdict == "diverges":
-            s += ": the loop loses the circle once the propeller crosses zero"
+            s += (": the loop loses the circle once the propeller crosses zero, because under "
+                  "clip the controller integrates and uses an ω below zero that the plant does "
+                  "not turn at (a controller–plant mismatch), not because of the drift alone")
         s += f". Verdict: {p.verdict}."
         out.append(s)
     if c is not None:
@@ -156,12 +158,18 @@ def _analysis_sentences(analyses: dict[str, Any]) -> list[str]:
         if not isinstance(d, dict):
             continue
         who = f"{d.get('scenario', '?')} + {d.get('allocator', '?')}"
-        pole, flow = _num(d, "pole_error"), _num(d, "flow_rate")
+        pole, flow = _num(d, "cluster_error"), _num(d, "flow_rate")
         rel, rate = _num(d, "max_rel_error"), _num(d, "rate_at_start")
         if pole is not None:
-            out.append(f"Linear analysis of {who}: pole error {pole:.2g} between the "
-                       "linearised loop and the designed poles"
-                       + (f", split-mode rate {flow:.2g}" if flow is not None else "") + ".")
+            real = d.get("real_loop") if isinstance(d.get("real_loop"), dict) else {}
+            ms = _num(real, "input_sensitivity_peak")
+            out.append(f"Linear analysis of {who}: the linearised loop's error poles match the "
+                       f"designed ones to {pole:.2g} (cluster means: a repeated, defective "
+                       "eigenvalue splits numerically)"
+                       + (f"; the drift rate f(δ) at the orbit point is {flow:.2g} rad/s "
+                          "(a rate, not an eigenvalue)" if flow is not None else "")
+                       + (f"; real loop: peak sensitivity {ms:.3g} at the plant input"
+                          if ms is not None else "") + ".")
         elif rel is not None:
             drifts = d.get("drifts")
             out.append(f"Drift analysis of {who} over {d.get('t_start', 0):g}-"
@@ -175,18 +183,11 @@ def _analysis_sentences(analyses: dict[str, Any]) -> list[str]:
             if d.get("applicable") is False:
                 out.append(f"Saturation analysis of {who}: not applicable ({d.get('reason')}).")
                 continue
-            vf = _num(d, "verified_fraction")
-            osc = d.get("outside_scale")
-            sc = _num(osc, "median") if isinstance(osc, dict) else _num(d, "outside_scale")
             n, c = int(d["n_samples"]), int(d["n_converged"])
-            out.append(f"Saturation analysis of {who}: {c} of {n} sampled initial errors "
-                       f"converged in simulation ({n - c} failed"
-                       + (f", {int(d['n_rejected'])} rejected" if _num(d, "n_rejected")
-                          is not None else "") + ")"
-                       + (f", verified fraction {vf:.3g}" if vf is not None else "")
-                       + (f"; along the probed directions the run still converges out to "
-                          f"{sc:.3g} times the certified ellipsoid (median)" if sc is not None
-                          else "") + ".")
+            status = str(d.get("status", "none"))
+            out.append(f"Saturation analysis of {who}: certificate {status.upper()}"
+                       f" — {d.get('reason', '')}; {c} of {n} sampled starts of the model's "
+                       "ellipsoid converged in the full loop.")
         else:
             nums = {k: _num(d, k) for k in d}
             keys = [k for k, v in nums.items() if v is not None][:5]

@@ -320,6 +320,24 @@ def plan(quick: bool = False) -> list[Experiment]:
                         + ("" if long4 >= 30000 else " The paper's divergence shows after "
                            "about 3×10⁴ s; the clipped run here diverges sooner or not, "
                            "as its verdict says.")),
+        # a real vehicle (the realism keys): a propeller lost, and everything at once
+        Experiment("fl3-fault", "FL3 with a lost propeller", "fl3-fault", 70.0,
+                   [(a, a, {}) for a in _available("fl3", ("pinv", "qp"))]
+                   + [("pinv, never detected", "pinv", {"fault.detection_delay": "inf"})],
+                   [("error", ""), ("inputs", ""), ("direction", "")],
+                   window=(40.0, 70.0),
+                   note="Propeller 2 loses all its thrust at t = 50 s and the controller "
+                        "learns of it 0.1 s later: the loop goes on tracking on one thrust "
+                        "(ω₁ → 100 rad/s, the tilt turning it to the centre), with `pinv` "
+                        "as with `qp`. Never detected, the controller's model keeps the lost "
+                        "thrust and the loop loses the circle (verdict `unrecovered`)."),
+        Experiment("fl3-real", "FL3 on a real vehicle", "fl3-real", 60.0,
+                   [(a, a, {}) for a in _available("fl3", ("pinv", "nullspace", "qp"))],
+                   [("trajectory", ""), ("error", ""), ("inputs", ""), ("direction", "")],
+                   note="100 Hz control with one sample of delay, motors with τ = 20 ms and "
+                        "a 2000 rad/s² rate cap, a 5 % mass error, measurement noise "
+                        "(1 cm, 1 cm/s, 1 rad/s, 1 mrad) and a 0.5 N wind: without integral "
+                        "action the error settles at a steady offset (verdict `offset`)."),
     ]
 
 
@@ -477,6 +495,47 @@ def analysis_pages(cfg: ReportConfig) -> list[Page]:
                         figure=_analysis_figure, caption=caption,
                         body=_analysis_body(title), params={"job": title},
                         new_sheet=False))
+    return out
+
+
+# --- sweeps -------------------------------------------------------------------------------
+
+def sweep_plan(quick: bool = False) -> list[tuple[str, str, float]]:
+    """The report's sweep studies: (title, function of ``analysis.studies``, cost)."""
+    return list(SWEEP_STUDIES)
+
+
+SWEEP_STUDIES = (
+    ("Gait loop: NNLS against the paper's clipping over random starts",
+     "gait_nnls_vs_clipping", 4.0),
+    ("FL3: drift rate against the wpinv tilt weight", "drift_vs_tilt_weight", 2.0),
+    ("nullspace against pinv under mass and K_F mismatch", "mismatch_study", 2.0),
+    ("Gait loop: the empirical region of convergence", "convergence_region", 3.0),
+)
+
+
+def _study_body(job_label: str) -> Callable[[PageData], str]:
+    def body(data: PageData) -> str:
+        a = data.jobs[job_label]
+        if not a["ok"]:
+            return ("\n*This study failed.* " + T.text(f"{a['call']} raised: {a['error']}")
+                    + "\n")
+        return "\n" + T.text(a["data"].get("finding", "")) + "\n"
+    return body
+
+
+@register_pages
+def sweep_pages(cfg: ReportConfig) -> list[Page]:
+    """The studies over many runs (``analysis.studies``), run in this report's workers."""
+    from . import report as R  # sweep_plan() may be replaced there (tests shrink the report)
+
+    out = []
+    for i, (title, fn, cost) in enumerate(R.sweep_plan(cfg.quick)):
+        job = analysis_job(title, "tiltalloc.analysis.studies", fn, cost=cost,
+                           quick=cfg.quick, scheduler="inprocess")
+        out.append(Page(f"sweep-{i + 1}", "sweeps", title, jobs=[job],
+                        figure=_analysis_figure, body=_study_body(title),
+                        params={"job": title}, new_sheet=False))
     return out
 
 
@@ -677,7 +736,13 @@ def _findings_body(data: PageData) -> str:
         if pd.page.section == "analysis" and "job" in pd.params:
             a = pd.jobs[pd.params["job"]]
             ana[pd.page.title] = a.get("data") if a["ok"] else None
-    facts = findings(rows, ana, exps)
+    studies = []
+    for pd in (data.report or {}).values():
+        if pd.page.section == "sweeps" and "job" in pd.params:
+            a = pd.jobs[pd.params["job"]]
+            if a["ok"] and a["data"].get("finding"):  # claims over many runs, not one start
+                studies.append(a["data"]["finding"])
+    facts = findings(rows, ana, exps) + studies
     data.tables["findings"] = facts
     return T.bullets(facts)
 

@@ -50,9 +50,11 @@ from .pages import (
     analysis_plan,
     collect_pages,
     plan,
+    sweep_plan,
 )
 
 __all__ = ["Experiment", "ReportInfo", "build_report", "report", "plan", "analysis_plan",
+           "sweep_plan",
            "count_pdf_pages", "source_date", "git_describe", "execute_run",
            "REPORT_ALLOCATORS", "PLOT_ROWS", "Job", "Page", "PageData"]
 

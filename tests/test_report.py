@@ -232,6 +232,7 @@ def _small_plan(monkeypatch, analyses):
     full = R.plan
     monkeypatch.setattr(R, "plan", lambda quick=False: full(True)[:1])
     monkeypatch.setattr(R, "analysis_plan", lambda quick=False: analyses)
+    monkeypatch.setattr(R, "sweep_plan", lambda quick=False: [])
     monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)  # no speed measurement
 
 
