@@ -133,7 +133,10 @@ def test_d01_no_locator_available_as_root_too(tmp_path, keep):
                            env=env, capture_output=True, text=True, cwd=tmp_path, timeout=900)
         assert p.returncode == 0, p.stderr
         lines = p.stderr.strip().splitlines()
-        assert len(lines) == 1 and "numba cache" in lines[0], p.stderr
+        if args == ["--help"]:  # help compiles nothing (imports on demand): at most the line
+            assert len(lines) <= 1 and all("numba cache" in ln for ln in lines), p.stderr
+        else:
+            assert len(lines) == 1 and "numba cache" in lines[0], p.stderr
     if keep:
         assert any(tmp_path.glob("tiltalloc-numba-*/**/*.nbi"))
 

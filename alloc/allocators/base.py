@@ -41,7 +41,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import ConfigError, UnknownAllocatorError
+from ..errors import ConfigError, UnknownAllocatorError, shorten
 from ..status import Status
 from . import kernel
 from .kernel import AT_BOUND, FALLBACK, NONFINITE, OK, SINGULAR, STATUS_NAMES
@@ -462,7 +462,7 @@ def make_allocator(name: str | Allocator, loop: str | None = None, **options) ->
             hint = ""
             if name.startswith("qp-"):
                 hint = " (a qp-<backend> needs that qpsolvers backend installed)"
-            what = (f"unknown allocator {name!r}" if entry is None else
+            what = (f"unknown allocator {shorten(name)}" if entry is None else
                     f"allocator {name!r} needs {', '.join(entry.missing)}, not installed")
             raise UnknownAllocatorError(
                 f"{what}{hint}; available: {', '.join(available_allocators())}")
