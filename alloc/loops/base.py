@@ -20,6 +20,7 @@ import numpy as np
 
 from .._jit import inlined
 from ..errors import ConfigError
+from ..references import kernel as RK
 
 __all__ = ["LoopSpec", "LOOPS", "register_loop", "get_loop", "SATURATION_MODELS",
            "SAT_NONE", "SAT_CLAMP", "SAT_CLIP", "N_PARAMS", "MOTOR_STATES"]
@@ -233,3 +234,31 @@ def flush_denormals(s):
 @inlined
 def wrap_angle(x):
     return x - 2.0 * math.pi * math.floor(x / (2.0 * math.pi) + 0.5)
+
+
+@inlined
+def remember_mid_line(ref, phi, cphi, sphi):
+    """Keep (phi, cos, sin) in the memo rows of ``ref`` (references.kernel.MEMO) for the
+    plant derivative at the same state; a plain (5, 2) ``ref`` keeps nothing."""
+    if ref.shape[0] > RK.MEMO:
+        ref[RK.MEMO, 0] = phi
+        ref[RK.MEMO, 1] = cphi
+        ref[RK.MEMO + 1, 0] = sphi
+
+
+@inlined
+def planar_motion(phi, q1, q2, s, P, ref, ds):
+    """ds[0:4] of the plant: the velocity, and the acceleration of the squared speeds q at
+    mid line phi (cos/sin from the problem's memo when it was built at this phi)."""
+    if ref.shape[0] > RK.MEMO and ref[RK.MEMO, 0] == phi:
+        cphi = ref[RK.MEMO, 1]
+        sphi = ref[RK.MEMO + 1, 0]
+    else:
+        cphi = math.cos(phi)
+        sphi = math.sin(phi)
+    c1x, c1y, c2x, c2y = thrust_columns(cphi, sphi, P)
+    ds[0] = s[2]
+    ds[1] = s[3]
+    ds[2] = c1x * q1 + c2x * q2
+    ds[3] = c1y * q1 + c2y * q2
+

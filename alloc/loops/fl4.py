@@ -46,7 +46,9 @@ from .base import (
     LoopSpec,
     effective_q,
     flush_denormals,
+    planar_motion,
     register_loop,
+    remember_mid_line,
     speed_at_limit,
     thrust_columns,
 )
@@ -74,10 +76,7 @@ def build(t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref):
     phi = one_r * s[ALPHA]
     cphi = math.cos(phi)
     sphi = math.sin(phi)
-    if ref.shape[0] > RK.MEMO:  # for the plant derivative at the same state (references.kernel)
-        ref[RK.MEMO, 0] = phi
-        ref[RK.MEMO, 1] = cphi
-        ref[RK.MEMO + 1, 0] = sphi
+    remember_mid_line(ref, phi, cphi, sphi)
     c1x, c1y, c2x, c2y = thrust_columns(cphi, sphi, P)
     real = P[P_ANY] != 0.0
     if real:  # a detected fault in the controller's model
@@ -178,17 +177,7 @@ def derivative(t, s, u, P, X, RP, ref, ds):
     phi = (1.0 - P[P_R]) * s[ALPHA]
     q1 = effective_q(s[W1], P)
     q2 = effective_q(s[W2], P)
-    if ref.shape[0] > RK.MEMO and ref[RK.MEMO, 0] == phi:  # the problem's, at this state
-        cphi = ref[RK.MEMO, 1]
-        sphi = ref[RK.MEMO + 1, 0]
-    else:
-        cphi = math.cos(phi)
-        sphi = math.sin(phi)
-    c1x, c1y, c2x, c2y = thrust_columns(cphi, sphi, P)
-    ds[0] = s[2]
-    ds[1] = s[3]
-    ds[2] = c1x * q1 + c2x * q2
-    ds[3] = c1y * q1 + c2y * q2
+    planar_motion(phi, q1, q2, s, P, ref, ds)
     clamp = P[P_SAT] == SAT_CLAMP
     wmax = P[P_WMAX]
     for i in range(2):
