@@ -274,3 +274,35 @@ def test_only_the_dispatch_branches_on_a_loop():
                 if pat.search(line):
                     bad.append(f"{rel}:{i}: {line.strip()}")
     assert not bad, "\n".join(bad)
+
+
+# import name -> distribution name, where they differ
+_DIST = {"control": "control", "distributed": "dask", "yaml": "pyyaml"}
+
+
+def test_every_library_the_package_imports_is_a_dependency():
+    """`pip install .` alone must run every command: a runtime import of a library that is
+    only a test extra (pypdf in the report once) fails on a fresh machine."""
+    import re
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    deps = {re.split(r"[<>=\[ ;]", d, maxsplit=1)[0].lower() for d in cfg["dependencies"]}
+    missing = []
+    for folder in ("alloc", "analysis", "reports", "tiltalloc"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            rel = path.relative_to(ROOT)
+            if rel.name in ("testing.py", "pytest_plugin.py"):
+                continue  # pytest's own plugin and helpers: pytest is there by definition
+            tree = ast.parse(path.read_text(), str(path))
+            for node in ast.walk(tree):
+                names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                         [node.module] if isinstance(node, ast.ImportFrom) and not node.level
+                         and node.module else [])
+                for n in names:
+                    top = n.split(".")[0]
+                    if top in sys.stdlib_module_names or top == "tiltalloc":
+                        continue
+                    if _DIST.get(top, top).lower() not in deps:
+                        missing.append(f"{rel}:{node.lineno} imports {n}")
+    assert not missing, "not in [project] dependencies:\n" + "\n".join(missing)
