@@ -64,7 +64,7 @@ def test_every_page_is_a4_and_the_outline_has_one_entry_per_section(quick_pair):
     assert info.sections == sections
     assert [re.sub(r"^\d+\s+", "", t) for t in top] == sections
     assert [t.split()[0] for t in top] == [str(i + 1) for i in range(len(sections))]
-    assert "Sweeps" not in info.sections  # no sweep page is registered yet
+    assert "Sweeps" in info.sections  # the studies over many runs the report runs
     # each page is an entry under its section
     exp = [e.title for e in R.plan(quick=True)]
     under = [re.sub(r"^[\d.]+\s+", "", t) for t in children[top[sections.index("Experiments")]]]
@@ -138,7 +138,8 @@ def test_tables_have_units_and_no_wall_clock(quick_pair):
 
 def test_runs_and_verdicts(quick_pair):
     info = quick_pair[0]
-    assert set(info.outcomes) == {"fl3-10", "fl3-long", "gait-10", "fl4-10", "fl4-long"}
+    assert set(info.outcomes) == {"fl3-10", "fl3-long", "gait-10", "fl4-10", "fl4-long",
+                                  "fl3-fault", "fl3-real"}
     for key, outs in info.outcomes.items():
         assert len(outs) >= 2
         for o in outs:

@@ -261,7 +261,17 @@ class _Signals:
             self.received = signum
         raise KeyboardInterrupt
 
+    def _unraisable(self, info):
+        # An interrupt that lands in a finaliser or weakref callback cannot propagate;
+        # Python would print "Exception ignored ... KeyboardInterrupt". The signal is
+        # remembered already, so the command still ends as interrupted: say nothing.
+        if self.received is not None and isinstance(info.exc_value, KeyboardInterrupt):
+            return
+        self._old_hook(info)
+
     def __enter__(self):
+        self._old_hook = sys.unraisablehook
+        sys.unraisablehook = self._unraisable
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(ValueError, OSError):  # not the main thread
                 old = signal.getsignal(sig)
@@ -272,6 +282,7 @@ class _Signals:
         return self
 
     def __exit__(self, *exc):
+        sys.unraisablehook = self._old_hook
         for sig, old in self._old.items():
             with contextlib.suppress(ValueError, OSError, TypeError):
                 signal.signal(sig, old)
