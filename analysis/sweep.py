@@ -82,13 +82,24 @@ from . import metrics as M
 
 __all__ = ["SweepSpec", "GridAxis", "RandomAxis", "Sweep", "load_spec", "sweep", "execute",
            "run_cli", "ROW_METRICS", "WALL_CLOCK_METRICS", "IN_PROCESS_SECONDS",
-           "BATCH_SECONDS", "CONNECT_TIMEOUT", "SPEC_KEYS", "default_workers"]
+           "BATCH_SECONDS", "LOCAL_CLUSTER_CONFIG", "CONNECT_TIMEOUT", "SPEC_KEYS",
+           "default_workers"]
 
 #: estimated compute time [s] under which work runs in this process: starting a LocalCluster
 #: of two workers and loading the kernels in each took about 5 s on a 2-core machine
 IN_PROCESS_SECONDS = 5.0
 #: target compute time [s] of one task (batch of runs)
 BATCH_SECONDS = 0.5
+
+#: Dask settings of the embedded LocalCluster.  No dashboard, so no use for the workers'
+#: statistical profiler (a thread that samples the task's stack every 10 ms).  The nanny's
+#: default ``MALLOC_TRIM_THRESHOLD_=65536`` is unset: setting it switches off glibc's
+#: dynamic mmap threshold, so every state history (> 128 KiB) is mmapped and unmapped again,
+#: page faults included -- measured at +13 % CPU per run (benchmarks/bench_sweep.py).
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
 #: time [s] allowed to reach an external scheduler
 CONNECT_TIMEOUT = 10.0
 #: the spec's top-level keys
@@ -522,9 +533,7 @@ class _Cluster:
         if scheduler is None:
             import dask
 
-            # no dashboard, so no use for the workers' statistical profiler (a thread that
-            # samples the task's stack every 10 ms)
-            with dask.config.set({"distributed.worker.profile.enabled": False}):
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):
                 # dashboard off; the scheduler's small HTTP server (health, metrics) on a
                 # free port, not on 8787 where another cluster may sit and draw a warning
                 self.cluster = LocalCluster(n_workers=workers or default_workers(),
@@ -925,18 +934,38 @@ class Sweep:
 # --- the entry point ----------------------------------------------------------------------
 
 def _estimate_run(spec: SweepSpec) -> tuple[float, float]:
-    """(warm-up seconds, seconds per run) measured here on run 0 of each allocator."""
+    """(warm-up seconds, seconds per run) measured here on run 0 of each allocator.
+
+    A row costs a fixed part (the scenario's validation, the metrics: about 2 ms) plus a
+    part per step, so two short probes (10 steps and up to 2000) give both; scaling one
+    probe by the step count alone counted the fixed part five times over and made the
+    batches five times too small.
+    """
     spec_json = json.dumps(spec.to_dict())
     warm = _warm(spec_json)
-    plan = _plan(spec_json)
-    steps = spec.duration / plan.base.get("sim.dt")
-    probe = min(spec.duration, 2000 * plan.base.get("sim.dt"))
-    t0 = time.perf_counter()
+    dt = _plan(spec_json).base.get("sim.dt")
+    steps = max(1.0, spec.duration / dt)
+    lengths = sorted({min(steps, 10.0), min(steps, 2000.0)})
+
+    def best_of_two(n_steps: float, i: int) -> float:
+        # a row's first call pays one-off costs (imports, first calls of the metrics)
+        p = _plan(json.dumps(dataclasses.replace(spec, duration=n_steps * dt).to_dict()))
+        best = math.inf
+        for _ in range(2):
+            t0 = time.perf_counter()
+            p.row(i)
+            best = min(best, time.perf_counter() - t0)
+        return best
+
+    per = 0.0
     for i in range(len(spec.allocators)):
-        p = dataclasses.replace(spec, duration=probe)
-        _plan(json.dumps(p.to_dict())).row(i)
-    per = (time.perf_counter() - t0) / len(spec.allocators)
-    return warm, per * max(1.0, steps / max(1.0, probe / plan.base.get("sim.dt")))
+        t = [best_of_two(n, i) for n in lengths]
+        if len(t) == 1:
+            per += t[0]
+            continue
+        slope = max(0.0, (t[1] - t[0]) / (lengths[1] - lengths[0]))
+        per += t[0] + slope * (steps - lengths[0])
+    return warm, per / len(spec.allocators)
 
 
 def sweep(spec: str | os.PathLike | dict | SweepSpec, out: str | os.PathLike | None = None, *,

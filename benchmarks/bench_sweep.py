@@ -1,7 +1,7 @@
 """Sweep engine: throughput on 1 and 2 workers, overhead against in-process ``simulate``,
 and the memory of a large sweep against a small one.  Run by hand, not by CI::
 
-    PYTHONPATH=. python benchmarks/bench_sweep.py            # about 5 minutes
+    PYTHONPATH=. python benchmarks/bench_sweep.py            # about 6 minutes
     PYTHONPATH=. python benchmarks/bench_sweep.py --quick    # smaller memory sweep
 
 The work: 1000 runs of FL3 + pinv, 100 s each (10 000 steps), every run a different random
@@ -76,10 +76,10 @@ def engine(spec, workers: int) -> tuple[float, float, float, float]:
     import dask
     from distributed import Client, LocalCluster
 
-    from tiltalloc.analysis.sweep import _warm, load_spec, sweep
+    from tiltalloc.analysis.sweep import LOCAL_CLUSTER_CONFIG, _warm, load_spec, sweep
 
     t0 = time.perf_counter()
-    with dask.config.set({"distributed.worker.profile.enabled": False}):  # as the engine's
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):  # as the engine's
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=logging.ERROR)
     client = Client(cluster)
@@ -138,36 +138,54 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="memory sweep of 20 000, not 100 000")
     ap.add_argument("--no-memory", action="store_true", help="skip the memory sweeps")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="interleaved rounds of the throughput measurements (default 3)")
     args = ap.parse_args()
 
     print(f"work: {N_RUNS} runs of FL3 + pinv, {DURATION:g} s each; {os.cpu_count()} cores; "
-          f"{load()}")
-    t_sim, t_row, steps, c_sim, c_row = baseline(SPEC)
+          f"{load()}; best of {args.rounds} interleaved rounds (the machine is shared: the "
+          "minimum is the least disturbed measurement of each)")
+    best: dict[str, tuple] = {}
+
+    def keep(name: str, value: tuple) -> None:
+        if name not in best or value[0] < best[name][0]:
+            best[name] = value
+
+    for r in range(args.rounds):
+        t_sim, t_row, steps, c_sim, c_row = baseline(SPEC)
+        keep("sim", (t_sim, c_sim))
+        keep("row", (t_row, c_row))
+        for w in (1, 2):
+            t_start, t_run, c_wrk, c_drv = engine(SPEC, w)
+            keep(f"engine{w}", (t_run, c_wrk, c_drv, t_start))
+        print(f"  round {r + 1}: in-process {t_sim:.2f} / {t_row:.2f} s, engine "
+              f"{best['engine1'][0]:.2f} / {best['engine2'][0]:.2f} s so far ({load()})")
+    (t_sim, c_sim), (t_row, c_row) = best["sim"], best["row"]
     per_sim, per_row = t_sim / N_RUNS, t_row / N_RUNS
     print(f"in-process simulate loop:            {t_sim:6.2f} s  {N_RUNS / t_sim:7.1f} runs/s  "
-          f"{steps / t_sim / 1e6:5.2f} M steps/s   CPU {c_sim:6.2f} s ({load()})")
+          f"{steps / t_sim / 1e6:5.2f} M steps/s   CPU {c_sim:6.2f} s")
     print(f"in-process simulate + metrics loop:  {t_row:6.2f} s  {N_RUNS / t_row:7.1f} runs/s  "
           f"{steps / t_row / 1e6:5.2f} M steps/s   CPU {c_row:6.2f} s")
     rates = {}
     for w in (1, 2):
-        t_start, t_run, c_wrk, c_drv = engine(SPEC, w)
+        t_run, c_wrk, c_drv, t_start = best[f"engine{w}"]
         rates[w] = N_RUNS / t_run
         print(f"engine, {w} worker{'s' if w > 1 else ' '} (warm cluster):     {t_run:6.2f} s  "
               f"{rates[w]:7.1f} runs/s  {steps / t_run / 1e6:5.2f} M steps/s   CPU workers "
-              f"{c_wrk:6.2f} s + driver {c_drv:5.2f} s; cluster start-up {t_start:.1f} s "
-              f"({load()})")
-        if w == 1:
-            over_sim = (t_run / N_RUNS - per_sim) / per_sim
-            over_row = (t_run / N_RUNS - per_row) / per_row
-            cpu_sim = (c_wrk + c_drv - c_sim) / c_sim
-            cpu_row = (c_wrk + c_drv - c_row) / c_row
+              f"{c_wrk:6.2f} s + driver {c_drv:5.2f} s; cluster start-up {t_start:.1f} s")
+    t_run, c_wrk, c_drv, _ = best["engine1"]
+    over_sim = (t_run / N_RUNS - per_sim) / per_sim
+    over_row = (t_run / N_RUNS - per_row) / per_row
+    cpu_sim = (c_wrk + c_drv - c_sim) / c_sim
+    cpu_row = (c_wrk + c_drv - c_row) / c_row
     eff = rates[2] / (2 * rates[1])
     print(f"parallel efficiency on 2 workers:    {eff:.3f}  (runs/s on 2 / (2 x runs/s on 1))")
     print(f"overhead per run, 1 worker against in-process simulate:            "
           f"{100 * over_sim:+.1f} %  ({1e3 * (t_run / N_RUNS - per_sim):+.2f} ms of "
           f"{1e3 * per_sim:.2f} ms)")
     print(f"overhead per run, 1 worker against in-process simulate + metrics:  "
-          f"{100 * over_row:+.1f} %")
+          f"{100 * over_row:+.1f} %  ({1e3 * (t_run / N_RUNS - per_row):+.2f} ms of "
+          f"{1e3 * per_row:.2f} ms; a row needs both)")
     print(f"CPU overhead per run (workers + driver), 1 worker, against simulate: "
           f"{100 * cpu_sim:+.1f} %; against simulate + metrics: {100 * cpu_row:+.1f} %")
     print("  (CPU time is less distorted than wall time by other load, not free of it: the "
