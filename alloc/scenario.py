@@ -39,6 +39,16 @@ def _fmt(v: float) -> str:
 
 
 _REQUIRED = object()  # a key every scenario file must give
+#: one immutable Reference per distinct [reference] table (its flyable check, winding and
+#: kernel vector are computed once: scenarios derived by overrides mostly share the path)
+_REFERENCES: dict[str, Reference] = {}
+
+
+def _frozen(v: Any) -> Any:
+    """A value as exact nested tuples (numpy's repr would abbreviate a long array)."""
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return tuple(_frozen(x) for x in v)
+    return float(v) if isinstance(v, (np.floating, np.integer)) else v
 
 
 @dataclass(frozen=True)
@@ -315,7 +325,13 @@ class Scenario:
         ref = self.__dict__.get("_reference")
         if ref is None:
             r = self.data["reference"]
-            ref = REFERENCE_KINDS[r["kind"]].from_section(r)
+            key = repr(sorted((k, _frozen(v)) for k, v in r.items()))
+            ref = _REFERENCES.get(key)
+            if ref is None:
+                ref = REFERENCE_KINDS[r["kind"]].from_section(r)
+                if len(_REFERENCES) >= 64:
+                    _REFERENCES.pop(next(iter(_REFERENCES)))
+                _REFERENCES[key] = ref
             self.__dict__["_reference"] = ref
         return ref
 

@@ -132,7 +132,13 @@ class Reference(ABC):
         return cache
 
     def check_flyable(self) -> None:
-        """Refuse a path whose acceleration vanishes somewhere on a period (bad input)."""
+        """Refuse a path whose acceleration vanishes somewhere on a period (bad input).
+
+        A path that passed is remembered (references are immutable and the scenario shares
+        one per distinct ``[reference]`` table): the check samples 16 384 points, which
+        was most of a short run's set-up in sweeps and region verifications."""
+        if getattr(self, "_flyable", False):
+            return
         n = 16384
         t = np.linspace(0.0, self.period, n, endpoint=False)
         a = self.evaluate(t)[2]
@@ -147,14 +153,20 @@ class Reference(ABC):
                 f"t = {t[i]:.4g} s (peak {peak:.3g}); this vehicle has no gravity or drag, so "
                 f"zero acceleration needs zero thrust and B is singular there: give a path "
                 f"with |a_r| >= {FLYABLE_FRACTION:g} x its peak everywhere")
+        object.__setattr__(self, "_flyable", True)
 
     def kernel_parameters(self) -> np.ndarray:
         """The vector the compiled kernel reads (layout in :mod:`.kernel`)."""
         from .kernel import pack
 
-        om, c, coef = self.fourier_coefficients()
-        w, d0 = self.winding()
-        return pack(om, c, coef, w, d0)
+        cache = getattr(self, "_kernel_parameters", None)
+        if cache is None:
+            om, c, coef = self.fourier_coefficients()
+            w, d0 = self.winding()
+            cache = pack(om, c, coef, w, d0)
+            cache.flags.writeable = False
+            object.__setattr__(self, "_kernel_parameters", cache)
+        return cache.copy()  # the caller's to keep
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": self.kind, **{k: getattr(self, k) for k in self.keys}}

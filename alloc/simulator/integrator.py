@@ -95,24 +95,6 @@ def count_allocation(status, t, info):
         info[I_NBOUND] += 1
 
 
-@inlined
-def _control(loop, method, need_pref, t, s, P, X, RP, AP, ref, B, nu, lo, hi, up, ws, iws, u):
-    """The controller at (t, s): the problem from the measured state, then the allocator."""
-    if P[P_MEASURE] != 0.0:
-        m = X[RL.X_M:RL.X_M + s.shape[0]]
-        D.measure(loop, s, X, P, m)
-        n = D.build_problem_x(loop, t, m, P, X, RP, ref, B, nu, lo, hi, up, need_pref)
-    else:
-        n = D.build_problem_x(loop, t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref)
-    if K.effectiveness_singular(n, B, AP[K.A_SING_TOL]) and K._finite2(nu):
-        # zero effectiveness stops the run for every method alike (an allocator asked
-        # on its own may still return its regularised answer, u = 0)
-        for j in range(n):
-            u[j] = 0.0
-        return _STOPPING
-    return K.allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u)
-
-
 @hot
 def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_steps, every,
                  out, row0, info, ws, iws, ref, B, nu, lo, hi, up, u, k1, k2, k3, y):
@@ -163,8 +145,27 @@ def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_step
                     else:
                         go = period <= 1 or k % period == 0
                 if go:
-                    st = _control(loop, method, need_pref, t + c, y, P, X, RP, AP, ref, B, nu,
-                                  lo, hi, up, ws, iws, u)
+                    # The controller: the problem from the measured state, then the
+                    # allocator.  Written here, not as an inlined helper, and with one
+                    # problem call: numba's inliner deep-copies an inlined callee's IR
+                    # (blocks x variables) at every level, and this subtree -- every
+                    # loop's problem and every allocator -- is the kernel's largest; as a
+                    # helper with two calls it was 30 % of the cold compile.
+                    seen = y
+                    if P[P_MEASURE] != 0.0:
+                        seen = X[RL.X_M:RL.X_M + ns]
+                        D.measure(loop, y, X, P, seen)
+                    n = D.build_problem_x(loop, t + c, seen, P, X, RP, ref, B, nu, lo, hi, up,
+                                          need_pref)
+                    if K.effectiveness_singular(n, B, AP[K.A_SING_TOL]) and K._finite2(nu):
+                        # zero effectiveness stops the run for every method alike (an
+                        # allocator asked on its own may still return its regularised
+                        # answer, u = 0)
+                        for j in range(n):
+                            u[j] = 0.0
+                        st = _STOPPING
+                    else:
+                        st = K.allocate(method, n, B, nu, lo, hi, up, AP, ws, iws, u)
                     if not end_row:  # the end-of-run row is no allocation of the run
                         count_allocation(st, t + c, info)
                     if sampled:  # through the delay line, held until the next sample
