@@ -391,9 +391,13 @@ def convergence_region(scenario: str = "gait", allocator: str = "pinv", extent: 
         Simulated time [s] (``quick``: at most 20).
     tol : float
         Final error [m] under which a start counts as converged.
-    ellipse : array (2, 2), optional
-        A certified region ``{e : e' W^-1 e <= 1}`` of initial position errors to draw over
-        the grid (e.g. the position section of :func:`analysis.saturation.roa_ellipsoid`).
+    ellipse : array (2, 2) or "certificate", optional
+        A region ``{e : e' W^-1 e <= 1}`` of initial position offsets to draw over the grid;
+        ``"certificate"`` draws the LMI region of the scenario's exact saturated model
+        (:func:`analysis.roa.roa_ellipsoid`, the gait loop's ``certified`` region): the
+        grid starts (their velocity is the scenario's) that the ellipsoid contains, with
+        the count of those that converge.  A loop with no exact model draws none and
+        says so.
     """
     n = 9 if quick else int(num)
     if quick:
@@ -413,16 +417,69 @@ def convergence_region(scenario: str = "gait", allocator: str = "pinv", extent: 
             r_ok = r
         else:
             break
-    W = None if ellipse is None else np.asarray(ellipse, dtype=float).tolist()
+    W = None
+    level = None
+    cert_note = ""
+    if isinstance(ellipse, str):
+        level, cert_note = _certified_level(scenario, allocator, xs, extent)
+    elif ellipse is not None:
+        W = np.asarray(ellipse, dtype=float).tolist()
     finding = (f"{scenario} + {allocator}: {int(conv.sum())} of {conv.size} initial position "
                f"offsets on a {n} x {n} grid over ±{extent:g} m converge within {duration:g} s "
                f"(final error < {tol:g} m); every offset with |dx|, |dy| <= {r_ok:g} m does.")
+    if level is not None:
+        inside = np.asarray(level["value"]) <= 1.0
+        cert_note += (f"; {int(inside.sum())} grid starts lie inside it and "
+                      f"{int((inside & conv).sum())} of them converge")
+        if (inside & ~conv).any():
+            cert_note += " -- the region is refuted by this grid"
+    if cert_note:
+        finding += f" The certified region{cert_note}."
     data = {"x": xs.tolist(), "y": xs.tolist(), "converged": conv.tolist(),
             "final_error": fe.tolist(), "verdict": rows["verdict"].reshape(n, n).tolist(),
-            "inner_square": r_ok, "ellipse": W}
+            "inner_square": r_ok, "ellipse": W, "certified": level}
     return Study("convergence_region", f"{scenario} + {allocator}: empirical region of "
                  "convergence", {"duration": duration, "tol": tol, "spec": spec}, data,
                  finding, _plot_roc, (5.6, 4.6))
+
+
+def _certified_level(scenario: str, allocator: str, xs: np.ndarray, extent: float
+                     ) -> tuple[dict[str, Any] | None, str]:
+    """``x' W^-1 x`` of the LMI region over the grid's plane of initial positions (the
+    other coordinates at the scenario's initial values), on a fine grid for the contour."""
+    from tiltalloc.alloc import load_scenario
+
+    from .frames import Family, from_world
+    from .roa import roa_ellipsoid
+    from .satmodel import saturated_model
+
+    sc = load_scenario(scenario).with_overrides({"allocator.name": allocator})
+    model, why = saturated_model(sc)
+    if model is None or not model.exact:
+        return None, (f" is not drawn: {why}" if model is None else
+                      " is not drawn: this loop has no exact saturated model (its regions are "
+                      "verified on the analysis pages, not certified)")
+    ell = roa_ellipsoid(model)
+    if ell.get("W") is None:
+        return None, f" is not drawn: the LMI found none ({ell.get('status')})"
+    Winv = np.linalg.inv(np.asarray(ell["W"], dtype=float))
+    fam = Family.of(sc)
+    loop = sc.loop
+    s0 = sc.initial_state()
+    ix = loop.index
+
+    def value(px: float, py: float) -> float:
+        s = s0.copy()
+        s[ix["x"]], s[ix["y"]] = px, py
+        x = from_world(loop, fam, s, 0.0)[:Winv.shape[0]]
+        return float(x @ Winv @ x)
+
+    fine = np.linspace(-extent, extent, 61)
+    grid_v = [[value(a, b) for b in xs] for a in xs]
+    fine_v = [[value(a, b) for b in fine] for a in fine]
+    return ({"value": grid_v, "fine": fine.tolist(), "fine_value": fine_v},
+            " (the LMI ellipsoid of the exact saturated model, sliced at the scenario's "
+            "initial velocity) is the white contour")
 
 
 def _plot_roc(st: Study, fig) -> None:
@@ -440,8 +497,14 @@ def _plot_roc(st: Study, fig) -> None:
         L = np.linalg.cholesky(W)
         e = L @ np.vstack([np.cos(t), np.sin(t)])
         ax.plot(e[0], e[1], "w-", lw=1.5, label="certified ellipse")
+    lev = d.get("certified")
+    if lev is not None:
+        f = np.asarray(lev["fine"])
+        ax.contour(f, f, np.asarray(lev["fine_value"]).T, levels=[1.0], colors="w",
+                   linewidths=1.5)
+        ax.plot([], [], "w-", lw=1.5, label="certified region (LMI)")
     ax.set_aspect("equal")
     ax.set_xlabel("initial x offset [m]")
     ax.set_ylabel("initial y offset [m]")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="upper right", facecolor="0.55", framealpha=0.9)  # white lines show
     fig.colorbar(im, ax=ax, label="log10 final error [m]")

@@ -500,8 +500,9 @@ def analysis_pages(cfg: ReportConfig) -> list[Page]:
 
 # --- sweeps -------------------------------------------------------------------------------
 
-def sweep_plan(quick: bool = False) -> list[tuple[str, str, float]]:
-    """The report's sweep studies: (title, function of ``analysis.studies``, cost)."""
+def sweep_plan(quick: bool = False) -> list[tuple]:
+    """The report's sweep studies: (title, function of ``analysis.studies``, cost[, keyword
+    arguments])."""
     return list(SWEEP_STUDIES)
 
 
@@ -510,7 +511,8 @@ SWEEP_STUDIES = (
      "gait_nnls_vs_clipping", 4.0),
     ("FL3: drift rate against the wpinv tilt weight", "drift_vs_tilt_weight", 2.0),
     ("nullspace against pinv under mass and K_F mismatch", "mismatch_study", 2.0),
-    ("Gait loop: the empirical region of convergence", "convergence_region", 3.0),
+    ("Gait loop: the empirical region of convergence", "convergence_region", 3.0,
+     {"ellipse": "certificate"}),
 )
 
 
@@ -530,9 +532,9 @@ def sweep_pages(cfg: ReportConfig) -> list[Page]:
     from . import report as R  # sweep_plan() may be replaced there (tests shrink the report)
 
     out = []
-    for i, (title, fn, cost) in enumerate(R.sweep_plan(cfg.quick)):
+    for i, (title, fn, cost, *kw) in enumerate(R.sweep_plan(cfg.quick)):
         job = analysis_job(title, "tiltalloc.analysis.studies", fn, cost=cost,
-                           quick=cfg.quick, scheduler="inprocess")
+                           quick=cfg.quick, scheduler="inprocess", **(kw[0] if kw else {}))
         out.append(Page(f"sweep-{i + 1}", "sweeps", title, jobs=[job],
                         figure=_analysis_figure, body=_study_body(title),
                         params={"job": title}, new_sheet=False))

@@ -144,3 +144,41 @@ def test_convergence_region():
     inside = (np.abs(x)[:, None] <= r) & (np.abs(x)[None, :] <= r)
     assert conv[inside].all()
     st.plot()
+
+
+def test_convergence_region_draws_the_certified_region_of_the_loop_that_ran():
+    st = T.convergence_region(quick=True, ellipse="certificate", scheduler="inprocess")
+    d = st.data
+    lev = d["certified"]
+    assert lev is not None, st.finding
+    value = np.array(lev["value"])
+    conv = np.array(d["converged"])
+    inside = value <= 1.0
+    assert inside.sum() >= 3  # the region covers some of the grid, not a point
+    assert conv[inside].all()  # a certified start that diverged would refute the region
+    # the level is x' W^-1 x of the rotating-frame error of the start, recomputed here
+    # from the start's world state: position error rotated by -beta(0), velocity error
+    from tiltalloc.analysis.frames import Family
+    from tiltalloc.analysis.roa import roa_ellipsoid
+    from tiltalloc.analysis.satmodel import saturated_model
+
+    sc = load_scenario("gait")
+    Winv = np.linalg.inv(np.asarray(roa_ellipsoid(saturated_model(sc)[0])["W"]))
+    fam = Family.of(sc)
+    b = fam.beta(0.0)[0]
+    R = np.array([[math.cos(b), math.sin(b)], [-math.sin(b), math.cos(b)]])
+    ref = sc.reference.evaluate(0.0)
+    x = np.array(d["x"])
+    i, j = 2, 6
+    e = np.concatenate([R @ (np.array([x[i], x[j]]) - ref[0]),
+                        R @ (np.asarray(sc.initial_state()[2:4]) - ref[1])])
+    assert value[i][j] == pytest.approx(float(e @ Winv @ e), rel=1e-9)
+    assert "certified region" in st.finding
+    st.plot()
+
+
+def test_convergence_region_says_when_no_certified_region_exists():
+    st = T.convergence_region("fl3", "nullspace", quick=True, extent=2.0,
+                              ellipse="certificate", scheduler="inprocess")
+    assert st.data["certified"] is None
+    assert "is not drawn" in st.finding
