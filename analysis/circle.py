@@ -39,6 +39,27 @@ class CircleCriterion:
 
 
 def frequency_response(H, w):
+    """``H(jw)`` of a SISO system on the grid ``w`` [rad/s], as a complex vector.
+
+    One batched solve of ``(jw I - A) x = B`` over the grid: python-control evaluates a
+    state-space system one frequency at a time in Python, which made the circle
+    criterion's bisection the saturation analysis's largest cost.  A grid point on a pole
+    (a singular solve) or a MIMO system goes to python-control.
+    """
+    w = np.asarray(w, dtype=float).reshape(-1)
+    Hs = control.ss(H)
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (Hs.A, Hs.B, Hs.C, Hs.D))
+    if B.shape[1] == 1 and C.shape[0] == 1:
+        n = A.shape[0]
+        if n == 0:
+            return np.full(w.shape, complex(D[0, 0]))
+        M = (1j * w)[:, None, None] * np.eye(n) - A
+        try:
+            X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (w.size, n, 1)))
+        except np.linalg.LinAlgError:
+            pass
+        else:
+            return (C @ X)[:, 0, 0] + D[0, 0]
     return np.asarray(control.frequency_response(H, w).complex).reshape(-1)
 
 

@@ -7,6 +7,8 @@ sees, interpreter start included).  *Cold* deletes numba's on-disk cache first, 
 kernel is compiled again; *warm* runs with the cache that run left.  Per run the phases are
 printed from the report's own clock:
 
+- imports + kernels: the preload before the workers fork (imports, and numba's kernels
+  loaded -- cold: compiled -- once for every worker);
 - runs, analyses, figures: time spent inside those tasks, summed over the worker processes
   (more than the wall time when the workers overlap), and when the last one finished;
 - typesetting: writing the Typst source and compiling it, in the main process.
@@ -67,6 +69,7 @@ def one(quick: bool, out: Path) -> dict:
 def show(label: str, d: dict) -> None:
     t = d["times"]
     print(f"{label:12s} {d['wall']:6.1f} s wall (load {d['load']:.2f}), {d['sheets']} pages | "
+          f"imports + kernels {t.get('preload', 0):5.1f} s | "
           f"runs {t.get('busy_run', 0):5.1f} s (last at {t.get('done_run', 0):5.1f}) | "
           f"analyses {t.get('busy_job', 0):5.1f} s (last at {t.get('done_job', 0):5.1f}) | "
           f"figures {t.get('busy_figure', 0):5.1f} s (last at {t.get('done_figure', 0):5.1f}) | "

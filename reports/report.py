@@ -245,6 +245,19 @@ def _preload(tasks: dict[str, _Task]) -> None:
     from tiltalloc.alloc import simulate
 
     done: set[Any] = set()
+    try:
+        # the analyses step the loop from Python (ClosedLoop: the problem, the plant, the
+        # allocator): those are kernels of their own; compiled here once, not in every
+        # worker at the same time (concurrent cache writes: numba #4807)
+        from tiltalloc.alloc import load_scenario
+        from tiltalloc.alloc.simulator import ClosedLoop
+
+        cl = ClosedLoop(load_scenario("fl3"), "qp")
+        s0 = cl.scenario.initial_state()
+        u, _ = cl.control(0.0, s0)
+        cl.derivative(0.0, s0, u)
+    except Exception:  # noqa: BLE001 - see the docstring
+        pass
     for t in tasks.values():
         try:
             if t.kind == "job":
@@ -262,8 +275,11 @@ def _preload(tasks: dict[str, _Task]) -> None:
 
 
 def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
-             on_done: Callable[[_Task], None]) -> dict[str, Any]:
-    """Every task, dependencies first, the costliest ready task first."""
+             on_done: Callable[[_Task], None], times: dict[str, float] | None = None
+             ) -> dict[str, Any]:
+    """Every task, dependencies first, the costliest ready task first (``times`` receives
+    the preload's seconds: imports and kernels, before the workers fork)."""
+    times = {} if times is None else times
     results: dict[str, Any] = {}
     pending = dict(tasks)
 
@@ -289,7 +305,9 @@ def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
 
     fork = "fork" in mp.get_all_start_methods()
     if fork:
+        t0 = time.perf_counter()
         _preload(tasks)
+        times["preload"] = time.perf_counter() - t0
     ctx = mp.get_context("fork" if fork else "spawn")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
     running: dict[Any, _Task] = {}
@@ -546,7 +564,7 @@ def _build(out: Path, quick: bool, bar: _Progress, workers: int | None, say, png
 
     n = default_workers(len(tasks)) if workers is None else max(1, int(workers))
     t0 = time.perf_counter()
-    results = _execute(tasks, cfg, n, done)
+    results = _execute(tasks, cfg, n, done, times)
     times["work"] = time.perf_counter() - t0
 
     datas = {p.key: _page_data(p, cfg, results) for p in pages}
