@@ -135,18 +135,8 @@ def _derivative_real(t, s, u, P, X, RP, ref, ds):
     ds[2] = c1x * q1 + c2x * q2
     ds[3] = c1y * q1 + c2y * q2
     RL.add_wind(t, P, ds)
-    lag = P[P_MOTOR] != 0.0
-    clamp = P[P_SAT] == SAT_CLAMP
-    wmax = P[P_WMAX]
-    for i in range(2):
-        d = u[i]
-        w = s[W1 + i]
-        if clamp and ((w <= 0.0 and d < 0.0) or (w >= wmax and d > 0.0)):
-            d = 0.0  # limited integrator: the propeller stops at its limit
-        if not lag:
-            d = RL.capped_rate(d, P)  # without a lag the cap acts on omega itself
-        ds[W1 + i] = d
-    ds[ALPHA] = u[2]
+    # without a motor lag the rate cap acts on omega itself
+    _speed_rates(s, u, P, ds, P[P_MOTOR] == 0.0)
     RL.motor_derivative(s[W1], s[W2], s, X, P, ds)
 
 
@@ -159,13 +149,22 @@ def derivative(t, s, u, P, X, RP, ref, ds):
     q1 = effective_q(s[W1], P)
     q2 = effective_q(s[W2], P)
     planar_motion(phi, q1, q2, s, P, ref, ds)
+    _speed_rates(s, u, P, ds, False)
+
+
+@inlined
+def _speed_rates(s, u, P, ds, cap):
+    """omega' = u (a limited integrator under ``clamp``: it stops at its limit), capped
+    when ``cap``; alpha' = u[2]."""
     clamp = P[P_SAT] == SAT_CLAMP
     wmax = P[P_WMAX]
     for i in range(2):
         d = u[i]
         w = s[W1 + i]
         if clamp and ((w <= 0.0 and d < 0.0) or (w >= wmax and d > 0.0)):
-            d = 0.0  # limited integrator: the propeller stops at its limit
+            d = 0.0
+        if cap:
+            d = RL.capped_rate(d, P)
         ds[W1 + i] = d
     ds[ALPHA] = u[2]
 

@@ -147,25 +147,8 @@ def _derivative_real(t, s, u, P, X, RP, ref, ds):
     ds[2] = c1x * q1 + c2x * q2
     ds[3] = c1y * q1 + c2y * q2
     RL.add_wind(t, P, ds)
-    lag = P[P_MOTOR] != 0.0
-    clamp = P[P_SAT] == SAT_CLAMP
-    wmax = P[P_WMAX]
-    for i in range(2):
-        w = s[W1 + i]
-        dw = s[DW1 + i]
-        dd = u[i]
-        if clamp and w <= 0.0 and dw <= 0.0:
-            dw = 0.0
-            dd = max(dd, 0.0)
-        elif clamp and w >= wmax and dw >= 0.0:
-            dw = 0.0
-            dd = min(dd, 0.0)
-        if not lag:
-            dw = RL.capped_rate(dw, P)  # without a lag the cap acts on omega itself
-        ds[W1 + i] = dw
-        ds[DW1 + i] = dd
-    ds[ALPHA] = s[DALPHA]
-    ds[DALPHA] = u[2]
+    # without a motor lag the rate cap acts on omega itself
+    _speed_rates(s, u, P, ds, P[P_MOTOR] == 0.0)
     RL.motor_derivative(s[W1], s[W2], s, X, P, ds)
 
 
@@ -178,6 +161,13 @@ def derivative(t, s, u, P, X, RP, ref, ds):
     q1 = effective_q(s[W1], P)
     q2 = effective_q(s[W2], P)
     planar_motion(phi, q1, q2, s, P, ref, ds)
+    _speed_rates(s, u, P, ds, False)
+
+
+@inlined
+def _speed_rates(s, u, P, ds, cap):
+    """omega'' = u, the speed a double integrator that ``clamp`` stops at its limits
+    (omega' held at 0 while u pushes outwards), omega' capped when ``cap``; alpha'' = u[2]."""
     clamp = P[P_SAT] == SAT_CLAMP
     wmax = P[P_WMAX]
     for i in range(2):
@@ -190,6 +180,8 @@ def derivative(t, s, u, P, X, RP, ref, ds):
         elif clamp and w >= wmax and dw >= 0.0:
             dw = 0.0
             dd = min(dd, 0.0)
+        if cap:
+            dw = RL.capped_rate(dw, P)
         ds[W1 + i] = dw
         ds[DW1 + i] = dd
     ds[ALPHA] = s[DALPHA]
