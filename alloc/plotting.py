@@ -88,14 +88,18 @@ def direction_series(res, window=None) -> dict[str, np.ndarray]:
 
     Both angles grow by Omega t; their difference is what the paper's Fig. 10/15/23 are
     read for, and it stays visible on any time scale (unwrapped angles would overlap).
+    The difference is wrapped into (-pi, pi]: a direction a whole turn away is the same
+    direction (unwrapped, a vehicle that circled the centre once read 2 pi away from
+    it).  Where the wrap jumps, the series holds a NaN so that no line joins the two sides.
     """
     sl = window_slice(res, window)
     veh = res.scenario.vehicle
-    rel = np.unwrap(veh.mid_line(res["alpha"]) - vehicle_to_centre(res))[sl]
-    if rel.size:  # the same direction a whole turn away is the same direction
-        rel = rel - 2 * np.pi * np.round(np.median(rel) / (2 * np.pi))
-    return {"t": res["t"][sl], "mid": rel, "upper": rel + veh.theta,
-            "lower": rel - veh.theta}
+    rel = wrap_angle(veh.mid_line(res["alpha"]) - vehicle_to_centre(res))[sl]
+    t = res["t"][sl]
+    jump = np.flatnonzero(np.abs(np.diff(rel)) > np.pi) + 1
+    rel = np.insert(rel, jump, np.nan)
+    t = np.insert(t, jump, 0.5 * (t[jump - 1] + t[jump]) if jump.size else [])
+    return {"t": t, "mid": rel, "upper": rel + veh.theta, "lower": rel - veh.theta}
 
 
 def panel_direction(ax, res, window=None) -> None:

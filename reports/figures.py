@@ -34,6 +34,9 @@ PORTRAIT_FIGURE = (7.0, 4.2)
 
 #: rc settings added to :data:`alloc.plotting.STYLE` for print (sizes in points at A4).
 REPORT_STYLE = {
+    # a fixed title height: matplotlib's automatic one measures every tick label of every
+    # axes at each draw (a third of a 16-panel page's rendering); no panel has top ticks
+    "axes.titley": 1.0,
     "font.size": 7.5,
     "axes.titlesize": 7.5,
     "axes.labelsize": 7,

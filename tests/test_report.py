@@ -8,6 +8,7 @@ import numpy as np
 import pypdf
 import pytest
 
+from tiltalloc.alloc import simulate
 from tiltalloc.alloc.plotting import panel_thrust, thrust_series
 from tiltalloc.analysis import metrics as M
 from tiltalloc.cli import main
@@ -201,6 +202,26 @@ def test_direction_panel_shows_a_difference(quick_pair):
     on = direction_series(by["nullspace"].result, (T - 10, T))["mid"]
     assert np.all(np.abs(off) > 0.05) and np.all(np.abs(on) < 0.01)
     assert np.ptp(off) < 0.05  # no wrapping jumps inside the window
+
+
+def test_direction_panel_wraps_a_whole_turn_and_breaks_the_line_there():
+    """FL3 + pinv over 10 s: the vehicle circles the centre while it catches up, so the
+    unwrapped angle ended a whole turn (2 pi) from where it began -- read as pointing away."""
+    from tiltalloc.alloc.plotting import direction_series, vehicle_to_centre
+
+    res = simulate("fl3", "pinv", duration=10.0)
+    d = direction_series(res)
+    mid = d["mid"]
+    ok = np.isfinite(mid)
+    assert np.all((mid[ok] > -np.pi) & (mid[ok] <= np.pi))
+    raw = np.unwrap(res.scenario.vehicle.mid_line(res["alpha"]) - vehicle_to_centre(res))
+    turns = int(np.round(np.ptp(raw) / (2 * np.pi)))
+    # each NaN is a wrap: where the wrapped series jumps, and only there
+    gaps = np.flatnonzero(~ok)
+    assert gaps.size >= turns
+    for g in gaps:
+        assert abs(mid[g + 1] - mid[g - 1]) > np.pi
+    assert np.array_equal(d["t"][ok], res["t"])
 
 
 def test_findings_are_generated_from_numbers(quick_pair):
