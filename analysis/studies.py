@@ -56,6 +56,8 @@ class Study:
         import matplotlib.pyplot as plt
 
         fig = fig or plt.figure(figsize=self._figsize, layout="constrained")
+        if fig.get_layout_engine() is None:  # a caller's figure: labels must still fit
+            fig.set_layout_engine("constrained")
         self._plot(self, fig)
         fig.suptitle(self.title, fontsize=10)
         return fig
@@ -361,7 +363,7 @@ def _plot_mismatch(st: Study, fig) -> None:
         im = ax.imshow(fe, origin="lower", aspect="auto", cmap="viridis")
         for i, row in enumerate(d[name]["verdict"]):
             for j, v in enumerate(row):
-                ax.text(j, i, v[:5], ha="center", va="center", fontsize=6, color="w")
+                ax.text(j, i, v, ha="center", va="center", fontsize=5.5, color="w")
         ax.set_xticks(range(len(d["kf_factor"])), [f"{v:g}" for v in d["kf_factor"]])
         ax.set_yticks(range(len(d["mass_factor"])), [f"{v:g}" for v in d["mass_factor"]])
         ax.set_xlabel("plant K_F / model")

@@ -516,6 +516,24 @@ SWEEP_STUDIES = (
 )
 
 
+#: captions of the sweep pages (by study function)
+SWEEP_CAPTIONS = {
+    "gait_nnls_vs_clipping": "Left: the distribution of the ISE ratio qp/pinv over the random "
+                             "starts where both converge (log scale; left of the dotted line "
+                             "NNLS is better), the paper's start marked. Right: the fraction "
+                             "of starts where each diverges.",
+    "drift_vs_tilt_weight": "Left: the split's drift rate at the end of the run against the "
+                            "wpinv weight on the tilt rate, simulated and from the drift "
+                            "theory, for two gain sets. Right: the split angle at the end "
+                            "(dotted: the cone's edge ±θ).",
+    "mismatch_study": "Final position error (colour, log scale) and verdict of each cell of "
+                      "the plant's mass × K_F, relative to the controller's model.",
+    "convergence_region": "Final position error (colour, log scale) of each start on the grid "
+                          "of initial position offsets; crosses: starts that do not "
+                          "converge; white: the certified region of the analysis section.",
+}
+
+
 def _study_body(job_label: str) -> Callable[[PageData], str]:
     def body(data: PageData) -> str:
         a = data.jobs[job_label]
@@ -537,6 +555,7 @@ def sweep_pages(cfg: ReportConfig) -> list[Page]:
                            quick=cfg.quick, scheduler="inprocess", **(kw[0] if kw else {}))
         out.append(Page(f"sweep-{i + 1}", "sweeps", title, jobs=[job],
                         figure=_analysis_figure, body=_study_body(title),
+                        caption=T.text(SWEEP_CAPTIONS.get(fn, "")),
                         params={"job": title}, new_sheet=False))
     return out
 
