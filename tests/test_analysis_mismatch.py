@@ -1,0 +1,144 @@
+"""The split's drift under plant/controller mismatch: predicted from the loop's field on the
+slow manifold (analysis.drift.mismatch_drift), checked against full simulations.
+
+Tolerance on the rate: 0.1 %.  The prediction solves the invariance equation of the slow
+manifold to ~1e-12 (exact by construction for a scalar mismatch), and the simulated rate is a
+quadratic fit over a 20 s window, whose bias on the matched loop (where the flow is exact) is
+2e-5 relative; 0.1 % leaves a margin of 5x over that and stays 4x below the smallest rate
+change of the grid (0.4 %), so a prediction that ignored the mismatch -- or the first-order
+(quasi-steady) one for an asymmetric K_F -- fails it (checked below).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from tiltalloc.alloc import simulate
+from tiltalloc.analysis.drift import drift_rate, mismatch_drift
+
+K = 0.001
+TOL = 1e-3
+DELTA = 0.1  # the split at which the rates are compared (crossed by every run below)
+GRID = [{"plant.mass": 0.9}, {"plant.mass": 1.1},
+        {"plant.k_f": [0.9 * K, 0.9 * K]}, {"plant.k_f": [1.1 * K, 1.1 * K]},
+        {"plant.k_f": [1.1 * K, K]}, {"plant.k_f": [K, 1.1 * K]},
+        {"plant.mass": 1.1, "plant.k_f": [0.9 * K, 0.9 * K]}]
+
+
+def _sim_rate_at(overrides, delta=DELTA):
+    """The simulated split's rate where it crosses ``delta``: a quadratic fit over 20 s
+    around the crossing (as analysis.metrics fits split_rate over a window)."""
+    res = simulate("fl3", "pinv", duration=800.0, every=10, overrides=overrides)
+    t, s = res.t, res["split"]
+    late = t > 50.0  # after the start's transient
+    i = int(np.argmax(late & (s >= delta)))
+    assert s[i] >= delta and t[i] > 60.0 and t[i] < 780.0, "the run does not cross delta"
+    win = np.abs(t - t[i]) <= 10.0
+    c = np.polyfit(t[win] - t[i], s[win], 2)
+    return float(c[1]), float(c[2])
+
+
+@pytest.fixture(scope="module")
+def matched():
+    return _sim_rate_at({})
+
+
+@pytest.mark.parametrize("ov", GRID, ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()))
+def test_pinv_rate_under_mismatch_agrees_with_simulation(ov, matched):
+    sim, d = _sim_rate_at(ov)
+    sim0, d0 = matched
+    m = mismatch_drift("fl3", "pinv", ov, delta=d, n_curve=0)
+    assert m.applicable and not m.holds
+    assert m.rate == pytest.approx(sim, rel=TOL)
+    # matched: the exact flow of drift_rate at the same split
+    assert m.rate_matched == pytest.approx(float(drift_rate("fl3", "pinv", d)), rel=1e-9)
+    # the sign of the change, against the matched simulation at the same split
+    sim_change = sim / (sim0 + (d - d0) * _slope()) - 1.0
+    assert abs(sim_change) > 2e-3
+    assert np.sign(m.rate_ratio - 1.0) == np.sign(sim_change)
+    assert m.change == ("faster" if sim_change > 0 else "slower")
+    # the test can fail: ignoring the mismatch is off by more than the tolerance
+    assert abs(m.rate_matched / sim - 1.0) > TOL
+    if not m.exact:  # ... and so is the first-order (quasi-steady) manifold
+        assert abs(m.rate_first_order / sim - 1.0) > TOL
+
+
+def _slope():
+    h = 1e-4
+    return float(drift_rate("fl3", "pinv", DELTA + h) - drift_rate("fl3", "pinv", DELTA - h)) / (
+        2 * h)
+
+
+def test_scalar_mass_mismatch_is_the_null_vector_formula_at_the_controllers_level():
+    """An independent route for plant.mass: the loop p'' = c b, b' = nu (c = m/m_p) tracks
+    the circle with the gain H(i Omega) = c d(s) / (s^3 + k1 s^2 + c (k2 s + k3)); the
+    controller's model acceleration is |H| a_c / c, and pinv's rate is the null-space formula
+    of the family at that level."""
+    from tiltalloc.alloc import load_scenario
+
+    sc = load_scenario("fl3")
+    v, ref = sc.vehicle, sc.reference
+    mp = 1.1
+    c = v.mass / mp
+    s = 1j * ref.omega
+    k1, k2, k3 = sc.get("controller.gains")
+    H = c * (s ** 3 + k1 * s ** 2 + k2 * s + k3) / (s ** 3 + k1 * s ** 2 + c * (k2 * s + k3))
+    level = abs(H) / c  # the model's acceleration over a_c
+    # the family at that level is the matched family of a reference with a_c * level:
+    # the same circle with speed scaled by sqrt(level)
+    speed = float(sc.get("reference.speed")) * math.sqrt(level)
+    radius = float(sc.get("reference.radius")) * level ** 0  # keep R: a_c = V^2 / R
+    expect = drift_rate("fl3", "pinv", 0.05, overrides={"reference.speed": speed,
+                                                         "reference.radius": radius})
+    # that reference turns at Omega' = V'/R: pinv's rate is Omega n3^2/|n|^2, scale back
+    expect *= ref.omega / (speed / radius)
+    m = mismatch_drift("fl3", "pinv", {"plant.mass": mp}, delta=0.05, n_curve=0)
+    assert m.exact
+    assert m.rate == pytest.approx(expect, rel=1e-6)
+
+
+@pytest.mark.parametrize("ov", [{"plant.mass": 1.1}, {"plant.k_f": [1.1 * K, K]},
+                                {"plant.k_f": [K, 0.5 * K]}, {"plant.theta": 0.6}],
+                         ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()))
+def test_nullspace_holds_where_predicted(ov):
+    m = mismatch_drift("fl3", "nullspace", ov, n_curve=0)
+    assert m.holds and m.equilibrium["stable"]
+    res = simulate("fl3", "nullspace", duration=120.0, every=10, overrides=ov)
+    t, s = res.t, res["split"]
+    win = t > 100.0
+    assert res.status.name.lower() == "ok"
+    assert abs(np.polyfit(t[win], s[win], 1)[0]) < 1e-7  # held
+    assert s[-1] == pytest.approx(m.equilibrium["split"], abs=1e-7)
+    # where: with the mismatch the held split is not the matched one (0), and the test
+    # would catch a prediction of 0
+    assert abs(m.equilibrium["split"]) > 1e-5
+    assert np.hypot(*(res["x"][-1] - res["x_ref"][-1], res["y"][-1] - res["y_ref"][-1])) \
+        == pytest.approx(m.equilibrium["position_error"], rel=1e-4)
+
+
+@pytest.mark.parametrize("allocator", ["pinv", "nullspace"])
+def test_an_inertia_mismatch_holds_nothing(allocator):
+    ov = {"plant.inertia_top": 0.0011}
+    m = mismatch_drift("fl3", allocator, ov)
+    assert not m.applicable and not m.holds
+    assert "inertia ratio" in m.reason
+    res = simulate("fl3", allocator, duration=100.0, every=100, overrides=ov)
+    assert res.status.name.lower() != "ok" or res["err"][-1] > 1e3  # tracking is lost
+
+
+def test_pinv_does_not_hold_and_the_simulation_drifts():
+    ov = {"plant.mass": 1.1}
+    m = mismatch_drift("fl3", "pinv", ov)
+    assert not m.holds and m.equilibrium is None
+    sim, _ = _sim_rate_at(ov)
+    assert sim > 1e-4
+
+
+def test_matched_loop_reduces_to_the_drift_rate_and_json():
+    import json
+
+    m = mismatch_drift("fl3", "pinv", None, delta=0.2)
+    assert m.mismatch == {} and m.rate_ratio == pytest.approx(1.0, abs=1e-12)
+    assert m.rate == pytest.approx(float(drift_rate("fl3", "pinv", 0.2)), rel=1e-9)
+    json.dumps(m.to_dict(), allow_nan=False)
