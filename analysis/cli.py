@@ -17,7 +17,7 @@ from tiltalloc.alloc.errors import SimulationError
 from tiltalloc.alloc.io import check_output_path, json_safe, write_text
 from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
 
-from .drift import drift_analysis
+from .drift import drift_analysis, mismatch_drift, plant_mismatch
 from .frames import is_relative_equilibrium
 from .linear import check_gains, linear_analysis
 from .saturation import saturation_analysis
@@ -48,6 +48,16 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
         out["drift"] = drift_analysis(scenario, allocator, t_start=t_start, t_end=t_end)
     except SimulationError as exc:
         out["drift"] = exc
+    if plant_mismatch(sc) and is_relative_equilibrium(sc.reference):
+        # the split's drift under the mismatch, at the simulated split at t_start
+        dr = out["drift"]
+        d0 = 0.0
+        if not isinstance(dr, Exception) and dr.order == 1 and dr.simulated["delta"][0] is not None:
+            d0 = float(dr.simulated["delta"][0])
+        try:
+            out["mismatch"] = mismatch_drift(sc, delta=d0)
+        except (SimulationError, ValueError) as exc:
+            out["mismatch"] = exc
     return out
 
 
@@ -78,7 +88,7 @@ def format_summary(results: dict[str, Any]) -> str:
         out = [f"{dr.scenario} + {dr.allocator} (loop {dr.loop}, reference "
                f"{dr.reference_kind})" if not isinstance(dr, Exception) else "", "",
                "linear", f"  {lin}", "", "saturation", f"  {sat}"]
-        return "\n".join(out + _drift_lines(dr))
+        return "\n".join(out + _drift_lines(dr) + _mismatch_lines(results.get("mismatch")))
     out = [f"{lin.scenario} + {lin.allocator} (loop {lin.loop}, order {lin.order}, "
            f"gains {', '.join(f'{g:g}' for g in lin.gains)})", "", "linear"]
     p = lin.designed_poles
@@ -120,8 +130,12 @@ def format_summary(results: dict[str, Any]) -> str:
             if "note" in a:
                 out.append(f"  at {a['input']:<15s} {a['note']}")
                 continue
+            win = [w for w in a.get("unstable_gains", []) if w[1] <= a["gain_margin_lower"]
+                   and w[0] > 1e-6]
+            again = (f" (unstable on {_g(win[-1][0], '.3g')}..{_g(win[-1][1], '.3g')}, stable "
+                     "again below)" if win else "")
             out.append(f"  at {a['input']:<15s} gain margin lower {_g(a['gain_margin_lower'])}"
-                       f" / upper {_g(a['gain_margin_upper'])}, phase margin "
+                       f"{again} / upper {_g(a['gain_margin_upper'])}, phase margin "
                        f"{_g(a['phase_margin_deg'], '.1f')} deg, disk margin "
                        f"{_g(a['disk_margin'], '.3g')} (gain x{_g(a['disk_gain_margin'], '.3g')}"
                        f", phase {_g(a['disk_phase_margin_deg'], '.1f')} deg)")
@@ -198,7 +212,7 @@ def format_summary(results: dict[str, Any]) -> str:
                        f"{cov['psi_semi_axis']:.3g} rad; "
                        f"{100 * cov['fraction_beyond_tenth']:.0f} % of the samples beyond a "
                        "tenth of it"))
-    return "\n".join(out + _drift_lines(dr))
+    return "\n".join(out + _drift_lines(dr) + _mismatch_lines(results.get("mismatch")))
 
 
 def _drift_lines(dr) -> list[str]:
@@ -232,6 +246,30 @@ def _drift_lines(dr) -> list[str]:
     return out
 
 
+def _mismatch_lines(mm) -> list[str]:
+    """One line for the rate, one for the hold verdict (``plant.*`` set)."""
+    if mm is None:
+        return []
+    if isinstance(mm, Exception):
+        return [f"  plant mismatch     {mm}"]
+    keys = ", ".join(f"{k}={v}" for k, v in mm.mismatch.items())
+    if not mm.applicable:
+        return [f"  plant mismatch     {keys}: {mm.reason}"]
+    out = []
+    if mm.holds:
+        out.append(f"  plant mismatch     {keys}: {mm.allocator} {mm.reason}, position error "
+                   f"{mm.equilibrium['position_error']:.3g} m")
+    else:
+        unit = "rad/s" if mm.order == 1 else "rad/s^2"
+        ratio = mm.rate_ratio
+        out.append(f"  plant mismatch     {keys}: split rate at delta = {mm.delta:+.4g} is "
+                   f"{mm.rate:+.4g} {unit}, {abs(ratio - 1) * 100:.2f} % {mm.change} than "
+                   f"matched ({mm.rate_matched:+.4g})"
+                   + (" (exact: scalar mismatch)" if mm.exact else ""))
+        out.append(f"  mismatch hold      {mm.allocator} {mm.reason}")
+    return out
+
+
 def run_cli(args) -> int:
     """Entry point of ``tiltalloc analyze`` (``args``: scenario, allocator, sets, json)."""
     path = getattr(args, "json", None)
@@ -245,10 +283,14 @@ def run_cli(args) -> int:
         print(format_summary(results))
     failed = isinstance(results["drift"], Exception)
     if path:
+        mm = results.pop("mismatch", None)
         doc = {"scenario": sc.name, "allocator": sc.allocator_name,
                "overrides": sc.overrides,
                **{k: ({"error": str(v)} if isinstance(v, Exception) else v.to_dict())
                   for k, v in results.items()}}
+        if mm is not None:  # under the drift section
+            doc["drift"]["mismatch"] = ({"error": str(mm)} if isinstance(mm, Exception)
+                                        else mm.to_dict())
         write_text(path, json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n")
         if not quiet:
             print(f"\nwrote {path}")

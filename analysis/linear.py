@@ -51,7 +51,8 @@ from tiltalloc.alloc.simulator import ClosedLoop
 from .frames import Family, from_world, require_relative_equilibria, rotating_field
 
 __all__ = ["LinearAnalysis", "linear_analysis", "designed_polynomial", "designed_system",
-           "loop_transfer", "rotating_jacobian", "sensitivity_peak"]
+           "loop_transfer", "rotating_jacobian", "sensitivity_peak", "real_loop", "RealLoop",
+           "actuator_margins", "gain_interval", "gain_scan", "marginal_modes"]
 
 
 def designed_polynomial(gains) -> np.ndarray:
@@ -523,30 +524,74 @@ def real_loop(scenario: str | Scenario, allocator: str | None = None, delta: flo
                     coordinate_names(loop), tuple(loop.input_names), outs)
 
 
-def _stable(A: np.ndarray, tol: float = 1e-7) -> bool:
-    return bool(np.max(np.linalg.eigvals(A).real) < tol)
+def _stable(A: np.ndarray, tol: float = 1e-7, skip: int = 0) -> bool:
+    """Whether every eigenvalue of A but the ``skip`` nearest the origin (the loop's
+    marginal split modes) has real part below ``tol``."""
+    ev = np.linalg.eigvals(A)
+    if skip:
+        ev = ev[np.argsort(np.abs(ev))[skip:]]
+    return bool(np.max(ev.real) < tol) if len(ev) else True
+
+
+def marginal_modes(rl: RealLoop, tol: float = 1e-6) -> int:
+    """How many eigenvalues of the closed loop lie on the imaginary axis (|Re| < tol, near
+    the origin): pinv's split mode.  The gain scan leaves them out: they move by
+    ~1e-4 per unit of gain, and which way says nothing of the loop's robustness."""
+    ev = np.linalg.eigvals(rl.A)
+    return int(np.sum((np.abs(ev.real) < tol) & (np.abs(ev) < 1e-3)))
+
+
+def gain_scan(rl: RealLoop, i: int, k_max: float = 1e3, n: int = 1000
+              ) -> dict[str, Any]:
+    """Stability of the linearised loop with actuator i's gain scaled by k, from its
+    eigenvalues: a grid of ``n`` gains on [0, 1] and ``n`` (log) on [1, k_max], each change
+    of stability refined by bisection.
+
+    Returns ``lower``/``upper`` (the edges of the stable interval around k = 1; 0 / inf if
+    it reaches them), ``unstable`` (every unstable interval found on [0, k_max]) and
+    ``marginal`` (marginal modes left out, :func:`marginal_modes`).
+    """
+    skip = marginal_modes(rl)
+
+    def st(k):
+        return _stable(rl.with_gain(i, k), skip=skip)
+
+    def edge(a, b):  # st(a) != st(b)
+        sa = st(a)
+        for _ in range(60):
+            mid = 0.5 * (a + b)
+            if st(mid) == sa:
+                a = mid
+            else:
+                b = mid
+        return 0.5 * (a + b)
+
+    if not st(1.0):
+        return {"lower": math.nan, "upper": math.nan, "unstable": [], "marginal": skip}
+    ks = np.concatenate([np.linspace(0.0, 1.0, n + 1), np.geomspace(1.0, k_max, n + 1)[1:]])
+    flags = np.array([st(float(k)) for k in ks])
+    edges = [edge(float(ks[j]), float(ks[j + 1])) for j in range(len(ks) - 1)
+             if flags[j] != flags[j + 1]]
+    lower = max([e for e in edges if e < 1.0], default=0.0)
+    upper = min([e for e in edges if e > 1.0], default=math.inf)
+    # the unstable intervals, from the grid's first point and the edges
+    unstable, start = [], None if flags[0] else 0.0
+    for e in edges:
+        if start is None:
+            start = e
+        else:
+            unstable.append([start, e])
+            start = None
+    if start is not None:
+        unstable.append([start, math.inf])
+    return {"lower": lower, "upper": upper, "unstable": unstable, "marginal": skip}
 
 
 def gain_interval(rl: RealLoop, i: int, k_max: float = 1e3) -> tuple[float, float]:
     """The interval of loop gains ``k`` at actuator i around 1 for which the linearised
-    loop stays stable, from its eigenvalues (bisection; inf if beyond ``k_max``)."""
-    if not _stable(rl.with_gain(i, 1.0)):
-        return math.nan, math.nan
-
-    def edge(lo, hi):
-        if _stable(rl.with_gain(i, hi)):
-            return hi
-        for _ in range(80):
-            mid = 0.5 * (lo + hi)
-            if _stable(rl.with_gain(i, mid)):
-                lo = mid
-            else:
-                hi = mid
-        return 0.5 * (lo + hi)
-
-    up = edge(1.0, k_max)
-    low = edge(1.0, 0.0)
-    return (low, math.inf if up >= k_max else up)
+    loop stays stable, from its eigenvalues (:func:`gain_scan`; inf if beyond ``k_max``)."""
+    g = gain_scan(rl, i, k_max)
+    return g["lower"], g["upper"]
 
 
 def actuator_margins(rl: RealLoop, omega=None) -> list[dict[str, Any]]:
@@ -554,10 +599,15 @@ def actuator_margins(rl: RealLoop, omega=None) -> list[dict[str, Any]]:
 
     ``gain_margin_upper``: the factor by which the actuator's gain may grow before the loop
     is unstable; ``gain_margin_lower``: the factor it may shrink to (a gain-*reduction*
-    margin, < 1; 0 if the loop stays stable down to zero gain).  Both from the phase
-    crossovers of python-control's ``stability_margins(returnall=True)``, and checked
-    against the closed loop's eigenvalues (``gain_interval``).  Disk margins from
-    ``control.disk_margins`` (balanced, skew 0).
+    margin, < 1; 0 if the loop stays stable down to zero gain).  Both are stability
+    boundaries from the closed loop's eigenvalues over a fine gain grid
+    (:func:`gain_scan`), not from python-control's ``stability_margins``: its phase
+    crossovers are the gains where a closed-loop pole is on the imaginary axis, but a pole
+    may touch the axis there while another pair is already unstable, or a loop that is
+    unstable on a window of gains (fl4 + gait at ddomega1: on (0.034, 0.147)) regains
+    stability below it -- the bisection from k = 1 down to 0 that was used here missed
+    such windows.  Each crossing is listed with whether it is a boundary (stability
+    changes across it).  Disk margins from ``control.disk_margins`` (balanced, skew 0).
     """
     w = np.logspace(-3, 3, 1200) if omega is None else np.asarray(omega)
     out = []
@@ -569,16 +619,30 @@ def actuator_margins(rl: RealLoop, omega=None) -> list[dict[str, Any]]:
         gms, pms, sms, wpcs, wgcs, _ = control.stability_margins(Li, returnall=True)
         gms, pms = np.atleast_1d(gms), np.atleast_1d(pms)
         wpcs, wgcs = np.atleast_1d(wpcs), np.atleast_1d(wgcs)
-        lo_f, hi_f = gain_interval(rl, i)
-        up = [g for g in gms if g > 1.0]
-        lo = [g for g in gms if g < 1.0]
+        scan = gain_scan(rl, i)
+        lo_f, hi_f = scan["lower"], scan["upper"]
+        skip = scan["marginal"]
+        crossings = []
+        for g, wc in zip(gms, wpcs, strict=False):
+            g = float(g)
+            if not (math.isfinite(g) and g > 0):
+                crossings.append({"gain": g, "frequency": float(wc), "boundary": False})
+                continue
+            a = _stable(rl.with_gain(i, g * (1 - 1e-4)), skip=skip)
+            b = _stable(rl.with_gain(i, g * (1 + 1e-4)), skip=skip)
+            crossings.append({"gain": g, "frequency": float(wc), "boundary": bool(a != b)})
         pm = float(np.min(np.abs(pms))) if len(pms) else math.inf
         dm, dgm, dpm = control.disk_margins(Li, w)
+        sm_lo = [g for g in gms if g < 1.0]
         out.append({
             "input": name,
-            "gain_margin_upper": float(min(up)) if up else math.inf,
-            "gain_margin_lower": float(max(lo)) if lo else 0.0,
+            "gain_margin_upper": hi_f,
+            "gain_margin_lower": lo_f,
             "gain_interval_eig": [lo_f, hi_f],
+            "unstable_gains": scan["unstable"],
+            "marginal_modes_left_out": skip,
+            "stability_margins_lower": float(max(sm_lo)) if sm_lo else 0.0,
+            "phase_crossings": crossings,
             "phase_margin_deg": pm,
             "gain_crossover": float(wgcs[np.argmin(np.abs(pms))]) if len(pms) else None,
             "phase_crossovers": [float(v) for v in wpcs],

@@ -6,8 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from tiltalloc.alloc import load_scenario
+from tiltalloc.alloc import load_scenario, simulate
 from tiltalloc.alloc.allocators import available_allocators
+from tiltalloc.alloc.allocators.base import Allocator, make_allocator
 from tiltalloc.analysis.linear import linear_analysis
 from tiltalloc.cli import main
 
@@ -141,3 +142,100 @@ def test_plot_and_cli(tmp_path, capsys):
     assert doc["drift"]["max_rel_error"] < 5e-3
     assert main(["analyze", "fl3", "--allocator", "nope"]) == 2
     assert main(["analyze", "gait", "--allocator", "nullspace"]) == 2
+
+
+# --- loop-at-a-time lower gain margins are stability boundaries ----------------------------
+
+def _eig_scan_lower(rl, i, n=2000, tol=1e-7):
+    """Independent reference: the largest gain below 1 on a uniform grid at which the
+    closed loop with actuator i scaled has an eigenvalue in the right half-plane (marginal
+    split modes on the axis left out), and the grid step."""
+    from tiltalloc.analysis.linear import marginal_modes
+
+    skip = marginal_modes(rl)
+    ks = np.linspace(0.0, 1.0, n + 1)
+    bad = []
+    for k in ks:
+        ev = np.linalg.eigvals(rl.A_p + rl.B_p @ rl.K + (k - 1.0) * np.outer(rl.B_p[:, i],
+                                                                               rl.K[i]))
+        ev = ev[np.argsort(np.abs(ev))[skip:]]
+        if np.max(ev.real) > tol:
+            bad.append(k)
+    return (max(bad) if bad else None), 1.0 / n
+
+
+@pytest.mark.parametrize("scenario,allocator", [("fl3", "nullspace"), ("fl4", "nullspace"),
+                                                ("fl4", "gait")])
+def test_reported_lower_gain_margins_are_the_eigenvalue_boundary(scenario, allocator):
+    from tiltalloc.analysis.linear import actuator_margins, real_loop
+
+    rl = real_loop(scenario, allocator)
+    for i, m in enumerate(actuator_margins(rl)):
+        if "note" in m:
+            continue
+        k_bad, step = _eig_scan_lower(rl, i)
+        lo = m["gain_margin_lower"]
+        if k_bad is None:
+            assert lo == 0.0, (m["input"], lo)
+        else:
+            assert k_bad - 1e-9 <= lo <= k_bad + step, (m["input"], lo, k_bad)
+        # a crossing python-control reports is listed as a boundary only if it is one
+        for c in m["phase_crossings"]:
+            if c["boundary"]:
+                g = c["gain"]
+                below = rl.with_gain(i, g * 0.999)
+                above = rl.with_gain(i, g * 1.001)
+                s1 = np.max(np.linalg.eigvals(below).real) < 1e-7
+                s2 = np.max(np.linalg.eigvals(above).real) < 1e-7
+                assert s1 != s2, (m["input"], g)
+
+
+class _ScaledFL4(Allocator):
+    """FL4's gait schedule with actuator i's deviation from the orbit's input scaled by k."""
+
+    name = "scaled-fl4"
+    loops = ("fl4",)
+
+    def __init__(self, k, i, u0):
+        super().__init__()
+        self.inner, self.k, self.i, self.u0 = make_allocator("gait", loop="fl4"), k, i, u0
+
+    def allocate(self, problem):
+        res = self.inner.allocate(problem)
+        u = np.array(res.u, dtype=float)
+        u[self.i] = self.u0[self.i] + self.k * (u[self.i] - self.u0[self.i])
+        return type(res)(u, res.status)
+
+
+def test_fl4_gait_unstable_window_at_ddomega1_is_seen_in_simulation():
+    """fl4 + gait at ddomega1: python-control's crossing at 0.147 is the boundary; the loop
+    is unstable on (0.033, 0.147) and stable again below -- the short nonlinear simulation
+    with that input's deviation scaled shows all three."""
+    from tiltalloc.analysis.linear import actuator_margins, real_loop
+
+    rl = real_loop("fl4", "gait")
+    m = actuator_margins(rl)[0]
+    assert m["gain_margin_lower"] == pytest.approx(0.1472, abs=1e-3)
+    (a, b), = [w for w in m["unstable_gains"] if w[1] < 1]
+    assert a == pytest.approx(0.0334, abs=1e-3) and b == pytest.approx(m["gain_margin_lower"])
+
+    from tiltalloc.analysis.frames import Family
+
+    sc = load_scenario("fl4")
+    x0 = dict(zip(sc.loop.state_names, Family.of(sc).state(sc.loop, 0.0), strict=True))
+    start = {"initial.position": [x0["x"] + 0.02, x0["y"]],  # the orbit, nudged
+             "initial.velocity": [x0["vx"], x0["vy"]],
+             "initial.omega": [x0["omega1"], x0["omega2"]],
+             "initial.domega": [x0["domega1"], x0["domega2"]],
+             "initial.alpha": x0["alpha"], "initial.dalpha": x0["dalpha"],
+             "plant.saturation": "none"}
+
+    def grows(k):
+        res = simulate("fl4", _ScaledFL4(k, 0, rl.u0), duration=60.0, compiled=False,
+                       every=10, overrides=start)
+        e, t = res["err"], res.t
+        return np.max(e[t > 50]) > np.max(e[(t > 10) & (t < 20)])
+
+    assert grows(0.5 * (a + b))      # inside the window: lost
+    assert not grows(1.1 * b)        # above the margin: recovers
+    assert not grows(0.5 * a)        # below the window: stable again
