@@ -259,6 +259,9 @@ def _mismatch_lines(mm) -> list[str]:
     if mm.holds:
         out.append(f"  plant mismatch     {keys}: {mm.allocator} {mm.reason}, position error "
                    f"{mm.equilibrium['position_error']:.3g} m")
+    elif not math.isfinite(mm.rate):
+        out.append(f"  plant mismatch     {keys}: {mm.rate_note}")
+        out.append(f"  mismatch hold      {mm.allocator} {mm.reason}")
     else:
         unit = "rad/s" if mm.order == 1 else "rad/s^2"
         ratio = mm.rate_ratio

@@ -42,6 +42,29 @@ slow flow is ``delta_bar' = <f(delta_bar, t)>`` (the period average, :class:`Slo
 ``delta = delta_bar + w(delta_bar, t)`` with ``w`` the zero-mean antiderivative of
 ``f - <f>``.  On the circle ``f`` does not depend on t, ``w = 0``, and the average is ``f``.
 
+Under mismatch
+--------------
+With ``plant.*`` set the controller allocates with its model and the plant integrates the
+true parameters.  Mass, K_F and theta keep the loop rotation-equivariant, so on the circle it
+is still autonomous in the rotating frame: ``y' = F(y)``, ``y = (xi, psi)`` with ``xi`` the
+2n error coordinates (:mod:`analysis.frames`, accelerations from the controller's model).
+The split is slow (|f| ~ 5e-4 rad/s against error poles near -1), so the errors sit on a slow
+manifold ``xi = h(psi)``, invariant: ``F_xi(h(psi), psi) = h'(psi) f(psi)`` with
+``f = F_psi(h(psi), psi)``.  Matched, ``h = 0`` and ``f`` is the flow above.  A scalar
+mismatch (equal ``plant.k_f``, no ``plant.theta``) makes the plant's acceleration ``c`` times
+the model's, ``c = m K_p / (m_p K)``: then ``h`` is constant -- the steady error of
+``p'' = c b``, ``b' = nu``, whose orbit gain is ``H(i Omega) = c d(s) / (s^3 + k1 s^2 +
+c (k2 s + k3))`` -- and the controller flies the family of a model acceleration
+``|H| a_c / c`` instead of ``a_c``; pinv's rate is the null-space formula there (a larger
+level, more propeller speed, a slower drift: plant.mass x1.1 gives -4.1 %).  An asymmetric
+K_F or a different theta makes ``h`` depend on psi (the orbit's lag changes along the
+family); the invariance equation is then solved by collocation, and the recorded split
+(the angle of the net thrust from the mid line) moves at its derivative along F, which is
+not psi's rate.  Equilibria of F inside the family, with the eigenvalues of its Jacobian,
+say whether an allocator (``nullspace``) still holds the split, and where.  A different
+inertia ratio r breaks the equivariance: the model's mid line turns against the plant's at
+``(r_p - r) alpha'``, no orbit is a relative equilibrium and nothing holds the split.
+
 Everything here evaluates the real loop (the loop's problem plus the allocator, through the
 public :class:`~tiltalloc.alloc.ClosedLoop`), so it applies to any registered allocator; the
 family's layout comes from the loop's spec (``split_order``), never from which loop it is.
@@ -830,6 +853,7 @@ class MismatchDrift:
     equilibria: list[dict[str, Any]] = field(default_factory=list)
     holds: bool = False
     order: int = 1
+    rate_note: str = ""
     curve: dict[str, list[float]] = field(default_factory=dict, repr=False)
 
     @property
@@ -856,12 +880,12 @@ class MismatchDrift:
             "change": self.change, "rate_first_order": self.rate_first_order,
             "exact": self.exact, "psi": self.psi, "position_error": self.position_error,
             "equilibrium": self.equilibrium, "equilibria": self.equilibria,
-            "holds": self.holds, "curve": self.curve,
-            "how": "the fast error coordinates solved onto the split's slow manifold of the "
-                   "full loop in the rotating frame (Newton, F_xi = 0, plus the first "
-                   "correction of the invariance equation), its split rate read from the "
-                   "loop's field; equilibria by Newton on the whole field, stability from "
-                   "its Jacobian's eigenvalues",
+            "holds": self.holds, "rate_note": self.rate_note, "curve": self.curve,
+            "how": "the full loop's field F in the rotating frame (y = (xi, psi)); the "
+                   "slow manifold xi = h(psi) from the invariance equation F_xi(h, psi) = "
+                   "h'(psi) F_psi (Chebyshev collocation about psi, started from F_xi = 0); "
+                   "the recorded split's rate is its derivative along F there; equilibria "
+                   "by Newton on all of F, stability from its Jacobian's eigenvalues",
         })
 
     def plot(self, fig=None):
@@ -960,7 +984,25 @@ def mismatch_drift(scenario: str | Scenario, allocator: str | None = None,
     th = sm.fam.theta
     if not abs(delta) < th:
         raise ConfigError(f"delta={delta:g} is outside the family |delta| < theta = {th:.4g}")
+    with np.errstate(divide="ignore", invalid="ignore"):  # probes past a stopped propeller
+        return _mismatch(sc, sm, sm0, base, delta, n_curve)
+
+
+def _mismatch(sc, sm, sm0, base, delta, n_curve) -> MismatchDrift:
+    th = sm.fam.theta
     psi = sm.psi_at_split(delta)
+    if sm.k != 1:
+        # FL4: the family is (delta, delta') and at delta' = 0 pinv's delta'' vanishes --
+        # its drift runs on the delta' the transient leaves; a rate to compare needs the
+        # two-dimensional slow flow, which is not derived here
+        y = sm.point(psi)[0]
+        f1 = f = f0 = math.nan
+    else:
+        f1, f, y, f0 = _rates(sm, sm0, psi, delta)
+    return _finish(sc, sm, sm0, base, delta, n_curve, th, psi, f1, f, f0, y)
+
+
+def _rates(sm, sm0, psi, delta):
     try:
         f1, f, y = sm.rate(psi)
     except (SimulationError, ValueError):
@@ -972,6 +1014,10 @@ def mismatch_drift(scenario: str | Scenario, allocator: str | None = None,
         _, f0, _ = sm0.rate(sm0.psi_at_split(delta))
     except (SimulationError, ValueError):
         f0 = math.nan
+    return f1, f, y, f0
+
+
+def _finish(sc, sm, sm0, base, delta, n_curve, th, psi, f1, f, f0, y) -> MismatchDrift:
     # the rate curve over the family, and the equilibria where it changes sign
     grid = np.linspace(-th, th, max(n_curve, 2) + 2)[1:-1] * 0.98 if n_curve else []
     curve = {"split": [], "rate": [], "split_matched": [], "rate_matched": []}
@@ -1017,7 +1063,15 @@ def mismatch_drift(scenario: str | Scenario, allocator: str | None = None,
         why = f"does not hold the split: its equilibrium at split {eq['split']:+.4g} is unstable"
     else:
         why = "does not hold the split: no equilibrium inside the family, the split drifts"
+    note = "" if sm.k == 1 else (
+        "no rate: the family is (delta, delta') and at delta' = 0 the split's delta'' "
+        "vanishes; the drift runs on the delta' the transient leaves, and the "
+        "two-dimensional slow flow under mismatch is not derived")
+    if sm.k == 1 and not math.isfinite(f):
+        note = ("no slow rate: the split mode is as fast as the errors here (no slow "
+                "manifold); the equilibrium is the answer")
     return MismatchDrift(**base, applicable=True, reason=why, delta=float(delta), rate=f,
                          rate_matched=f0, rate_first_order=f1, exact=_scalar_mismatch(sc),
                          psi=float(psi), position_error=float(np.hypot(y[0], y[1])),
-                         equilibrium=eq, equilibria=eqs, holds=holds, curve=curve)
+                         equilibrium=eq, equilibria=eqs, holds=holds, rate_note=note,
+                         curve=curve)

@@ -98,13 +98,15 @@ def test_scalar_mass_mismatch_is_the_null_vector_formula_at_the_controllers_leve
     assert m.rate == pytest.approx(expect, rel=1e-6)
 
 
-@pytest.mark.parametrize("ov", [{"plant.mass": 1.1}, {"plant.k_f": [1.1 * K, K]},
-                                {"plant.k_f": [K, 0.5 * K]}, {"plant.theta": 0.6}],
-                         ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()))
-def test_nullspace_holds_where_predicted(ov):
-    m = mismatch_drift("fl3", "nullspace", ov, n_curve=0)
+@pytest.mark.parametrize("scenario,ov", [
+    ("fl3", {"plant.mass": 1.1}), ("fl3", {"plant.k_f": [1.1 * K, K]}),
+    ("fl3", {"plant.k_f": [K, 0.5 * K]}), ("fl3", {"plant.theta": 0.6}),
+    ("fl4", {"plant.mass": 0.9}), ("fl4", {"plant.k_f": [K, 1.1 * K]})],
+    ids=lambda o: o if isinstance(o, str) else ",".join(f"{k}={v}" for k, v in o.items()))
+def test_nullspace_holds_where_predicted(scenario, ov):
+    m = mismatch_drift(scenario, "nullspace", ov, n_curve=0)
     assert m.holds and m.equilibrium["stable"]
-    res = simulate("fl3", "nullspace", duration=120.0, every=10, overrides=ov)
+    res = simulate(scenario, "nullspace", duration=120.0, every=10, overrides=ov)
     t, s = res.t, res["split"]
     win = t > 100.0
     assert res.status.name.lower() == "ok"
@@ -133,6 +135,17 @@ def test_pinv_does_not_hold_and_the_simulation_drifts():
     assert not m.holds and m.equilibrium is None
     sim, _ = _sim_rate_at(ov)
     assert sim > 1e-4
+
+
+def test_fl4_gives_no_rate_but_a_verdict_and_the_cli_prints_it(capsys):
+    m = mismatch_drift("fl4", "pinv", {"plant.mass": 1.1})
+    assert not math.isfinite(m.rate) and "not derived" in m.rate_note and not m.holds
+    from tiltalloc.analysis.cli import _mismatch_lines
+
+    lines = _mismatch_lines(m)
+    assert len(lines) == 2 and "plant.mass=1.1" in lines[0]
+    lines = _mismatch_lines(mismatch_drift("fl3", "pinv", {"plant.mass": 1.1}))
+    assert "slower than matched" in lines[0] and "does not hold" in lines[1]
 
 
 def test_matched_loop_reduces_to_the_drift_rate_and_json():
