@@ -341,17 +341,50 @@ def mismatch_study(mass_factors=None, kf_factors=None, duration: float = 100.0,
     for name in allocators:
         sel = rows["allocator"] == name
         fe = rows["final_error"][sel].reshape(shape)
-        data[name] = {"final_error": fe.tolist(),
-                      "final_split": rows["final_split"][sel].reshape(shape).tolist(),
+        fs = rows["final_split"][sel].reshape(shape)
+        data[name] = {"final_error": fe.tolist(), "final_split": fs.tolist(),
                       "verdict": rows["verdict"][sel].reshape(shape).tolist()}
         tracks = int(np.sum(rows["verdict"][sel] == "tracks"))
         parts.append(f"{name} tracks in {tracks} of {fe.size} cells (worst final error "
                      f"{np.nanmax(fe):.2g} m)")
+        if "split_rate" in rows:
+            parts.append(_predicted_beside(data[name], name, rows["split_rate"][sel]
+                                           .reshape(shape), fs, spec["grid"]))
     finding = (f"Under plant mass x {mass_factors[0]:g}-{mass_factors[-1]:g} and K_F x "
                f"{kf_factors[0]:g}-{kf_factors[-1]:g} of the model's ({duration:g} s): "
                + "; ".join(parts) + ".")
     return Study("mismatch", "FL3: pinv against nullspace under mass x K_F mismatch",
                  {"duration": duration, "spec": spec}, data, finding, _plot_mismatch)
+
+
+def _predicted_beside(d: dict, name: str, rate, split, grid) -> str:
+    """The slow-manifold prediction (analysis.drift.mismatch_drift) beside the simulated
+    split rate of each cell, at the cell's final split; one sentence for the finding."""
+    from .drift import mismatch_drift
+
+    pred = np.full(rate.shape, np.nan)
+    holds = np.zeros(rate.shape, dtype=bool)
+    for i, m in enumerate(grid["plant.mass"]):
+        for j, kf in enumerate(grid["plant.k_f"]):
+            if not (math.isfinite(split[i, j]) and abs(split[i, j]) < 0.5):
+                continue
+            md = mismatch_drift("fl3", name, {"plant.mass": m, "plant.k_f": kf},
+                                delta=float(split[i, j]), n_curve=0)
+            pred[i, j], holds[i, j] = md.rate, md.holds
+    d.update(split_rate=rate.tolist(), predicted_rate=pred.tolist(),
+             predicted_holds=holds.tolist())
+    if np.all(holds):
+        held = np.abs(rate) < 1e-6
+        return (f"{name}: predicted to hold the split in every cell, the runs hold it "
+                f"(|split rate| < 1e-6 rad/s) in {int(np.sum(held))}")
+    ok = np.isfinite(pred) & (rate != 0)
+    if not np.any(ok):
+        return f"{name}: no predicted rate"
+    err = np.abs(pred[ok] / rate[ok] - 1.0)
+    return (f"{name}'s split rate at the end, predicted from the slow manifold at the run's "
+            f"final split: within {100 * np.max(err):.2g} % of the simulated one (fit over the "
+            f"last 10 % of the run) in {int(np.sum(ok))} cells, from "
+            f"{np.nanmin(pred):.3g} to {np.nanmax(pred):.3g} rad/s")
 
 
 def _plot_mismatch(st: Study, fig) -> None:

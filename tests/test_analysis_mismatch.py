@@ -155,3 +155,18 @@ def test_matched_loop_reduces_to_the_drift_rate_and_json():
     assert m.mismatch == {} and m.rate_ratio == pytest.approx(1.0, abs=1e-12)
     assert m.rate == pytest.approx(float(drift_rate("fl3", "pinv", 0.2)), rel=1e-9)
     json.dumps(m.to_dict(), allow_nan=False)
+
+
+def test_mismatch_study_has_the_prediction_beside_the_simulation():
+    """The report's mismatch study (quick: 30 s runs, the rate fitted over the last 3 s, so
+    a looser 0.5 %: the slowest error mode of the K_F x 0.8 cells has not quite died out)."""
+    from tiltalloc.analysis.studies import mismatch_study
+
+    st = mismatch_study(quick=True, scheduler="inprocess")
+    p = st.data["pinv"]
+    sim, pred = np.array(p["split_rate"]), np.array(p["predicted_rate"])
+    assert np.all(np.isfinite(pred)) and np.ptp(sim) > 0.2 * np.mean(sim)
+    assert np.allclose(pred, sim, rtol=5e-3, atol=0.0)
+    n = st.data["nullspace"]
+    assert np.all(n["predicted_holds"]) and np.all(np.abs(n["split_rate"]) < 1e-6)
+    assert "predicted from the slow manifold" in st.finding
