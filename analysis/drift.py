@@ -308,6 +308,7 @@ class DriftAnalysis:
     series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     reference_kind: str = "circle"
     period: float = math.nan
+    mismatch_flow: str | None = None
 
     @property
     def max_rel_error(self) -> float:
@@ -328,7 +329,9 @@ class DriftAnalysis:
             "reference_kind": self.reference_kind, "period": self.period,
             "slow_flow": ("the period average of f(delta, t) over the reference's period"
                           if self.reference_kind != "circle" else "f(delta), exact (the "
-                          "circle's flow does not depend on t)"),
+                          "circle's flow does not depend on t)") + (
+                              "" if self.mismatch_flow is None else
+                              f"; plant mismatch: {self.mismatch_flow} flow"),
         })
 
     def plot(self, fig=None):
@@ -399,6 +402,18 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     loop = sc.loop
     cl, fam = ClosedLoop(sc), Family.of(sc)
     sf = SlowFlow(cl, fam)
+    flow_kind = None
+    if (plant_mismatch(sc) and loop.split_order == 1 and is_relative_equilibrium(fam.reference)
+            and math.isclose(sc.vehicle.r, sc.plant.r, rel_tol=1e-12)):
+        # the plant differs from the model: the split moves on the mismatched loop's slow
+        # manifold, not on the model's family (see *Under mismatch*)
+        try:
+            sf = _MismatchFlow(sc)
+            fam = _MismatchFamily(fam, sf)
+            flow_kind = "mismatch"
+        except (SimulationError, ValueError, np.linalg.LinAlgError):
+            sf = SlowFlow(cl, fam)
+            flow_kind = "matched (the mismatched slow manifold was not found)"
     sf.tabulate()
     dt = sc.get("sim.dt")
     every = max(1, int(round(1.0 / dt)))  # one row per second is plenty for a slow drift
@@ -508,7 +523,7 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
                          {"delta": grid.tolist(), "rate": rates.tolist(),
                           "equilibria": equilibria}, end, weights,
                          res.status.name.lower(), valid_until, drifts, series,
-                         sc.get("reference.kind"), float(fam.period))
+                         sc.get("reference.kind"), float(fam.period), flow_kind)
 
 
 def _equilibria(sf: SlowFlow, grid: np.ndarray, rates: np.ndarray
@@ -643,6 +658,7 @@ class _SlowManifold:
         self.n = 2 * self.loop.order
         self.k = self.loop.split_order
         self._warm: np.ndarray | None = None
+        self._lag = 0.0
 
     def field(self, y: np.ndarray) -> np.ndarray:
         from .frames import rotating_field
@@ -707,10 +723,22 @@ class _SlowManifold:
         |lambda_fast|``, ~0.1 here).  First-order family only (FL3); for FL4 the first-order
         point is returned.
         """
-        from numpy.polynomial import chebyshev as C
-
         if self.k != 1:
             return self.point(psi)[0]
+        warm = self._warm
+        while True:  # near the family's edge the manifold ends: a narrower stencil
+            try:
+                return self._invariant_point(psi, width, nodes, max_iter)
+            except SimulationError:
+                if width < 1e-4:
+                    raise
+                width *= 0.25
+                self._warm = warm
+
+    def _invariant_point(self, psi: float, width: float, nodes: int, max_iter: int
+                         ) -> np.ndarray:
+        from numpy.polynomial import chebyshev as C
+
         n = self.n
         x = psi + width * np.cos(np.pi * (np.arange(nodes) + 0.5) / nodes)
         Z = np.array([self.point(float(p))[0][:n] for p in x])
@@ -765,19 +793,25 @@ class _SlowManifold:
     def psi_at_split(self, delta: float) -> float:
         """The slow coordinate psi whose manifold point has the recorded split ``delta``
         (psi differs from it by the orbit's steady lag under mismatch)."""
-        edge = self.fam.theta * (1.0 - 1e-6)
-        psi = float(delta)
+        # psi may pass theta: the plant's thrust lags the model's mid line by the orbit's
+        # steady lag, so psi = split + lag
+        edge = 0.5 * math.pi * (1.0 - 1e-6)
+        psi = float(delta) + self._lag  # start from the last point's lag
         for _ in range(60):
             y, _ = self.point(psi)
             err = float(delta) - self.split(y)
             if abs(err) < 1e-13:
-                break
+                self._lag = psi - float(delta)
+                return psi
             h = 1e-6 if psi < 0 else -1e-6  # step inwards
             yp, _ = self.point(psi + h)
             slope = (self.split(yp) - self.split(y)) / h
             step = err / (slope if abs(slope) > 1e-6 else 1.0)
             # damped: the lag can be large (a propeller far weaker than the model's)
             psi = float(np.clip(psi + float(np.clip(step, -0.05, 0.05)), -edge, edge))
+        if abs(err) > 1e-9:
+            raise SimulationError(f"no point of the slow manifold has the split {delta:.4g} "
+                                  f"rad (closest {delta - err:.4g})", None)
         return psi
 
     def equilibrium(self, psi0: float) -> dict[str, Any] | None:
@@ -800,6 +834,76 @@ class _SlowManifold:
                 "max_real_eigenvalue": top,
                 "position_error": float(np.hypot(y[0], y[1])),
                 "residual": float(np.linalg.norm(self.field(y)))}
+
+
+class _MismatchFlow:
+    """The recorded split's slow flow under mismatch, tabulated over the family (Chebyshev
+    interpolants of its rate and of q1, q2 on the invariant slow manifold), in the shape
+    :func:`drift_analysis` integrates (:class:`SlowFlow`'s call and ``oscillation``)."""
+
+    def __init__(self, sc: Scenario, degree: int = 32):
+        from numpy.polynomial import chebyshev as C
+
+        sm = _SlowManifold(sc)
+        self.fam, self.order = sm.fam, 1
+        self.edge = sm.fam.theta * 0.995  # the manifold point needs both speeds > 0
+        x = np.cos(np.pi * (np.arange(degree + 1) + 0.5) / (degree + 1))
+        rate, q1, q2 = (np.empty(len(x)) for _ in range(3))
+        # continuation from the centre out to each edge: near an edge the model's family
+        # point is no start for Newton (a speed there is imaginary), the neighbour's is
+        sm.psi_at_split(0.0)
+        centre, lag = sm._warm, sm._lag
+        up = [i for i in np.argsort(x) if x[i] >= 0]
+        down = [i for i in np.argsort(-x) if x[i] < 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for side in (up, down):
+                sm._warm, sm._lag = centre, lag
+                for i in side:
+                    psi = sm.psi_at_split(float(self.edge * x[i]))
+                    _, f, y = sm.rate(psi)
+                    sm._warm = y[:sm.n].copy()
+                    w = self._speeds(sm, y)
+                    rate[i], q1[i], q2[i] = f, w[0] ** 2, w[1] ** 2
+        dom = [-self.edge, self.edge]
+        fit = C.Chebyshev.fit
+        self._rate = fit(self.edge * x, rate, degree, domain=dom)
+        self._q = [fit(self.edge * x, q1, degree, domain=dom),
+                   fit(self.edge * x, q2, degree, domain=dom)]
+
+    @staticmethod
+    def _speeds(sm: _SlowManifold, y: np.ndarray) -> np.ndarray:
+        from .frames import to_world
+
+        x = to_world(sm.loop, sm.fam, y, 0.0)
+        ix = sm.loop.index
+        return np.array([x[ix["omega1"]], x[ix["omega2"]]])
+
+    def __call__(self, delta: float, ddelta: float = 0.0) -> tuple[float, int]:
+        return float(self._rate(delta)), int(Status.OK)
+
+    def oscillation(self, delta: float, t: float, ddelta: float = 0.0) -> float:
+        return 0.0  # the circle: no periodic part
+
+    def tabulate(self) -> None:
+        """Already tabulated."""
+
+    def q(self, delta, t=0.0) -> np.ndarray:
+        d = np.asarray(delta, dtype=float)
+        return np.array([np.maximum(self._q[0](d), 0.0), np.maximum(self._q[1](d), 0.0)])
+
+
+class _MismatchFamily:
+    """The controller's :class:`Family` with the squared speeds of the mismatched loop's
+    slow manifold (the plant flies a different level and lag than the model's family)."""
+
+    def __init__(self, fam: Family, flow: _MismatchFlow):
+        self._fam, self._flow = fam, flow
+
+    def __getattr__(self, name):
+        return getattr(self._fam, name)
+
+    def q(self, delta, t=0.0) -> np.ndarray:
+        return self._flow.q(delta, t)
 
 
 @dataclass

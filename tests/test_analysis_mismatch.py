@@ -170,3 +170,21 @@ def test_mismatch_study_has_the_prediction_beside_the_simulation():
     n = st.data["nullspace"]
     assert np.all(n["predicted_holds"]) and np.all(np.abs(n["split_rate"]) < 1e-6)
     assert "predicted from the slow manifold" in st.finding
+
+
+def test_drift_analysis_under_mismatch_integrates_the_mismatched_slow_flow():
+    """analyze's drift table under plant.k_f = (1.1 K, K): the slow flow of the mismatched
+    loop's invariant manifold predicts omega^2 to 0.5 % over 2000 s, where the model's own
+    family at the simulated split is off by more (the plant flies another level)."""
+    from tiltalloc.alloc import load_scenario
+    from tiltalloc.analysis.drift import Family, drift_analysis
+
+    sc = load_scenario("fl3").with_overrides({"plant.k_f": [1.1 * K, K]})
+    dr = drift_analysis(sc, "pinv", t_start=100.0, t_end=2000.0)
+    assert dr.mismatch_flow == "mismatch"
+    assert dr.max_rel_error < 5e-3
+    assert dr.simulated["q2"][-1] < 0.5 * dr.simulated["q2"][0]  # it has drifted far
+    fam = Family.of(sc)
+    i = dr.times.index(1000.0)
+    q_model = fam.q(dr.simulated["delta"][i])
+    assert abs(q_model[0] / dr.simulated["q1"][i] - 1.0) > 5e-3  # ignoring it would fail
