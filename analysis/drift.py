@@ -403,6 +403,8 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     cl, fam = ClosedLoop(sc), Family.of(sc)
     sf = SlowFlow(cl, fam)
     flow_kind = None
+    if plant_mismatch(sc) and loop.split_order == 2:
+        flow_kind = "matched (the second-order slow flow under mismatch is not derived)"
     if (plant_mismatch(sc) and loop.split_order == 1 and is_relative_equilibrium(fam.reference)
             and math.isclose(sc.vehicle.r, sc.plant.r, rel_tol=1e-12)):
         # the plant differs from the model: the split moves on the mismatched loop's slow
@@ -410,7 +412,8 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
         try:
             sf = _MismatchFlow(sc)
             fam = _MismatchFamily(fam, sf)
-            flow_kind = "mismatch"
+            flow_kind = ("mismatch (first-order manifold F_xi = 0: the split mode is not "
+                         "slow; exact at the equilibria)" if sf.first_order else "mismatch")
         except (SimulationError, ValueError, np.linalg.LinAlgError):
             sf = SlowFlow(cl, fam)
             flow_kind = "matched (the mismatched slow manifold was not found)"
@@ -659,6 +662,7 @@ class _SlowManifold:
         self.k = self.loop.split_order
         self._warm: np.ndarray | None = None
         self._lag = 0.0
+        self.first_order_only = False
 
     def field(self, y: np.ndarray) -> np.ndarray:
         from .frames import rotating_field
@@ -763,7 +767,7 @@ class _SlowManifold:
         eps = 1e-6 / max(1e-300, float(np.linalg.norm(F)))
         return (self.split(y + eps * F) - self.split(y - eps * F)) / (2 * eps)
 
-    def rate(self, psi: float) -> tuple[float, float, np.ndarray]:
+    def rate(self, psi: float, fallback: bool = False) -> tuple[float, float, np.ndarray]:
         """Slow rate of the recorded split at ``psi``: on the first-order manifold
         (``F_xi = 0``, its split moving as ``(d split / d psi) psi'``) and on the invariant
         one (:meth:`invariant_point`); and the invariant point.  Under an asymmetric
@@ -777,7 +781,13 @@ class _SlowManifold:
         first = (sp - sm) / (2 * h) * float(F0[-1])
         if self.k != 1:  # second order: delta'' at delta' = 0
             return first, first, y0
-        y = self.invariant_point(psi)
+        try:
+            y = self.invariant_point(psi)
+        except SimulationError:
+            if not fallback:
+                raise
+            self.first_order_only = True  # no slow manifold here: first order it is
+            return first, first, y0
         return first, self.split_rate(y), y
 
     def split(self, y: np.ndarray) -> float:
@@ -848,7 +858,7 @@ class _MismatchFlow:
         self.fam, self.order = sm.fam, 1
         self.edge = sm.fam.theta * 0.995  # the manifold point needs both speeds > 0
         x = np.cos(np.pi * (np.arange(degree + 1) + 0.5) / (degree + 1))
-        rate, q1, q2 = (np.empty(len(x)) for _ in range(3))
+        rate, q1, q2, first, q1f, q2f = (np.empty(len(x)) for _ in range(6))
         # continuation from the centre out to each edge: near an edge the model's family
         # point is no start for Newton (a speed there is imaginary), the neighbour's is
         sm.psi_at_split(0.0)
@@ -860,10 +870,16 @@ class _MismatchFlow:
                 sm._warm, sm._lag = centre, lag
                 for i in side:
                     psi = sm.psi_at_split(float(self.edge * x[i]))
-                    _, f, y = sm.rate(psi)
+                    f1, f, y = sm.rate(psi, fallback=True)
                     sm._warm = y[:sm.n].copy()
                     w = self._speeds(sm, y)
                     rate[i], q1[i], q2[i] = f, w[0] ** 2, w[1] ** 2
+                    first[i], q1f[i], q2f[i] = f1, *(self._speeds(sm, sm.point(psi)[0]) ** 2)
+        # a split-holding allocator's split mode is as fast as the errors: no invariant slow
+        # manifold, but the first-order one still passes through its equilibria exactly
+        self.first_order = sm.first_order_only
+        if self.first_order:  # one manifold for every node, or the table is not smooth
+            rate, q1, q2 = first, q1f, q2f
         dom = [-self.edge, self.edge]
         fit = C.Chebyshev.fit
         self._rate = fit(self.edge * x, rate, degree, domain=dom)

@@ -219,6 +219,24 @@ def test_fl4_gait_unstable_window_at_ddomega1_is_seen_in_simulation():
     (a, b), = [w for w in m["unstable_gains"] if w[1] < 1]
     assert a == pytest.approx(0.0334, abs=1e-3) and b == pytest.approx(m["gain_margin_lower"])
 
+    # Nyquist: L_1 has a double pole at the origin (omega1's chain, loop broken), so the
+    # absolute count depends on the indentation; relative to a stable gain (0.5) the number
+    # of encirclements of -1/k rises by the closed loop's right-half-plane poles
+    import warnings
+
+    import control
+
+    L1 = rl.broken_at(0)
+    w = np.logspace(-4, 3, 20000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        n_ref = control.nyquist_response(0.5 * L1, omega=w).count
+        for k in (0.5 * a, 0.5 * (a + b), 1.1 * b):
+            n_k = control.nyquist_response(k * L1, omega=w).count - n_ref
+            rhp = int(np.sum(np.linalg.eigvals(rl.with_gain(0, k)).real > 1e-9))
+            assert n_k == rhp, (k, n_k, rhp)
+            assert (rhp > 0) == (a < k < b)
+
     from tiltalloc.analysis.frames import Family
 
     sc = load_scenario("fl4")
