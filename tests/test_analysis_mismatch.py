@@ -4,9 +4,10 @@ slow manifold (analysis.drift.mismatch_drift), checked against full simulations.
 Tolerance on the rate: 0.1 %.  The prediction solves the invariance equation of the slow
 manifold to ~1e-12 (exact by construction for a scalar mismatch), and the simulated rate is a
 quadratic fit over a 20 s window, whose bias on the matched loop (where the flow is exact) is
-2e-5 relative; 0.1 % leaves a margin of 5x over that and stays 4x below the smallest rate
-change of the grid (0.4 %), so a prediction that ignored the mismatch -- or the first-order
-(quasi-steady) one for an asymmetric K_F -- fails it (checked below).
+2e-5 relative (measured: 1.4e-5 to 9.6e-5 on this grid); 0.1 % leaves a margin of 10x over
+that and stays 6x below the smallest rate change of the grid (K_F (K, 1.1 K): -0.59 % at
+delta = 0.1), so a prediction that ignored the mismatch -- or the first-order (quasi-steady)
+one for an asymmetric K_F, more than 10 % off -- fails it (checked below).
 """
 
 import math
