@@ -405,6 +405,10 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     flow_kind = None
     if plant_mismatch(sc) and loop.split_order == 2:
         flow_kind = "matched (the second-order slow flow under mismatch is not derived)"
+    elif plant_mismatch(sc) and not is_relative_equilibrium(fam.reference):
+        flow_kind = "matched (the slow flow under mismatch is derived on the circle only)"
+    elif plant_mismatch(sc) and not math.isclose(sc.vehicle.r, sc.plant.r, rel_tol=1e-12):
+        flow_kind = "matched (a different inertia ratio leaves no relative equilibrium)"
     if (plant_mismatch(sc) and loop.split_order == 1 and is_relative_equilibrium(fam.reference)
             and math.isclose(sc.vehicle.r, sc.plant.r, rel_tol=1e-12)):
         # the plant differs from the model: the split moves on the mismatched loop's slow
