@@ -22,7 +22,8 @@ from .frames import is_relative_equilibrium
 from .linear import check_gains, linear_analysis
 from .saturation import saturation_analysis
 
-__all__ = ["run_cli", "analyze", "format_summary"]
+__all__ = ["run_cli", "analyze", "format_summary", "section_lines", "linear_lines",
+           "saturation_lines"]
 
 
 def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: int = 0,
@@ -91,6 +92,31 @@ def format_summary(results: dict[str, Any]) -> str:
         return "\n".join(out + _drift_lines(dr) + _mismatch_lines(results.get("mismatch")))
     out = [f"{lin.scenario} + {lin.allocator} (loop {lin.loop}, order {lin.order}, "
            f"gains {', '.join(f'{g:g}' for g in lin.gains)})", "", "linear"]
+    out += linear_lines(lin)
+    out += ["", "saturation"] + saturation_lines(sat)
+    return "\n".join(out + _drift_lines(dr) + _mismatch_lines(results.get("mismatch")))
+
+
+def section_lines(result) -> list[str]:
+    """The indented lines of one analysis result's section of the summary (a
+    :class:`~.linear.LinearAnalysis`, :class:`~.saturation.SaturationAnalysis` or
+    :class:`~.drift.DriftAnalysis`), without the section's heading; the report prints them."""
+    from .drift import DriftAnalysis
+    from .linear import LinearAnalysis
+    from .saturation import SaturationAnalysis
+
+    if isinstance(result, LinearAnalysis):
+        return linear_lines(result)
+    if isinstance(result, SaturationAnalysis):
+        return saturation_lines(result)
+    if isinstance(result, DriftAnalysis):
+        return _drift_lines(result)[2:]  # without the blank line and the heading
+    raise TypeError(f"no summary section for {type(result).__name__}")
+
+
+def linear_lines(lin) -> list[str]:
+    """The ``linear`` section of the summary."""
+    out: list[str] = []
     p = lin.designed_poles
     pairs = sorted({(round(float(w), 3), round(float(z), 3))
                     for w, z in zip(lin.wn, lin.zeta, strict=True)})
@@ -157,7 +183,12 @@ def format_summary(results: dict[str, Any]) -> str:
                     f"stable for tau < {tau:.4g} s")
             out.append(f"  motor lag          {ttxt} (first-order lag on "
                        f"{', '.join(rp['lagged_inputs'])})")
-    out += ["", "saturation"]
+    return out
+
+
+def saturation_lines(sat) -> list[str]:
+    """The ``saturation`` section of the summary."""
+    out: list[str] = []
     if not sat.applicable:
         out.append(f"  {sat.reason}")
     else:
@@ -212,7 +243,7 @@ def format_summary(results: dict[str, Any]) -> str:
                        f"{cov['psi_semi_axis']:.3g} rad; "
                        f"{100 * cov['fraction_beyond_tenth']:.0f} % of the samples beyond a "
                        "tenth of it"))
-    return "\n".join(out + _drift_lines(dr) + _mismatch_lines(results.get("mismatch")))
+    return out
 
 
 def _drift_lines(dr) -> list[str]:

@@ -238,7 +238,14 @@ def run_analysis(module: str, function: str, **kwargs) -> dict[str, Any]:
     except Exception as exc:  # noqa: BLE001
         return {"ok": False, "error": f"plot: {type(exc).__name__}: {exc}", "data": data,
                 "call": f"{module}.{function}"}
-    return {"ok": True, "data": data, "svg": svg, "call": f"{module}.{function}"}
+    from tiltalloc.analysis.cli import section_lines
+
+    try:  # what `tiltalloc analyze` prints for this result, for the page's table
+        lines = section_lines(res)
+    except TypeError:  # a study: its finding is its text
+        lines = []
+    return {"ok": True, "data": data, "svg": svg, "call": f"{module}.{function}",
+            "lines": lines}
 
 
 def analysis_job(label: str, module: str, function: str, cost: float = 1.0,
@@ -469,11 +476,43 @@ def analysis_plan(quick: bool = False) -> list[tuple[str, str, str, dict[str, An
 def _analysis_body(job_label: str) -> Callable[[PageData], str]:
     def body(data: PageData) -> str:
         a = data.jobs[job_label]
-        if a["ok"]:
+        if not a["ok"]:
+            return ("\n*This analysis failed.* " + T.text(f"{a['call']} raised: {a['error']}")
+                    + "\n")
+        lines = a.get("lines") or []
+        if not lines:
             return ""
-        return ("\n*This analysis failed.* " + T.text(f"{a['call']} raised: {a['error']}")
-                + "\n")
+        numeric = [ln for ln in lines if _is_numeric_row(ln)]
+        rest = [ln for ln in lines if not _is_numeric_row(ln) and not ln.startswith("  t [s]")]
+        out = "\n" + T.summary_table(rest, caption="What `tiltalloc analyze` prints for this "
+                                     "analysis (the README explains each line).")
+        if numeric:
+            cols = [T.Column(h, u, k, T.fmt_fixed(2)) for k, h, u in (
+                ("q1p", "ω₁² predicted", "rad²/s²"), ("q1s", "ω₁² simulated", "rad²/s²"),
+                ("q2p", "ω₂² predicted", "rad²/s²"), ("q2s", "ω₂² simulated", "rad²/s²"))]
+            cols.append(T.Column("largest rel. error", "", "err", T.fmt_sci(2)))
+            rows = []
+            for ln in numeric:
+                v = ln.split()
+                rows.append({"name": v[0], **{k: _num(x) for k, x in zip(
+                    ("q1p", "q1s", "q2p", "q2s", "err"), v[1:], strict=False)}})
+            src, _ = T.table(cols, rows, first="t [s]", caption="The drift theory's ω² "
+                             "against the simulation's.", font_size="7pt")
+            out += "\n" + src
+        return out
     return body
+
+
+def _is_numeric_row(line: str) -> bool:
+    v = line.split()
+    return len(v) >= 5 and all(_num(x) is not None or x == "-" for x in v)
+
+
+def _num(x: str) -> float | None:
+    try:
+        return float(x)
+    except ValueError:
+        return None
 
 
 def _analysis_figure(data: PageData):

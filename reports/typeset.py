@@ -18,7 +18,8 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["text", "strong", "heading", "paragraph", "figure", "bullets", "Column", "table",
-           "fmt_sci", "fmt_fixed", "fmt_sig", "fmt_time", "compile_pdf", "TEMPLATE"]
+           "fmt_sci", "fmt_fixed", "fmt_sig", "fmt_time", "summary_rows", "summary_table",
+           "compile_pdf", "TEMPLATE"]
 
 TEMPLATE = Path(__file__).resolve().parent / "templates" / "report.typ"
 
@@ -177,6 +178,37 @@ def table(columns: Sequence[Column], rows: Sequence[dict[str, Any]], first: str 
            + (f", caption: [{caption}], kind: table" if caption else ", kind: table")
            + ")" + (f" <{label}>" if label else "") + "\n")
     return src, cells
+
+
+def summary_rows(lines: Sequence[str]) -> list[tuple[str, str]]:
+    """``(label, text)`` rows of a ``tiltalloc analyze`` section: each line is two spaces,
+    a label padded to 19 columns, then its text; a line with a blank label continues the
+    row above, and a line without the two-space indent is a sub-heading (empty label)."""
+    rows: list[tuple[str, str]] = []
+    for ln in lines:
+        if not ln.strip():
+            continue
+        if not ln.startswith("  "):
+            rows.append(("", ln.strip()))
+            continue
+        label, rest = ln[2:21].strip(), ln[21:].strip()
+        if len(ln) > 21 and ln[20] != " ":  # a label longer than its column
+            label, _, rest = ln.strip().partition("  ")
+            rest = rest.strip()
+        if not label and rows:
+            rows[-1] = (rows[-1][0], f"{rows[-1][1]} {rest}")
+        else:
+            rows.append((label, rest))
+    return rows
+
+
+def summary_table(lines: Sequence[str], caption: str = "", font_size: str = "7pt") -> str:
+    """The rows of :func:`summary_rows` as a two-column table (label, text)."""
+    body = ", ".join(f"[{strong(a) if a else ''}], [{text(b)}]" for a, b in summary_rows(lines))
+    return (f"#figure(text(size: {font_size})[#table(columns: (auto, 1fr), align: (left, left),"
+            " stroke: none, inset: (x: 4pt, y: 2.5pt),\n  table.hline(stroke: 0.8pt),\n  "
+            + body + ",\n  table.hline(stroke: 0.8pt))]"
+            + (f", caption: [{caption}]" if caption else "") + ", kind: table)\n")
 
 
 # --- compilation ------------------------------------------------------------------------

@@ -128,6 +128,20 @@ def test_table_text_holds_the_numbers_of_its_json(quick_pair, key):
     assert checked >= 3 * len(numeric)
 
 
+def test_analysis_pages_print_what_analyze_prints(quick_pair):
+    """The real loop's margins, the sampled-data and motor-lag predictions and the
+    certificate are on the analysis pages, as numbers of the analysis's own JSON."""
+    info, a, _, _ = quick_pair
+    text = re.sub(r"\s+", " ", " ".join(p.extract_text() for p in pypdf.PdfReader(a).pages))
+    lin = next(v for k, v in info.analyses.items() if "FL3" in k and "Linear" in k)["data"]
+    rp = lin["real_loop"]["realism_predictions"]
+    assert f"{rp['largest_stable_delay_samples']} samples" in text
+    assert f"{rp['motor_lag_boundary_s']:.4g} s" in text
+    assert "peak sensitivity" in text and "disk margin" in text
+    sat = next(v for k, v in info.analyses.items() if "Saturation" in k)["data"]
+    assert sat["certificate"]["status"].upper() in text
+
+
 def test_tables_have_units_and_no_wall_clock(quick_pair):
     info = quick_pair[0]
     cols = PG.comparison_columns()
