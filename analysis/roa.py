@@ -15,6 +15,7 @@ model*; whether the model is the loop is :mod:`analysis.verify`'s question.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -24,23 +25,37 @@ from .satmodel import SaturatedModel
 __all__ = ["roa_ellipsoid", "sample_in_ellipsoid", "lyapunov_ellipsoid"]
 
 
-def roa_ellipsoid(model: SaturatedModel, margin: float = 1e-6) -> dict[str, Any]:
+def roa_ellipsoid(model: SaturatedModel, margin: float = 1e-6,
+                  limits: Sequence[tuple[np.ndarray, float]] = ()) -> dict[str, Any]:
     """Largest-volume ellipsoid certified by the generalised sector condition (cvxpy).
 
-    With no saturating channel it is the largest invariant ellipsoid of the linear loop;
-    a state constraint ``|E x| <= r`` adds ``E W E' <= r^2 I``.  The LMIs are solved in
-    coordinates scaled so that K (or A) has entries of order one, for the solver's sake.
+    With no saturating channel it is the largest invariant ellipsoid of the linear loop
+    (``A_cl W + W A_cl' < 0``: a Lyapunov level set).  Each state limit ``|E x| <= r`` --
+    the model's own and those in ``limits`` -- adds ``E W E' <= r^2 I`` (a disc for two rows,
+    a slab for one).  The LMIs are solved in coordinates scaled so that K (or, where K does
+    not reach a coordinate, the limits) has entries of order one, for the solver's sake; a
+    coordinate neither reaches keeps its natural unit.
+
+    Returns
+    -------
+    dict
+        ``status``, ``solver``, ``W`` (``x' W^-1 x <= 1``), ``semi_axes``, ``log_det``;
+        with channels the sector matrix ``G`` and ``S = T^-1`` (``S`` diagonal, as the
+        vector ``S``); the LMIs re-checked on the returned numbers, in the scaled
+        coordinates (``lmi1_max_eig < 0``, ``lmi2_min_eig >= 0``).
     """
     import cvxpy as cp
 
     n, m = model.B.shape
+    lims = ([(np.atleast_2d(model.E), float(model.r))] if model.E is not None else []) + [
+        (np.atleast_2d(np.asarray(E, dtype=float)), float(r)) for E, r in limits]
+    if m == 0 and not lims:
+        return {"status": "unbounded: no saturation and no state limit", "W": None}
     # diagonal scaling x = D z: the raw states span m .. m/s^4 and the level 1e2 .. 1e4
-    if m:
-        d = 1.0 / np.maximum(np.max(np.abs(model.K), axis=0), 1e-12)
-    else:
-        d = np.ones(n)
-        if model.E is not None:
-            d = np.where(np.any(model.E != 0, axis=0), model.r, 1.0)
+    g = np.max(np.abs(model.K), axis=0) if m else np.zeros(n)
+    if lims:
+        g = np.where(g > 0, g, np.max(np.vstack([np.abs(E / r) for E, r in lims]), axis=0))
+    d = np.where(g > 0, 1.0 / np.where(g > 0, g, 1.0), 1.0)
     D, Di = np.diag(d), np.diag(1.0 / d)
     Acl = Di @ model.A_cl @ D
     B = Di @ model.B
@@ -60,26 +75,12 @@ def roa_ellipsoid(model: SaturatedModel, margin: float = 1e-6) -> dict[str, Any]
     else:
         M1 = Acl @ Wv + Wv @ Acl.T
         cons += [0.5 * (M1 + M1.T) << -margin * np.eye(n), Wv >> margin * np.eye(n)]
-    if model.E is not None:
-        Es = model.E @ D
+    for E, r in lims:
+        Es = E @ D
         M3 = Es @ Wv @ Es.T
-        cons.append(0.5 * (M3 + M3.T) << model.r ** 2 * np.eye(Es.shape[0]))
-    if m == 0 and model.E is None:
-        return {"status": "unbounded: no saturation and no state limit", "W": None}
+        cons.append(0.5 * (M3 + M3.T) << r ** 2 * np.eye(Es.shape[0]))
     prob = cp.Problem(cp.Maximize(cp.log_det(Wv)), cons)
-    status = "not solved"
-    import warnings
-
-    for solver in ("CLARABEL", "SCS"):
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                prob.solve(solver=solver)
-            status = prob.status
-        except (cp.error.SolverError, ValueError):
-            continue
-        if status == "optimal":
-            break
+    status, solver = _solve(prob)
     if Wv.value is None:
         return {"status": status, "W": None}
     Wz = 0.5 * (Wv.value + Wv.value.T)
@@ -94,6 +95,7 @@ def roa_ellipsoid(model: SaturatedModel, margin: float = 1e-6) -> dict[str, Any]
             [[Wz, (K[i] @ Wz - Y.value[i])[:, None]],
              [(K[i] @ Wz - Y.value[i])[None, :], np.ones((1, 1))]])))) for i in range(m))
         out["G"] = (Y.value @ np.linalg.inv(Wz)) @ Di
+        out["S"] = np.asarray(s.value, dtype=float)
     else:
         out["lmi1_max_eig"] = float(np.max(np.linalg.eigvalsh(Acl @ Wz + Wz @ Acl.T)))
     Wm = D @ Wz @ D
@@ -106,6 +108,36 @@ def roa_ellipsoid(model: SaturatedModel, margin: float = 1e-6) -> dict[str, Any]
     return out
 
 
+def _solve(prob) -> tuple[str, str | None]:
+    """Solve with Clarabel, then SCS unless Clarabel was optimal; (status, solver).
+
+    An ``optimal_inaccurate`` answer is kept (its variables restored) unless a later solver
+    does better: the caller re-checks the LMIs on the numbers, whatever the status says.
+    """
+    import warnings
+
+    import cvxpy as cp
+
+    status, used, kept = "not solved", None, None
+    for solver in ("CLARABEL", "SCS"):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                prob.solve(solver=solver)
+        except (cp.error.SolverError, ValueError):
+            continue
+        if prob.status == "optimal":
+            return prob.status, solver
+        if prob.status == "optimal_inaccurate" and kept is None:
+            kept = (solver, [v.value for v in prob.variables()])
+        status, used = prob.status, solver
+    if kept is not None:
+        used, values = kept
+        for v, x in zip(prob.variables(), values, strict=True):
+            v.value = x
+        status = "optimal_inaccurate"
+    return status, used
+
 
 def sample_in_ellipsoid(W: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     d = W.shape[0]
@@ -116,45 +148,17 @@ def sample_in_ellipsoid(W: np.ndarray, n: int, rng: np.random.Generator) -> np.n
     return (z * r[:, None]) @ Lc.T
 
 
-
-
 def lyapunov_ellipsoid(A: np.ndarray, rows: np.ndarray, radii: np.ndarray,
                        margin: float = 1e-6) -> dict[str, Any]:
     """Largest-volume ellipsoid ``x' W^-1 x <= 1`` with ``A W + W A' < 0`` (a Lyapunov
     level set of the linear loop ``x' = A x``, so invariant for it) inside the slab
-    ``|rows_i x| <= radii_i`` of each constraint (cvxpy, scaled coordinates)."""
-    import warnings
-
-    import cvxpy as cp
-
+    ``|rows_i x| <= radii_i`` of each constraint: :func:`roa_ellipsoid` with no channel."""
     n = A.shape[0]
-    g = np.max(np.abs(rows / radii[:, None]), axis=0)
-    d = np.where(g > 0, 1.0 / np.where(g > 0, g, 1.0), 1.0)  # unconstrained: natural units
-    D, Di = np.diag(d), np.diag(1.0 / d)
-    As = Di @ A @ D
-    Rs = rows @ D
-    Wv = cp.Variable((n, n), symmetric=True)
-    M = As @ Wv + Wv @ As.T
-    cons = [0.5 * (M + M.T) << -margin * np.eye(n), Wv >> margin * np.eye(n)]
-    for i in range(len(radii)):
-        cons.append(Rs[i] @ Wv @ Rs[i] <= float(radii[i]) ** 2)
-    prob = cp.Problem(cp.Maximize(cp.log_det(Wv)), cons)
-    status, solver = "not solved", None
-    for solver in ("CLARABEL", "SCS"):
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                prob.solve(solver=solver)
-            status = prob.status
-        except (cp.error.SolverError, ValueError):
-            continue
-        if status == "optimal":
-            break
-    if Wv.value is None:
-        return {"status": status, "W": None}
-    Wz = 0.5 * (Wv.value + Wv.value.T)
-    W = D @ Wz @ D
-    return {"status": status, "solver": solver, "W": W,
-            "lyapunov_max_eig": float(np.max(np.linalg.eigvalsh(
-                0.5 * (As @ Wz + Wz @ As.T + (As @ Wz + Wz @ As.T).T)))),
-            "semi_axes": np.sqrt(np.maximum(np.linalg.eigvalsh(W), 0.0))}
+    model = SaturatedModel(A, np.zeros((n, 0)), np.zeros((0, n)), np.zeros(0), np.zeros(0),
+                           np.zeros(0), tuple(f"x{i}" for i in range(n)), (), False,
+                           "linear loop")
+    out = roa_ellipsoid(model, margin, [(np.atleast_2d(r), float(q))
+                                        for r, q in zip(rows, radii, strict=True)])
+    if out.get("W") is not None:
+        out["lyapunov_max_eig"] = out["lmi1_max_eig"]
+    return out

@@ -17,6 +17,18 @@ normalised to the level 1.
   orbit's before the allocator meets a bound; the thrust cone adds the state limit
   ``|e_a| <= a_c sin(theta)`` (split held).  It leaves out the split mode and the allocator,
   so it is no certificate of the loop that runs: :mod:`analysis.verify` says what holds.
+* **the full linearised loop** (:func:`linearised_model`, FL3/FL4 and any loop whose orbit is
+  asymptotically stable): the real loop's Jacobian about the orbit in the rotating frame
+  (:func:`analysis.linear.real_loop`, split mode included) with the one constraint the plant
+  really has, ``omega_i >= omega_min``, as a dead-zone on the linearised speed ::
+
+      y' = A y - B_w dz(C_w y),   dz(v) = v - sat(v),   level omega_i* - omega_min
+
+  ``C_w`` the speeds' rows of the linearised outputs, ``B_w`` how the speed the plant
+  realises moves the rotating-frame field (the thrust of the plant's clip; the controller
+  still sees the unclipped speed).  Written as ``A_cl = A``, ``K = C_w / level``,
+  ``B = B_w level``, so that :func:`analysis.roa.roa_ellipsoid` applies unchanged.  Still a
+  linearisation: it proves nothing of the nonlinear loop by itself.
 """
 
 from __future__ import annotations
@@ -31,9 +43,9 @@ from tiltalloc.alloc.allocators.base import AllocationProblem
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop
 
-from .frames import S90, Family, require_relative_equilibria
+from .frames import S90, Family, require_relative_equilibria, rot
 
-__all__ = ["SaturatedModel", "saturated_model", "feasible_radius"]
+__all__ = ["SaturatedModel", "saturated_model", "linearised_model", "feasible_radius"]
 
 
 @dataclass
@@ -137,6 +149,77 @@ def saturated_model(scenario: str | Scenario, allocator: str | None = None
             f"limit: {cone}")
     return SaturatedModel(A, B, Kp / u0, -np.ones(2), np.ones(2), np.full(2, u0), names,
                           ("x", "y"), False, desc, E, r_cone), ""
+
+
+def linearised_model(sc: Scenario, rl=None, split_limit: float = 0.9) -> SaturatedModel:
+    """The full linearised loop about the orbit with the dead-zone ``omega >= omega_min``.
+
+    Parameters
+    ----------
+    sc : Scenario
+    rl : RealLoop, optional
+        :func:`analysis.linear.real_loop` of ``sc`` (computed if not given).
+    split_limit : float
+        The split is kept within ``split_limit * theta`` (inside the family, where the start
+        can be realised with both thrusts positive): the state limit ``|psi| <= r``.
+
+    Returns
+    -------
+    SaturatedModel
+        ``A_cl`` is the linearised loop's Jacobian; the channels are ``omega1, omega2``, each
+        normalised to its distance to ``omega_min`` at the orbit.  The one-sided dead-zone is
+        modelled as the symmetric one (its sector condition holds wherever the symmetric
+        one's does, so the LMI stays valid for the one-sided clip, and conservative).
+    """
+    if rl is None:
+        from .linear import real_loop
+
+        rl = real_loop(sc)
+    loop, fam = sc.loop, Family.of(sc)
+    cl = ClosedLoop(sc)
+    x0 = fam.state(loop, 0.0, 0.0)
+    u0 = cl.control(0.0, x0)[0]
+    n = rl.A.shape[0]
+    iw = [rl.output_names.index("omega1"), rl.output_names.index("omega2")]
+    Cw = rl.C[iw]
+    Bw = np.zeros((n, 2))
+    if loop.split_order:
+        # the speeds are states; the plant's clip acts on the thrust they give (the
+        # acceleration rows of the field), not on what the controller reads
+        ix = loop.index
+        ws = np.array([x0[ix["omega1"]], x0[ix["omega2"]]])
+        Rt = rot(-fam.beta(0.0)[0])
+        for i in range(2):
+            h = 1e-6 * ws[i]
+            xp, xm = x0.copy(), x0.copy()
+            xp[ix[f"omega{i + 1}"]] += h
+            xm[ix[f"omega{i + 1}"]] -= h
+            dp, dm = cl.derivative(0.0, xp, u0), cl.derivative(0.0, xm, u0)
+            dv = np.array([dp[ix["vx"]] - dm[ix["vx"]], dp[ix["vy"]] - dm[ix["vy"]]])
+            Bw[2:4, i] = Rt @ dv / (2.0 * h)
+    else:
+        # the inputs are the squared speeds q = omega^2: d q / d omega = 2 omega
+        ws = np.sqrt(np.maximum(rl.u0[:2], 0.0))
+        Bw = rl.B_u[:, :2] * (2.0 * ws)[None, :]
+    wmin = max(float(sc.get("limits.omega_min")), 0.0)
+    wmax = float(sc.get("limits.omega_max"))
+    level = ws - wmin
+    if np.any(level <= 0):
+        raise ValueError(f"a propeller sits on omega_min at the orbit (omega = {ws})")
+    upper = (wmax - ws) / level if math.isfinite(wmax) else np.full(2, np.inf)
+    E, r = None, math.inf
+    if loop.split_order:
+        E = np.zeros((1, n))
+        E[0, 2 * loop.order] = 1.0
+        r = split_limit * fam.theta
+    desc = (f"{loop.name} + {sc.allocator_name}: the full loop linearised about the orbit "
+            f"(rotating frame, split mode included, {n} states), with the dead-zone omega_i >= "
+            f"omega_min = {wmin:g} on the linearised speeds (level {level[0]:.4g}, "
+            f"{level[1]:.4g} rad/s, modelled symmetric)"
+            + (f"; split within {split_limit:g} theta" if E is not None else ""))
+    return SaturatedModel(rl.A - Bw @ Cw, Bw * level[None, :], Cw / level[:, None],
+                          -np.ones(2), upper, level, tuple(rl.state_names),
+                          ("omega1", "omega2"), False, desc, E, r)
 
 
 def feasible_radius(sc: Scenario, fam: Family, n_dir: int = 72, cap: float = 1e7) -> float:

@@ -10,8 +10,11 @@ Two regions appear.  The *model's ellipsoid* is the LMI on the saturated model -
 loop under the static inversion the exact loop (a certificate), for FL3/FL4 the designed
 chain, which leaves the split mode and the allocator out (the first landing called it a
 region of attraction; it is reported with its verification, as a claim).  The *certificate*
-is either that exact LMI or, for an asymptotically stable orbit, the ellipsoid of the full
-linearised loop with the split mode (shrunk until every sampled start converges).
+is either that exact LMI or, for an asymptotically stable orbit, the sector-condition LMI
+ellipsoid of the full linearised loop with the split mode and the dead-zone ``omega >=
+omega_min`` (shrunk until every sampled start converges; the result compares it with the
+Lyapunov ellipsoid inside the unsaturated set, shrunk the same way, and says when the sector
+form certifies less).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from .circle import CircleCriterion, circle_criterion, frequency_response, large
 from .describing import OneSidedSaturation, describing_function_analysis, nonlinearity
 from .frames import Family, from_world, rotating_field
 from .roa import lyapunov_ellipsoid, roa_ellipsoid, sample_in_ellipsoid
-from .satmodel import SaturatedModel, saturated_model
+from .satmodel import SaturatedModel, linearised_model, saturated_model
 from .verify import (
     converges,
     initial_overrides,
@@ -45,6 +48,7 @@ __all__ = ["SaturatedModel", "saturated_model", "circle_criterion", "CircleCrite
            "N_CERTIFICATE"]
 
 N_CERTIFICATE = 500  # samples of a certificate's verification (after any shrink)
+SHRINK_STEP = 2.0 ** -0.5  # a verified region's shrink per refuted try (in length)
 
 
 @dataclass
@@ -136,12 +140,22 @@ class SaturationAnalysis:
             Lc = np.linalg.cholesky(Wp)
             e = Lc @ np.vstack([np.cos(th), np.sin(th)])
             ax1.plot(e[0], e[1], "k", label=f"{cert['status']} region")
+            # where divergence was first seen, in the worst direction: for the exact LMI
+            # the search beyond it (outside_scale), for a verified region the start that
+            # refuted the largest ellipsoid tried before its shrink; never a median
             worst = (self.outside_scale or {}).get("worst_direction")
-            if worst and cert["status"] == "certified":
+            first = cert.get("first_divergence")
+            d = lab = None
+            if cert["status"] == "certified" and worst:
                 d = np.asarray(worst["direction"])[:2] * worst["scale"]
+                lab = f"first divergence, x{worst['scale']:.3g} (worst direction)"
+            elif first:
+                d = np.asarray(first["point"])[:2]
+                lab = (f"first divergence, in the region x{first['scale']:.3g} before "
+                       f"the shrink x{cert['shrink']:.3g}")
+            if d is not None:
                 ax1.plot([0, d[0]], [0, d[1]], "r-", lw=1)
-                ax1.plot(d[0], d[1], "rx", ms=6,
-                         label=f"first divergence, x{worst['scale']:.3g} (worst direction)")
+                ax1.plot(d[0], d[1], "rx", ms=6, label=lab)
             X, ok = cert.get("samples"), cert.get("converged")
             if X is not None and len(X):
                 ok = np.asarray(ok, dtype=bool)
@@ -273,7 +287,7 @@ def saturation_analysis(scenario: str | Scenario, allocator: str | None = None,
 
 def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int,
                 rng: np.random.Generator, T: float, tol: float = 1e-3,
-                max_shrinks: int = 8) -> dict[str, Any]:
+                max_shrinks: int = 16) -> dict[str, Any]:
     """The certificate's status for the loop that runs (:mod:`analysis.verify`)."""
     fam = Family.of(sc)
     if model.exact and ell.get("W") is not None:
@@ -304,43 +318,109 @@ def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int
         return {"status": "none", "reason": "the orbit is not asymptotically stable: the "
                 f"full linearised loop has an eigenvalue with real part {top:.3g} (the split "
                 "mode)", "max_real_eigenvalue": top}
-    # constraints: omega_i >= omega_min (the real one), and the split inside the family
-    ws = np.asarray([fam.state(loop, 0.0)[loop.index[n]] for n in ("omega1", "omega2")]
-                    if loop.split_order else np.sqrt(np.maximum(rl.u0[:2], 0.0)))
-    wmin = max(float(sc.get("limits.omega_min")), 0.0)
-    iw = [rl.output_names.index("omega1"), rl.output_names.index("omega2")]
-    rows = [rl.C[i] for i in iw]
-    radii = [w - wmin for w in ws]
-    if loop.split_order:
-        e = np.zeros(len(y0))
-        e[2 * loop.order] = 1.0
-        rows.append(e)
-        radii.append(0.9 * fam.theta)
-    lyap = lyapunov_ellipsoid(rl.A, np.array(rows), np.array(radii))
-    if lyap.get("W") is None:
-        return {"status": "none", "reason": f"no Lyapunov ellipsoid ({lyap['status']})",
-                "max_real_eigenvalue": top}
-    W0 = np.asarray(lyap["W"])
+    # the certificate the issue asks for: the generalised sector condition on the full
+    # linearised loop, the saturation the dead-zone omega_i >= omega_min of the linearised
+    # speeds; beside it, for comparison, the earlier construction: a Lyapunov ellipsoid kept
+    # inside the unsaturated set |omega_i - omega_i*| <= omega_i* - omega_min
+    lm = linearised_model(sc, rl)
+    sector = _checked(roa_ellipsoid(lm))
+    rows = np.vstack([lm.K] + ([lm.E] if lm.E is not None else []))
+    radii = np.array([1.0, 1.0] + ([lm.r] if lm.E is not None else []))
+    lyap = _checked(lyapunov_ellipsoid(rl.A, rows, radii))
     Tv = min(max(T, 40.0 / max(-top, 1e-3)), 200.0)
     split = 0.0 if loop.split_order else None
-    shrink = 1.0
+    runs = {}
+    for name, e in (("sector", sector), ("lyapunov", lyap)):
+        runs[name] = (None if e.get("W") is None else
+                      _shrink(sc, fam, np.asarray(e["W"]), n, rng, Tv, tol, split, max_shrinks))
+    comparison = {name: _region_size(e, runs[name]) for name, e in (("sector", sector),
+                                                                    ("lyapunov", lyap))}
+    kept, note = "sector", ""
+    if runs["sector"] is None:
+        why = (f"the sector LMI gave no region ({sector.get('status')}"
+               f"{'; ' + sector['check'] if sector.get('check') else ''})"
+               if sector.get("W") is None or sector.get("check") else
+               "no shrink of the sector LMI's ellipsoid kept every sampled start converging")
+        kept, note = "lyapunov", f"; {why}, so the earlier Lyapunov construction is kept"
+    elif runs["lyapunov"] is not None:
+        ls, ll = comparison["sector"]["log_det"], comparison["lyapunov"]["log_det"]
+        ratio = math.exp(0.5 * (ls - ll))
+        note = (f"; certified volume x{ratio:.3g} that of the earlier Lyapunov ellipsoid "
+                "inside the unsaturated set"
+                + (" -- SMALLER: the sector form certifies less here" if ratio < 1 else ""))
+    if runs[kept] is None:
+        return {"status": "none", "reason": "a sampled start diverged at every shrink down "
+                f"to x{SHRINK_STEP ** (max_shrinks - 1):.3g} of both the sector LMI's and the "
+                "Lyapunov ellipsoid of the linearised loop", "max_real_eigenvalue": top,
+                "comparison": comparison, "model": lm.description}
+    W, shrink, v, first = runs[kept]
+    e = sector if kept == "sector" else lyap
+    what = ("the sector-condition LMI ellipsoid of the full linearised loop (dead-zone omega >= "
+            "omega_min, split mode included)" if kept == "sector" else
+            "the Lyapunov ellipsoid of the full linearised loop inside omega >= omega_min")
+    return {"status": "verified",
+            "reason": ("the orbit is asymptotically stable with the split mode "
+                       f"(slowest eigenvalue {top:.3g}); {what}, shrunk x{shrink:.3g} until all "
+                       f"{v['n_samples']} sampled starts ({v['n_boundary']} on the boundary; "
+                       f"{v['n_rejected']} that need a negative thrust redrawn) converge in "
+                       f"the full loop{note}"),
+            "W": W, "shrink": shrink, "construction": kept, "model": lm.description,
+            "lmi": {k: e.get(k) for k in ("status", "solver", "lmi1_max_eig", "lmi2_min_eig",
+                                          "log_det")},
+            "comparison": comparison, "first_divergence": first,
+            "max_real_eigenvalue": top,
+            "coverage": psi_coverage(loop, W, v["samples"]), **_counts(v)}
+
+
+def _checked(e: dict[str, Any], tol: float = 1e-7) -> dict[str, Any]:
+    """The ellipsoid if its LMIs hold on the returned numbers (whatever the solver's status
+    says), else the same dict with ``W = None`` and why (``check``)."""
+    if e.get("W") is None:
+        return e
+    bad = []
+    if not e.get("lmi1_max_eig", 1.0) < 0:
+        bad.append(f"decrease LMI max eigenvalue {e.get('lmi1_max_eig'):.3g} >= 0")
+    if e.get("lmi2_min_eig", 0.0) < -tol:
+        bad.append(f"sector-region LMI min eigenvalue {e['lmi2_min_eig']:.3g} < 0")
+    if bad:
+        return {**e, "W_rejected": e["W"], "W": None, "check": "; ".join(bad)}
+    return e
+
+
+def _shrink(sc: Scenario, fam: Family, W0: np.ndarray, n: int, rng: np.random.Generator,
+            T: float, tol: float, split: float | None, max_shrinks: int):
+    """Shrink ``W0`` by steps of 1/sqrt(2) (in length) until every one of ``n`` sampled
+    starts converges:
+    ``(W, shrink, verification, first divergence)`` or ``None``.  The first divergence
+    (the diverged start at the largest scale tried) is what the figure draws."""
+    shrink, first = 1.0, None
     for _ in range(max_shrinks):
         W = shrink ** 2 * W0
-        v = verify_region(sc, fam, W, n, rng, Tv, tol, split, stop_at_first=True)
+        v = verify_region(sc, fam, W, n, rng, T, tol, split, stop_at_first=True)
         if not v["refuted"]:
-            return {"status": "verified",
-                    "reason": ("the orbit is asymptotically stable with the split mode "
-                               f"(slowest eigenvalue {top:.3g}); the Lyapunov ellipsoid of "
-                               "the full linearised loop inside omega >= omega_min, shrunk "
-                               f"x{shrink:.3g} until all {v['n_samples']} sampled starts "
-                               f"({v['n_boundary']} on the boundary) converge"),
-                    "W": W, "shrink": shrink, "lmi": {k: lyap[k] for k in (
-                        "status", "solver", "lyapunov_max_eig")},
-                    "max_real_eigenvalue": top,
-                    "coverage": psi_coverage(loop, W, v["samples"]), **_counts(v)}
-        shrink *= 0.5
-    return {"status": "none", "reason": f"a sampled start diverged at every shrink down to "
-            f"x{shrink * 2:.3g} of the linearised loop's ellipsoid", "max_real_eigenvalue": top}
+            return W, shrink, v, first
+        if first is None:
+            x = v["samples"][~v["converged"]][0]
+            first = {"scale": shrink, "point": x.tolist(),
+                     "level": float(x @ np.linalg.solve(W, x))}
+        shrink *= SHRINK_STEP
+    return None
+
+
+def _region_size(e: dict[str, Any], run) -> dict[str, Any]:
+    """Size of an ellipsoid before and after its shrink (log det W, position semi-axes)."""
+    if e.get("W") is None:
+        return {"lmi_status": e.get("status"), "check": e.get("check"), "certified": False}
+    W0 = np.asarray(e["W"])
+    out = {"lmi_status": e.get("status"), "lmi_log_det": float(np.linalg.slogdet(W0)[1]),
+           "lmi_position_semi_axes": np.sqrt(np.linalg.eigvalsh(W0[:2, :2])).tolist(),
+           "certified": run is not None}
+    if run is not None:
+        W, shrink, v, _ = run
+        out.update(shrink=shrink, log_det=float(np.linalg.slogdet(W)[1]),
+                   position_semi_axes=np.sqrt(np.linalg.eigvalsh(W[:2, :2])).tolist(),
+                   n_samples=v["n_samples"], n_rejected=v["n_rejected"])
+    return out
 
 
 def _counts(v: dict[str, Any]) -> dict[str, Any]:

@@ -8,8 +8,11 @@ loop has one, the split) settles.  Four statuses:
 * ``certified``: an LMI on the exact model (the gait loop under the static inversion, whose
   error dynamics are exactly linear plus the plant's clip), and no sampled start diverged;
 * ``verified``: the orbit is asymptotically stable with the split mode included; the LMI
-  ellipsoid of the full linearised loop (Lyapunov decrease, kept inside ``omega >=
-  omega_min``) is shrunk until every sampled start converges, and the shrink factor reported;
+  ellipsoid of the full linearised loop (the generalised sector condition on the dead-zone
+  ``omega >= omega_min``, :func:`analysis.satmodel.linearised_model`) is shrunk until every
+  sampled start converges, and the shrink factor reported (the earlier construction, a
+  Lyapunov ellipsoid kept inside the unsaturated set, is shrunk the same way for comparison
+  and is the fallback when the sector LMI gives no region);
 * ``refuted``: a sampled start inside the claimed region diverged;
 * ``none``: no certificate, with the reason (an orbit that is not asymptotically stable --
   FL3/FL4 + ``pinv``, the drift mode -- or no region survived the shrinking).

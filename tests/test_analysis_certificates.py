@@ -41,14 +41,81 @@ def test_fl4_pinv_is_not_certified_and_says_why():
     assert "not an equilibrium" in d["reason"] or "not asymptotically stable" in d["reason"]
 
 
-def test_fl3_nullspace_is_verified_on_500_samples_with_the_split_covered():
-    sa = saturation_analysis("fl3", "nullspace", n_samples=10, seed=0, n_directions=1)
+_PREF = {"allocator.use_preference": True}
+
+
+@pytest.mark.parametrize("scenario,allocator,ov", [
+    ("fl3", "nullspace", None), ("fl3", "gait", None), ("fl3", "qp", _PREF),
+    ("fl4", "nullspace", None), ("fl4", "gait", None), ("fl4", "qp", _PREF)])
+def test_each_verified_region_holds_on_500_samples_after_its_shrink(scenario, allocator, ov):
+    sc = resolve_scenario(scenario, allocator, ov)
+    sa = saturation_analysis(sc, None, n_samples=10, seed=0, n_directions=1)
     c = sa.certificate
-    assert c["status"] == "verified"
+    assert c["status"] == "verified", c["reason"]
     assert c["n_samples"] >= 500 and c["n_converged"] == c["n_samples"]
+    assert c["n_boundary"] >= 50
+    assert 0 < c["shrink"] <= 1 and f"x{c['shrink']:.3g}" in c["reason"]
     cov = c["coverage"]
-    assert cov["split_coordinates"] == 1
+    assert cov["split_coordinates"] == sc.loop.split_order
     assert cov["max_abs_psi"] > 0.5 * cov["psi_semi_axis"]  # psi != 0 is sampled
+    assert cov["fraction_beyond_tenth"] > 0.5
+    # the region really is the kept ellipsoid shrunk by the reported factor
+    cmp_ = c["comparison"]
+    kept = cmp_[c["construction"]]
+    assert np.linalg.slogdet(c["W"])[1] == pytest.approx(kept["log_det"], abs=1e-9)
+    assert kept["log_det"] == pytest.approx(
+        kept["lmi_log_det"] + 2 * len(c["W"]) * math.log(c["shrink"]), abs=1e-6)
+    # the comparison with the earlier construction is said when it goes against the sector
+    if c["construction"] == "sector" and cmp_["lyapunov"]["certified"]:
+        smaller = cmp_["sector"]["log_det"] < cmp_["lyapunov"]["log_det"]
+        assert ("SMALLER" in c["reason"]) == smaller
+    else:
+        assert "sector LMI gave no region" in c["reason"] or "no shrink" in c["reason"]
+    d = sa.to_dict()
+    assert d["status"] == "verified" and d["reason"] == c["reason"]
+
+
+def test_sector_lmi_satisfies_its_own_lmis_and_vdot_is_negative_with_the_dead_zone():
+    from tiltalloc.analysis.roa import roa_ellipsoid
+    from tiltalloc.analysis.satmodel import linearised_model
+
+    sc = resolve_scenario("fl3", "nullspace")
+    rl = real_loop(sc)
+    lm = linearised_model(sc, rl)
+    assert np.allclose(lm.A_cl, rl.A)  # the model is the full linearised loop
+    e = roa_ellipsoid(lm)
+    W, G, S = np.asarray(e["W"]), np.asarray(e["G"]), np.diag(e["S"])
+    A, B, K = lm.A_cl, lm.B, lm.K
+    n, m = B.shape
+    assert np.all(e["S"] > 0)
+    # the LMIs, rebuilt here in physical coordinates and congruence-normalised by
+    # diag(W)^(-1/2) (which keeps their signs), checked by their eigenvalues
+    Dn = np.diag(1.0 / np.sqrt(np.diag(W)))
+    M1 = np.block([[A @ W + W @ A.T, B @ S - W @ G.T], [S @ B.T - G @ W, -2 * S]])
+    Tn = np.block([[Dn, np.zeros((n, m))], [np.zeros((m, n)), np.eye(m)]])
+    assert np.max(np.linalg.eigvalsh(Tn @ M1 @ Tn)) < 0
+    for i in range(m):
+        r = (K[i] - G[i]) @ W
+        M2 = np.block([[Dn @ W @ Dn, (Dn @ r)[:, None]], [(Dn @ r)[None, :], np.ones((1, 1))]])
+        assert np.min(np.linalg.eigvalsh(M2)) > -1e-7
+    # the dead-zone is reached inside the ellipsoid (else the sector condition says nothing)
+    assert np.max(np.sqrt(np.einsum("ij,jk,ik->i", K, W, K))) > 1.0
+    # V = x' W^-1 x decreases on the linearised loop with the dead-zone applied: the real
+    # one-sided omega >= omega_min and the symmetric model; interior and boundary points
+    P = np.linalg.inv(W)
+    rng = np.random.default_rng(5)
+    Lc = np.linalg.cholesky(W)
+    z = rng.standard_normal((4000, n))
+    z /= np.linalg.norm(z, axis=1, keepdims=True)
+    X = z * np.concatenate([np.ones(1000), rng.random(3000) ** (1.0 / n)])[:, None] @ Lc.T
+    V = X @ K.T
+    n_sat = 0
+    for dz in (np.minimum(V + 1.0, 0.0), V - np.clip(V, -1.0, 1.0)):
+        dX = X @ A.T - dz @ B.T
+        vdot = 2.0 * np.einsum("ij,jk,ik->i", X, P, dX)
+        assert np.all(vdot < 0)
+        n_sat += int(np.sum(np.any(dz != 0, axis=1)))
+    assert n_sat > 100
 
 
 @pytest.mark.parametrize("scenario,allocator", [("fl3", "nullspace"), ("gait", None),
