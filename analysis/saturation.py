@@ -151,8 +151,8 @@ class SaturationAnalysis:
                 lab = f"first divergence, x{worst['scale']:.3g} (worst direction)"
             elif first:
                 d = np.asarray(first["point"])[:2]
-                lab = (f"first divergence, in the region x{first['scale']:.3g} before "
-                       f"the shrink x{cert['shrink']:.3g}")
+                lab = (f"first divergence (a start of the region x{first['scale']:.3g}; "
+                       f"kept: x{cert['shrink']:.3g})")
             if d is not None:
                 ax1.plot([0, d[0]], [0, d[1]], "r-", lw=1)
                 ax1.plot(d[0], d[1], "rx", ms=6, label=lab)
