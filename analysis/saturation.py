@@ -345,8 +345,11 @@ def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int
     elif runs["lyapunov"] is not None:
         ls, ll = comparison["sector"]["log_det"], comparison["lyapunov"]["log_det"]
         ratio = math.exp(0.5 * (ls - ll))
+        ps, pl = (comparison[k]["position_semi_axes"] for k in ("sector", "lyapunov"))
         note = (f"; certified volume x{ratio:.3g} that of the earlier Lyapunov ellipsoid "
-                "inside the unsaturated set"
+                f"inside the unsaturated set (shrunk x{comparison['lyapunov']['shrink']:.3g}; "
+                f"position semi-axes {ps[0]:.3g}, {ps[1]:.3g} m against {pl[0]:.3g}, "
+                f"{pl[1]:.3g} m)"
                 + (" -- SMALLER: the sector form certifies less here" if ratio < 1 else ""))
     if runs[kept] is None:
         return {"status": "none", "reason": "a sampled start diverged at every shrink down "
