@@ -37,6 +37,7 @@ from .satmodel import SaturatedModel, linearised_model, saturated_model
 from .verify import (
     converges,
     initial_overrides,
+    lowest_speed,
     outside_scale,
     psi_coverage,
     verify_region,
@@ -357,6 +358,14 @@ def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int
                 "Lyapunov ellipsoid of the linearised loop", "max_real_eigenvalue": top,
                 "comparison": comparison, "model": lm.description}
     W, shrink, v, first = runs[kept]
+    if first and first.get("lowest_speed") is not None:
+        wmin = max(float(sc.get("limits.omega_min")), 0.0)
+        low = first["lowest_speed"]
+        note += (f"; the first start that diverged (level {first['level']:.3g} of the region "
+                 f"x{first['scale']:.3g}) took a propeller to omega = {low:.4g} rad/s"
+                 + (f", below omega_min = {wmin:g} (plant.saturation = "
+                    f"{sc.get('plant.saturation')})" if low < wmin - 1e-9 else
+                    ", onto omega_min" if low <= wmin + 1e-6 * (1.0 + wmin) else ""))
     e = sector if kept == "sector" else lyap
     what = ("the sector-condition LMI ellipsoid of the full linearised loop (dead-zone omega >= "
             "omega_min, split mode included)" if kept == "sector" else
@@ -370,7 +379,7 @@ def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int
             "W": W, "shrink": shrink, "construction": kept, "model": lm.description,
             "lmi": {k: e.get(k) for k in ("status", "solver", "lmi1_max_eig", "lmi2_min_eig",
                                           "log_det")},
-            "comparison": comparison, "first_divergence": first,
+            "comparison": comparison, "first_divergence": first, "duration": Tv,
             "max_real_eigenvalue": top,
             "coverage": psi_coverage(loop, W, v["samples"]), **_counts(v)}
 
@@ -405,7 +414,8 @@ def _shrink(sc: Scenario, fam: Family, W0: np.ndarray, n: int, rng: np.random.Ge
         if first is None:
             x = v["samples"][~v["converged"]][0]
             first = {"scale": shrink, "point": x.tolist(),
-                     "level": float(x @ np.linalg.solve(W, x))}
+                     "level": float(x @ np.linalg.solve(W, x)),
+                     "lowest_speed": lowest_speed(sc, initial_overrides(sc, fam, x), T)}
         shrink *= SHRINK_STEP
     return None
 

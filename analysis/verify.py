@@ -31,8 +31,8 @@ from tiltalloc.alloc.simulator import simulate
 from .frames import Family, rot, to_world
 from .roa import sample_in_ellipsoid
 
-__all__ = ["initial_overrides", "converges", "sample_region", "verify_region", "psi_coverage",
-           "outside_scale", "STATUSES", "BOUNDARY_FRACTION"]
+__all__ = ["initial_overrides", "converges", "lowest_speed", "sample_region", "verify_region",
+           "psi_coverage", "outside_scale", "STATUSES", "BOUNDARY_FRACTION"]
 
 STATUSES = ("certified", "verified", "refuted", "none")
 BOUNDARY_FRACTION = 0.2  # share of the samples drawn on the ellipsoid's boundary
@@ -68,6 +68,15 @@ def converges(sc: Scenario, ov: dict[str, Any], duration: float, tol: float,
     if ok and split is not None:
         ok = bool(abs(res["split"][-1] - split) < split_tol)
     return ok
+
+
+def lowest_speed(sc: Scenario, ov: dict[str, Any], duration: float) -> float | None:
+    """The lowest propeller speed of the run from ``ov`` (what a divergence did), or None
+    when the run stopped before giving one."""
+    res = simulate(sc, duration=duration, every=50, overrides=ov)
+    w = np.concatenate([np.asarray(res["omega1"]), np.asarray(res["omega2"])])
+    w = w[np.isfinite(w)]
+    return float(np.min(w)) if len(w) else None
 
 
 def sample_region(W: np.ndarray, n: int, rng: np.random.Generator,

@@ -18,7 +18,7 @@ from tiltalloc.analysis.drift import drift_analysis
 from tiltalloc.analysis.frames import Family, from_world, rotating_field
 from tiltalloc.analysis.linear import linear_analysis, real_loop, rotating_jacobian
 from tiltalloc.analysis.saturation import saturation_analysis
-from tiltalloc.analysis.verify import verify_region
+from tiltalloc.analysis.verify import converges, initial_overrides, verify_region
 
 
 def test_gait_certificate_holds_on_500_samples_and_a_tripled_one_is_refuted():
@@ -71,6 +71,16 @@ def test_each_verified_region_holds_on_500_samples_after_its_shrink(scenario, al
         assert ("SMALLER" in c["reason"]) == smaller
     else:
         assert "sector LMI gave no region" in c["reason"] or "no shrink" in c["reason"]
+    first = c["first_divergence"]
+    if c["shrink"] < 1:  # a start of a larger region tried before diverged in the full loop
+        assert first["scale"] > c["shrink"]
+        x = np.asarray(first["point"])
+        W_then = np.asarray(c["W"]) * (first["scale"] / c["shrink"]) ** 2
+        assert x @ np.linalg.solve(W_then, x) <= 1 + 1e-9
+        ov = initial_overrides(sc, Family.of(sc), x)
+        assert ov is not None and not converges(sc, ov, c["duration"], 1e-3, 0.0)
+    else:
+        assert first is None
     d = sa.to_dict()
     assert d["status"] == "verified" and d["reason"] == c["reason"]
 
