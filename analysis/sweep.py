@@ -540,7 +540,13 @@ class _Cluster:
                                             threads_per_worker=1, processes=True,
                                             dashboard_address=None,
                                             scheduler_kwargs={"dashboard_address": ":0"},
-                                            silence_logs=logging.ERROR)
+                                            # CRITICAL, not ERROR: a worker whose heartbeat
+                                            # meets the scheduler already closed (Ctrl-C,
+                                            # under load) logs an ERROR with a traceback;
+                                            # what matters (a task that failed, a worker
+                                            # lost for good) reaches the caller through the
+                                            # futures and is reported there
+                                            silence_logs=logging.CRITICAL)
             self.client = Client(self.cluster)
             self.where = f"a local cluster of {workers or default_workers()} worker processes"
         else:
