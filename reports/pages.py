@@ -465,6 +465,13 @@ def analysis_plan(quick: bool = False) -> list[tuple[str, str, str, dict[str, An
          "Left: the certified ellipsoid (LMI, generalised sector condition) projected on the "
          "position error, with the sampled initial errors flown in the full loop. Right: each "
          "saturated channel's loop H(jω) and the locus −1/N(A) of its describing function."),
+        (f"Saturation: FL3 + nullspace, a verified region ({n_sat} initial errors)",
+         "tiltalloc.analysis.saturation", "saturation_analysis",
+         {"scenario": "fl3", "allocator": "nullspace", "n_samples": n_sat, "seed": 0},
+         "Left: the region verified in the full loop (the sector-condition LMI ellipsoid of "
+         "the full linearised loop, split mode included, shrunk until every sampled start "
+         "converges) projected on the position error, with the sampled initial errors. "
+         "Right: each saturated channel's loop H(jω) and the locus −1/N(A)."),
         (f"State drift: FL3 + pinv, predicted against simulated ({100:g}–{t_end:g} s)",
          "tiltalloc.analysis.drift", "drift_analysis",
          {"scenario": "fl3", "allocator": "pinv", "t_start": 100.0, "t_end": t_end},

@@ -192,9 +192,10 @@ def summary_rows(lines: Sequence[str]) -> list[tuple[str, str]]:
             rows.append(("", ln.strip()))
             continue
         label, rest = ln[2:21].strip(), ln[21:].strip()
-        if len(ln) > 21 and ln[20] != " ":  # a label longer than its column
-            label, _, rest = ln.strip().partition("  ")
-            rest = rest.strip()
+        if len(ln) > 21 and ln[20] != " " and ln[21] != " ":  # a label past its column
+            head, sep, tail = ln.strip().partition("  ")
+            if sep:
+                label, rest = head, tail.strip()
         if not label and rows:
             rows[-1] = (rows[-1][0], f"{rows[-1][1]} {rest}")
         else:

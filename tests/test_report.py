@@ -378,3 +378,16 @@ def test_count_pdf_pages(tmp_path):
     p = tmp_path / "x.pdf"
     p.write_bytes(buf.getvalue())
     assert R.count_pdf_pages(p) == 3
+
+
+def test_summary_rows_read_the_analyze_layout():
+    lines = ["  designed poles     -1, -1, -1",
+             "  drift rate at start delta' = +0.00046 rad/s; drifts",  # label fills its column
+             "  beyond it          along 16 directions;",
+             "                     no direction diverged",              # continues the row
+             "", "saturation"]
+    assert TS.summary_rows(lines) == [
+        ("designed poles", "-1, -1, -1"),
+        ("drift rate at start", "delta' = +0.00046 rad/s; drifts"),
+        ("beyond it", "along 16 directions; no direction diverged"),
+        ("", "saturation")]
