@@ -635,19 +635,36 @@ def _fd_jacobian(fun, z: np.ndarray, rel: float = 1e-6) -> np.ndarray:
     return np.array(cols).T
 
 
-def _newton(fun, z0: np.ndarray, tol: float = 1e-12, max_iter: int = 30
-            ) -> tuple[np.ndarray, bool]:
-    """Newton's method with a central-difference Jacobian; (z, converged)."""
+def _newton(fun, z0: np.ndarray, tol: float = 1e-12, max_iter: int = 30,
+            jac: list | None = None) -> tuple[np.ndarray, bool]:
+    """Newton's method with a central-difference Jacobian; (z, converged).
+
+    With ``jac`` (a list, empty or holding the Jacobian of a neighbouring solve) it is a
+    chord method for warm-started solves along a manifold: the Jacobian is kept while the
+    residual at least halves each step (a chord step costs one evaluation of ``fun``, a
+    fresh Jacobian 2n of them) and carried to the next solve.  Without it every step has a
+    fresh Jacobian: the equilibrium search keeps Newton's own basins.
+    """
     z = np.array(z0, dtype=float)
+    J = jac[0] if jac else None
+    prev = math.inf
+    if jac is not None:
+        max_iter *= 2  # chord steps are cheap, and may take a few more
     for _ in range(max_iter):
         r = fun(z)
         if not np.all(np.isfinite(r)):
             return z, False
+        nr = float(np.linalg.norm(r))
+        if J is None or jac is None or nr > 0.5 * prev:
+            J = _fd_jacobian(fun, z)
+        prev = nr
         try:
-            dz = np.linalg.solve(_fd_jacobian(fun, z), r)
+            dz = np.linalg.solve(J, r)
         except np.linalg.LinAlgError:
             return z, False
         z = z - dz
+        if jac is not None:
+            jac[:] = [J]
         if np.linalg.norm(dz) <= tol * max(1.0, np.linalg.norm(z)):
             return z, bool(np.all(np.isfinite(fun(z))))
     return z, False
@@ -665,6 +682,7 @@ class _SlowManifold:
         self.n = 2 * self.loop.order
         self.k = self.loop.split_order
         self._warm: np.ndarray | None = None
+        self._jac: list = []  # the fast coordinates' Jacobian, carried between points
         self._lag = 0.0
         self.first_order_only = False
 
@@ -692,7 +710,7 @@ class _SlowManifold:
             return self.field(yy)[:n]
 
         z0 = self._warm if self._warm is not None else y[:n]
-        z, ok = _newton(fast, z0)
+        z, ok = _newton(fast, z0, jac=self._jac)
         if not ok:
             z, ok = _newton(fast, y[:n])
         if not ok:

@@ -199,7 +199,8 @@ class SaturationAnalysis:
 def saturation_analysis(scenario: str | Scenario, allocator: str | None = None,
                         n_samples: int = 200, seed: int = 0, *, n_directions: int = 16,
                         max_scale: float = 64.0, duration: float | None = None,
-                        n_certificate: int = N_CERTIFICATE) -> SaturationAnalysis:
+                        n_certificate: int = N_CERTIFICATE,
+                        df_points: tuple[int, int] = (150, 1500)) -> SaturationAnalysis:
     """Describing function, circle criterion and a verified region of attraction.
 
     Parameters
@@ -220,6 +221,10 @@ def saturation_analysis(scenario: str | Scenario, allocator: str | None = None,
         Length of each verification run [s]; default 40 / (pole magnitude) s.
     n_certificate : int
         Samples (boundary included) of the certificate's verification.
+    df_points : (int, int)
+        Amplitudes (1 to 1000 x the level) and frequencies (1e-3 to 1e3 rad/s) of the
+        describing function's grid, log-spaced; an intersection is interpolated within
+        a cell of it.
 
     Returns
     -------
@@ -234,7 +239,8 @@ def saturation_analysis(scenario: str | Scenario, allocator: str | None = None,
     if model is None:
         return SaturationAnalysis(sc.name, sc.loop.name, sc.allocator_name, False, reason,
                                   False, "", (), [], [], {}, 0, 0, 0, None, {})
-    dfa = describing_function_analysis(model)
+    dfa = describing_function_analysis(model, amplitudes=np.logspace(0.0, 3.0, df_points[0]),
+                                       omega=np.logspace(-3.0, 3.0, df_points[1]))
     circ = []
     for i, name in enumerate(model.channel_names):
         H = model.channel_loop(i)

@@ -447,6 +447,13 @@ def comparison_pages(cfg: ReportConfig) -> list[Page]:
 def analysis_plan(quick: bool = False) -> list[tuple[str, str, str, dict[str, Any], str]]:
     """(page title, module, function, keyword arguments, caption) of each analysis page."""
     n_sat = 24 if quick else 200
+    # the certificates' verification: 500 sampled starts (the issue's count, and the
+    # tests'), 150 in the quick report -- its pages say how many
+    n_cert = 150 if quick else 500
+    # and the describing function's grid, the directions searched beyond the region
+    fast = {"n_certificate": n_cert}
+    if quick:
+        fast.update(df_points=(75, 500), n_directions=8)
     t_end = 300.0 if quick else 2000.0
     lin = ("Left: poles in the s-plane [rad/s] -- the designed ones, the same shifted by "
            "± iΩ as they must appear in the frame rotating with the reference, and the "
@@ -461,13 +468,13 @@ def analysis_plan(quick: bool = False) -> list[tuple[str, str, str, dict[str, An
          "linear_analysis", {"scenario": "fl4"}, lin),
         (f"Saturation: gait plan, describing function and region of attraction "
          f"({n_sat} initial errors)", "tiltalloc.analysis.saturation", "saturation_analysis",
-         {"scenario": "gait", "n_samples": n_sat, "seed": 0},
+         {"scenario": "gait", "n_samples": n_sat, "seed": 0, **fast},
          "Left: the certified ellipsoid (LMI, generalised sector condition) projected on the "
          "position error, with the sampled initial errors flown in the full loop. Right: each "
          "saturated channel's loop H(jω) and the locus −1/N(A) of its describing function."),
         (f"Saturation: FL3 + nullspace, a verified region ({n_sat} initial errors)",
          "tiltalloc.analysis.saturation", "saturation_analysis",
-         {"scenario": "fl3", "allocator": "nullspace", "n_samples": n_sat, "seed": 0},
+         {"scenario": "fl3", "allocator": "nullspace", "n_samples": n_sat, "seed": 0, **fast},
          "Left: the region verified in the full loop (the sector-condition LMI ellipsoid of "
          "the full linearised loop, split mode included, shrunk until every sampled start "
          "converges) projected on the position error, with the sampled initial errors. "
