@@ -7,10 +7,10 @@ import sys
 import control
 import numpy as np
 import pytest
+from scaled_actuator import ScaledActuator  # tests/ is on sys.path (pytest's rootdir import)
 from scipy.integrate import solve_ivp
 
 from tiltalloc.alloc import simulate
-from tiltalloc.alloc.allocators.base import Allocator, make_allocator
 from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.scenario import resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop
@@ -163,25 +163,9 @@ def test_real_loop_step_response_matches_a_small_nonlinear_simulation():
     assert np.max(np.abs(nl - lin)) < 0.01 * scale
 
 
-class _Scaled(Allocator):
-    """The gait loop's inversion with actuator i's deviation from the orbit scaled by k."""
-
-    name = "scaled"
-    loops = ("gait",)
-
-    def __init__(self, k, i, u0):
-        super().__init__()
-        self.inner, self.k, self.i, self.u0 = make_allocator("pinv", loop="gait"), k, i, u0
-
-    def allocate(self, problem):
-        res = self.inner.allocate(problem)
-        u = np.array(res.u, dtype=float)
-        u[self.i] = self.u0[self.i] + self.k * (u[self.i] - self.u0[self.i])
-        return type(res)(u, res.status)
-
-
 def _grows(k, i, u0):
-    res = simulate("gait", _Scaled(k, i, u0), duration=60.0, compiled=False, every=10,
+    res = simulate("gait", ScaledActuator("pinv", "gait", k, i, u0), duration=60.0,
+                   compiled=False, every=10,
                    overrides={"initial.position": [0.05, 0.0], "initial.velocity": [0.0, -10.0],
                               "plant.saturation": "none"})
     e, t = res["err"], res.t

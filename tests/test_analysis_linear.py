@@ -5,10 +5,10 @@ import math
 
 import numpy as np
 import pytest
+from scaled_actuator import ScaledActuator  # tests/ is on sys.path (pytest's rootdir import)
 
 from tiltalloc.alloc import load_scenario, simulate
 from tiltalloc.alloc.allocators import available_allocators
-from tiltalloc.alloc.allocators.base import Allocator, make_allocator
 from tiltalloc.analysis.linear import linear_analysis
 from tiltalloc.cli import main
 
@@ -190,23 +190,6 @@ def test_reported_lower_gain_margins_are_the_eigenvalue_boundary(scenario, alloc
                 assert s1 != s2, (m["input"], g)
 
 
-class _ScaledFL4(Allocator):
-    """FL4's gait schedule with actuator i's deviation from the orbit's input scaled by k."""
-
-    name = "scaled-fl4"
-    loops = ("fl4",)
-
-    def __init__(self, k, i, u0):
-        super().__init__()
-        self.inner, self.k, self.i, self.u0 = make_allocator("gait", loop="fl4"), k, i, u0
-
-    def allocate(self, problem):
-        res = self.inner.allocate(problem)
-        u = np.array(res.u, dtype=float)
-        u[self.i] = self.u0[self.i] + self.k * (u[self.i] - self.u0[self.i])
-        return type(res)(u, res.status)
-
-
 def test_fl4_gait_unstable_window_at_ddomega1_is_seen_in_simulation():
     """fl4 + gait at ddomega1: python-control's crossing at 0.147 is the boundary; the loop
     is unstable on (0.033, 0.147) and stable again below -- the short nonlinear simulation
@@ -249,8 +232,8 @@ def test_fl4_gait_unstable_window_at_ddomega1_is_seen_in_simulation():
              "plant.saturation": "none"}
 
     def grows(k):
-        res = simulate("fl4", _ScaledFL4(k, 0, rl.u0), duration=60.0, compiled=False,
-                       every=10, overrides=start)
+        res = simulate("fl4", ScaledActuator("gait", "fl4", k, 0, rl.u0), duration=60.0,
+                       compiled=False, every=10, overrides=start)
         e, t = res["err"], res.t
         return np.max(e[t > 50]) > np.max(e[(t > 10) & (t < 20)])
 
