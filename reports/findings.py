@@ -25,10 +25,19 @@ _WORDS = [("omega1^2 and omega2^2", "ω₁² and ω₂²"),
 _SUP = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 
+#: the analyses' plain-text names, in quoted reasons (whole words only)
+_NAMES = [(r"\bomega_min\b", "ω_min"),
+          (r"\bomega([12])\b", lambda m: "ω" + "₁₂"[int(m.group(1)) - 1]),
+          (r"\bomega\b", "ω"), (r"\bpsi\b", "ψ"), (r"\bdelta\b", "δ"), (r"\btheta\b", "θ"),
+          (r" >= ", " ≥ "), (r" <= ", " ≤ ")]
+
+
 def symbols(s: str) -> str:
     """A sentence with real symbols: ω₁², ±θ, and 2.2×10⁻⁷ for the e-notation of %g."""
     for a, b in _WORDS:
         s = s.replace(a, b)
+    for a, b in _NAMES:
+        s = _re.sub(a, b, s)
     def power(m) -> str:
         exp = ("-" if m.group(2) == "-" else "") + m.group(3)
         return f"{m.group(1)}×10{exp.translate(_SUP)}"
