@@ -165,7 +165,50 @@ def test_qp_matches_osqp_daqp_and_kkt(case):
         assert ref.status in (OK, AT_BOUND), name
         d = deviation(res.u, ref.u)
         _note(f"random |qp-{name}|", d)
+        if d > AGREE_TOL and (np.linalg.norm(res.u - ref.u)
+                              <= _explained_by_excess_cost(prob, opts, res.u, ref.u)):
+            # both meet the KKT conditions, but the cost is nearly flat along one direction
+            # (B has a null space and eps W_u^2 is its only curvature, cond(H) ~1e10): the
+            # reference stopped where its cost is a little above ours, and that excess
+            # allows exactly this distance
+            _count(f"random problems where {name} stopped short along a flat direction")
+            continue
         assert d <= AGREE_TOL, name
+
+
+def _explained_by_excess_cost(prob, opts, u, u_ref) -> float:
+    """The largest distance ``|u - u_ref|`` the costs allow, when ``u``'s cost is no higher
+    than ``u_ref``'s and ``u_ref``'s exceeds it by at most 1e-9 (1 + J) (else 0: a
+    disagreement that fails -- ours worse, or the reference plainly off).
+
+    The cost is strongly convex with curvature ``lambda_min(H)``: ``J(x) - J* >=
+    lambda_min / 2 |x - x*|^2``.  With ``J* >= J(u) - e`` (``e`` the rounding of J),
+    ``|u_ref - u| <= sqrt(2 (J(u_ref) - J(u) + e) / lambda_min) + sqrt(2 e / lambda_min)``.
+    """
+    a = _kkt_args(prob, opts)
+    wv2 = np.asarray(a["wv"], dtype=float) ** 2
+    wu2 = np.asarray(a["wu"], dtype=float) ** 2
+    H = 2.0 * (prob.B.T @ (wv2[:, None] * prob.B) + a["eps"] * np.diag(wu2))
+    lam = float(np.linalg.eigvalsh(H)[0])
+    j, j_ref = _objective(prob, u, **a), _objective(prob, u_ref, **a)
+    # J's rounding: the residual r = W_v (B u - nu), formed from terms of size
+    # W_v (|B| |u| + |nu|), enters squared; the rest relative to J
+    wv = np.sqrt(wv2)
+    r = wv * (prob.B @ u - prob.nu)
+    dr = 64 * np.finfo(float).eps * wv * (np.abs(prob.B) @ np.abs(u) + np.abs(prob.nu))
+    e = float(2.0 * np.abs(r) @ dr + dr @ dr) + 64 * np.finfo(float).eps * abs(j)
+    if lam <= 0 or j > j_ref + e or j_ref - j > 1e-9 * (1.0 + abs(j)):
+        return 0.0
+    return math.sqrt(2.0 * (j_ref - j + e) / lam) + math.sqrt(2.0 * e / lam)
+
+
+def _objective(prob: AllocationProblem, u: np.ndarray, *, eps: float, wu, wv,
+               u_p: np.ndarray) -> float:
+    """``|W_v (B u - nu)|^2 + eps |W_u (u - u_p)|^2``, the cost whose gradient kkt_error
+    checks."""
+    r = np.asarray(wv, dtype=float) * (prob.B @ u - prob.nu)
+    d = np.asarray(wu, dtype=float) * (u - u_p)
+    return float(r @ r + eps * (d @ d))
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -493,3 +536,24 @@ def test_gait_loop_problem():
         for name, v in u.items():
             assert deviation(v, first) <= AGREE_TOL, name
         assert math.isfinite(float(np.sum(first)))
+
+
+def test_flat_direction_rule_accepts_only_what_the_cost_explains():
+    """The case CI drew (cond(H) ~2e10): qp and daqp 1.5e-6 apart, daqp's cost above ours by
+    2.5e-19; the rule accepts that, and refuses a point off in a steep direction or ours
+    being the worse one."""
+    need_qp()
+    prob = AllocationProblem(
+        B=np.array([[-1.65961665, 6.07988692, -7.53304783], [7.57067737, 5.57831579, 2.83432516]]),
+        nu=np.array([-7.97148863, 11.88313518]), lo=np.array([-0.01632747, -np.inf, -1.48915843]),
+        hi=np.array([1.3881127, np.inf, np.inf]), u_pref=np.array([-2.73797315, 1.78242554,
+                                                                    -2.04236185]), t=0.0)
+    opts = {"epsilon": 1e-06, "weights": [0.15070663982739274, 0.5717311719297413,
+                                          0.15228976166639727],
+            "output_weights": [5.1479561384306445, 1.6123482190690026], "use_preference": False}
+    u = make_allocator("qp", **opts).allocate(prob).u
+    ref = make_allocator("qp-daqp", **opts).allocate(prob).u
+    assert kkt_error(prob, u, **_kkt_args(prob, opts)) <= KKT_TOL
+    assert np.linalg.norm(u - ref) <= _explained_by_excess_cost(prob, opts, u, ref)
+    assert _explained_by_excess_cost(prob, opts, u, ref + np.array([1e-3, 0.0, 0.0])) == 0.0
+    assert _explained_by_excess_cost(prob, opts, ref, u) == 0.0
