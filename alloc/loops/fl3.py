@@ -125,16 +125,7 @@ def build(t, s, P, X, RP, ref, B, nu, lo, hi, up, need_pref):
 
 @hot
 def _derivative_real(t, s, u, P, X, RP, ref, ds):
-    phi = (1.0 - P[P_PR]) * s[ALPHA]
-    w1, w2 = RL.realised(s[W1], s[W2], s, X, P)
-    q1 = effective_q(w1, P)
-    q2 = effective_q(w2, P)
-    c1x, c1y, c2x, c2y = RL.plant_columns(math.cos(phi), math.sin(phi), P, X)
-    ds[0] = s[2]
-    ds[1] = s[3]
-    ds[2] = c1x * q1 + c2x * q2
-    ds[3] = c1y * q1 + c2y * q2
-    RL.add_wind(t, P, ds)
+    RL.propeller_plant_motion(t, (1.0 - P[P_PR]) * s[ALPHA], s[W1], s[W2], s, X, P, ds)
     # without a motor lag the rate cap acts on omega itself
     _speed_rates(s, u, P, ds, P[P_MOTOR] == 0.0)
     RL.motor_derivative(s[W1], s[W2], s, X, P, ds)

@@ -61,6 +61,7 @@ from .base import (
     P_SEED,
     P_TAU,
     P_WIND,
+    effective_q,
 )
 
 __all__ = ["new_state", "FAULT_KINDS", "N_X_HEAD", "X_FAULT_ON", "X_DETECTED", "X_STUCK",
@@ -278,6 +279,21 @@ def thrust_q(q1, q2, X, P):
         else:
             q2 = q2 * P[P_FAULT_EFF]
     return q1, q2
+
+
+@inlined
+def propeller_plant_motion(t, phi, w1c, w2c, s, X, P, ds):
+    """ds[0:4] of a loop that commands propeller speeds (FL3, FL4), realism on: the
+    realised speeds' thrust through the plant's own columns at tilt phi, plus the wind."""
+    w1, w2 = realised(w1c, w2c, s, X, P)
+    q1 = effective_q(w1, P)
+    q2 = effective_q(w2, P)
+    c1x, c1y, c2x, c2y = plant_columns(math.cos(phi), math.sin(phi), P, X)
+    ds[0] = s[2]
+    ds[1] = s[3]
+    ds[2] = c1x * q1 + c2x * q2
+    ds[3] = c1y * q1 + c2y * q2
+    add_wind(t, P, ds)
 
 
 @inlined
