@@ -100,7 +100,8 @@ def format_summary(results: dict[str, Any]) -> str:
 def section_lines(result) -> list[str]:
     """The indented lines of one analysis result's section of the summary (a
     :class:`~.linear.LinearAnalysis`, :class:`~.saturation.SaturationAnalysis` or
-    :class:`~.drift.DriftAnalysis`), without the section's heading; the report prints them."""
+    :class:`~.drift.DriftAnalysis`, the last without its table of numbers), without the
+    section's heading; the report prints them."""
     from .drift import DriftAnalysis
     from .linear import LinearAnalysis
     from .saturation import SaturationAnalysis
@@ -110,7 +111,7 @@ def section_lines(result) -> list[str]:
     if isinstance(result, SaturationAnalysis):
         return saturation_lines(result)
     if isinstance(result, DriftAnalysis):
-        return _drift_lines(result)[2:]  # without the blank line and the heading
+        return _drift_lines(result, table=False)[2:]  # without the blank line and heading
     raise TypeError(f"no summary section for {type(result).__name__}")
 
 
@@ -246,15 +247,18 @@ def saturation_lines(sat) -> list[str]:
     return out
 
 
-def _drift_lines(dr) -> list[str]:
+def _drift_lines(dr, table: bool = True) -> list[str]:
+    """The drift section; without ``table`` the predicted-against-simulated rows are left
+    out (the report typesets them from the result's numbers)."""
     out: list[str] = []
     if isinstance(dr, Exception):
         return ["", "drift", f"  {dr}"]
     slow = ("" if dr.reference_kind == "circle" else
             f", slow flow = period average over {dr.period:.4g} s")
     out += ["", f"drift (from t = {dr.t_start:g} s{slow})"]
-    out.append("  t [s]     q1 pred     q1 sim      q2 pred     q2 sim      rel err")
-    for i, t in enumerate(dr.times):
+    if table:
+        out.append("  t [s]     q1 pred     q1 sim      q2 pred     q2 sim      rel err")
+    for i, t in enumerate(dr.times if table else ()):
         errs = [v for v in (dr.rel_error["q1"][i], dr.rel_error["q2"][i]) if v is not None]
         pr, sm = dr.predicted, dr.simulated
         out.append(f"  {t:7g}  {_g(pr['q1'][i], '10.2f')}  {_g(sm['q1'][i], '10.2f')}  "

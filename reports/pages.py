@@ -286,6 +286,11 @@ class Experiment:
     def runs(self, keep: int = PLOT_ROWS) -> list[tuple[str, RunSpec]]:
         return experiment_runs(self.scenario, self.duration, (), self.columns, keep)
 
+    def report_runs(self, cfg: ReportConfig) -> list[tuple[str, RunSpec]]:
+        """The runs as the report asks for them: the experiment page and its comparison
+        table ask for the same ones, so each is simulated once."""
+        return self.runs(PLOT_ROWS // 3 if cfg.quick else PLOT_ROWS)
+
 
 def plan(quick: bool = False) -> list[Experiment]:
     """The paper's experiments (``quick``: shorter long runs, same pages)."""
@@ -372,8 +377,7 @@ def experiment_pages(cfg: ReportConfig) -> list[Page]:
 
     out = []
     for e in R.plan(cfg.quick):
-        keep = PLOT_ROWS // 3 if cfg.quick else PLOT_ROWS
-        out.append(Page(e.key, "experiments", e.title, runs=e.runs(keep),
+        out.append(Page(e.key, "experiments", e.title, runs=e.report_runs(cfg),
                         figure=experiment_figure_job, caption=_experiment_caption(e),
                         body=_note(e), landscape=True,
                         params={"rows": e.rows, "window": e.window, "experiment": e}))
@@ -435,8 +439,7 @@ def comparison_pages(cfg: ReportConfig) -> list[Page]:
 
     out = []
     for e in R.plan(cfg.quick):
-        keep = PLOT_ROWS // 3 if cfg.quick else PLOT_ROWS
-        out.append(Page(f"{e.key}-table", "comparison", e.title, runs=e.runs(keep),
+        out.append(Page(f"{e.key}-table", "comparison", e.title, runs=e.report_runs(cfg),
                         body=_comparison_body(e), params={"experiment": e},
                         new_sheet=False))
     return out
@@ -496,37 +499,27 @@ def _analysis_body(job_label: str) -> Callable[[PageData], str]:
         lines = a.get("lines") or []
         if not lines:
             return ""
-        numeric = [ln for ln in lines if _is_numeric_row(ln)]
-        rest = [ln for ln in lines if not _is_numeric_row(ln) and not ln.startswith("  t [s]")]
-        out = "\n" + T.summary_table(rest, caption="What `tiltalloc analyze` prints for this "
+        out = "\n" + T.summary_table(lines, caption="What `tiltalloc analyze` prints for this "
                                      "analysis (the README explains each line).")
-        if numeric:
-            cols = [T.Column(h, u, k, T.fmt_fixed(2)) for k, h, u in (
-                ("q1p", "ω₁² predicted", "rad²/s²"), ("q1s", "ω₁² simulated", "rad²/s²"),
-                ("q2p", "ω₂² predicted", "rad²/s²"), ("q2s", "ω₂² simulated", "rad²/s²"))]
+        d = a.get("data", {})
+        if d.get("times") and d.get("predicted") and d.get("simulated"):
+            cols = [T.Column(h, "rad²/s²", k, T.fmt_fixed(2)) for k, h in (
+                ("q1p", "ω₁² predicted"), ("q1s", "ω₁² simulated"), ("q2p", "ω₂² predicted"),
+                ("q2s", "ω₂² simulated"))]
             cols.append(T.Column("largest rel. error", "", "err", T.fmt_sci(2)))
+            pr, sm, rel = d["predicted"], d["simulated"], d.get("rel_error", {})
             rows = []
-            for ln in numeric:
-                v = ln.split()
-                rows.append({"name": v[0], **{k: _num(x) for k, x in zip(
-                    ("q1p", "q1s", "q2p", "q2s", "err"), v[1:], strict=False)}})
+            for i, t in enumerate(d["times"]):
+                errs = [v[i] for v in (rel.get("q1", []), rel.get("q2", []))
+                        if i < len(v) and v[i] is not None]
+                rows.append({"name": f"{t:g}", "q1p": pr["q1"][i], "q1s": sm["q1"][i],
+                             "q2p": pr["q2"][i], "q2s": sm["q2"][i],
+                             "err": max(errs) if errs else None})
             src, _ = T.table(cols, rows, first="t [s]", caption="The drift theory's ω² "
                              "against the simulation's.", font_size="7pt")
             out += "\n" + src
         return out
     return body
-
-
-def _is_numeric_row(line: str) -> bool:
-    v = line.split()
-    return len(v) >= 5 and all(_num(x) is not None or x == "-" for x in v)
-
-
-def _num(x: str) -> float | None:
-    try:
-        return float(x)
-    except ValueError:
-        return None
 
 
 def _analysis_figure(data: PageData):
