@@ -38,7 +38,6 @@ from .base import (
     P_MOTOR,
     P_PR,
     P_R,
-    P_REAL,
     P_SAT,
     P_TILT_RATE,
     P_WMAX,
@@ -176,13 +175,7 @@ def record(t, s, u, P, X, RP, ref, row):
 @hot
 def measure(s, X, P, m):
     """What the controller measures: the realised speeds, plus noise."""
-    for j in range(s.shape[0]):
-        m[j] = s[j]
-    if P[P_REAL] != 0.0:
-        m[W1], m[W2] = RL.realised(s[W1], s[W2], s, X, P)
-    RL.noise_kinematics(m, X, P)
-    m[W1], m[W2] = RL.noise_omega(m[W1], m[W2], X, P)
-    m[ALPHA] = RL.noise_tilt(m[ALPHA], X, P)
+    RL.measure_propellers(s, X, P, m, W1, W2, ALPHA)
 
 
 @inlined

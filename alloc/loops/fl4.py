@@ -196,14 +196,9 @@ def record(t, s, u, P, X, RP, ref, row):
 @hot
 def measure(s, X, P, m):
     """What the controller measures: the realised speeds and their rates, plus noise."""
-    for j in range(s.shape[0]):
-        m[j] = s[j]
-    if P[P_REAL] != 0.0:
-        m[W1], m[W2] = RL.realised(s[W1], s[W2], s, X, P)
+    RL.measure_propellers(s, X, P, m, W1, W2, ALPHA)
+    if P[P_REAL] != 0.0:  # the rates take no noise: set after it, the same numbers
         m[DW1], m[DW2] = RL.realised_rates(s[DW1], s[DW2], s[W1], s[W2], s, X, P)
-    RL.noise_kinematics(m, X, P)
-    m[W1], m[W2] = RL.noise_omega(m[W1], m[W2], X, P)
-    m[ALPHA] = RL.noise_tilt(m[ALPHA], X, P)
 
 
 @inlined

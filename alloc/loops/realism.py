@@ -297,6 +297,19 @@ def propeller_plant_motion(t, phi, w1c, w2c, s, X, P, ds):
 
 
 @inlined
+def measure_propellers(s, X, P, m, w1, w2, alpha):
+    """What the controller of a propeller-speed loop measures, into m: the state with the
+    realised speeds at ``w1``, ``w2`` (state indices), plus the noise of every channel."""
+    for j in range(s.shape[0]):
+        m[j] = s[j]
+    if P[P_REAL] != 0.0:
+        m[w1], m[w2] = realised(s[w1], s[w2], s, X, P)
+    noise_kinematics(m, X, P)
+    m[w1], m[w2] = noise_omega(m[w1], m[w2], X, P)
+    m[alpha] = noise_tilt(m[alpha], X, P)
+
+
+@inlined
 def add_wind(t, P, ds):
     """The disturbance force (constant plus gust along it) as acceleration of the plant."""
     if P[P_WIND] == 0.0:
