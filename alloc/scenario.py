@@ -428,11 +428,14 @@ class Scenario:
             raise ConfigError("disturbance.gust_amplitude > 0 needs a nonzero "
                               "disturbance.force: the gust blows along its direction")
 
-    def with_overrides(self, assignments: list[str] | dict[str, Any]) -> Scenario:
-        """A copy with ``KEY=VALUE`` assignments applied and validated."""
+    def with_overrides(self, assignments: list[str] | list[tuple[str, Any]] | dict[str, Any]
+                       ) -> Scenario:
+        """A copy with the assignments applied and validated: ``"KEY=VALUE"`` strings,
+        ``(key, value)`` pairs, or a dict; a later one of a key wins."""
         data = copy.deepcopy(self.data)
         items = (assignments.items() if isinstance(assignments, dict)
-                 else [_split_assignment(a) for a in assignments])
+                 else [a if isinstance(a, tuple) else _split_assignment(a)
+                       for a in assignments])
         done = list(self.overrides)
         items = list(items)
         # a new reference kind starts its section afresh, whatever order the keys came in

@@ -16,10 +16,10 @@ fl4   (w1'', w2'', alpha'')    snap = M + B u (eq. 21-29)   x y vx vy w1 w2 w1' 
 ====  =======================  ===========================  =============================
 
 Each loop module (:mod:`.fl3`, :mod:`.gait`, :mod:`.fl4`) owns its state layout, inputs,
-CSV columns, initial state, bounds, preference and plant derivative; :mod:`.dispatch` is the
-one place that maps a loop's integer code to its compiled functions.  To add a loop: a new
-module with a :class:`~.base.LoopSpec` and its kernels, and one branch per function in
-:mod:`.dispatch`.
+CSV columns, initial state, bounds, preference and plant derivative, as compiled functions of
+one set of names (``build``, ``derivative``, ``record``, ...); the simulator compiles one
+kernel per loop against them.  To add a loop: a new module with those functions and a
+:class:`~.base.LoopSpec` registered with ``module=__name__``, and its import below.
 """
 
 from .base import (
@@ -56,7 +56,7 @@ from .fl4 import FL4_SPEC
 from .gait import GAIT_SPEC
 
 Loop = LoopSpec  # the name the first landing used
-# the compiled dispatch's integer codes (read them from a spec: ``spec.code``)
+# the loops' integer codes (read them from a spec: ``spec.code``)
 FL3, GAIT, FL4 = FL3_SPEC.code, GAIT_SPEC.code, FL4_SPEC.code
 
 __all__ = ["LoopSpec", "Loop", "LOOPS", "get_loop", "register_loop", "SATURATION_MODELS",

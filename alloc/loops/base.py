@@ -3,7 +3,7 @@
 A :class:`LoopSpec` is static data plus two small methods: its state layout (named
 indices), its inputs and the CSV columns it adds, how its initial state comes from the
 scenario's ``[initial]`` table, and which scenario keys it reads.  Its compiled functions
-live beside it in the loop's module and are reached through :mod:`.dispatch`.
+live beside it in the loop's module (:attr:`LoopSpec.module`).
 
 The kernels take the scenario as a flat vector ``P`` whose layout is fixed by the ``P_*``
 indices below (built by :meth:`tiltalloc.alloc.scenario.Scenario.parameter_vector`), and the
@@ -58,7 +58,8 @@ class LoopSpec:
     Attributes
     ----------
     name, code : str, int
-        The scenario's ``loop`` value and the integer the compiled dispatch reads.
+        The scenario's ``loop`` value and the integer that identifies it in parameter vectors
+        and result files.
     order : int
         Relative degree of the position (3, 2 or 4): the number of gains.
     state_names, input_names : tuple of str
@@ -77,6 +78,10 @@ class LoopSpec:
         derivatives (``domega1, domega2, dalpha``), and the input ``d^split_order alpha``
         (:attr:`tilt_input`); the split then obeys a flow of that order.  0: no family (the
         tilt is prescribed).
+    module : str
+        The module holding the loop's compiled pieces (``build``, ``derivative``,
+        ``record``, ``measure``, ``speeds``, ``at_limit``, ``project``); the simulator
+        compiles its kernel for the loop against them.  A loop module passes ``__name__``.
     """
 
     name: str
@@ -90,6 +95,7 @@ class LoopSpec:
     tilt_scheduled: bool
     description: str
     split_order: int = 0
+    module: str = ""
     index: dict[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -175,6 +181,8 @@ LOOPS: dict[str, LoopSpec] = {}
 
 
 def register_loop(spec: LoopSpec) -> LoopSpec:
+    if not spec.module:
+        raise ValueError(f"loop {spec.name!r} names no module for its compiled pieces")
     if spec.name in LOOPS or any(s.code == spec.code for s in LOOPS.values()):
         raise ValueError(f"loop {spec.name!r} (code {spec.code}) is registered already")
     LOOPS[spec.name] = spec

@@ -55,7 +55,7 @@ from .base import (
 
 CODE = 0
 FL3_SPEC = register_loop(LoopSpec(
-    name="fl3", code=CODE, order=3,
+    module=__name__, name="fl3", code=CODE, order=3,
     state_names=("x", "y", "vx", "vy", "omega1", "omega2", "alpha"),
     input_names=("domega1", "domega2", "dalpha"),
     extra_columns=(),

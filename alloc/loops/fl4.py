@@ -55,7 +55,7 @@ from .base import (
 
 CODE = 2
 FL4_SPEC = register_loop(LoopSpec(
-    name="fl4", code=CODE, order=4,
+    module=__name__, name="fl4", code=CODE, order=4,
     state_names=("x", "y", "vx", "vy", "omega1", "omega2", "domega1", "domega2", "alpha",
                  "dalpha"),
     input_names=("ddomega1", "ddomega2", "ddalpha"),

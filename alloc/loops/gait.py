@@ -35,7 +35,7 @@ from .base import (
 
 CODE = 1
 GAIT_SPEC = register_loop(LoopSpec(
-    name="gait", code=CODE, order=2,
+    module=__name__, name="gait", code=CODE, order=2,
     state_names=("x", "y", "vx", "vy"),
     input_names=("q1_cmd", "q2_cmd"),
     extra_columns=(),

@@ -62,6 +62,7 @@ class ClosedLoop:
     def __init__(self, scenario: Scenario, allocator: str | Allocator | None = None):
         self.scenario = scenario
         self.loop = scenario.loop
+        self._L = D.loop_module(self.loop)  # the loop's compiled pieces
         self.P = scenario.parameter_vector()
         self.X = RL.new_state(self.P)
         self.RP = scenario.reference_parameters()
@@ -93,10 +94,10 @@ class ClosedLoop:
         as the controller measures it (realised speeds, the current noise draw)."""
         s = np.asarray(s, dtype=float)
         if measured and self.P[P_MEASURE] != 0.0:
-            D.measure(self.loop.code, s, self.X, self.P, self._m)
+            self._L.measure(s, self.X, self.P, self._m)
             s = self._m
-        n = D.build_problem_x(self.loop.code, float(t), s, self.P, self.X,
-                            self.RP, self.ref, self.B, self.nu, self.lo, self.hi, self.up, True)
+        n = self._L.build(float(t), s, self.P, self.X, self.RP, self.ref, self.B, self.nu,
+                          self.lo, self.hi, self.up, True)
         return AllocationProblem(self.B[:, :n].copy(), self.nu.copy(), self.lo[:n].copy(),
                                  self.hi[:n].copy(), self.up[:n].copy(), float(t))
 
@@ -174,7 +175,7 @@ class ClosedLoop:
         P, X = self.P, self.X
         period = int(P[P_PERIOD])
         if P[P_STEPX] != 0.0:
-            w1c, w2c = D.speeds(self.loop.code, s, self.u, P)
+            w1c, w2c = self._L.speeds(s, self.u, P)
             sample = RL.begin_step(k, t, w1c, w2c, s, X, P)
         else:
             sample = period <= 1 or k % period == 0
@@ -199,21 +200,21 @@ class ClosedLoop:
         """The plant's state derivative at (t, s) under the inputs u."""
         uu = np.zeros(3)
         uu[:len(u)] = u
-        D.plant_x(self.loop.code, float(t), np.asarray(s, dtype=float), uu, self.P, self.X,
-                self.RP, self._refp, self._ds)
+        self._L.derivative(float(t), np.asarray(s, dtype=float), uu, self.P, self.X, self.RP,
+                           self._refp, self._ds)
         return self._ds.copy()
 
     def field(self, t: float, s: np.ndarray) -> np.ndarray:
         """State derivative of the closed loop at (t, s), controller evaluated there."""
         s = np.asarray(s, dtype=float)
         self.step_control(float(t), s)
-        D.plant_x(self.loop.code, float(t), s, self.u, self.P, self.X, self.RP, self._refp,
-                self._ds)
+        self._L.derivative(float(t), s, self.u, self.P, self.X, self.RP, self._refp,
+                           self._ds)
         return self._ds.copy()
 
     # -- the ode3 algorithm of the compiled loop, calling a Python allocator ---------------
     def run(self, s, t0, dt, step0, n_steps, every, out, row0, info) -> int:
-        loop, P, X, RP, u = self.loop.code, self.P, self.X, self.RP, self.u
+        loop, L, P, X, RP, u = self.loop.code, self._L, self.P, self.X, self.RP, self.u
         k1, k2, k3 = (np.zeros_like(s) for _ in range(3))
         rows = row0
         h = dt
@@ -231,7 +232,7 @@ class ClosedLoop:
                 info[I.I_STOP], info[I.I_STOP_T] = int(st), t
                 return rows
             I.note_step(loop, t, s, u, int(st), P, info)
-            D.plant_x(loop, t, s, u, P, X, RP, self._refp, k1)
+            L.derivative(t, s, u, P, X, RP, self._refp, k1)
             for c, kin, kout in ((0.5, k1, k2), (0.75, k2, k3)):
                 y = s + c * h * kin
                 if not sampled:
@@ -240,13 +241,13 @@ class ClosedLoop:
                     if st >= Status.SINGULAR:
                         info[I.I_STOP], info[I.I_STOP_T] = int(st), t + c * h
                         return rows
-                D.plant_x(loop, t + c * h, y, u, P, X, RP, self._refp, kout)
+                L.derivative(t + c * h, y, u, P, X, RP, self._refp, kout)
             y = s + h * (2.0 / 9.0 * k1 + 1.0 / 3.0 * k2 + 4.0 / 9.0 * k3)
             if not np.all(np.isfinite(y)):
                 info[I.I_STOP], info[I.I_STOP_T] = int(Status.NONFINITE), t + h
                 return rows
             s[:] = y
-            D.project(loop, s, P)
+            L.project(s, P)
         return rows
 
     def final(self, s, k, t, out_row) -> int:
@@ -286,15 +287,15 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     """
     check_allocator_arg(allocator, optional=True)  # TypeError, not a silent default
     sc = load_scenario(scenario, None)
-    sets: dict[str, Any] = {}
-    if overrides:
-        sc = sc.with_overrides(overrides)
+    # the caller's overrides, then the arguments': applied (and validated) once
+    sets: list[Any] = list(overrides.items() if isinstance(overrides, dict)
+                           else overrides or ())
     for key, val in (("sim.duration", duration), ("sim.dt", dt), ("sim.every", every),
                      ("controller.sampled", sampled)):
         if val is not None:
-            sets[key] = val
+            sets.append((key, val))
     if isinstance(allocator, str):
-        sets["allocator.name"] = allocator
+        sets.append(("allocator.name", allocator))
     if sets:
         sc = sc.with_overrides(sets)
     loop = sc.loop

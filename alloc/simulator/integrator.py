@@ -6,11 +6,22 @@ continuous blocks; ``controller.rate`` runs it every few steps, zero-order held,
 ``controller.sampled`` holds it over each step.  The realism features
 (:mod:`tiltalloc.alloc.loops.realism`) keep their state in the vector ``X``.  The kernels
 allocate nothing: every work array comes from :func:`workspace`.
+
+**One kernel per loop.**  The loop body is written once (:func:`_run`, :func:`_record_row`,
+:func:`_note_step`) against a global ``L``, the loop's module (:attr:`LoopSpec.module`), and
+:func:`kernels` compiles a copy of it per loop with ``L`` bound to that module.  A run of
+FL3 then compiles only FL3 (numba's inliner copies every inlined callee's IR, so one kernel
+holding all loops compiled each one's problem, plant and recorder together: 26 s where a
+loop alone takes 9-11 s), and the loops' kernels can be compiled in parallel processes.
+Each copy has its own qualified name, so numba caches it in its own file.
 """
 
 from __future__ import annotations
 
 import math
+import types
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -22,8 +33,8 @@ from ..loops.base import P_MEASURE, P_PERIOD, P_RECX, P_STEPX, split_angle
 from ..references import kernel as RK
 from ..status import Status
 
-__all__ = ["run_compiled", "record_final", "workspace", "new_info", "record_row",
-           "count_allocation", "note_step", "COMMON_COLUMNS",
+__all__ = ["kernels", "LoopKernels", "run_compiled", "record_final", "workspace", "new_info",
+           "record_row", "count_allocation", "note_step", "COMMON_COLUMNS",
            "REALISM_COLUMNS", "I_STOP", "I_STOP_T"]
 
 COMMON_COLUMNS = ("t", "x", "y", "vx", "vy", "omega1", "omega2", "alpha", "x_ref", "y_ref",
@@ -48,21 +59,27 @@ def new_info() -> np.ndarray:
     return info
 
 
-@inlined
-def record_row(loop, t, s, u, status, P, X, RP, ref, row):
+# -- the loop body, written once; :func:`kernels` binds ``L`` (and the helpers) per loop ------
+#: the loop's module in a per-loop copy of the templates below (see :func:`_specialise`)
+L: Any = None
+_row: Any = None   # the loop's compiled _record_row, in a copy of _run
+_note: Any = None  # the loop's compiled _note_step, in a copy of _run
+
+
+def _record_row(t, s, u, status, P, X, RP, ref, row):
     """Write one output row (see ``LoopSpec.columns``); ref holds the reference at t."""
     row[0] = t
     row[1] = s[0]
     row[2] = s[1]
     row[3] = s[2]
     row[4] = s[3]
-    q1, q2 = D.record_loop(loop, t, s, u, P, X, RP, ref, row)
+    q1, q2 = L.record(t, s, u, P, X, RP, ref, row)
     row[8] = ref[0, 0]
     row[9] = ref[0, 1]
     row[10] = math.hypot(ref[0, 0] - s[0], ref[0, 1] - s[1])
     n = row.shape[0]
     if P[P_RECX] != 0.0:  # commanded speeds and the fault state (REALISM_COLUMNS)
-        w1c, w2c = D.speeds(loop, s, u, P)
+        w1c, w2c = L.speeds(s, u, P)
         row[n - 5] = w1c
         row[n - 4] = w2c
         row[n - 3] = X[RL.X_FAULT_ON] + X[RL.X_DETECTED]
@@ -71,17 +88,18 @@ def record_row(loop, t, s, u, status, P, X, RP, ref, row):
     row[n - 1] = status
 
 
-@inlined
-def note_step(loop, t, s, u, st, P, info):
+def _note_step(t, s, u, st, P, info):
     """Per-step bookkeeping of both drivers: time at a limit and the smallest omega."""
-    if st == _AT_BOUND or D.at_limit(loop, s, u, P):
+    if st == _AT_BOUND or L.at_limit(s, u, P):
         info[I_NLIMITED] += 1
         if info[I_FIRST_LIMIT] < 0.0:
             info[I_FIRST_LIMIT] = t
-    w1, w2 = D.speeds(loop, s, u, P)
+    w1, w2 = L.speeds(s, u, P)
     m = min(w1, w2)
     if m < info[I_MIN_OMEGA]:
         info[I_MIN_OMEGA] = m
+
+
 
 
 @inlined
@@ -95,8 +113,7 @@ def count_allocation(status, t, info):
         info[I_NBOUND] += 1
 
 
-@hot
-def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_steps, every,
+def _run(method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_steps, every,
                  out, row0, info, ws, iws, ref, B, nu, lo, hi, up, u, k1, k2, k3, y):
     """Advance ``s`` in place by up to ``n_steps`` ode3 steps; return rows written so far.
 
@@ -140,7 +157,7 @@ def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_step
                 go = True
                 if stage == 0 and not plain:  # faults, the noise draw, is this a sample?
                     if P[P_STEPX] != 0.0:
-                        w1c, w2c = D.speeds(loop, y, u, P)
+                        w1c, w2c = L.speeds(y, u, P)
                         go = RL.begin_step(k, t, w1c, w2c, y, X, P)
                     else:
                         go = period <= 1 or k % period == 0
@@ -154,8 +171,8 @@ def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_step
                     seen = y
                     if P[P_MEASURE] != 0.0:
                         seen = X[RL.X_M:RL.X_M + ns]
-                        D.measure(loop, y, X, P, seen)
-                    n = D.build_problem_x(loop, t + c, seen, P, X, RP, ref, B, nu, lo, hi, up,
+                        L.measure(y, X, P, seen)
+                    n = L.build(t + c, seen, P, X, RP, ref, B, nu, lo, hi, up,
                                           need_pref)
                     if K.effectiveness_singular(n, B, AP[K.A_SING_TOL]) and K._finite2(nu):
                         # zero effectiveness stops the run for every method alike (an
@@ -176,7 +193,7 @@ def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_step
                 if stage == 0 and (end_row or st >= _STOPPING or k % every == 0):
                     if sampled:
                         RK.evaluate(RP, t, 2, ref)  # a held step built no problem: ref is stale
-                    record_row(loop, t, s, u, st, P, X, RP, ref, out[rows])
+                    _row(t, s, u, st, P, X, RP, ref, out[rows])
                     rows += 1
                 if end_row:
                     return rows
@@ -185,8 +202,8 @@ def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_step
                     info[I_STOP_T] = t + c
                     return rows
                 if stage == 0:
-                    note_step(loop, t, s, u, st, P, info)
-            D.plant_x(loop, t + c, y, u, P, X, RP, ref, kout)  # ref: the memo of phi
+                    _note(t, s, u, st, P, info)
+            L.derivative(t + c, y, u, P, X, RP, ref, kout)  # ref: the memo of phi
         finite = True
         for j in range(ns):
             y[j] = s[j] + h * (2.0 / 9.0 * k1[j] + 1.0 / 3.0 * k2[j] + 4.0 / 9.0 * k3[j])
@@ -198,16 +215,74 @@ def run_compiled(loop, method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_step
             return rows
         for j in range(ns):
             s[j] = y[j]
-        D.project(loop, s, P)
+        L.project(s, P)
     return rows
+
+
+@dataclass(frozen=True)
+class LoopKernels:
+    """One loop's compiled pieces: the ode3 loop and the recorder's per-step helpers
+    (numba dispatchers, callable from Python too)."""
+
+    run: Any
+    record_row: Any
+    note_step: Any
+
+
+_KERNELS: dict[int, LoopKernels] = {}
+
+
+def _specialise(fn, suffix: str, **bound: Any):
+    """A copy of the template ``fn`` whose globals bind ``bound`` (the loop's module ``L``,
+    its helpers), named ``<fn>_<suffix>`` so that numba caches each copy in its own file
+    (the cache index is keyed on the qualified name and the bytecode, not the globals)."""
+    g = dict(fn.__globals__)
+    g.update(bound)
+    f = types.FunctionType(fn.__code__, g, f"{fn.__name__}_{suffix}", fn.__defaults__,
+                           fn.__closure__)
+    f.__qualname__ = f"{fn.__qualname__}_{suffix}"
+    f.__doc__ = fn.__doc__
+    return f
+
+
+def kernels(loop) -> LoopKernels:
+    """The compiled pieces of one loop (a :class:`LoopSpec` or its code), made on first use;
+    numba compiles (or loads from its cache) each one at its first call."""
+    code = int(getattr(loop, "code", loop))
+    k = _KERNELS.get(code)
+    if k is None:
+        spec = D.spec(code)
+        mod = D.loop_module(spec)
+        row = inlined(_specialise(_record_row, spec.name, L=mod))
+        note = inlined(_specialise(_note_step, spec.name, L=mod))
+        run = hot(_specialise(_run, spec.name, L=mod, _row=row, _note=note))
+        k = _KERNELS[code] = LoopKernels(run, row, note)
+    return k
+
+
+def run_compiled(loop, method, *args):
+    """Advance a run of ``loop`` (code or spec) by :func:`_run` (its arguments after the
+    loop's); return the rows written so far."""
+    return kernels(loop).run(method, *args)
+
+
+def record_row(loop, t, s, u, status, P, X, RP, ref, row) -> None:
+    """:func:`_record_row` of ``loop``, from Python (the driver that calls a Python
+    allocator)."""
+    kernels(loop).record_row(t, s, u, status, P, X, RP, ref, row)
+
+
+def note_step(loop, t, s, u, st, P, info) -> None:
+    """:func:`_note_step` of ``loop``, from Python."""
+    kernels(loop).note_step(t, s, u, st, P, info)
 
 
 def record_final(loop, method, need_pref, P, X, RP, AP, s, k, dt, out_row_index, out, info,
                  ws, iws, *work):
     """Evaluate the controller once at the end, step k (time k dt), and write its row (a
     sampled controller keeps its held output unless k is a sample); returns rows."""
-    return run_compiled(loop, method, need_pref, P, X, RP, AP, s, 0.0, dt, k, -1, 1, out,
-                        out_row_index, info, ws, iws, *work)
+    return kernels(loop).run(method, need_pref, P, X, RP, AP, s, 0.0, dt, k, -1, 1, out,
+                             out_row_index, info, ws, iws, *work)
 
 
 def workspace(n_state: int) -> tuple[np.ndarray, ...]:
