@@ -229,7 +229,7 @@ def _tasks(pages: list[Page]) -> dict[str, _Task]:
     return tasks
 
 
-def _preload(tasks: dict[str, _Task]) -> None:
+def _preload(tasks: dict[str, _Task], workers: int) -> None:
     """Import what the tasks import and load the compiled kernels, once, before forking.
 
     Forked workers inherit all of it: two workers no longer import control, cvxpy and
@@ -242,22 +242,14 @@ def _preload(tasks: dict[str, _Task]) -> None:
     import matplotlib.backends.backend_svg  # noqa: F401
     import matplotlib.figure  # noqa: F401
 
-    from tiltalloc.alloc import simulate
+    from tiltalloc.alloc import Scenario, load_scenario, simulate
+    from tiltalloc.alloc.simulator import warm_kernels
 
-    done: set[Any] = set()
-    try:
-        # the analyses step the loop from Python (ClosedLoop: the problem, the plant, the
-        # allocator): those are kernels of their own; compiled here once, not in every
-        # worker at the same time (concurrent cache writes: numba #4807)
-        from tiltalloc.alloc import load_scenario
-        from tiltalloc.alloc.simulator import ClosedLoop
-
-        cl = ClosedLoop(load_scenario("fl3"), "qp")
-        s0 = cl.scenario.initial_state()
-        u, _ = cl.control(0.0, s0)
-        cl.derivative(0.0, s0, u)
-    except Exception:  # noqa: BLE001 - see the docstring
-        pass
+    # the runs' kernels, one per loop, and the pieces the analyses step from Python
+    # (ClosedLoop: the problem, the plant, the allocator): loaded here once -- the missing
+    # ones compiled in parallel processes -- not in every worker at the same time
+    # (concurrent cache writes: numba #4807)
+    scenarios = []
     for t in tasks.values():
         try:
             if t.kind == "job":
@@ -265,13 +257,22 @@ def _preload(tasks: dict[str, _Task]) -> None:
                 if mod:
                     importlib.import_module(mod)
             elif t.kind == "run":
-                sp = t.payload
-                key = (sp.scenario, sp.allocator)
-                if key not in done:
-                    done.add(key)
-                    simulate(sp.scenario, sp.allocator, duration=0.02)
+                sc = t.payload.scenario
+                scenarios.append(sc if isinstance(sc, Scenario) else load_scenario(sc))
         except Exception:  # noqa: BLE001 - see the docstring
             pass
+    try:
+        warm_kernels(scenarios, processes=workers)
+    except Exception:  # noqa: BLE001 - see the docstring
+        pass
+    done: set[Any] = set()
+    for t in tasks.values():  # what each method imports (a library's, a Python one's)
+        if t.kind == "run" and (t.payload.scenario, t.payload.allocator) not in done:
+            done.add((t.payload.scenario, t.payload.allocator))
+            try:
+                simulate(t.payload.scenario, t.payload.allocator, duration=0.02)
+            except Exception:  # noqa: BLE001 - see the docstring
+                pass
 
 
 def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
@@ -306,7 +307,7 @@ def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
     fork = "fork" in mp.get_all_start_methods()
     if fork:
         t0 = time.perf_counter()
-        _preload(tasks)
+        _preload(tasks, workers)
         times["preload"] = time.perf_counter() - t0
     ctx = mp.get_context("fork" if fork else "spawn")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)

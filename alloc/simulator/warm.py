@@ -1,0 +1,134 @@
+"""Load the compiled kernels a set of scenarios needs, compiling the missing ones in parallel.
+
+Every loop has its own kernel (:func:`.integrator.kernels`), and numba compiles each in
+seconds (5-9 s on the reference machine), one at a time per process.  A job that runs
+several loops -- the report, a comparison -- would compile them one after the other at its
+first runs.  :func:`warm_kernels` compiles the kernels that are not in numba's on-disk cache
+yet in forked processes, up to ``processes`` at once, then loads them all here, so that
+processes forked afterwards inherit them.  With everything cached it only loads.
+
+A warm-up that fails is harmless: the run that needs the kernel compiles it again and
+reports its own error.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..allocators import kernel as K
+from ..loops import dispatch as D
+from . import integrator as I
+
+__all__ = ["warm_kernels", "WarmUp"]
+
+# rough compile seconds of a unit, to share them out (longest first)
+_COST = {"run": 6.0, "closed": 2.0}
+
+
+@dataclass
+class WarmUp:
+    """What :func:`warm_kernels` did: the units it compiled (``cold``), the processes it
+    used, and its wall time."""
+
+    cold: list[str] = field(default_factory=list)
+    processes: int = 1
+    seconds: float = 0.0
+
+
+def _unit_name(kind: str, scenario: Any) -> str:
+    return f"{kind} {scenario.loop.name}"
+
+
+def _dispatchers(kind: str, scenario: Any) -> list[Any]:
+    if kind == "run":
+        return [I.kernels(scenario.loop).run]
+    L = D.loop_module(scenario.loop)
+    return [L.build, L.derivative, K.allocate]
+
+
+def _cached(dispatcher: Any) -> bool:
+    """Whether numba's cache holds an index for this dispatcher (its entries are checked
+    when it loads; a stale one only makes the warm-up serial)."""
+    try:
+        return os.path.exists(dispatcher._cache._cache_file._index_path)
+    except AttributeError:  # no cache (in-memory fallback) or another numba: assume cold
+        return False
+
+
+def _do(kind: str, scenario: Any) -> None:
+    from .driver import ClosedLoop, simulate
+
+    try:
+        if kind == "run":
+            simulate(scenario, "pinv", duration=2.0 * float(scenario.get("sim.dt")))
+        else:
+            cl = ClosedLoop(scenario, "qp")
+            s0 = scenario.initial_state()
+            u, _ = cl.control(0.0, s0)
+            cl.derivative(0.0, s0, u)
+    except Exception:  # noqa: BLE001 - see the module docstring
+        pass
+
+
+def _child(units: Sequence[tuple[str, Any]], forked: bool = False) -> None:
+    if forked:
+        # an interrupt is the parent's to handle, and its SIGTERM ends this process quietly
+        # (not the handler a CLI may have installed before the fork)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    for kind, sc in units:
+        _do(kind, sc)
+
+
+def warm_kernels(scenarios: Iterable[Any], *, closed_loop: bool = True,
+                 processes: int | None = None) -> WarmUp:
+    """Load the kernels the runs of ``scenarios`` need (and, with ``closed_loop``, the
+    pieces :class:`.ClosedLoop` steps from Python: the problem, the plant, the allocator),
+    compiling those numba has not cached in up to ``processes`` processes at once (default:
+    the CPU count).  One scenario per loop is enough; the rest are skipped."""
+    t0 = time.perf_counter()
+    seen: dict[str, Any] = {}
+    for sc in scenarios:
+        seen.setdefault(sc.loop.name, sc)
+    kinds = ("run", "closed") if closed_loop else ("run",)
+    units = [(k, sc) for k in kinds for sc in seen.values()]
+    cold = [u for u in units if not all(_cached(d) for d in _dispatchers(*u))]
+    n = max(1, min(processes or os.cpu_count() or 1, len(cold)))
+    info = WarmUp([_unit_name(*u) for u in cold], n)
+    if n > 1 and "fork" in mp.get_all_start_methods():
+        first = next((u for u in cold if u[0] == "closed"), None)
+        if first is not None:
+            # every closed-loop unit needs the allocator: compiled here first, not in each
+            _do(*first)
+            cold.remove(first)
+        # longest first, each to the least loaded process (process 0 is this one)
+        share: list[list[tuple[str, Any]]] = [[] for _ in range(n)]
+        load = [0.0] * n
+        for u in sorted(cold, key=lambda u: -_COST[u[0]]):
+            i = load.index(min(load))
+            share[i].append(u)
+            load[i] += _COST[u[0]]
+        ctx = mp.get_context("fork")
+        children = [ctx.Process(target=_child, args=(s, True), daemon=True)
+                    for s in share[1:] if s]
+        for p in children:
+            p.start()
+        try:
+            _child(share[0])
+        except BaseException:
+            for p in children:
+                p.terminate()
+            raise
+        finally:
+            for p in children:
+                p.join()
+    for u in units:  # load what the children compiled (and anything still missing)
+        _do(*u)
+    info.seconds = time.perf_counter() - t0
+    return info
