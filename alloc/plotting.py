@@ -6,7 +6,8 @@ import numpy as np
 
 __all__ = ["plot_result", "style", "STYLE", "window_slice", "panel_trajectory", "panel_error",
            "panel_inputs", "panel_direction", "panel_split", "panel_thrust", "panel_omega",
-           "direction_series", "thrust_series", "vehicle_to_centre", "centre_of", "wrap_angle"]
+           "direction_series", "thrust_series", "vehicle_to_centre", "centre_of", "wrap_angle",
+           "finish_layout"]
 
 STYLE = {
     "figure.dpi": 110,
@@ -24,6 +25,14 @@ def style():
     import matplotlib.pyplot as plt
 
     return plt.rc_context(STYLE)
+
+
+def finish_layout(fig) -> None:
+    """Lay out a result's figure: matplotlib's tight layout, unless the figure has a layout
+    engine of its own -- the caller's choice (the report's fixed margins,
+    :class:`tiltalloc.reports.layout.FixedMargins`)."""
+    if fig.get_layout_engine() is None:
+        fig.tight_layout()
 
 
 # One function per panel (ax, result, window=None), shared by :func:`plot_result` and the
@@ -183,5 +192,5 @@ def plot_result(result, fig=None):
             panel(ax, result)
             ax.set_title(title)
         fig.suptitle(f"{result.scenario.name} + {result.allocator}")
-        fig.tight_layout()
+        finish_layout(fig)
     return fig

@@ -82,6 +82,7 @@ from scipy.optimize import brentq
 
 from tiltalloc.alloc.errors import ConfigError, SimulationError
 from tiltalloc.alloc.io import json_safe
+from tiltalloc.alloc.plotting import finish_layout
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop, simulate
 from tiltalloc.alloc.status import Status
@@ -367,7 +368,7 @@ class DriftAnalysis:
         ax2.set_ylabel(r"$\dot\delta$ [rad/s]" if self.order == 1
                        else r"$\ddot\delta$ at $\dot\delta = 0$ [rad/s$^2$]")
         ax2.set_title("drift rate over the family")
-        fig.tight_layout()
+        finish_layout(fig)
         return fig
 
 
@@ -1051,7 +1052,7 @@ class MismatchDrift:
         ax.set_title(f"{self.scenario} + {self.allocator}: "
                      + ", ".join(f"{k}={v}" for k, v in self.mismatch.items()), fontsize=9)
         ax.legend(fontsize=8)
-        fig.tight_layout()
+        finish_layout(fig)
         return fig
 
 
@@ -1064,7 +1065,7 @@ def _scalar_mismatch(sc: Scenario) -> bool:
 
 def mismatch_drift(scenario: str | Scenario, allocator: str | None = None,
                    overrides: list[str] | dict | None = None, delta: float = 0.0,
-                   n_curve: int = 21) -> MismatchDrift:
+                   n_curve: int = 21, matched: bool = True) -> MismatchDrift:
     """Predict the split's drift when the plant differs from the controller's model.
 
     The controller allocates with its model (``[vehicle]``), the plant integrates the true
@@ -1089,6 +1090,9 @@ def mismatch_drift(scenario: str | Scenario, allocator: str | None = None,
         The split (the ``split`` column, rad) at which to compare the rates.
     n_curve : int
         Points of the rate curve over the family (0: none).
+    matched : bool
+        Also derive the matched loop's rate and curve, to compare with (False: skip them,
+        ``rate_matched`` is NaN; a caller that needs only the rate and the verdict).
 
     Returns
     -------
@@ -1122,7 +1126,8 @@ def mismatch_drift(scenario: str | Scenario, allocator: str | None = None,
             f"(r_p - r) alpha' = {rate:+.3g} rad/s, so no orbit is a relative equilibrium "
             "and no allocator holds the split; the loop loses tracking once that angle is "
             "large"))
-    sm, sm0 = _SlowManifold(sc), _SlowManifold(matched_scenario(sc))
+    sm = _SlowManifold(sc)
+    sm0 = _SlowManifold(matched_scenario(sc)) if matched else None
     th = sm.fam.theta
     if not abs(delta) < th:
         raise ConfigError(f"delta={delta:g} is outside the family |delta| < theta = {th:.4g}")
@@ -1152,10 +1157,12 @@ def _rates(sm, sm0, psi, delta):
         # allocator), so there is no slow rate to give -- its equilibrium is the answer
         y = sm.point(psi)[0]
         f1, f = math.nan, math.nan
-    try:
-        _, f0, _ = sm0.rate(sm0.psi_at_split(delta))
-    except (SimulationError, ValueError):
-        f0 = math.nan
+    f0 = math.nan
+    if sm0 is not None:
+        try:
+            _, f0, _ = sm0.rate(sm0.psi_at_split(delta))
+        except (SimulationError, ValueError):
+            pass
     return f1, f, y, f0
 
 
@@ -1175,14 +1182,15 @@ def _finish(sc, sm, sm0, base, delta, n_curve, th, psi, f1, f, f0, y) -> Mismatc
         rates.append(float(F[-1]))
         curve["split"].append(s)
         curve["rate"].append(float(F[-1]))
-    sm0._warm = None
-    for p in grid:
-        try:
-            yy, F = sm0.point(float(p))
-        except (SimulationError, ValueError):
-            continue
-        curve["split_matched"].append(sm0.split(yy))
-        curve["rate_matched"].append(float(F[-1]))
+    if sm0 is not None:
+        sm0._warm = None
+        for p in grid:
+            try:
+                yy, F = sm0.point(float(p))
+            except (SimulationError, ValueError):
+                continue
+            curve["split_matched"].append(sm0.split(yy))
+            curve["rate_matched"].append(float(F[-1]))
     starts = [psi] + [0.5 * (psis[i] + psis[i + 1]) for i in range(len(psis) - 1)
                       if rates[i] == 0.0 or rates[i] * rates[i + 1] < 0]
     eqs: list[dict[str, Any]] = []

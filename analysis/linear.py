@@ -45,6 +45,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from tiltalloc.alloc.io import json_safe
+from tiltalloc.alloc.plotting import finish_layout
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop
 
@@ -279,7 +280,7 @@ class LinearAnalysis:
         ms = self.margins.get("Ms")
         ax2.set_title(f"one axis at the virtual input, Ms = {ms:.3g}" if ms else "loop")
         ax2.legend(fontsize=8)
-        fig.tight_layout()
+        finish_layout(fig)
         return fig
 
 
@@ -527,10 +528,18 @@ def real_loop(scenario: str | Scenario, allocator: str | None = None, delta: flo
 def _stable(A: np.ndarray, tol: float = 1e-7, skip: int = 0) -> bool:
     """Whether every eigenvalue of A but the ``skip`` nearest the origin (the loop's
     marginal split modes) has real part below ``tol``."""
-    ev = np.linalg.eigvals(A)
+    return bool(_stable_many(A[None], tol, skip)[0])
+
+
+def _stable_many(As: np.ndarray, tol: float = 1e-7, skip: int = 0) -> np.ndarray:
+    """:func:`_stable` of each matrix of the stack ``As`` (n, m, m), in one LAPACK call
+    (numpy loops over the stack in C; each matrix gets the same routine as alone)."""
+    ev = np.linalg.eigvals(As)
     if skip:
-        ev = ev[np.argsort(np.abs(ev))[skip:]]
-    return bool(np.max(ev.real) < tol) if len(ev) else True
+        ev = np.take_along_axis(ev, np.argsort(np.abs(ev), axis=1)[:, skip:], axis=1)
+    if ev.shape[1] == 0:
+        return np.ones(len(As), dtype=bool)
+    return ev.real.max(axis=1) < tol
 
 
 def marginal_modes(rl: RealLoop, tol: float = 1e-6) -> int:
@@ -569,7 +578,9 @@ def gain_scan(rl: RealLoop, i: int, k_max: float = 1e3, n: int = 1000
     if not st(1.0):
         return {"lower": math.nan, "upper": math.nan, "unstable": [], "marginal": skip}
     ks = np.concatenate([np.linspace(0.0, 1.0, n + 1), np.geomspace(1.0, k_max, n + 1)[1:]])
-    flags = np.array([st(float(k)) for k in ks])
+    # with_gain(i, k) for every k of the grid at once (the same expression, stacked)
+    A1, dA = rl.A_p + rl.B_p @ rl.K, np.outer(rl.B_p[:, i], rl.K[i])
+    flags = _stable_many(A1[None] + (ks - 1.0)[:, None, None] * dA[None], skip=skip)
     edges = [edge(float(ks[j]), float(ks[j + 1])) for j in range(len(ks) - 1)
              if flags[j] != flags[j + 1]]
     lower = max([e for e in edges if e < 1.0], default=0.0)
@@ -652,14 +663,23 @@ def actuator_margins(rl: RealLoop, omega=None) -> list[dict[str, Any]]:
     return out
 
 
+def _sensitivity(resp: np.ndarray) -> np.ndarray:
+    """``(I + L(jw))^-1`` at every frequency of a (m, m, n_w) response, as (n_w, m, m)."""
+    L = np.moveaxis(resp, 2, 0)
+    return np.linalg.inv(np.eye(L.shape[1]) + L)
+
+
+def _sigma_max(M: np.ndarray) -> np.ndarray:
+    """Largest singular value of each matrix of the stack (the 2-norm)."""
+    return np.linalg.svd(M, compute_uv=False)[:, 0]
+
+
 def input_sensitivity_peak(rl: RealLoop, omega=None) -> tuple[float, float]:
     """Peak of ``sigma_max (I + L_I(jw))^-1`` at the plant input, and its frequency."""
     w = np.logspace(-3, 3, 1200) if omega is None else np.asarray(omega)
     Li = rl.input_loop()
     resp = np.asarray(control.frequency_response(Li, w).complex)  # (m, m, n_w)
-    m = resp.shape[0]
-    peaks = np.array([np.linalg.norm(np.linalg.inv(np.eye(m) + resp[:, :, k]), 2)
-                      for k in range(len(w))])
+    peaks = _sigma_max(_sensitivity(resp))
     j = int(np.argmax(peaks))
     return float(peaks[j]), float(w[j])
 
@@ -672,8 +692,7 @@ def input_disk_margin(rl: RealLoop, omega) -> tuple[float, float, float]:
     w = np.asarray(omega)
     resp = np.asarray(control.frequency_response(rl.input_loop(), w).complex)
     m = resp.shape[0]
-    top = max(np.linalg.norm(np.linalg.inv(np.eye(m) + resp[:, :, k]) - 0.5 * np.eye(m), 2)
-              for k in range(len(w)))
+    top = float(np.max(_sigma_max(_sensitivity(resp) - 0.5 * np.eye(m))))
     alpha = 1.0 / top
     dgm = (2 + alpha) / (2 - alpha) if alpha < 2 else math.inf
     return alpha, dgm, math.degrees(2 * math.atan(alpha / 2))

@@ -27,6 +27,7 @@ import control
 import numpy as np
 
 from tiltalloc.alloc.io import json_safe
+from tiltalloc.alloc.plotting import finish_layout
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 
 from .circle import CircleCriterion, circle_criterion, frequency_response, largest_sector
@@ -192,7 +193,7 @@ class SaturationAnalysis:
         else:
             ax2.text(0.5, 0.5, "no input saturation", ha="center", va="center",
                      transform=ax2.transAxes)
-        fig.tight_layout()
+        finish_layout(fig)
         return fig
 
 

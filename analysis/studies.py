@@ -369,7 +369,7 @@ def _predicted_beside(d: dict, name: str, rate, split, grid) -> str:
             if not (math.isfinite(split[i, j]) and abs(split[i, j]) < 0.5):
                 continue
             md = mismatch_drift("fl3", name, {"plant.mass": m, "plant.k_f": kf},
-                                delta=float(split[i, j]), n_curve=0)
+                                delta=float(split[i, j]), n_curve=0, matched=False)
             pred[i, j], holds[i, j] = md.rate, md.holds
     d.update(split_rate=rate.tolist(), predicted_rate=pred.tolist(),
              predicted_holds=holds.tolist())
