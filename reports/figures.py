@@ -26,7 +26,8 @@ from tiltalloc.alloc.plotting import (
 )
 
 __all__ = ["LANDSCAPE_FIGURE", "PORTRAIT_FIGURE", "REPORT_STYLE", "report_style", "PANELS",
-           "experiment_figure", "svg_bytes", "analysis_svg"]
+           "font_paths",
+           "experiment_figure", "svg_bytes", "analysis_figure", "analysis_svg"]
 
 #: figure sizes (inches) that fill the text area of an A4 page under a heading and caption
 LANDSCAPE_FIGURE = (10.6, 6.1)
@@ -47,7 +48,9 @@ REPORT_STYLE = {
     "lines.linewidth": 0.9,
     "figure.dpi": 100,
     "svg.hashsalt": "tiltalloc",   # deterministic element ids
-    "svg.fonttype": "path",        # text as outlines: no font needed to show the figure
+    # text as text, not outlines: converting every glyph to a path was a fifth of a page's
+    # drawing; Typst sets it in matplotlib's own DejaVu fonts (:func:`font_paths`)
+    "svg.fonttype": "none",
     "path.simplify": True,
     "path.simplify_threshold": 0.5,
     "agg.path.chunksize": 20000,
@@ -55,6 +58,16 @@ REPORT_STYLE = {
     "axes.prop_cycle": __import__("cycler").cycler(
         color=["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf"]),
 }
+
+
+def font_paths() -> list[str]:
+    """The folders of the fonts the figures' text names (matplotlib's DejaVu and STIX, which
+    its mathtext falls back on), for Typst to set the SVG text in."""
+    import os
+
+    import matplotlib
+
+    return [os.path.join(matplotlib.get_data_path(), "fonts", "ttf")]
 
 
 @contextmanager
@@ -144,11 +157,24 @@ def svg_bytes(fig) -> bytes:
     return buf.getvalue()
 
 
-def analysis_svg(result) -> bytes:
-    """An analysis result's own ``.plot()``, in the report's style, as SVG (drawn into a
-    figure of the page's width, without pyplot)."""
+def analysis_figure(result):
+    """An analysis result's own ``.plot()``, in the report's style, drawn into a figure of
+    the page's width (without pyplot) with the report's fixed margins
+    (:class:`.layout.FixedMargins`: no layout pass measuring every label first)."""
     from matplotlib.figure import Figure
 
+    from .layout import FixedMargins
+
+    engine = FixedMargins()
     with report_style():
-        fig = result.plot(fig=Figure(figsize=(PORTRAIT_FIGURE[0], PORTRAIT_FIGURE[0] * 0.42)))
-        return svg_bytes(fig)
+        fig = result.plot(fig=Figure(figsize=(PORTRAIT_FIGURE[0], PORTRAIT_FIGURE[0] * 0.42),
+                                     layout=engine))
+        # placed once, here: savefig draws a figure twice while it has any layout engine
+        engine.execute(fig)
+        fig.set_layout_engine(None)
+    return fig
+
+
+def analysis_svg(result) -> bytes:
+    """:func:`analysis_figure` as SVG."""
+    return svg_bytes(analysis_figure(result))

@@ -310,7 +310,8 @@ def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
         _preload(tasks, workers)
         times["preload"] = time.perf_counter() - t0
     ctx = mp.get_context("fork" if fork else "spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                               initializer=_single_threaded)
     running: dict[Any, _Task] = {}
     try:
         while pending or running:
@@ -334,6 +335,18 @@ def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
         raise
     pool.shutdown(wait=True)
     return results
+
+
+def _single_threaded() -> None:
+    """A worker's BLAS on one thread: the workers already fill the cores, and OpenBLAS's
+    own threads on the small matrices of the analyses only competed with them (10 % more
+    CPU for the same work, measured)."""
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=1)
+    except Exception:  # noqa: BLE001 - a speed setting; the work is the same without it
+        pass
 
 
 def _failed(t: _Task, exc: BaseException) -> Any:
@@ -594,19 +607,18 @@ def _build(out: Path, quick: bool, bar: _Progress, workers: int | None, say, png
         source, sections = _document(info, pages, datas, figs)
         shutil.copyfile(TS.TEMPLATE, work / "report.typ")
         (work / "main.typ").write_text(source, encoding="utf-8")
-        pdf = TS.compile_pdf(work / "main.typ", date)
+        from .figures import font_paths
+
+        pdf = TS.compile_pdf(work / "main.typ", date, font_paths())
         tmp.write_bytes(pdf)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp made it private; give it a normal mode
         if png_dir is not None:
-            import typst
-
             png = Path(png_dir)
             png.mkdir(parents=True, exist_ok=True)
-            imgs = typst.compile(str(work / "main.typ"), root=str(work), format="png",
-                                 ppi=110, ignore_system_fonts=True,
-                                 timestamp=int(date.timestamp()))
+            imgs = TS.compile_pdf(work / "main.typ", date, font_paths(), format="png",
+                                  ppi=110)
             for i, b in enumerate(imgs if isinstance(imgs, list) else [imgs]):
                 (png / f"page-{i + 1:02d}.png").write_bytes(b)
         if source_dir is not None:

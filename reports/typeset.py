@@ -214,13 +214,19 @@ def summary_table(lines: Sequence[str], caption: str = "", font_size: str = "7pt
 
 # --- compilation ------------------------------------------------------------------------
 
-def compile_pdf(main: Path, date: _dt.datetime) -> bytes:
-    """Compile ``main`` (a .typ file; images relative to its folder) to PDF bytes.
+def compile_pdf(main: Path, date: _dt.datetime, fonts: Sequence[str] = (),
+                format: str = "pdf", ppi: float | None = None) -> Any:
+    """Compile ``main`` (a .typ file; images relative to its folder) to PDF bytes (or, with
+    ``format="png"``, a list of page images at ``ppi``).
 
     ``date`` is the creation time written into the PDF; with ``SOURCE_DATE_EPOCH`` the
-    caller passes that time, and the output is byte-identical from run to run.
+    caller passes that time, and the output is byte-identical from run to run.  ``fonts``:
+    folders of the fonts the figures' text needs, besides Typst's own (never the system's,
+    so that every machine sets the same text).
     """
     import typst
 
+    kw = {"ppi": ppi} if ppi else {}
     return typst.compile(str(main), root=str(main.parent), ignore_system_fonts=True,
-                         timestamp=int(date.timestamp()), format="pdf")
+                         font_paths=list(fonts), timestamp=int(date.timestamp()),
+                         format=format, **kw)
