@@ -20,12 +20,14 @@ an interrupted or failed run leaves no PDF at the target.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as _dt
 import importlib
 import os
 import platform
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -311,7 +313,7 @@ def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
         times["preload"] = time.perf_counter() - t0
     ctx = mp.get_context("fork" if fork else "spawn")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                               initializer=_single_threaded)
+                               initializer=_init_worker)
     running: dict[Any, _Task] = {}
     try:
         while pending or running:
@@ -337,10 +339,19 @@ def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
     return results
 
 
-def _single_threaded() -> None:
-    """A worker's BLAS on one thread: the workers already fill the cores, and OpenBLAS's
-    own threads on the small matrices of the analyses only competed with them (10 % more
-    CPU for the same work, measured)."""
+def _init_worker() -> None:
+    """A report worker: interrupts end it at once and quietly, and its BLAS runs on one
+    thread.
+
+    The parent handles the interrupt (it stops the workers and leaves no half-written
+    PDF); a worker forked from a CLI would otherwise run the CLI's inherited handler and
+    print a traceback while it waits for work.  The workers already fill the cores, and
+    OpenBLAS's own threads on the analyses' small matrices only competed with them (10 %
+    more CPU for the same work, measured).
+    """
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError, OSError):
+            signal.signal(sig, signal.SIG_DFL)
     try:
         from threadpoolctl import threadpool_limits
 

@@ -261,7 +261,10 @@ def test_d03_d09a_signals_stop_workers_and_leave_complete_or_no_output(tmp_path,
                 "--json", str(out), "--no-progress"]
     else:
         args = ["report", "--quick", "--out", str(out)]
-    rc, _, err, left = _signal_during(args, sig, lambda kids, t: len(kids) >= 1 and t > 6)
+    # mid-run: the quick report takes about 7 s here, so it is signalled at 3 s, with its
+    # workers up (a signal after it finished would meet the restored default handler)
+    after = 6 if cmd == "compare" else 3
+    rc, _, err, left = _signal_during(args, sig, lambda kids, t: len(kids) >= 1 and t > after)
     assert rc == 128 + sig, err
     assert err.strip().splitlines() == ["tiltalloc: interrupted"], err
     assert left == []
