@@ -29,8 +29,7 @@ def style():
 
 def finish_layout(fig) -> None:
     """Lay out a result's figure: matplotlib's tight layout, unless the figure has a layout
-    engine of its own -- the caller's choice (the report's fixed margins,
-    :class:`tiltalloc.reports.layout.FixedMargins`)."""
+    engine of its own -- the caller's choice (a document's fixed margins, say)."""
     if fig.get_layout_engine() is None:
         fig.tight_layout()
 

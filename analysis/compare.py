@@ -206,27 +206,17 @@ def runs_in_process(specs: Sequence[RunSpec], workers: int, scheduler: str | Non
 
 def _warm(specs) -> None:
     """Compile or load each loop's kernel here (the missing ones in parallel processes),
-    then run one step of each loop and allocator (what a method imports), before workers
-    start."""
-    from tiltalloc.alloc import load_scenario, simulate
-    from tiltalloc.alloc.simulator import warm_kernels
+    and run one step of each loop and allocator, before workers start."""
+    from tiltalloc.alloc import load_scenario
+    from tiltalloc.alloc.simulator import warm_runs
 
-    scenarios, seen = [], set()
+    runs = []
     for sp in specs:
         try:
-            sc = load_scenario(sp.scenario)
+            runs.append((load_scenario(sp.scenario), sp.allocator))
         except Exception:  # noqa: BLE001 - the run itself will report it as its row
             continue
-        scenarios.append((sc, sp.allocator))
-    warm_kernels([sc for sc, _ in scenarios], closed_loop=False)
-    for sc, name in scenarios:
-        if (sc.loop.name, name) in seen:
-            continue
-        seen.add((sc.loop.name, name))
-        try:
-            simulate(sc, name, duration=float(sc.get("sim.dt")))
-        except Exception:  # noqa: BLE001 - the run itself will report it as its row
-            pass
+    warm_runs(runs)
 
 
 def check_allocators(scenario, names: Sequence[str]) -> list[str]:

@@ -87,7 +87,7 @@ from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop, simulate
 from tiltalloc.alloc.status import Status
 
-from .frames import Family, is_relative_equilibrium
+from .frames import Family, central_jacobian, is_relative_equilibrium
 
 __all__ = ["Family", "DriftAnalysis", "drift_analysis", "drift_rate", "weight_sweep",
            "SlowFlow", "N_AVERAGE", "MismatchDrift", "mismatch_drift", "plant_mismatch",
@@ -626,16 +626,6 @@ def matched_scenario(scenario: Scenario) -> Scenario:
     return Scenario(data, list(scenario.overrides))
 
 
-def _fd_jacobian(fun, z: np.ndarray, rel: float = 1e-6) -> np.ndarray:
-    cols = []
-    for j in range(len(z)):
-        h = rel * max(1.0, abs(z[j]))
-        e = np.zeros(len(z))
-        e[j] = h
-        cols.append((fun(z + e) - fun(z - e)) / (2 * h))
-    return np.array(cols).T
-
-
 def _newton(fun, z0: np.ndarray, tol: float = 1e-12, max_iter: int = 30,
             jac: list | None = None) -> tuple[np.ndarray, bool]:
     """Newton's method with a central-difference Jacobian; (z, converged).
@@ -657,7 +647,7 @@ def _newton(fun, z0: np.ndarray, tol: float = 1e-12, max_iter: int = 30,
             return z, False
         nr = float(np.linalg.norm(r))
         if J is None or jac is None or nr > 0.5 * prev:
-            J = _fd_jacobian(fun, z)
+            J = central_jacobian(fun, z)
         prev = nr
         try:
             dz = np.linalg.solve(J, r)
@@ -861,7 +851,7 @@ class _SlowManifold:
             return None
         if not abs(s) < th:
             return None
-        eig = np.linalg.eigvals(_fd_jacobian(self.field, y))
+        eig = np.linalg.eigvals(central_jacobian(self.field, y))
         top = float(np.max(eig.real))
         return {"split": s, "psi": float(y[self.n]), "stable": bool(top < -1e-9),
                 "max_real_eigenvalue": top,

@@ -48,9 +48,23 @@ from tiltalloc.alloc.simulator import ClosedLoop
 
 __all__ = ["S90", "rot", "Family", "kinematics", "to_world", "from_world", "rotating_field",
            "n_coordinates", "coordinate_names", "is_relative_equilibrium",
-           "require_relative_equilibria"]
+           "require_relative_equilibria", "central_jacobian"]
 
 S90 = np.array([[0.0, -1.0], [1.0, 0.0]])  # the 90-degree rotation: d/dphi R(phi) = S R(phi)
+
+
+def central_jacobian(fun, x: np.ndarray, rel: float = 1e-6, scale: float = 1.0
+                     ) -> np.ndarray:
+    """The Jacobian of ``fun`` at ``x`` by central differences, step ``rel * max(1, |x_j|)
+    * scale`` in each coordinate (the analyses' one finite-difference rule)."""
+    x = np.asarray(x, dtype=float)
+    cols = []
+    for j in range(len(x)):
+        h = rel * max(1.0, abs(x[j])) * scale
+        e = np.zeros(len(x))
+        e[j] = h
+        cols.append((fun(x + e) - fun(x - e)) / (2 * h))
+    return np.array(cols).T
 
 
 def rot(b: float) -> np.ndarray:

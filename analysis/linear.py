@@ -49,7 +49,13 @@ from tiltalloc.alloc.plotting import finish_layout
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop
 
-from .frames import Family, from_world, require_relative_equilibria, rotating_field
+from .frames import (
+    Family,
+    central_jacobian,
+    from_world,
+    require_relative_equilibria,
+    rotating_field,
+)
 
 __all__ = ["LinearAnalysis", "linear_analysis", "designed_polynomial", "designed_system",
            "loop_transfer", "rotating_jacobian", "sensitivity_peak", "real_loop", "RealLoop",
@@ -121,14 +127,7 @@ def _jacobian(cl: ClosedLoop, fam: Family, delta: float, t: float,
     loop = cl.loop
     x0 = fam.state(loop, delta, t)
     xi0 = from_world(loop, fam, x0, t)
-    n = len(xi0)
-    A = np.empty((n, n))
-    for j in range(n):
-        h = rel_step * max(1.0, abs(xi0[j]))
-        e = np.zeros(n)
-        e[j] = h
-        A[:, j] = (rotating_field(cl, fam, xi0 + e, t)
-                   - rotating_field(cl, fam, xi0 - e, t)) / (2 * h)
+    A = central_jacobian(lambda xi: rotating_field(cl, fam, xi, t), xi0, rel_step)
     return A, rotating_field(cl, fam, xi0, t)
 
 
@@ -466,9 +465,12 @@ class RealLoop:
         m = self.B_p.shape[1]
         return control.ss(self.A_p, self.B_p, -self.K, np.zeros((m, m)))
 
-    def with_gain(self, i: int, k: float) -> np.ndarray:
-        """Closed-loop matrix with actuator ``i``'s loop gain scaled by ``k``."""
-        return self.A_p + self.B_p @ self.K + (k - 1.0) * np.outer(self.B_p[:, i], self.K[i])
+    def with_gain(self, i: int, k) -> np.ndarray:
+        """Closed-loop matrix with actuator ``i``'s loop gain scaled by ``k`` (an array of
+        gains gives the stack of matrices)."""
+        dk = np.asarray(k, dtype=float) - 1.0
+        return (self.A_p + self.B_p @ self.K
+                + dk[..., None, None] * np.outer(self.B_p[:, i], self.K[i]))
 
 
 def real_loop(scenario: str | Scenario, allocator: str | None = None, delta: float = 0.0,
@@ -503,13 +505,7 @@ def real_loop(scenario: str | Scenario, allocator: str | None = None, delta: flo
         return np.concatenate(parts)
 
     def jac(fun, x0, scale):
-        cols = []
-        for j in range(len(x0)):
-            h = rel_step * max(1.0, abs(x0[j])) * scale
-            e = np.zeros(len(x0))
-            e[j] = h
-            cols.append((fun(x0 + e) - fun(x0 - e)) / (2 * h))
-        return np.array(cols).T
+        return central_jacobian(fun, x0, rel_step, scale)
 
     zu, zf = np.zeros(m), np.zeros(2)
     A = jac(lambda y: rotating_field(cl, fam, y, t), y0, 10.0)
@@ -578,9 +574,7 @@ def gain_scan(rl: RealLoop, i: int, k_max: float = 1e3, n: int = 1000
     if not st(1.0):
         return {"lower": math.nan, "upper": math.nan, "unstable": [], "marginal": skip}
     ks = np.concatenate([np.linspace(0.0, 1.0, n + 1), np.geomspace(1.0, k_max, n + 1)[1:]])
-    # with_gain(i, k) for every k of the grid at once (the same expression, stacked)
-    A1, dA = rl.A_p + rl.B_p @ rl.K, np.outer(rl.B_p[:, i], rl.K[i])
-    flags = _stable_many(A1[None] + (ks - 1.0)[:, None, None] * dA[None], skip=skip)
+    flags = _stable_many(rl.with_gain(i, ks), skip=skip)
     edges = [edge(float(ks[j]), float(ks[j + 1])) for j in range(len(ks) - 1)
              if flags[j] != flags[j + 1]]
     lower = max([e for e in edges if e < 1.0], default=0.0)

@@ -55,8 +55,8 @@ class Study:
         """The study's figure (matplotlib)."""
         import matplotlib.pyplot as plt
 
-        fig = fig or plt.figure(figsize=self._figsize, layout="constrained")
-        if fig.get_layout_engine() is None:  # a caller's figure: labels must still fit
+        fig = fig or plt.figure(figsize=self._figsize)
+        if fig.get_layout_engine() is None:  # labels must fit (a caller's engine is kept)
             fig.set_layout_engine("constrained")
         self._plot(self, fig)
         fig.suptitle(self.title, fontsize=10)
@@ -482,13 +482,13 @@ def _certified_level(scenario: str, allocator: str, xs: np.ndarray, extent: floa
                      ) -> tuple[dict[str, Any] | None, str]:
     """``x' W^-1 x`` of the LMI region over the grid's plane of initial positions (the
     other coordinates at the scenario's initial values), on a fine grid for the contour."""
-    from tiltalloc.alloc import load_scenario
+    from tiltalloc.alloc.scenario import resolve_scenario
 
     from .frames import Family, from_world
     from .roa import roa_ellipsoid
     from .satmodel import saturated_model
 
-    sc = load_scenario(scenario).with_overrides({"allocator.name": allocator})
+    sc = resolve_scenario(scenario, allocator)
     model, why = saturated_model(sc)
     if model is None or not model.exact:
         return None, (f" is not drawn: {why}" if model is None else

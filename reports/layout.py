@@ -39,11 +39,9 @@ class FixedMargins(LayoutEngine):
     def execute(self, fig) -> None:
         m = self.margins
         w, h = fig.get_size_inches()
-        grid = next((ax.get_subplotspec().get_gridspec() for ax in fig.axes
-                     if ax.get_subplotspec() is not None), None)
         # a colorbar's gridspec nests inside its parent's cell: the figure's own is the top
-        while grid is not None and hasattr(grid, "_subplot_spec"):
-            grid = grid._subplot_spec.get_gridspec()
+        grid = next((ax.get_subplotspec().get_topmost_subplotspec().get_gridspec()
+                     for ax in fig.axes if ax.get_subplotspec() is not None), None)
         nr, nc = (grid.nrows, grid.ncols) if grid is not None else (1, 1)
         top = m["top"] + (m["suptitle"] if getattr(fig, "_suptitle", None) else 0.0)
         aw = max((w - m["left"] - m["right"] - (nc - 1) * m["wspace"]) / nc, 1e-3)

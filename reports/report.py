@@ -244,14 +244,14 @@ def _preload(tasks: dict[str, _Task], workers: int) -> None:
     import matplotlib.backends.backend_svg  # noqa: F401
     import matplotlib.figure  # noqa: F401
 
-    from tiltalloc.alloc import Scenario, load_scenario, simulate
-    from tiltalloc.alloc.simulator import warm_kernels
+    from tiltalloc.alloc import load_scenario
+    from tiltalloc.alloc.simulator import warm_runs
 
     # the runs' kernels, one per loop, and the pieces the analyses step from Python
     # (ClosedLoop: the problem, the plant, the allocator): loaded here once -- the missing
     # ones compiled in parallel processes -- not in every worker at the same time
     # (concurrent cache writes: numba #4807)
-    scenarios = []
+    runs = []
     for t in tasks.values():
         try:
             if t.kind == "job":
@@ -259,22 +259,13 @@ def _preload(tasks: dict[str, _Task], workers: int) -> None:
                 if mod:
                     importlib.import_module(mod)
             elif t.kind == "run":
-                sc = t.payload.scenario
-                scenarios.append(sc if isinstance(sc, Scenario) else load_scenario(sc))
+                runs.append((load_scenario(t.payload.scenario), t.payload.allocator))
         except Exception:  # noqa: BLE001 - see the docstring
             pass
     try:
-        warm_kernels(scenarios, processes=workers)
+        warm_runs(runs, closed_loop=True, processes=workers)
     except Exception:  # noqa: BLE001 - see the docstring
         pass
-    done: set[Any] = set()
-    for t in tasks.values():  # what each method imports (a library's, a Python one's)
-        if t.kind == "run" and (t.payload.scenario, t.payload.allocator) not in done:
-            done.add((t.payload.scenario, t.payload.allocator))
-            try:
-                simulate(t.payload.scenario, t.payload.allocator, duration=0.02)
-            except Exception:  # noqa: BLE001 - see the docstring
-                pass
 
 
 def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,

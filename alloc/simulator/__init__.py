@@ -5,10 +5,10 @@ result object (:mod:`.result`), the driver (:mod:`.driver`: :func:`simulate`,
 from .driver import MAX_AUTO_ROWS, ClosedLoop, simulate
 from .integrator import COMMON_COLUMNS
 from .result import SimulationResult
-from .warm import WarmUp, warm_kernels
+from .warm import WarmUp, warm_kernels, warm_runs
 
 __all__ = ["simulate", "SimulationResult", "ClosedLoop", "COMMON_COLUMNS", "MAX_AUTO_ROWS",
-           "columns_for", "warm_kernels", "WarmUp"]
+           "columns_for", "warm_kernels", "warm_runs", "WarmUp"]
 
 
 def columns_for(loop) -> tuple[str, ...]:

@@ -63,6 +63,7 @@ class ClosedLoop:
         self.scenario = scenario
         self.loop = scenario.loop
         self._L = D.loop_module(self.loop)  # the loop's compiled pieces
+        self._kernels = I.kernels(self.loop)  # its recorder's, for the Python-driven run
         self.P = scenario.parameter_vector()
         self.X = RL.new_state(self.P)
         self.RP = scenario.reference_parameters()
@@ -214,7 +215,7 @@ class ClosedLoop:
 
     # -- the ode3 algorithm of the compiled loop, calling a Python allocator ---------------
     def run(self, s, t0, dt, step0, n_steps, every, out, row0, info) -> int:
-        loop, L, P, X, RP, u = self.loop.code, self._L, self.P, self.X, self.RP, self.u
+        L, ks, P, X, RP, u = self._L, self._kernels, self.P, self.X, self.RP, self.u
         k1, k2, k3 = (np.zeros_like(s) for _ in range(3))
         rows = row0
         h = dt
@@ -226,12 +227,12 @@ class ClosedLoop:
             if st >= Status.SINGULAR or k % every == 0:
                 if sampled:
                     RK.evaluate(RP, t, 2, self.ref)
-                I.record_row(loop, t, s, u, int(st), P, X, RP, self.ref, out[rows])
+                ks.record_row(t, s, u, int(st), P, X, RP, self.ref, out[rows])
                 rows += 1
             if st >= Status.SINGULAR:
                 info[I.I_STOP], info[I.I_STOP_T] = int(st), t
                 return rows
-            I.note_step(loop, t, s, u, int(st), P, info)
+            ks.note_step(t, s, u, int(st), P, info)
             L.derivative(t, s, u, P, X, RP, self._refp, k1)
             for c, kin, kout in ((0.5, k1, k2), (0.75, k2, k3)):
                 y = s + c * h * kin
@@ -254,8 +255,8 @@ class ClosedLoop:
         st = self.sample(k, t, s, I.new_info())
         if self.P[P_PERIOD] != 0.0:
             RK.evaluate(self.RP, t, 2, self.ref)
-        I.record_row(self.loop.code, t, s, self.u, int(st), self.P, self.X, self.RP, self.ref,
-                     out_row)
+        self._kernels.record_row(t, s, self.u, int(st), self.P, self.X, self.RP, self.ref,
+                                 out_row)
         return int(st)
 
 

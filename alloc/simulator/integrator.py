@@ -12,7 +12,7 @@ allocate nothing: every work array comes from :func:`workspace`.
 :func:`kernels` compiles a copy of it per loop with ``L`` bound to that module.  A run of
 FL3 then compiles only FL3 (numba's inliner copies every inlined callee's IR, so one kernel
 holding all loops compiled each one's problem, plant and recorder together: 26 s where a
-loop alone takes 9-11 s), and the loops' kernels can be compiled in parallel processes.
+loop alone takes 5-9 s), and the loops' kernels can be compiled in parallel processes.
 Each copy has its own qualified name, so numba caches it in its own file.
 """
 
@@ -34,7 +34,7 @@ from ..references import kernel as RK
 from ..status import Status
 
 __all__ = ["kernels", "LoopKernels", "run_compiled", "record_final", "workspace", "new_info",
-           "record_row", "count_allocation", "note_step", "COMMON_COLUMNS",
+           "count_allocation", "COMMON_COLUMNS",
            "REALISM_COLUMNS", "I_STOP", "I_STOP_T"]
 
 COMMON_COLUMNS = ("t", "x", "y", "vx", "vy", "omega1", "omega2", "alpha", "x_ref", "y_ref",
@@ -100,8 +100,6 @@ def _note_step(t, s, u, st, P, info):
         info[I_MIN_OMEGA] = m
 
 
-
-
 @inlined
 def count_allocation(status, t, info):
     info[I_NALLOC] += 1
@@ -113,8 +111,8 @@ def count_allocation(status, t, info):
         info[I_NBOUND] += 1
 
 
-def _run(method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_steps, every,
-                 out, row0, info, ws, iws, ref, B, nu, lo, hi, up, u, k1, k2, k3, y):
+def _run(method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_steps, every, out, row0,
+         info, ws, iws, ref, B, nu, lo, hi, up, u, k1, k2, k3, y):
     """Advance ``s`` in place by up to ``n_steps`` ode3 steps; return rows written so far.
 
     ``n_steps = -1`` instead evaluates the controller once at ``t0 + step0 dt`` and writes
@@ -165,15 +163,13 @@ def _run(method, need_pref, P, X, RP, AP, s, t0, dt, step0, n_steps, every,
                     # The controller: the problem from the measured state, then the
                     # allocator.  Written here, not as an inlined helper, and with one
                     # problem call: numba's inliner deep-copies an inlined callee's IR
-                    # (blocks x variables) at every level, and this subtree -- every
-                    # loop's problem and every allocator -- is the kernel's largest; as a
-                    # helper with two calls it was 30 % of the cold compile.
+                    # (blocks x variables) at every level, and this subtree -- the loop's
+                    # problem and every allocator -- is the kernel's largest.
                     seen = y
                     if P[P_MEASURE] != 0.0:
                         seen = X[RL.X_M:RL.X_M + ns]
                         L.measure(y, X, P, seen)
-                    n = L.build(t + c, seen, P, X, RP, ref, B, nu, lo, hi, up,
-                                          need_pref)
+                    n = L.build(t + c, seen, P, X, RP, ref, B, nu, lo, hi, up, need_pref)
                     if K.effectiveness_singular(n, B, AP[K.A_SING_TOL]) and K._finite2(nu):
                         # zero effectiveness stops the run for every method alike (an
                         # allocator asked on its own may still return its regularised
@@ -248,15 +244,14 @@ def _specialise(fn, suffix: str, **bound: Any):
 def kernels(loop) -> LoopKernels:
     """The compiled pieces of one loop (a :class:`LoopSpec` or its code), made on first use;
     numba compiles (or loads from its cache) each one at its first call."""
-    code = int(getattr(loop, "code", loop))
-    k = _KERNELS.get(code)
+    k = _KERNELS.get(int(getattr(loop, "code", loop)))
     if k is None:
-        spec = D.spec(code)
+        spec = D.spec(loop)
         mod = D.loop_module(spec)
         row = inlined(_specialise(_record_row, spec.name, L=mod))
         note = inlined(_specialise(_note_step, spec.name, L=mod))
         run = hot(_specialise(_run, spec.name, L=mod, _row=row, _note=note))
-        k = _KERNELS[code] = LoopKernels(run, row, note)
+        k = _KERNELS[spec.code] = LoopKernels(run, row, note)
     return k
 
 
@@ -264,17 +259,6 @@ def run_compiled(loop, method, *args):
     """Advance a run of ``loop`` (code or spec) by :func:`_run` (its arguments after the
     loop's); return the rows written so far."""
     return kernels(loop).run(method, *args)
-
-
-def record_row(loop, t, s, u, status, P, X, RP, ref, row) -> None:
-    """:func:`_record_row` of ``loop``, from Python (the driver that calls a Python
-    allocator)."""
-    kernels(loop).record_row(t, s, u, status, P, X, RP, ref, row)
-
-
-def note_step(loop, t, s, u, st, P, info) -> None:
-    """:func:`_note_step` of ``loop``, from Python."""
-    kernels(loop).note_step(t, s, u, st, P, info)
 
 
 def record_final(loop, method, need_pref, P, X, RP, AP, s, k, dt, out_row_index, out, info,

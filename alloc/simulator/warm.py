@@ -25,7 +25,7 @@ from ..allocators import kernel as K
 from ..loops import dispatch as D
 from . import integrator as I
 
-__all__ = ["warm_kernels", "WarmUp"]
+__all__ = ["warm_kernels", "warm_runs", "WarmUp"]
 
 # rough compile seconds of a unit, to share them out (longest first)
 _COST = {"run": 6.0, "closed": 2.0}
@@ -39,10 +39,6 @@ class WarmUp:
     cold: list[str] = field(default_factory=list)
     processes: int = 1
     seconds: float = 0.0
-
-
-def _unit_name(kind: str, scenario: Any) -> str:
-    return f"{kind} {scenario.loop.name}"
 
 
 def _dispatchers(kind: str, scenario: Any) -> list[Any]:
@@ -99,14 +95,15 @@ def warm_kernels(scenarios: Iterable[Any], *, closed_loop: bool = True,
     kinds = ("run", "closed") if closed_loop else ("run",)
     units = [(k, sc) for k in kinds for sc in seen.values()]
     cold = [u for u in units if not all(_cached(d) for d in _dispatchers(*u))]
-    n = max(1, min(processes or os.cpu_count() or 1, len(cold)))
-    info = WarmUp([_unit_name(*u) for u in cold], n)
-    if n > 1 and "fork" in mp.get_all_start_methods():
+    info = WarmUp([f"{k} {sc.loop.name}" for k, sc in cold])
+    limit = processes or os.cpu_count() or 1
+    if limit > 1 and len(cold) > 1 and "fork" in mp.get_all_start_methods():
         first = next((u for u in cold if u[0] == "closed"), None)
         if first is not None:
             # every closed-loop unit needs the allocator: compiled here first, not in each
             _do(*first)
             cold.remove(first)
+        n = info.processes = max(1, min(limit, len(cold)))
         # longest first, each to the least loaded process (process 0 is this one)
         share: list[list[tuple[str, Any]]] = [[] for _ in range(n)]
         load = [0.0] * n
@@ -131,4 +128,26 @@ def warm_kernels(scenarios: Iterable[Any], *, closed_loop: bool = True,
     for u in units:  # load what the children compiled (and anything still missing)
         _do(*u)
     info.seconds = time.perf_counter() - t0
+    return info
+
+
+def warm_runs(runs: Iterable[tuple[Any, str]], *, closed_loop: bool = False,
+              processes: int | None = None) -> WarmUp:
+    """:func:`warm_kernels` for the scenarios of ``runs`` ((scenario, allocator) pairs),
+    then one step of each distinct loop and allocator: what a method imports on its first
+    call (a library backend, a Python allocator's module) is imported here too, before
+    the caller's workers start."""
+    from .driver import simulate
+
+    runs = list(runs)
+    info = warm_kernels([sc for sc, _ in runs], closed_loop=closed_loop, processes=processes)
+    seen: set[tuple[str, str]] = set()
+    for sc, name in runs:
+        if (sc.loop.name, name) in seen:
+            continue
+        seen.add((sc.loop.name, name))
+        try:
+            simulate(sc, name, duration=float(sc.get("sim.dt")))
+        except Exception:  # noqa: BLE001 - the run itself will report it
+            pass
     return info
