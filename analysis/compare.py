@@ -1,10 +1,10 @@
 """Run one scenario with several allocators, in parallel, and tabulate the metrics.
 
 ``tiltalloc compare SCENARIO --allocators A,B,...`` is :func:`run_cli`; the report builds
-its tables (and gets its time series) through :func:`run_many`.  Runs go to the sweep
-engine (:func:`analysis.sweep.execute`: Dask workers, or this process when the runs are too
-short to pay for a cluster); a run that raises becomes a table row saying so, never a
-crash.  Every number is computed by :mod:`analysis.metrics`.
+its tables (and gets its time series) through :func:`run_many`.  Runs go to the engine
+(:func:`tiltalloc.alloc.engine.execute`: Dask workers, or this process when the runs are
+too short to pay for a cluster); a run that raises becomes a table row saying so, never a
+crash.  Every number is computed by :mod:`tiltalloc.analysis.metrics`.
 """
 
 from __future__ import annotations
@@ -12,13 +12,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from tiltalloc.alloc import engine as E
 
 from . import metrics as M
 
@@ -72,12 +73,9 @@ class RunOutcome:
 
 
 def default_workers(n_jobs: int) -> int:
-    """Worker processes for ``n_jobs`` runs: one per core, at most one per run."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, n_jobs))
+    """Worker processes for ``n_jobs`` runs: the engine's policy, one per core, at most one
+    per run."""
+    return E.default_workers(n_jobs)
 
 
 def _thin(result, keep: int, head: float = 20.0, tail: float = 10.0):
@@ -135,14 +133,14 @@ def _estimate(specs: Sequence[RunSpec]) -> float:
 def run_many(specs: Sequence[RunSpec], workers: int | None = None, progress: bool = False,
              desc: str = "runs", meanwhile: Callable[[], Any] | None = None,
              scheduler: str | None = None) -> list[RunOutcome]:
-    """Do every run on the sweep engine and return the outcomes in ``specs`` order.
+    """Do every run on the engine and return the outcomes in ``specs`` order.
 
-    The runs go to the Dask engine of :func:`analysis.sweep.execute`, one task per run
-    (longest first): an embedded LocalCluster (one single-threaded worker process per
-    core) or the cluster at ``scheduler``.  They run in this process instead when
-    ``workers == 1``, when there is one run, or when their estimated compute
-    (``STEP_SECONDS`` per step) is below :data:`analysis.sweep.IN_PROCESS_SECONDS`,
-    because a cluster costs about that much to start.
+    The runs go to :func:`tiltalloc.alloc.engine.execute`, one task per run (longest
+    first): an embedded LocalCluster (one single-threaded worker process per core) or the
+    cluster at ``scheduler``.  They run in this process instead when ``workers == 1``,
+    when there is one run, or when their estimated compute (``STEP_SECONDS`` per step) is
+    below :data:`tiltalloc.alloc.engine.IN_PROCESS_SECONDS`, because a cluster costs about
+    that much to start.
 
     Parameters
     ----------
@@ -163,8 +161,6 @@ def run_many(specs: Sequence[RunSpec], workers: int | None = None, progress: boo
     -------
     list of RunOutcome
     """
-    from .sweep import execute
-
     specs = list(specs)
     workers = default_workers(len(specs)) if workers is None else max(1, int(workers))
     out: list[RunOutcome | None] = [None] * len(specs)
@@ -185,9 +181,9 @@ def run_many(specs: Sequence[RunSpec], workers: int | None = None, progress: boo
                                                  f"{type(exc).__name__}: {exc}"))
         return 1
 
-    execute(_run_indexed, [(i, specs[i]) for i in order], done, scheduler=scheduler,
-            workers=workers, in_process=in_process, on_error=failed, progress=progress,
-            desc=desc, meanwhile=meanwhile)
+    E.execute(_run_indexed, [(i, specs[i]) for i in order], done,
+              scheduler=E.INPROCESS if in_process else scheduler or E.LOCAL, workers=workers,
+              on_error=failed, progress=progress, desc=desc, meanwhile=meanwhile)
     return out  # type: ignore[return-value]
 
 
@@ -198,10 +194,9 @@ def _run_indexed(i: int, spec: RunSpec) -> RunOutcome:
 def runs_in_process(specs: Sequence[RunSpec], workers: int, scheduler: str | None = None
                     ) -> bool:
     """Whether :func:`run_many` runs ``specs`` in this process (the rule in its docstring)."""
-    from .sweep import IN_PROCESS_SECONDS
-
-    return scheduler is None and (workers == 1 or len(specs) <= 1
-                                  or _estimate(specs) < IN_PROCESS_SECONDS)
+    if scheduler is None and len(specs) <= 1:
+        return True
+    return E.placement(scheduler, _estimate(specs), workers) == E.INPROCESS
 
 
 def _warm(specs) -> None:
@@ -224,9 +219,9 @@ def check_allocators(scenario, names: Sequence[str]) -> list[str]:
 
     Raises
     ------
-    alloc.errors.UnknownAllocatorError
+    tiltalloc.alloc.errors.UnknownAllocatorError
         For an unregistered name (the message lists the available ones).
-    alloc.errors.ConfigError
+    tiltalloc.alloc.errors.ConfigError
         For an empty list or a method that does not apply to the loop.
     """
     from tiltalloc.alloc import load_scenario

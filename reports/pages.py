@@ -373,10 +373,8 @@ def _note(e: Experiment) -> Callable[[PageData], str]:
 
 @register_pages
 def experiment_pages(cfg: ReportConfig) -> list[Page]:
-    from . import report as R  # plan() may be replaced there (tests shrink the report)
-
     out = []
-    for e in R.plan(cfg.quick):
+    for e in plan(cfg.quick):
         out.append(Page(e.key, "experiments", e.title, runs=e.report_runs(cfg),
                         figure=experiment_figure_job, caption=_experiment_caption(e),
                         body=_note(e), landscape=True,
@@ -435,10 +433,8 @@ def _comparison_body(e: Experiment) -> Callable[[PageData], str]:
 
 @register_pages
 def comparison_pages(cfg: ReportConfig) -> list[Page]:
-    from . import report as R
-
     out = []
-    for e in R.plan(cfg.quick):
+    for e in plan(cfg.quick):
         out.append(Page(f"{e.key}-table", "comparison", e.title, runs=e.report_runs(cfg),
                         body=_comparison_body(e), params={"experiment": e},
                         new_sheet=False))
@@ -529,10 +525,8 @@ def _analysis_figure(data: PageData):
 
 @register_pages
 def analysis_pages(cfg: ReportConfig) -> list[Page]:
-    from . import report as R
-
     out = []
-    for i, item in enumerate(R.analysis_plan(cfg.quick)):
+    for i, item in enumerate(analysis_plan(cfg.quick)):
         title, mod, fn, kw = item[:4]
         caption = item[4] if len(item) > 4 else ""
         cost = 8.0 if "saturation" in fn else 1.0
@@ -593,10 +587,8 @@ def _study_body(job_label: str) -> Callable[[PageData], str]:
 @register_pages
 def sweep_pages(cfg: ReportConfig) -> list[Page]:
     """The studies over many runs (``analysis.studies``), run in this report's workers."""
-    from . import report as R  # sweep_plan() may be replaced there (tests shrink the report)
-
     out = []
-    for i, (title, fn, cost, *kw) in enumerate(R.sweep_plan(cfg.quick)):
+    for i, (title, fn, cost, *kw) in enumerate(sweep_plan(cfg.quick)):
         job = analysis_job(title, "tiltalloc.analysis.studies", fn, cost=cost,
                            quick=cfg.quick, scheduler="inprocess", **(kw[0] if kw else {}))
         out.append(Page(f"sweep-{i + 1}", "sweeps", title, jobs=[job],

@@ -6,11 +6,9 @@ one PDF, typeset by Typst.  What it holds is data (:mod:`reports.pages`): number
 each with its pages; the outline becomes the PDF's bookmarks.  Every page is A4 (landscape
 where a page's figure needs it).
 
-How it runs: every distinct run and job of every page is done once, in worker processes
-(:func:`execute_run` is the one place a run is started, so the engine can be swapped), the
-longest first; a page's figure is drawn, in a worker, as soon as its runs are done, while the
-rest still runs; then this process writes the Typst source and compiles it.  One progress
-bar covers all of it.
+How it runs: :mod:`tiltalloc.reports.tasks` does every distinct run, analysis and figure of
+the pages once, on the engine's worker processes; then this module writes the Typst source
+and this process compiles it.  One progress bar covers all of it.
 
 Determinism: with ``SOURCE_DATE_EPOCH`` set the PDF's dates come from it and the speed page
 holds no measurement, so two builds give byte-identical files.  The PDF is written to a
@@ -20,14 +18,11 @@ an interrupted or failed run leaves no PDF at the target.
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import datetime as _dt
 import importlib
 import os
 import platform
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -37,7 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tiltalloc.analysis.compare import RunOutcome, RunSpec, default_workers, run_many
+from tiltalloc.alloc.engine import default_workers
+from tiltalloc.analysis.compare import RunOutcome
 
 from . import typeset as TS
 from .pages import (
@@ -54,6 +50,7 @@ from .pages import (
     plan,
     sweep_plan,
 )
+from .tasks import Task, execute, execute_run, page_data, run_key, tasks_of
 
 __all__ = ["Experiment", "ReportInfo", "build_report", "report", "plan", "analysis_plan",
            "sweep_plan",
@@ -146,224 +143,6 @@ def count_pdf_pages(path: str | Path) -> int:
     return len(pypdf.PdfReader(str(path)).pages)
 
 
-# --- doing the work -----------------------------------------------------------------------
-
-def execute_run(spec: RunSpec) -> RunOutcome:
-    """Do one simulation of the report (in whichever process calls it).
-
-    The one place the report starts a run: through the comparison engine, so its metrics
-    are those of ``tiltalloc compare``; swapping the engine means changing this function.
-    """
-    return run_many([spec], workers=1)[0]
-
-
-def _run_key(spec: RunSpec) -> str:
-    ov = spec.overrides
-    if isinstance(ov, dict):
-        ov = sorted(ov.items())
-    return repr(("run", spec.scenario, spec.allocator, spec.duration, ov, spec.label,
-                 spec.keep, spec.timing_samples))
-
-
-@dataclass
-class _Task:
-    key: str
-    kind: str                 # run | job | figure
-    label: str
-    cost: float
-    payload: Any = None
-    deps: tuple[str, ...] = ()
-    page: Page | None = None
-    seconds: float = 0.0
-
-
-def _do(kind: str, payload: Any) -> tuple[Any, float]:
-    """Do one task (in a worker process, or inline): its result and its wall time."""
-    t0 = time.perf_counter()
-    out = _do_task(kind, payload)
-    return out, time.perf_counter() - t0
-
-
-def _do_task(kind: str, payload: Any) -> Any:
-    if kind == "run":
-        return execute_run(payload)
-    if kind == "job":
-        return payload.call()
-    func, data = payload
-    fig = func(data)
-    if fig is None or isinstance(fig, bytes):
-        return fig
-    from .figures import svg_bytes
-
-    return svg_bytes(fig)
-
-
-def _light(page: Page) -> Page:
-    """The page without its Typst callables (closures do not pickle to a worker)."""
-    return dataclasses.replace(page, caption="", body=None)
-
-
-def _page_data(page: Page, cfg: ReportConfig, results: dict[str, Any]) -> PageData:
-    runs = {label: results[_run_key(spec)] for label, spec in page.runs}
-    jobs = {j.label: results[j.key] for j in page.jobs}
-    return PageData(page, cfg, runs, jobs)
-
-
-def _tasks(pages: list[Page]) -> dict[str, _Task]:
-    tasks: dict[str, _Task] = {}
-    for p in pages:
-        deps = []
-        for _, spec in p.runs:
-            k = _run_key(spec)
-            deps.append(k)
-            if k not in tasks:
-                cost = 0.05 + (spec.duration or 10.0) * (2.0 if spec.scenario == "fl4"
-                                                         else 1.0) / 1000.0
-                tasks[k] = _Task(k, "run", f"{spec.scenario} {spec.name} {spec.duration:g} s",
-                                 cost, spec)
-        for j in p.jobs:
-            deps.append(j.key)
-            if j.key not in tasks:
-                tasks[j.key] = _Task(j.key, "job", j.label, j.cost, j)
-        if p.figure is not None:
-            k = "figure:" + p.key
-            tasks[k] = _Task(k, "figure", f"figure {p.key}", 1.5, None, tuple(deps), p)
-    return tasks
-
-
-def _preload(tasks: dict[str, _Task], workers: int) -> None:
-    """Import what the tasks import and load the compiled kernels, once, before forking.
-
-    Forked workers inherit all of it: two workers no longer import control, cvxpy and
-    matplotlib twice, nor load (cold: compile) the same numba kernels each.  A preload that
-    fails is harmless: the task does the same again and reports its own error.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.backends.backend_svg  # noqa: F401
-    import matplotlib.figure  # noqa: F401
-
-    from tiltalloc.alloc import load_scenario
-    from tiltalloc.alloc.simulator import warm_runs
-
-    # the runs' kernels, one per loop, and the pieces the analyses step from Python
-    # (ClosedLoop: the problem, the plant, the allocator): loaded here once -- the missing
-    # ones compiled in parallel processes -- not in every worker at the same time
-    # (concurrent cache writes: numba #4807)
-    runs = []
-    for t in tasks.values():
-        try:
-            if t.kind == "job":
-                mod = dict(t.payload.kwargs).get("module")
-                if mod:
-                    importlib.import_module(mod)
-            elif t.kind == "run":
-                runs.append((load_scenario(t.payload.scenario), t.payload.allocator))
-        except Exception:  # noqa: BLE001 - see the docstring
-            pass
-    try:
-        warm_runs(runs, closed_loop=True, processes=workers)
-    except Exception:  # noqa: BLE001 - see the docstring
-        pass
-
-
-def _execute(tasks: dict[str, _Task], cfg: ReportConfig, workers: int,
-             on_done: Callable[[_Task], None], times: dict[str, float] | None = None
-             ) -> dict[str, Any]:
-    """Every task, dependencies first, the costliest ready task first (``times`` receives
-    the preload's seconds: imports and kernels, before the workers fork)."""
-    times = {} if times is None else times
-    results: dict[str, Any] = {}
-    pending = dict(tasks)
-
-    def ready() -> list[_Task]:
-        r = [t for t in pending.values() if all(d in results for d in t.deps)]
-        return sorted(r, key=lambda t: -t.cost)
-
-    def payload(t: _Task):
-        if t.kind != "figure":
-            return t.payload
-        return (t.page.figure, _page_data(_light(t.page), cfg, results))
-
-    if workers <= 1:
-        while pending:
-            t = ready()[0]
-            del pending[t.key]
-            results[t.key], t.seconds = _do(t.kind, payload(t))
-            on_done(t)
-        return results
-
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    fork = "fork" in mp.get_all_start_methods()
-    if fork:
-        t0 = time.perf_counter()
-        _preload(tasks, workers)
-        times["preload"] = time.perf_counter() - t0
-    ctx = mp.get_context("fork" if fork else "spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                               initializer=_init_worker)
-    running: dict[Any, _Task] = {}
-    try:
-        while pending or running:
-            # keep the workers busy, but submit no more than they can start: a figure
-            # that became ready meanwhile must not queue behind long runs
-            for t in ready():
-                if len(running) >= workers:
-                    break
-                del pending[t.key]
-                running[pool.submit(_do, t.kind, payload(t))] = t
-            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
-            for fut in done:
-                t = running.pop(fut)
-                try:
-                    results[t.key], t.seconds = fut.result()
-                except Exception as exc:  # noqa: BLE001 - e.g. a worker killed
-                    results[t.key] = _failed(t, exc)
-                on_done(t)
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
-    return results
-
-
-def _init_worker() -> None:
-    """A report worker: interrupts end it at once and quietly, and its BLAS runs on one
-    thread.
-
-    The parent handles the interrupt (it stops the workers and leaves no half-written
-    PDF); a worker forked from a CLI would otherwise run the CLI's inherited handler and
-    print a traceback while it waits for work.  The workers already fill the cores, and
-    OpenBLAS's own threads on the analyses' small matrices only competed with them (10 %
-    more CPU for the same work, measured).
-    """
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(ValueError, OSError):
-            signal.signal(sig, signal.SIG_DFL)
-    try:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(limits=1)
-    except Exception:  # noqa: BLE001 - a speed setting; the work is the same without it
-        pass
-
-
-def _failed(t: _Task, exc: BaseException) -> Any:
-    msg = f"{type(exc).__name__}: {exc}"
-    if t.kind == "run":
-        from tiltalloc.analysis import metrics as M
-
-        sp = t.payload
-        return RunOutcome(sp, M.failed_metrics(str(sp.scenario), sp.name,
-                                               float(sp.duration or 0.0), msg))
-    if t.kind == "job":
-        return {"ok": False, "error": msg, "call": t.label}
-    return None
-
-
 # --- the document -------------------------------------------------------------------------
 
 def _date_markup(d: _dt.datetime) -> str:
@@ -378,7 +157,7 @@ def _title_page(info: dict[str, Any], pages: list[Page]) -> str:
     runs = {}
     for p in pages:
         for label, spec in p.runs:
-            runs.setdefault(_run_key(spec), (p, label, spec))
+            runs.setdefault(run_key(spec), (p, label, spec))
     by_scen: dict[str, list[str]] = {}
     for _, label, spec in runs.values():
         by_scen.setdefault(spec.scenario, []).append(f"{label} {spec.duration:g} s")
@@ -568,22 +347,22 @@ def _build(out: Path, quick: bool, bar: _Progress, workers: int | None, say, png
     date, from_sde = source_date()
     cfg = ReportConfig(quick=quick, deterministic=from_sde)
     pages = collect_pages(cfg)
-    tasks = _tasks(pages)
+    tasks = tasks_of(pages)
     bar.total(len(tasks) + 1)
     times: dict[str, float] = {"plan": time.perf_counter() - t_start}
     busy: dict[str, float] = {"run": 0.0, "job": 0.0, "figure": 0.0}
 
-    def done(t: _Task) -> None:
+    def done(t: Task) -> None:
         busy[t.kind] += t.seconds  # time inside the tasks, summed over the workers
         times[f"done_{t.kind}"] = time.perf_counter() - t_start  # last one finished at
         bar.step(t.label)
 
     n = default_workers(len(tasks)) if workers is None else max(1, int(workers))
     t0 = time.perf_counter()
-    results = _execute(tasks, cfg, n, done, times)
+    results = execute(tasks, cfg, n, done, times)
     times["work"] = time.perf_counter() - t0
 
-    datas = {p.key: _page_data(p, cfg, results) for p in pages}
+    datas = {p.key: page_data(p, cfg, results) for p in pages}
     for d in datas.values():
         d.report = datas
     bar.note("typesetting")

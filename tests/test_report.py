@@ -15,6 +15,7 @@ from tiltalloc.cli import main
 from tiltalloc.reports import findings as FND
 from tiltalloc.reports import pages as PG
 from tiltalloc.reports import report as R
+from tiltalloc.reports import tasks as RT
 from tiltalloc.reports import typeset as TS
 
 EPOCH = "1700000000"  # 2023-11-14 22:13:20 UTC
@@ -265,10 +266,10 @@ def test_number_formats():
 
 
 def _small_plan(monkeypatch, analyses):
-    full = R.plan
-    monkeypatch.setattr(R, "plan", lambda quick=False: full(True)[:1])
-    monkeypatch.setattr(R, "analysis_plan", lambda quick=False: analyses)
-    monkeypatch.setattr(R, "sweep_plan", lambda quick=False: [])
+    full = PG.plan
+    monkeypatch.setattr(PG, "plan", lambda quick=False: full(True)[:1])
+    monkeypatch.setattr(PG, "analysis_plan", lambda quick=False: analyses)
+    monkeypatch.setattr(PG, "sweep_plan", lambda quick=False: [])
     monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)  # no speed measurement
 
 
@@ -342,7 +343,7 @@ def test_unwritable_output_fails_before_any_simulation(monkeypatch, tmp_path, ca
     def boom(*a, **k):
         raise AssertionError("simulated although the output path is bad")
 
-    monkeypatch.setattr(R, "execute_run", boom)
+    monkeypatch.setattr(RT, "execute_run", boom)
     assert main(["report", "--out", str(tmp_path / "no" / "dir" / "r.pdf")]) == 2
     assert "cannot write" in capsys.readouterr().err
     assert main(["report", "--out", str(tmp_path)]) == 2  # a directory

@@ -269,7 +269,9 @@ def test_bad_spec_exits_2_with_one_line(tmp_path, capsys, text, words):
 
 
 def test_unreachable_scheduler_exits_2_in_time(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(S, "CONNECT_TIMEOUT", 1.5)
+    from tiltalloc.alloc import engine
+
+    monkeypatch.setattr(engine, "CONNECT_TIMEOUT", 1.5)  # where the engine reads it
     spec = tmp_path / "s.toml"
     spec.write_text('scenario = "fl3"\nallocators = ["pinv"]\n')
     addr = f"tcp://127.0.0.1:{_free_port()}"

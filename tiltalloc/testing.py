@@ -414,12 +414,12 @@ def random_starts(scenario, count: int = STARTS, seed: int = 0,
 
 
 def _sweep_execute():
-    """The sweep engine's ``execute`` where this tiltalloc has one (else None)."""
+    """The engine's ``execute`` where this tiltalloc has one (else None)."""
     try:
-        from tiltalloc.analysis import sweep
+        from tiltalloc.alloc import engine
     except ImportError:
         return None
-    return getattr(sweep, "execute", None)
+    return getattr(engine, "execute", None)
 
 
 def _one_start(i: int, scenario, allocator, overrides: dict[str, Any], duration: float,

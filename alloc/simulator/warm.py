@@ -4,8 +4,11 @@ Every loop has its own kernel (:func:`.integrator.kernels`), and numba compiles 
 seconds (5-9 s on the reference machine), one at a time per process.  A job that runs
 several loops -- the report, a comparison -- would compile them one after the other at its
 first runs.  :func:`warm_kernels` compiles the kernels that are not in numba's on-disk cache
-yet in forked processes, up to ``processes`` at once, then loads them all here, so that
-processes forked afterwards inherit them.  With everything cached it only loads.
+yet in forked processes of the engine (:mod:`tiltalloc.alloc.engine`, ``"processes"``), up
+to ``processes`` at once, then loads them all here, so that processes forked afterwards
+inherit them.  With everything cached it only loads.  An interrupt ends the compiling
+processes at once (the engine's interrupt policy); what they cached is whole or absent
+(numba writes its cache files atomically).
 
 A warm-up that fails is harmless: the run that needs the kernel compiles it again and
 reports its own error.
@@ -13,14 +16,13 @@ reports its own error.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
-import signal
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from .. import engine as E
 from ..allocators import kernel as K
 from ..loops import dispatch as D
 from . import integrator as I
@@ -72,12 +74,7 @@ def _do(kind: str, scenario: Any) -> None:
         pass
 
 
-def _child(units: Sequence[tuple[str, Any]], forked: bool = False) -> None:
-    if forked:
-        # an interrupt is the parent's to handle, and its SIGTERM ends this process quietly
-        # (not the handler a CLI may have installed before the fork)
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+def _child(units: Sequence[tuple[str, Any]]) -> None:
     for kind, sc in units:
         _do(kind, sc)
 
@@ -96,8 +93,8 @@ def warm_kernels(scenarios: Iterable[Any], *, closed_loop: bool = True,
     units = [(k, sc) for k in kinds for sc in seen.values()]
     cold = [u for u in units if not all(_cached(d) for d in _dispatchers(*u))]
     info = WarmUp([f"{k} {sc.loop.name}" for k, sc in cold])
-    limit = processes or os.cpu_count() or 1
-    if limit > 1 and len(cold) > 1 and "fork" in mp.get_all_start_methods():
+    limit = processes or E.default_workers()
+    if limit > 1 and len(cold) > 1 and E.forks():
         first = next((u for u in cold if u[0] == "closed"), None)
         if first is not None:
             # every closed-loop unit needs the allocator: compiled here first, not in each
@@ -111,20 +108,12 @@ def warm_kernels(scenarios: Iterable[Any], *, closed_loop: bool = True,
             i = load.index(min(load))
             share[i].append(u)
             load[i] += _COST[u[0]]
-        ctx = mp.get_context("fork")
-        children = [ctx.Process(target=_child, args=(s, True), daemon=True)
-                    for s in share[1:] if s]
-        for p in children:
-            p.start()
-        try:
+        rest = [s for s in share[1:] if s]
+        with E.Engine(E.PROCESSES, workers=len(rest)) as eng:
+            futures = [eng.submit(_child, s) for s in rest]
             _child(share[0])
-        except BaseException:
-            for p in children:
-                p.terminate()
-            raise
-        finally:
-            for p in children:
-                p.join()
+            for f in futures:
+                f.result()
     for u in units:  # load what the children compiled (and anything still missing)
         _do(*u)
     info.seconds = time.perf_counter() - t0
