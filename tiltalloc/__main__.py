@@ -1,7 +1,5 @@
 """``python -m tiltalloc``: the command line."""
 
-import sys
+from tiltalloc.cli import run
 
-from tiltalloc.cli import main
-
-sys.exit(main())
+run()

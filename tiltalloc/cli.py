@@ -2,8 +2,9 @@
 
 Bad input exits with status 2 and one line saying what is wrong and what is accepted; a run
 that stops on a numerical failure exits with status 1 after writing what it has.  SIGINT and
-SIGTERM end any command alike: child processes are stopped, every output is either complete
-or absent, and the exit status is 130 or 143 with the one line ``tiltalloc: interrupted``.
+SIGTERM end any command alike: the engine ends the worker processes it started
+(:mod:`tiltalloc.alloc.engine`), every output is either complete or absent, and the exit
+status is 130 or 143 with the one line ``tiltalloc: interrupted``.
 A closed standard output (``| head``) ends the command quietly.  This is the top layer:
 ``compare``, ``sweep`` and ``analyze`` come from :mod:`tiltalloc.analysis`, ``report`` from
 :mod:`tiltalloc.reports`, each imported only when its command runs.
@@ -16,12 +17,11 @@ import contextlib
 import os
 import signal
 import sys
-import time
 from collections.abc import Sequence
 
 from .alloc.errors import ConfigError, TiltallocError, shorten
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "run", "build_parser"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -289,72 +289,36 @@ class _Signals:
         return False
 
 
-def _descendants(pid: int) -> list[int]:
-    """Every process below ``pid`` (Linux /proc; elsewhere multiprocessing's children)."""
-    try:
-        entries = os.listdir("/proc")
-    except OSError:
-        import multiprocessing
+def run() -> None:
+    """The process entry point (``tiltalloc``, ``python -m tiltalloc``): :func:`main`, then
+    exit.  After an interrupt the exit skips the interpreter's teardown: with numba, SciPy
+    and Dask loaded, finalising their modules took about 1 s (measured), the larger part of
+    the 2 s an interrupted command has to end in.  Nothing is lost: by then the engine has
+    ended its workers, every output is complete or removed, and the atexit handlers and
+    the buffered output are run and flushed first."""
+    rc = main()
+    if rc in (128 + signal.SIGINT, 128 + signal.SIGTERM):
+        import atexit
 
-        return [p.pid for p in multiprocessing.active_children()]
-    parent: dict[int, int] = {}
-    for name in entries:
-        if not name.isdigit():
-            continue
-        try:
-            with open(f"/proc/{name}/stat") as fh:
-                parent[int(name)] = int(fh.read().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        kids = [c for c, pp in parent.items() if pp == p]
-        out += kids
-        todo += kids
-    return out
+        with contextlib.suppress(BaseException):
+            atexit._run_exitfuncs()
+        _stop_resource_tracker()
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(BaseException):
+                stream.flush()
+        os._exit(rc)
+    sys.exit(rc)
 
 
-def _stop_children(grace: float = 3.0) -> None:
-    """Stop every process this command started (whatever engine started them): SIGTERM,
-    then SIGKILL after ``grace`` seconds; reap our own children."""
-    me = os.getpid()
-    kids = _descendants(me)
-    if not kids:
-        return
-    for k in kids:
-        with contextlib.suppress(OSError):
-            os.kill(k, signal.SIGTERM)
-    deadline = time.monotonic() + grace
-    while time.monotonic() < deadline:
-        _reap()
-        alive = [k for k in kids if _alive(k)]
-        if not alive:
-            return
-        time.sleep(0.05)
-    for k in kids:
-        with contextlib.suppress(OSError):
-            os.kill(k, signal.SIGKILL)
-    time.sleep(0.05)
-    _reap()
-
-
-def _reap() -> None:
-    with contextlib.suppress(ChildProcessError, OSError):
-        while os.waitpid(-1, os.WNOHANG)[0] > 0:
-            pass
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        try:
-            os.kill(pid, 0)
-        except OSError:
-            return False
-        return True
+def _stop_resource_tracker() -> None:
+    """End and reap multiprocessing's resource tracker (started by the spawned Dask workers)
+    before exiting: left to notice the exit itself, it ends after this process and stays a
+    zombie of its adoptive parent for a while (1-2 s under load, measured)."""
+    rt = sys.modules.get("multiprocessing.resource_tracker")
+    tracker = getattr(rt, "_resource_tracker", None)
+    if tracker is not None and getattr(tracker, "_fd", None) is not None:
+        with contextlib.suppress(Exception):
+            tracker._stop()  # private, but the only way to close and reap it
 
 
 def _quiet_stdout() -> None:
@@ -384,10 +348,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise
             rc = -1  # the interrupt surfaced as another error (e.g. zlib.error in a writer)
         if rc == -1 or sigs.received is not None:
-            # interrupted, or an interrupt a library swallowed: stop what we started, and
-            # exit as interrupted (outputs are complete or absent: the writers are atomic)
-            with contextlib.suppress(KeyboardInterrupt):
-                _stop_children()
+            # interrupted, or an interrupt a library swallowed: exit as interrupted.  The
+            # engine has ended its workers on the way out (tiltalloc.alloc.engine), and
+            # outputs are complete or absent (the writers are atomic)
             sig = sigs.received or signal.SIGINT
             with contextlib.suppress(Exception):
                 print("tiltalloc: interrupted", file=sys.stderr)
