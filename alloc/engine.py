@@ -62,6 +62,7 @@ __all__ = ["Engine", "execute", "default_workers", "worker_setup", "check_schedu
 INPROCESS = "inprocess"
 PROCESSES = "processes"
 LOCAL = "local"
+_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 #: estimated compute time [s] under which work runs in this process: starting a LocalCluster
 #: of two workers and loading the kernels in each took about 5 s on a 2-core machine
 IN_PROCESS_SECONDS = 5.0
@@ -105,10 +106,15 @@ def placement(scheduler: str | None, seconds: float, workers: int | None = None)
 
 def worker_setup() -> None:
     """The worker policy, run first in every worker process: SIGINT ignored, SIGTERM at its
-    default action (see the module docstring), BLAS on one thread."""
+    default action (see the module docstring), BLAS on one thread.
+
+    A worker starts with both signals blocked (the engine blocks them in the thread that
+    forks or spawns it), so that none reaches it before this: a SIGTERM that came
+    meanwhile ends it now, a SIGINT is dropped."""
     with contextlib.suppress(ValueError, OSError):  # not the main thread
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
     try:
         from threadpoolctl import threadpool_limits
 
@@ -222,20 +228,45 @@ class Engine:
 
             # what the cluster starts, known even when an interrupt cuts its start short
             self._before = (set(mp.active_children()), set(SpecCluster._instances))
+            started: dict[str, Any] = {}
+
+            def start() -> None:
+                # in a thread that never takes SIGINT or SIGTERM: the threads Dask starts
+                # from it inherit its signal mask, and through fork and exec so do the
+                # worker processes they spawn -- a Ctrl-C meant for the parent cannot
+                # reach a worker before its preload ignores SIGINT (no traceback)
+                signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
+                try:
+                    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                        # dashboard off; the scheduler's small HTTP server (health,
+                        # metrics) on a free port, not on 8787 where another cluster may
+                        # sit and warn
+                        cluster = LocalCluster(
+                            n_workers=self.workers, threads_per_worker=1, processes=True,
+                            dashboard_address=None,
+                            scheduler_kwargs={"dashboard_address": ":0"},
+                            preload=[__name__],
+                            # CRITICAL, not ERROR: a worker whose heartbeat meets the
+                            # scheduler already closed (an interrupt, under load) logs an
+                            # ERROR with a traceback; what matters (a task that failed, a
+                            # worker lost for good) reaches the caller through the futures
+                            silence_logs=logging.CRITICAL)
+                    started["cluster"] = cluster
+                    started["client"] = Client(cluster)
+                except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+                    started["error"] = exc
+
+            import threading
+
+            thread = threading.Thread(target=start, name="tiltalloc-engine-start",
+                                      daemon=True)
             try:
-                with dask.config.set(LOCAL_CLUSTER_CONFIG):
-                    # dashboard off; the scheduler's small HTTP server (health, metrics) on
-                    # a free port, not on 8787 where another cluster may sit and warn
-                    self._cluster = LocalCluster(
-                        n_workers=self.workers, threads_per_worker=1, processes=True,
-                        dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
-                        preload=[__name__],
-                        # CRITICAL, not ERROR: a worker whose heartbeat meets the scheduler
-                        # already closed (an interrupt, under load) logs an ERROR with a
-                        # traceback; what matters (a task that failed, a worker lost for
-                        # good) reaches the caller through the futures
-                        silence_logs=logging.CRITICAL)
-                self._client = Client(self._cluster)
+                thread.start()
+                thread.join()  # an interrupt here leaves the start half done: aborted below
+                self._cluster = started.get("cluster")
+                self._client = started.get("client")
+                if "error" in started:
+                    raise started["error"]
             except BaseException:
                 self._abort_dask()
                 raise
@@ -313,7 +344,14 @@ class Engine:
                 fut.set_exception(exc)
             return fut
         if self.kind == PROCESSES:
-            return self._pool.submit(fn, *args)
+            # the pool forks its workers in this call: with the signals blocked meanwhile,
+            # a worker cannot run this process's handlers before worker_setup (the parent
+            # gets any signal that came as soon as the call returns)
+            old = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
+            try:
+                return self._pool.submit(fn, *args)
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
         return self._client.submit(fn, *args, pure=False)
 
     def wait(self, futures: Iterable[Any]) -> set:
