@@ -68,8 +68,14 @@ _SIGNALS = {signal.SIGINT, signal.SIGTERM}
 IN_PROCESS_SECONDS = 5.0
 #: time [s] allowed to reach an external scheduler
 CONNECT_TIMEOUT = 10.0
-#: time [s] a normal (not interrupted) close of a cluster may take
+#: time [s] a normal (not interrupted) close of a cluster may take, and an interrupted one
+#: (its workers killed already: a cluster cut short in its start waits for this)
 _CLOSE_TIMEOUT = 5.0
+_ABORT_TIMEOUT = 0.3
+#: the longest the main thread sleeps in a wait [s].  A signal may be delivered to any
+#: thread that does not block it; its Python handler runs in the main thread only when that
+#: thread next runs, so every wait here wakes this often to let it (and ends within 2 s)
+_POLL = 0.1
 
 #: Dask settings of the embedded LocalCluster.  No dashboard, so no use for the workers'
 #: statistical profiler (a thread that samples the task's stack every 10 ms).  The nanny's
@@ -108,9 +114,10 @@ def worker_setup() -> None:
     """The worker policy, run first in every worker process: SIGINT ignored, SIGTERM at its
     default action (see the module docstring), BLAS on one thread.
 
-    A worker starts with both signals blocked (the engine blocks them in the thread that
-    forks or spawns it), so that none reaches it before this: a SIGTERM that came
-    meanwhile ends it now, a SIGINT is dropped."""
+    A worker starts with SIGINT blocked (a forked one with SIGTERM too: it inherits this
+    process's handlers), because the engine blocks them in the thread that forks or spawns
+    it, so that no Ctrl-C reaches it before this: a SIGINT that came meanwhile is dropped,
+    a SIGTERM ends it now."""
     with contextlib.suppress(ValueError, OSError):  # not the main thread
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -231,11 +238,12 @@ class Engine:
             started: dict[str, Any] = {}
 
             def start() -> None:
-                # in a thread that never takes SIGINT or SIGTERM: the threads Dask starts
-                # from it inherit its signal mask, and through fork and exec so do the
-                # worker processes they spawn -- a Ctrl-C meant for the parent cannot
-                # reach a worker before its preload ignores SIGINT (no traceback)
-                signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
+                # in a thread that never takes SIGINT: the threads Dask starts from it
+                # inherit its signal mask, and through fork and exec so do the worker
+                # processes they spawn -- a Ctrl-C meant for the parent cannot reach a
+                # worker before its preload ignores SIGINT (no traceback).  SIGTERM stays
+                # deliverable: it ends a starting worker quietly (no Python handler yet)
+                signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
                 try:
                     with dask.config.set(LOCAL_CLUSTER_CONFIG):
                         # dashboard off; the scheduler's small HTTP server (health,
@@ -257,12 +265,18 @@ class Engine:
                     started["error"] = exc
 
             import threading
+            from multiprocessing import resource_tracker
 
+            # started here, not by the first spawn in Dask's thread: its launch unblocks
+            # SIGINT and SIGTERM in the launching thread, and the workers spawned after it
+            # would take a Ctrl-C while Python starts (a traceback)
+            resource_tracker.ensure_running()
             thread = threading.Thread(target=start, name="tiltalloc-engine-start",
                                       daemon=True)
             try:
                 thread.start()
-                thread.join()  # an interrupt here leaves the start half done: aborted below
+                while thread.is_alive():  # an interrupt here leaves the start half done
+                    thread.join(_POLL)
                 self._cluster = started.get("cluster")
                 self._client = started.get("client")
                 if "error" in started:
@@ -297,7 +311,7 @@ class Engine:
         logging.getLogger("asyncio").setLevel(logging.CRITICAL)  # "never retrieved"
         before = self._before
         if before is None:
-            self._close_dask(1.0)
+            self._close_dask(_ABORT_TIMEOUT)
             return
         import multiprocessing as mp
 
@@ -308,19 +322,31 @@ class Engine:
             for nanny in list(getattr(cl, "workers", {}).values()):
                 with contextlib.suppress(Exception):
                     nanny.close_gracefully()  # a worker that dies now is not restarted
-        procs = [p for p in mp.active_children() if p not in before[0]]
-        for p in procs:
-            with contextlib.suppress(Exception):
-                p.kill()
+        killed: dict[Any, None] = {}
+
+        def kill_new() -> None:
+            for p in mp.active_children():
+                if p not in before[0] and p not in killed:
+                    killed[p] = None
+                    with contextlib.suppress(Exception):
+                        p.kill()
+
+        kill_new()
         if self._cluster is None and clusters:
             self._cluster = next(iter(clusters))
-        self._close_dask(1.0)
+        self._close_dask(_ABORT_TIMEOUT)
         for cl in clusters:  # closed, or too broken to close: not again at exit
             SpecCluster._instances.discard(cl)
+        # a worker whose spawn was under way meanwhile appears only now: a few rounds, so
+        # that none outlives this (each join also reaps: no zombie left to an adopter)
         deadline = time.monotonic() + 1.0
-        for p in procs:  # reaped here, not left as zombies to whoever adopts them
-            with contextlib.suppress(Exception):
-                p.join(max(0.0, deadline - time.monotonic()))
+        for _ in range(3):
+            kill_new()
+            for p in killed:
+                with contextlib.suppress(Exception):
+                    p.join(max(0.0, deadline - time.monotonic()))
+            time.sleep(0.02)
+        kill_new()
 
     def _close_dask(self, timeout: float) -> None:
         if self._client is not None:
@@ -357,11 +383,27 @@ class Engine:
     def wait(self, futures: Iterable[Any]) -> set:
         """Block until at least one of ``futures`` is done; the done ones."""
         futures = list(futures)
-        if self.kind == "dask":
-            from distributed import wait
+        while True:
+            if self.kind == "dask":
+                from distributed import wait
 
-            return set(wait(futures, return_when="FIRST_COMPLETED").done)
-        return set(cf.wait(futures, return_when=cf.FIRST_COMPLETED).done)
+                try:
+                    done = wait(futures, timeout=_POLL, return_when="FIRST_COMPLETED").done
+                except TimeoutError:
+                    done = ()
+            else:
+                done = cf.wait(futures, timeout=_POLL, return_when=cf.FIRST_COMPLETED).done
+            if done or not futures:
+                return set(done)
+
+    def gather(self, futures: Iterable[Any]) -> list:
+        """The results of ``futures``, in order, once all are done (an exception raised
+        by a task is raised here)."""
+        futures = list(futures)
+        pending = set(futures)
+        while pending:
+            pending -= self.wait(pending)
+        return [f.result() for f in futures]
 
     def cancel(self, futures: Iterable[Any]) -> None:
         futures = list(futures)
@@ -394,7 +436,7 @@ class Engine:
             if abort:
                 self._abort_dask()
             else:
-                self._close_dask(1.0 if abort else _CLOSE_TIMEOUT)
+                self._close_dask(_ABORT_TIMEOUT if abort else _CLOSE_TIMEOUT)
 
     def __enter__(self) -> Engine:
         return self
@@ -509,7 +551,8 @@ def execute(fn: Callable, tasks: Iterable[tuple], on_result: Callable[[tuple, An
                 eng.cancel(flight)
                 raise
             if thread is not None:
-                thread.join()
+                while thread.is_alive():
+                    thread.join(_POLL)
                 if "error" in side:
                     raise side["error"]
             return eng.where

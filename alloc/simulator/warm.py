@@ -112,8 +112,7 @@ def warm_kernels(scenarios: Iterable[Any], *, closed_loop: bool = True,
         with E.Engine(E.PROCESSES, workers=len(rest)) as eng:
             futures = [eng.submit(_child, s) for s in rest]
             _child(share[0])
-            for f in futures:
-                f.result()
+            eng.gather(futures)
     for u in units:  # load what the children compiled (and anything still missing)
         _do(*u)
     info.seconds = time.perf_counter() - t0
