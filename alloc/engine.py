@@ -36,7 +36,11 @@ engine cancels what is in flight and ends its own workers at once: the pool's pr
 and the LocalCluster's worker processes are killed (they hold no output: results come back
 to the parent, which writes every file atomically), then the pool is reaped and the
 cluster closed in order (client, then cluster) with its logs at CRITICAL, so that nothing
-prints a traceback.  Nothing else is needed to leave no process behind.
+prints a traceback.  Nothing else is needed to leave no process behind.  Two details make
+it hold under load: a worker is born with SIGINT blocked (the engine forks or starts the
+cluster from a thread that blocks it), so that not even a Ctrl-C during its start-up
+reaches it; and no wait of the main thread sleeps longer than 0.1 s, because a signal may
+land in another thread and its handler runs only when the main thread next runs.
 """
 
 from __future__ import annotations
@@ -56,8 +60,8 @@ from typing import Any
 from .errors import ConfigError
 
 __all__ = ["Engine", "execute", "default_workers", "worker_setup", "check_scheduler",
-           "dask_setup", "placement", "forks", "INPROCESS", "PROCESSES", "LOCAL", "CONNECT_TIMEOUT",
-           "LOCAL_CLUSTER_CONFIG", "IN_PROCESS_SECONDS"]
+           "dask_setup", "placement", "forks", "INPROCESS", "PROCESSES", "LOCAL",
+           "CONNECT_TIMEOUT", "LOCAL_CLUSTER_CONFIG", "IN_PROCESS_SECONDS"]
 
 INPROCESS = "inprocess"
 PROCESSES = "processes"

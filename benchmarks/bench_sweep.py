@@ -48,7 +48,8 @@ def baseline(spec) -> tuple[float, float, int, float, float]:
     both) over the runs."""
     from tiltalloc.alloc import load_scenario, simulate
     from tiltalloc.analysis import metrics as M
-    from tiltalloc.analysis.sweep import _plan, load_spec
+    from tiltalloc.analysis.sweep import load_spec
+    from tiltalloc.analysis.sweep.plan import _plan
 
     sp = load_spec(spec)
     plan = _plan(json.dumps(sp.to_dict()))
@@ -76,7 +77,8 @@ def engine(spec, workers: int) -> tuple[float, float, float, float]:
     import dask
     from distributed import Client, LocalCluster
 
-    from tiltalloc.analysis.sweep import LOCAL_CLUSTER_CONFIG, _warm, load_spec, sweep
+    from tiltalloc.analysis.sweep import LOCAL_CLUSTER_CONFIG, load_spec, sweep
+    from tiltalloc.analysis.sweep.plan import warm as _warm
 
     t0 = time.perf_counter()
     with dask.config.set(LOCAL_CLUSTER_CONFIG):  # as the engine's
