@@ -20,7 +20,6 @@ import numpy as np
 
 from .errors import ConfigError, shorten
 from .loops import SATURATION_MODELS, LoopSpec, get_loop
-from .loops import base as L
 from .references import REFERENCE_KINDS, Reference, get_reference_kind
 from .vehicle import Vehicle
 
@@ -460,61 +459,9 @@ class Scenario:
 
     # -- what the compiled loop reads ----------------------------------------------------
     def parameter_vector(self) -> np.ndarray:
-        d = self.data
-        veh = self.vehicle
-        P = np.zeros(L.N_PARAMS)
-        P[L.P_MASS], P[L.P_KF], P[L.P_THETA], P[L.P_R] = veh.mass, veh.k_f, veh.theta, veh.r
-        gains = d["controller"]["gains"]
-        P[L.P_K1:L.P_K1 + len(gains)] = gains
-        lim = d["limits"]
-        P[L.P_WMIN], P[L.P_WMAX] = lim["omega_min"], lim["omega_max"]
-        P[L.P_GAMMA], P[L.P_TILT_RATE] = lim["rate_gain"], lim["tilt_rate"]
-        P[L.P_SAT] = SATURATION_MODELS[d["plant"]["saturation"]]
-        P[L.P_EQ27] = 1.0 if d["controller"]["effectiveness"] == "paper_eq27" else 0.0
-        P[L.P_HOLD1] = d["controller"]["hold_gain"]
-        P[L.P_HOLD2] = d["controller"]["hold_gain2"]
-        P[L.P_CTH], P[L.P_STH] = math.cos(veh.theta), math.sin(veh.theta)
-        self._realism_parameters(P)
-        return P
-
-    def _realism_parameters(self, P: np.ndarray) -> None:
-        from .loops.realism import FAULT_KINDS
-
-        d = self.data
-        pl = self.plant
-        kf = d["plant"]["k_f"] or [d["vehicle"]["k_f"]] * 2
-        P[L.P_PMASS], P[L.P_PKF1], P[L.P_PKF2], P[L.P_PR] = pl.mass, kf[0], kf[1], pl.r
-        P[L.P_PCTH], P[L.P_PSTH] = math.cos(pl.theta), math.sin(pl.theta)
-        mot, fa, c, nz, w = (d["motor"], d["fault"], d["controller"], d["noise"],
-                             d["disturbance"])
-        P[L.P_TAU], P[L.P_MAX_RATE] = mot["time_constant"], mot["max_rate"]
-        P[L.P_FAULT_T], P[L.P_FAULT_P] = fa["time"], fa["propeller"] - 1
-        P[L.P_FAULT_KIND], P[L.P_FAULT_EFF] = FAULT_KINDS[fa["kind"]], fa["effectiveness"]
-        P[L.P_DETECT_T] = fa["time"] + fa["detection_delay"]
-        if c["rate"] > 0:
-            P[L.P_PERIOD] = round(1.0 / (c["rate"] * d["sim"]["dt"]))
-        elif c["sampled"]:
-            P[L.P_PERIOD] = 1
-        P[L.P_DELAY] = c["delay"]
-        P[L.P_N_POS], P[L.P_N_VEL] = nz["position"], nz["velocity"]
-        P[L.P_N_OMEGA], P[L.P_N_TILT], P[L.P_SEED] = nz["omega"], nz["tilt"], nz["seed"]
-        P[L.P_FX], P[L.P_FY] = w["force"]
-        P[L.P_GUST], P[L.P_GUST_W] = w["gust_amplitude"], 2 * math.pi * w["gust_frequency"]
-        motor = mot["time_constant"] > 0
-        fault = math.isfinite(fa["time"])
-        noise = any(nz[k] > 0 for k in ("position", "velocity", "omega", "tilt"))
-        real = motor or (fault and fa["kind"] == "stuck")
-        P[L.P_MOTOR] = motor
-        P[L.P_REAL] = real
-        P[L.P_WIND] = any(w["force"]) or w["gust_amplitude"] > 0
-        P[L.P_NOISE] = noise
-        P[L.P_MEASURE] = real or noise
-        P[L.P_RECX] = motor or math.isfinite(mot["max_rate"]) or fault
-        P[L.P_STEPX] = fault or noise
-        plant = any(d["plant"][k] is not None for k in ("mass", "k_f", "inertia_top",
-                                                       "inertia_bottom", "theta"))
-        P[L.P_ANY] = (plant or motor or fault or noise or bool(P[L.P_WIND])
-                      or math.isfinite(mot["max_rate"]))
+        """The kernels' parameter vector ``P``, packed by the loop (:meth:`LoopSpec.pack`;
+        the layout: :mod:`tiltalloc.alloc.loops.params`)."""
+        return self.loop.pack(self)
 
     def reference_parameters(self) -> np.ndarray:
         """The reference's vector for the compiled loop (``references.kernel``)."""

@@ -22,8 +22,11 @@ kernel per loop against them.  To add a loop: a new module with those functions 
 :class:`~.base.LoopSpec` registered with ``module=__name__``, and its import below.
 """
 
-from .base import (
-    LOOPS,
+from .base import LOOPS, LoopSpec, get_loop, register_loop
+from .fl3 import FL3_SPEC
+from .fl4 import FL4_SPEC
+from .gait import GAIT_SPEC
+from .params import (
     N_PARAMS,
     P_CTH,
     P_EQ27,
@@ -47,19 +50,12 @@ from .base import (
     SAT_CLIP,
     SAT_NONE,
     SATURATION_MODELS,
-    LoopSpec,
-    get_loop,
-    register_loop,
 )
-from .fl3 import FL3_SPEC
-from .fl4 import FL4_SPEC
-from .gait import GAIT_SPEC
 
-Loop = LoopSpec  # the name the first landing used
 # the loops' integer codes (read them from a spec: ``spec.code``)
 FL3, GAIT, FL4 = FL3_SPEC.code, GAIT_SPEC.code, FL4_SPEC.code
 
-__all__ = ["LoopSpec", "Loop", "LOOPS", "get_loop", "register_loop", "SATURATION_MODELS",
+__all__ = ["LoopSpec", "LOOPS", "get_loop", "register_loop", "SATURATION_MODELS",
            "FL3_SPEC", "GAIT_SPEC", "FL4_SPEC", "FL3", "GAIT", "FL4", "N_PARAMS",
            "SAT_NONE", "SAT_CLAMP", "SAT_CLIP",
            # the layout of the parameter vector P the kernels read

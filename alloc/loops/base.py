@@ -5,13 +5,14 @@ indices), its inputs and the CSV columns it adds, how its initial state comes fr
 scenario's ``[initial]`` table, and which scenario keys it reads.  Its compiled functions
 live beside it in the loop's module (:attr:`LoopSpec.module`).
 
-The kernels take the scenario as a flat vector ``P`` whose layout is fixed by the ``P_*``
-indices below (built by :meth:`tiltalloc.alloc.scenario.Scenario.parameter_vector`), and the
-reference as its own vector ``RP`` (:mod:`tiltalloc.alloc.references.kernel`).
+The kernels take the scenario as a flat vector ``P`` whose layout and packing are in
+:mod:`tiltalloc.alloc.loops.params` (each loop's ``pack(scenario)``, :meth:`LoopSpec.pack`),
+and the reference as its own vector ``RP`` (:mod:`tiltalloc.alloc.references.kernel`).
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,35 +22,12 @@ import numpy as np
 from .._jit import inlined
 from ..errors import ConfigError
 from ..references import kernel as RK
+from .params import P_CTH, P_KF, P_MASS, P_SAT, P_STH, P_WMAX, P_WMIN, SAT_CLIP
 
-__all__ = ["LoopSpec", "LOOPS", "register_loop", "get_loop", "SATURATION_MODELS",
-           "SAT_NONE", "SAT_CLAMP", "SAT_CLIP", "N_PARAMS", "MOTOR_STATES"]
+__all__ = ["LoopSpec", "LOOPS", "register_loop", "get_loop", "MOTOR_STATES"]
 
 #: names of the two states a motor lag (``motor.time_constant > 0``) appends to a loop's state
 MOTOR_STATES = ("omega1", "omega2")
-
-# --- layout of the parameter vector P ------------------------------------------------------
-P_MASS, P_KF, P_THETA, P_R = 0, 1, 2, 3
-P_K1, P_K2, P_K3, P_K4 = 6, 7, 8, 9
-P_WMIN, P_WMAX, P_GAMMA, P_SAT, P_EQ27 = 10, 11, 12, 13, 14
-P_HOLD1, P_HOLD2, P_TILT_RATE = 15, 16, 17
-P_CTH, P_STH = 18, 19  # cos(theta), sin(theta), precomputed for the hot path
-# the plant's own model ([plant] overrides; equal to the controller's [vehicle] by default)
-P_PMASS, P_PKF1, P_PKF2, P_PR, P_PCTH, P_PSTH = 20, 21, 22, 23, 24, 25
-# motors, faults, sampling, noise, wind (alloc/loops/realism.py; all off by default)
-P_TAU, P_MAX_RATE = 26, 27
-P_FAULT_T, P_FAULT_P, P_FAULT_KIND, P_FAULT_EFF, P_DETECT_T = 28, 29, 30, 31, 32
-P_PERIOD, P_DELAY = 33, 34  # controller period in integration steps (0: continuous), delay
-P_N_POS, P_N_VEL, P_N_OMEGA, P_N_TILT, P_SEED = 35, 36, 37, 38, 39
-P_FX, P_FY, P_GUST, P_GUST_W = 40, 41, 42, 43
-# flags (1.0 on) that keep every feature's work out of the hot path while it is off
-P_MOTOR, P_REAL, P_WIND, P_NOISE, P_MEASURE, P_RECX, P_STEPX = 44, 45, 46, 47, 48, 49, 50
-P_ANY = 51  # any realism feature on: the loops take their realism path (else the paper's)
-N_PARAMS = 64
-
-SAT_NONE, SAT_CLAMP, SAT_CLIP = 0, 1, 2
-SATURATION_MODELS = {"none": SAT_NONE, "clamp": SAT_CLAMP, "clip": SAT_CLIP}
-
 
 @dataclass(frozen=True)
 class LoopSpec:
@@ -126,6 +104,11 @@ class LoopSpec:
         (the speed names without their propeller number)."""
         k = self.split_order
         return (["d" * i + "omega" for i in range(k)], ["d" * i + "alpha" for i in range(k)])
+
+    def pack(self, scenario: Any) -> np.ndarray:
+        """The kernels' parameter vector ``P`` of ``scenario`` (the loop module's ``pack``;
+        the layout: :mod:`tiltalloc.alloc.loops.params`)."""
+        return importlib.import_module(self.module).pack(scenario)
 
     def initial_values(self, s: np.ndarray) -> dict[str, Any]:
         """The ``[initial]`` table whose :meth:`initial_state` is ``s`` (its inverse)."""

@@ -26,8 +26,19 @@ import numpy as np
 
 from .._jit import hot, inlined
 from ..references import kernel as RK
+from . import params as PV
 from . import realism as RL
 from .base import (
+    LoopSpec,
+    effective_q,
+    flush_denormals,
+    planar_motion,
+    register_loop,
+    remember_mid_line,
+    speed_at_limit,
+    thrust_columns,
+)
+from .params import (
     P_ANY,
     P_GAMMA,
     P_HOLD1,
@@ -43,14 +54,6 @@ from .base import (
     P_WMAX,
     P_WMIN,
     SAT_CLAMP,
-    LoopSpec,
-    effective_q,
-    flush_denormals,
-    planar_motion,
-    register_loop,
-    remember_mid_line,
-    speed_at_limit,
-    thrust_columns,
 )
 
 CODE = 0
@@ -62,6 +65,16 @@ FL3_SPEC = register_loop(LoopSpec(
     initial_keys=("position", "velocity", "omega", "alpha"),
     reference_order=3, tilt_scheduled=False, split_order=1,
     description="third-derivative FL, inputs (omega1', omega2', alpha') (paper eq. 7-14)"))
+
+
+def pack(scenario) -> np.ndarray:
+    """The parameter vector FL3's kernels read: the shared entries, the three gains, the rate
+    bounds and the null-space hold gain (``controller.hold_gain``)."""
+    P = PV.pack_shared(scenario, PV.new_vector())
+    PV.pack_gains(scenario, P)
+    PV.pack_rate_limits(scenario, P)
+    P[P_HOLD1] = scenario.data["controller"]["hold_gain"]
+    return RL.pack_realism(scenario, P)
 
 W1, W2, ALPHA = 4, 5, 6
 

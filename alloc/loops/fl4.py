@@ -23,8 +23,19 @@ import numpy as np
 
 from .._jit import hot, inlined
 from ..references import kernel as RK
+from . import params as PV
 from . import realism as RL
 from .base import (
+    LoopSpec,
+    effective_q,
+    flush_denormals,
+    planar_motion,
+    register_loop,
+    remember_mid_line,
+    speed_at_limit,
+    thrust_columns,
+)
+from .params import (
     P_ANY,
     P_EQ27,
     P_GAMMA,
@@ -43,14 +54,6 @@ from .base import (
     P_WMAX,
     P_WMIN,
     SAT_CLAMP,
-    LoopSpec,
-    effective_q,
-    flush_denormals,
-    planar_motion,
-    register_loop,
-    remember_mid_line,
-    speed_at_limit,
-    thrust_columns,
 )
 
 CODE = 2
@@ -63,6 +66,18 @@ FL4_SPEC = register_loop(LoopSpec(
     initial_keys=("position", "velocity", "omega", "domega", "alpha", "dalpha"),
     reference_order=4, tilt_scheduled=False, split_order=2,
     description="fourth-derivative FL, inputs (omega1'', omega2'', alpha'') (paper eq. 21-29)"))
+
+
+def pack(scenario) -> np.ndarray:
+    """The parameter vector FL4's kernels read: the shared entries, the four gains, the rate
+    bounds, the effectiveness (exact, or the paper's eq. 27) and the two hold gains."""
+    c = scenario.data["controller"]
+    P = PV.pack_shared(scenario, PV.new_vector())
+    PV.pack_gains(scenario, P)
+    PV.pack_rate_limits(scenario, P)
+    P[P_EQ27] = 1.0 if c["effectiveness"] == "paper_eq27" else 0.0
+    P[P_HOLD1], P[P_HOLD2] = c["hold_gain"], c["hold_gain2"]
+    return RL.pack_realism(scenario, P)
 
 W1, W2, DW1, DW2, ALPHA, DALPHA = 4, 5, 6, 7, 8, 9
 

@@ -13,25 +13,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .._jit import hot, inlined
 from ..references import kernel as RK
+from . import params as PV
 from . import realism as RL
-from .base import (
-    P_ANY,
-    P_K1,
-    P_K2,
-    P_PR,
-    P_R,
-    P_REAL,
-    P_SAT,
-    P_WMAX,
-    P_WMIN,
-    SAT_NONE,
-    LoopSpec,
-    flush_denormals,
-    register_loop,
-    thrust_columns,
-)
+from .base import LoopSpec, flush_denormals, register_loop, thrust_columns
+from .params import P_ANY, P_K1, P_K2, P_PR, P_R, P_REAL, P_SAT, P_WMAX, P_WMIN, SAT_NONE
 
 CODE = 1
 GAIT_SPEC = register_loop(LoopSpec(
@@ -42,6 +31,14 @@ GAIT_SPEC = register_loop(LoopSpec(
     initial_keys=("position", "velocity"),
     reference_order=2, tilt_scheduled=True,
     description="gait plan, alpha = beta(t)/(1-r) prescribed, inputs omega^2 (paper eq. 18-20)"))
+
+
+def pack(scenario) -> np.ndarray:
+    """The parameter vector the gait plan's kernels read: the shared entries and the two
+    gains (the tilt is prescribed: no rate bounds, no hold gains)."""
+    P = PV.pack_shared(scenario, PV.new_vector())
+    PV.pack_gains(scenario, P)
+    return RL.pack_realism(scenario, P)
 
 
 @inlined

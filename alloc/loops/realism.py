@@ -33,7 +33,9 @@ import math
 import numpy as np
 
 from .._jit import hot, inlined
-from .base import (
+from . import params as L
+from .base import effective_q
+from .params import (
     P_DELAY,
     P_DETECT_T,
     P_FAULT_EFF,
@@ -61,14 +63,56 @@ from .base import (
     P_SEED,
     P_TAU,
     P_WIND,
-    effective_q,
 )
 
-__all__ = ["new_state", "FAULT_KINDS", "N_X_HEAD", "X_FAULT_ON", "X_DETECTED", "X_STUCK",
-           "X_CE1", "X_CE2", "X_PIN1", "X_PIN2", "X_STATUS", "X_NZ", "X_UC", "X_M", "X_RING"]
+__all__ = ["new_state", "pack_realism", "FAULT_KINDS", "N_X_HEAD", "X_FAULT_ON", "X_DETECTED",
+           "X_STUCK", "X_CE1", "X_CE2", "X_PIN1", "X_PIN2", "X_STATUS", "X_NZ", "X_UC", "X_M",
+           "X_RING"]
 
 FAULT_LOSS, FAULT_STUCK = 0, 1
 FAULT_KINDS = {"loss": FAULT_LOSS, "stuck": FAULT_STUCK}
+
+
+def pack_realism(scenario, P: np.ndarray) -> np.ndarray:
+    """The realism entries of the parameter vector (every loop reads them): the plant's own
+    model, motors, faults, sampling and delay, noise, wind, and the flags that keep each
+    feature off the hot path while it is off."""
+    d = scenario.data
+    pl = scenario.plant
+    kf = d["plant"]["k_f"] or [d["vehicle"]["k_f"]] * 2
+    P[L.P_PMASS], P[L.P_PKF1], P[L.P_PKF2], P[L.P_PR] = pl.mass, kf[0], kf[1], pl.r
+    P[L.P_PCTH], P[L.P_PSTH] = math.cos(pl.theta), math.sin(pl.theta)
+    mot, fa, c, nz, w = (d["motor"], d["fault"], d["controller"], d["noise"],
+                         d["disturbance"])
+    P[L.P_TAU], P[L.P_MAX_RATE] = mot["time_constant"], mot["max_rate"]
+    P[L.P_FAULT_T], P[L.P_FAULT_P] = fa["time"], fa["propeller"] - 1
+    P[L.P_FAULT_KIND], P[L.P_FAULT_EFF] = FAULT_KINDS[fa["kind"]], fa["effectiveness"]
+    P[L.P_DETECT_T] = fa["time"] + fa["detection_delay"]
+    if c["rate"] > 0:
+        P[L.P_PERIOD] = round(1.0 / (c["rate"] * d["sim"]["dt"]))
+    elif c["sampled"]:
+        P[L.P_PERIOD] = 1
+    P[L.P_DELAY] = c["delay"]
+    P[L.P_N_POS], P[L.P_N_VEL] = nz["position"], nz["velocity"]
+    P[L.P_N_OMEGA], P[L.P_N_TILT], P[L.P_SEED] = nz["omega"], nz["tilt"], nz["seed"]
+    P[L.P_FX], P[L.P_FY] = w["force"]
+    P[L.P_GUST], P[L.P_GUST_W] = w["gust_amplitude"], 2 * math.pi * w["gust_frequency"]
+    motor = mot["time_constant"] > 0
+    fault = math.isfinite(fa["time"])
+    noise = any(nz[k] > 0 for k in ("position", "velocity", "omega", "tilt"))
+    real = motor or (fault and fa["kind"] == "stuck")
+    P[L.P_MOTOR] = motor
+    P[L.P_REAL] = real
+    P[L.P_WIND] = any(w["force"]) or w["gust_amplitude"] > 0
+    P[L.P_NOISE] = noise
+    P[L.P_MEASURE] = real or noise
+    P[L.P_RECX] = motor or math.isfinite(mot["max_rate"]) or fault
+    P[L.P_STEPX] = fault or noise
+    plant = any(d["plant"][k] is not None for k in ("mass", "k_f", "inertia_top",
+                                                   "inertia_bottom", "theta"))
+    P[L.P_ANY] = (plant or motor or fault or noise or bool(P[L.P_WIND])
+                  or math.isfinite(mot["max_rate"]))
+    return P
 
 # layout of the realism state X
 X_FAULT_ON, X_DETECTED, X_STUCK = 0, 1, 2   # flags; the speed a stuck propeller holds

@@ -20,7 +20,7 @@ from ..allocators.base import AllocationProblem, Allocator, check_allocator_arg,
 from ..errors import ConfigError, shorten
 from ..loops import dispatch as D
 from ..loops import realism as RL
-from ..loops.base import P_MEASURE, P_PERIOD, P_RECX, P_STEPX
+from ..loops.params import P_MEASURE, P_PERIOD, P_RECX, P_STEPX
 from ..references import kernel as RK
 from ..scenario import Scenario, load_scenario
 from ..status import Status

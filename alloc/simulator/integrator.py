@@ -29,7 +29,8 @@ from .._jit import hot, inlined
 from ..allocators import kernel as K
 from ..loops import dispatch as D
 from ..loops import realism as RL
-from ..loops.base import P_MEASURE, P_PERIOD, P_RECX, P_STEPX, split_angle
+from ..loops.base import split_angle
+from ..loops.params import P_MEASURE, P_PERIOD, P_RECX, P_STEPX
 from ..references import kernel as RK
 from ..status import Status
 
