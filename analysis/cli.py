@@ -17,9 +17,10 @@ from tiltalloc.alloc.errors import SimulationError
 from tiltalloc.alloc.io import check_output_path, json_safe, write_text
 from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
 
-from .drift import drift_analysis, mismatch_drift, plant_mismatch
+from .drift import DriftAnalysis, drift_analysis
 from .frames import is_relative_equilibrium
 from .linear import check_gains, linear_analysis
+from .mismatch_drift import mismatch_drift, plant_mismatch
 from .saturation import saturation_analysis
 
 __all__ = ["run_cli", "analyze", "format_summary", "section_lines", "linear_lines",
@@ -31,7 +32,7 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
     """Run the three analyses; return the result objects by name.
 
     A drift analysis whose simulation stops before ``t_start`` gives its
-    :class:`~alloc.errors.SimulationError` under ``"drift"`` instead of a result.
+    :class:`~tiltalloc.alloc.errors.SimulationError` under ``"drift"`` instead of a result.
     """
     sc = resolve_scenario(scenario, allocator)
     check_gains(sc)
@@ -102,7 +103,6 @@ def section_lines(result) -> list[str]:
     :class:`~.linear.LinearAnalysis`, :class:`~.saturation.SaturationAnalysis` or
     :class:`~.drift.DriftAnalysis`, the last without its table of numbers), without the
     section's heading; the report prints them."""
-    from .drift import DriftAnalysis
     from .linear import LinearAnalysis
     from .saturation import SaturationAnalysis
 

@@ -1,7 +1,7 @@
 """The real loop sampled, delayed and with motor lag: where it loses stability.
 
-Built on the linearised loop about the orbit (:class:`~analysis.linear.RealLoop`: the plant
-``y' = A_p y + B_p du`` in the rotating frame and the linearised control law ``du = K y``).
+Built on the linearised loop about the orbit (:class:`~tiltalloc.analysis.realloop.RealLoop`: the
+plant ``y' = A_p y + B_p du`` in the rotating frame and the linearised control law ``du = K y``).
 In that frame the linearised plant is time-invariant and its inputs (speed and tilt rates, or
 omega^2) do not depend on the frame, so holding them over a sample is exactly a zero-order
 hold of this LTI plant.
@@ -24,7 +24,7 @@ from typing import Any
 import control
 import numpy as np
 
-from .linear import RealLoop
+from .realloop import RealLoop
 
 __all__ = ["sampled_closed_loop", "sampled_stable", "largest_stable_delay",
            "lowest_stable_rate", "motor_lag_closed_loop", "motor_lag_boundary",

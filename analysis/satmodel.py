@@ -1,6 +1,6 @@
 """The saturated model ``x' = A x + B sat(K x)`` the saturation tools work on.
 
-In the frame that rotates with the reference (:mod:`analysis.frames`), the saturation
+In the frame that rotates with the reference (:mod:`tiltalloc.analysis.frames`), the saturation
 normalised to the level 1.
 
 * **gait** (exact: a loop whose tilt is prescribed).  With ``phi = beta``,
@@ -16,10 +16,11 @@ normalised to the level 1.
   ``rho / sqrt(2)`` per axis, where ``rho`` is how far the virtual command can move from the
   orbit's before the allocator meets a bound; the thrust cone adds the state limit
   ``|e_a| <= a_c sin(theta)`` (split held).  It leaves out the split mode and the allocator,
-  so it is no certificate of the loop that runs: :mod:`analysis.verify` says what holds.
+  so it is no certificate of the loop that runs: :mod:`tiltalloc.analysis.verify` says what holds.
 * **the full linearised loop** (:func:`linearised_model`, FL3/FL4 and any loop whose orbit is
   asymptotically stable): the real loop's Jacobian about the orbit in the rotating frame
-  (:func:`analysis.linear.real_loop`, split mode included) with the one constraint the plant
+  (:func:`tiltalloc.analysis.realloop.real_loop`, split mode included) with the one constraint the
+  plant
   really has, ``omega_i >= omega_min``, as a dead-zone on the linearised speed ::
 
       y' = A y - B_w dz(C_w y),   dz(v) = v - sat(v),   level omega_i* - omega_min
@@ -27,8 +28,8 @@ normalised to the level 1.
   ``C_w`` the speeds' rows of the linearised outputs, ``B_w`` how the speed the plant
   realises moves the rotating-frame field (the thrust of the plant's clip; the controller
   still sees the unclipped speed).  Written as ``A_cl = A``, ``K = C_w / level``,
-  ``B = B_w level``, so that :func:`analysis.roa.roa_ellipsoid` applies unchanged.  Still a
-  linearisation: it proves nothing of the nonlinear loop by itself.
+  ``B = B_w level``, so that :func:`tiltalloc.analysis.roa.roa_ellipsoid` applies unchanged.  Still
+  a linearisation: it proves nothing of the nonlinear loop by itself.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop
 
 from .frames import S90, Family, require_relative_equilibria, rot
+from .realloop import real_loop
 
 __all__ = ["SaturatedModel", "saturated_model", "linearised_model", "feasible_radius"]
 
@@ -158,7 +160,7 @@ def linearised_model(sc: Scenario, rl=None, split_limit: float = 0.9) -> Saturat
     ----------
     sc : Scenario
     rl : RealLoop, optional
-        :func:`analysis.linear.real_loop` of ``sc`` (computed if not given).
+        :func:`tiltalloc.analysis.realloop.real_loop` of ``sc`` (computed if not given).
     split_limit : float
         The split is kept within ``split_limit * theta`` (inside the family, where the start
         can be realised with both thrusts positive): the state limit ``|psi| <= r``.
@@ -172,8 +174,6 @@ def linearised_model(sc: Scenario, rl=None, split_limit: float = 0.9) -> Saturat
         one's does, so the LMI stays valid for the one-sided clip, and conservative).
     """
     if rl is None:
-        from .linear import real_loop
-
         rl = real_loop(sc)
     loop, fam = sc.loop, Family.of(sc)
     cl = ClosedLoop(sc)

@@ -1,10 +1,11 @@
 """Stability under saturation: the composition of the tools, and the certificate's status.
 
-:func:`saturation_analysis` builds the saturated model (:mod:`analysis.satmodel`), runs the
-describing function (:mod:`analysis.describing`) and the circle criterion
-(:mod:`analysis.circle`) per channel, the LMI region of attraction (:mod:`analysis.roa`) and
-checks everything in the full nonlinear loop (:mod:`analysis.verify`), which also decides the
-certificate's status: ``certified``, ``verified``, ``refuted`` or ``none``, with its reason.
+:func:`saturation_analysis` builds the saturated model (:mod:`tiltalloc.analysis.satmodel`), runs
+the describing function (:mod:`tiltalloc.analysis.describing`) and the circle criterion
+(:mod:`tiltalloc.analysis.circle`) per channel, the LMI region of attraction
+(:mod:`tiltalloc.analysis.roa`) and checks everything in the full nonlinear loop
+(:mod:`tiltalloc.analysis.verify`), which also decides the certificate's status: ``certified``,
+``verified``, ``refuted`` or ``none``, with its reason.
 
 Two regions appear.  The *model's ellipsoid* is the LMI on the saturated model -- for the gait
 loop under the static inversion the exact loop (a certificate), for FL3/FL4 the designed
@@ -33,6 +34,8 @@ from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 from .circle import CircleCriterion, circle_criterion, frequency_response, largest_sector
 from .describing import OneSidedSaturation, describing_function_analysis, nonlinearity
 from .frames import Family, from_world, rotating_field
+from .linear import check_gains
+from .realloop import real_loop
 from .roa import lyapunov_ellipsoid, roa_ellipsoid, sample_in_ellipsoid
 from .satmodel import SaturatedModel, linearised_model, saturated_model
 from .verify import (
@@ -232,8 +235,6 @@ def saturation_analysis(scenario: str | Scenario, allocator: str | None = None,
     SaturationAnalysis
     """
     sc = resolve_scenario(scenario, allocator)
-    from .linear import check_gains
-
     check_gains(sc)
     fam = Family.of(sc)
     model, reason = saturated_model(sc)
@@ -296,7 +297,7 @@ def saturation_analysis(scenario: str | Scenario, allocator: str | None = None,
 def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int,
                 rng: np.random.Generator, T: float, tol: float = 1e-3,
                 max_shrinks: int = 16) -> dict[str, Any]:
-    """The certificate's status for the loop that runs (:mod:`analysis.verify`)."""
+    """The certificate's status for the loop that runs (:mod:`tiltalloc.analysis.verify`)."""
     fam = Family.of(sc)
     if model.exact and ell.get("W") is not None:
         W = np.asarray(ell["W"])
@@ -307,8 +308,6 @@ def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int
                   f"({v['n_boundary']} on the boundary) converge in the full loop")
         return {"status": status, "reason": reason, "W": W, "shrink": 1.0,
                 "coverage": psi_coverage(sc.loop, W, v["samples"]), **_counts(v)}
-    from .linear import real_loop
-
     rl = real_loop(sc)
     loop = sc.loop
     y0 = from_world(loop, fam, fam.state(loop, 0.0), 0.0)

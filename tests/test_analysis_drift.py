@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from tiltalloc.alloc import load_scenario, simulate
-from tiltalloc.alloc.allocators import available_allocators
 from tiltalloc.analysis.drift import Family, drift_analysis, drift_rate
 
 SC = load_scenario("fl3")
@@ -110,7 +109,6 @@ def test_gait_loop_has_no_family():
     assert dr.simulated["q2"][-1] == pytest.approx(q_ss, rel=1e-5)
 
 
-@pytest.mark.skipif("qp" not in available_allocators(), reason="qp not registered yet")
 def test_qp_drift_ends_on_its_speed_bound():
     wmin = 30.0
     sc = SC.with_overrides({"limits.omega_min": wmin})

@@ -1,12 +1,11 @@
 """The batched frequency response the circle criterion and the saturation analysis use,
 against python-control's own evaluation (an independent implementation)."""
 
+import control
 import numpy as np
 import pytest
 
-control = pytest.importorskip("control")
-
-from tiltalloc.analysis.circle import frequency_response  # noqa: E402
+from tiltalloc.analysis.circle import frequency_response
 
 
 @pytest.mark.parametrize("n", [1, 2, 5, 9])

@@ -8,7 +8,6 @@ import pytest
 from scaled_actuator import ScaledActuator  # tests/ is on sys.path (pytest's rootdir import)
 
 from tiltalloc.alloc import load_scenario, simulate
-from tiltalloc.alloc.allocators import available_allocators
 from tiltalloc.analysis.linear import linear_analysis
 from tiltalloc.cli import main
 
@@ -116,7 +115,6 @@ def test_fl4_extra_modes():
     assert np.allclose(np.sort(la.extra.real), [-2.0, -1.0], atol=1e-6)
 
 
-@pytest.mark.skipif("qp" not in available_allocators(), reason="qp not registered yet")
 def test_qp_is_pinv_up_to_its_regularisation():
     # qp minimises ||B u - nu||^2 + eps ||u||^2: the error block is the designed one only up
     # to eps / sigma_min(B)^2; with eps -> 0 it is exact
@@ -150,7 +148,7 @@ def _eig_scan_lower(rl, i, n=2000, tol=1e-7):
     """Independent reference: the largest gain below 1 on a uniform grid at which the
     closed loop with actuator i scaled has an eigenvalue in the right half-plane (marginal
     split modes on the axis left out), and the grid step."""
-    from tiltalloc.analysis.linear import marginal_modes
+    from tiltalloc.analysis.realloop import marginal_modes
 
     skip = marginal_modes(rl)
     ks = np.linspace(0.0, 1.0, n + 1)
@@ -167,7 +165,7 @@ def _eig_scan_lower(rl, i, n=2000, tol=1e-7):
 @pytest.mark.parametrize("scenario,allocator", [("fl3", "nullspace"), ("fl4", "nullspace"),
                                                 ("fl4", "gait")])
 def test_reported_lower_gain_margins_are_the_eigenvalue_boundary(scenario, allocator):
-    from tiltalloc.analysis.linear import actuator_margins, real_loop
+    from tiltalloc.analysis.realloop import actuator_margins, real_loop
 
     rl = real_loop(scenario, allocator)
     for i, m in enumerate(actuator_margins(rl)):
@@ -194,7 +192,7 @@ def test_fl4_gait_unstable_window_at_ddomega1_is_seen_in_simulation():
     """fl4 + gait at ddomega1: python-control's crossing at 0.147 is the boundary; the loop
     is unstable on (0.033, 0.147) and stable again below -- the short nonlinear simulation
     with that input's deviation scaled shows all three."""
-    from tiltalloc.analysis.linear import actuator_margins, real_loop
+    from tiltalloc.analysis.realloop import actuator_margins, real_loop
 
     rl = real_loop("fl4", "gait")
     m = actuator_margins(rl)[0]

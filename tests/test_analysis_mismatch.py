@@ -1,5 +1,5 @@
 """The split's drift under plant/controller mismatch: predicted from the loop's field on the
-slow manifold (analysis.drift.mismatch_drift), checked against full simulations.
+slow manifold (tiltalloc.analysis.mismatch_drift), checked against full simulations.
 
 Tolerance on the rate: 0.1 %.  The prediction solves the invariance equation of the slow
 manifold to ~1e-12 (exact by construction for a scalar mismatch), and the simulated rate is a
@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from tiltalloc.alloc import simulate
-from tiltalloc.analysis.drift import drift_rate, mismatch_drift
+from tiltalloc.analysis.drift import drift_rate
+from tiltalloc.analysis.mismatch_drift import mismatch_drift
 
 K = 0.001
 TOL = 1e-3
