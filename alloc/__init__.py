@@ -10,9 +10,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from .errors import ConfigError, SimulationError, TiltallocError, UnknownAllocatorError
+from tiltalloc._version import __version__
 
-__version__ = "0.2.0"
+from .errors import ConfigError, SimulationError, TiltallocError, UnknownAllocatorError
 
 # public name -> submodule that defines it
 _LAZY = {

@@ -101,8 +101,6 @@ def run(ex: Example, cwd: Path, timeout: float = 600.0) -> tuple[int, str]:
     """Run one example as a user would (a fresh process, in ``cwd``): status, stdout."""
     env = dict(os.environ)
     env.pop("SOURCE_DATE_EPOCH", None)
-    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
-                                     else "")
     env["COLUMNS"] = "200"
     # stdout only: progress bars and warnings go to stderr, which the README does not show
     p = subprocess.run(ex.argv(), cwd=cwd, env=env, capture_output=True,

@@ -292,7 +292,7 @@ def test_every_library_the_package_imports_is_a_dependency():
     for folder in ("alloc", "analysis", "reports", "tiltalloc"):
         for path in sorted((ROOT / folder).rglob("*.py")):
             rel = path.relative_to(ROOT)
-            if rel.name in ("testing.py", "pytest_plugin.py"):
+            if rel.parts[:2] == ("tiltalloc", "testing") or rel.name == "pytest_plugin.py":
                 continue  # pytest's own plugin and helpers: pytest is there by definition
             tree = ast.parse(path.read_text(), str(path))
             for node in ast.walk(tree):

@@ -41,7 +41,7 @@ print("OUT" + json.dumps(out))
 
 
 def _child(cache: Path) -> dict:
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(REPO)}
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
     p = subprocess.run([sys.executable, "-c", CHILD, ",".join(LOOP_SCENARIOS)], env=env,
                        cwd=REPO, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]

@@ -19,9 +19,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "my_allocator"
-# Where tiltalloc is installed the entry point loads the plugin under this very name, and
-# this -p is a no-op; in a source checkout without an install it loads it.
-PLUGIN = ("-p", "tiltalloc.pytest_plugin", "-p", "no:cacheprovider")
+# The inner sessions get the plugin as a user's do: pytest loads the installed entry point
+# (test_the_fixtures checks it came from there); tmp dirs have no addopts blocking it.
+PLUGIN = ("-p", "no:cacheprovider")
 
 BROKEN = '''
 import numpy as np
@@ -252,6 +252,11 @@ def test_the_fixtures(pytester):
         def test_default_scenario(tiltalloc_scenario):
             assert tiltalloc_scenario.name == "fl3"
 
+        def test_the_plugin_came_from_the_entry_point(pytestconfig):
+            loaded = {p.__name__: d.project_name
+                      for p, d in pytestconfig.pluginmanager.list_plugin_distinfo()}
+            assert loaded.get("tiltalloc.pytest_plugin") == "tiltalloc"
+
         @pytest.mark.parametrize("tiltalloc_scenario", ["gait", ("fl4", {"sim.dt": 0.005})],
                                  indirect=True)
         def test_run_on_the_parametrised_scenario(tiltalloc_scenario, tiltalloc_run):
@@ -266,26 +271,26 @@ def test_the_fixtures(pytester):
             assert res.allocator == "qp"
             assert min(res["omega1"].min(), res["omega2"].min()) >= 40.0 * (1 - 1e-6)
     """)
-    pytester.runpytest_subprocess(*PLUGIN).assert_outcomes(passed=4)
+    pytester.runpytest_subprocess(*PLUGIN).assert_outcomes(passed=5)
 
 
 def test_the_example_passes_as_ci_runs_it(pytester):
     """examples/my_allocator in place: a correct user allocator passes every check it is
     given -- the whole battery, with both claims -- and the example's own fixture tests."""
-    res = pytester.runpytest_subprocess(*PLUGIN, "--rootdir", str(EXAMPLE), str(EXAMPLE),
-                                        "-v", "-rs")
+    # a user's project has its own configuration: an empty one, not this repository's
+    # pyproject (whose addopts block the entry point for the project's own suite)
+    ini = pytester.makeini("[pytest]\n")
+    res = pytester.runpytest_subprocess(*PLUGIN, "-c", str(ini), "--rootdir", str(EXAMPLE),
+                                        str(EXAMPLE), "-v", "-rs")
     out = res.stdout.str()
     assert res.ret == 0, out
     passed = set(re.findall(r"::TestHeldSplitRedistributed::(\w+)\[[^\]]*\] PASSED", out))
-    mass = {"test_tracks_under_mass_mismatch"} if "mass+10%] PASSED" in out else set()
     assert passed == {"test_tracks_circle", "test_tracks_ellipse",
                       "test_converges_from_random_starts", "test_finite_on_random_problems",
                       "test_finite_on_degenerate_problems",
                       "test_respects_bounds_on_random_problems", "test_respects_limits_in_loop",
-                      "test_holds_split"} | mass
-    # the only skips are the checks this tiltalloc cannot run (no realism keys)
-    for line in re.findall(r"SKIPPED \[\d+\] .*", out):
-        assert "'plant.mass' not available" in line
+                      "test_holds_split", "test_tracks_under_mass_mismatch"}
+    assert "SKIPPED" not in out  # the example claims both properties: every check runs
     assert "test_tracks_and_holds_the_split[fl3] PASSED" in out
     assert "test_keeps_omega_above_its_minimum PASSED" in out
 

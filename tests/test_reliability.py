@@ -29,7 +29,7 @@ from hypothesis import strategies as st
 from tiltalloc.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+ENV = dict(os.environ)  # the installed tiltalloc (conftest: PYTHONSAFEPATH, no source folder)
 ENV.pop("SOURCE_DATE_EPOCH", None)
 
 

@@ -21,7 +21,7 @@ from tiltalloc.analysis import sweep as S
 from tiltalloc.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+ENV = dict(os.environ)  # the installed tiltalloc (conftest: PYTHONSAFEPATH, no source folder)
 
 SPEC40 = """
 scenario = "fl3"

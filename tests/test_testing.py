@@ -202,12 +202,15 @@ def test_load_spec_accepts_names_and_module_paths_and_says_what_is_wrong():
             load_spec(spec)
 
 
-def test_the_random_starts_go_through_the_sweep_engine_where_there_is_one(monkeypatch):
-    """With an engine, each start is one task of ``execute(fn, tasks, on_result, ...)``, run
-    in this process unless a scheduler is named; the records are those of the plain loop."""
-    import tiltalloc.testing as T
+def test_the_random_starts_go_through_the_sweep_engine(monkeypatch):
+    """Each start is one task of the engine's ``execute(fn, tasks, on_result, ...)``, run in
+    this process unless a scheduler is named; the records are those of the same starts
+    simulated one by one here."""
+    from tiltalloc.testing import DURATION, TRACK_AFTER, random_starts
+    from tiltalloc.testing import assertions as A
 
-    plain = assert_converges_from("gait", "pinv", starts=3, seed=4)
+    draws = random_starts("gait", 3, seed=4)
+    plain = [simulate("gait", "pinv", duration=DURATION, overrides=ov) for ov in draws]
     calls = []
 
     def execute(fn, tasks, on_result, *, scheduler=None, in_process=False, total=None):
@@ -216,14 +219,12 @@ def test_the_random_starts_go_through_the_sweep_engine_where_there_is_one(monkey
             on_result(task, fn(*task))
         return "in process"
 
-    monkeypatch.setattr(T, "_sweep_execute", lambda: execute)
+    monkeypatch.setattr(A, "execute", execute)
     via = assert_converges_from("gait", "pinv", starts=3, seed=4)
     assert calls == [(None, True, 3)]
-    assert [r["overrides"] for r in via] == [r["overrides"] for r in plain]
-    assert [r["max_error"] for r in via] == [r["max_error"] for r in plain]
-    monkeypatch.setattr(T, "_sweep_execute", lambda: None)
-    with pytest.raises(ValueError, match="needs the sweep engine"):
-        assert_converges_from("gait", "pinv", starts=1, scheduler="tcp://127.0.0.1:1")
+    assert [r["overrides"] for r in via] == draws
+    assert [r["max_error"] for r in via] == [float(np.max(r["err"][r.t >= TRACK_AFTER]))
+                                             for r in plain]
 
 
 def _boundary_errors(loop, position, velocity, n_p=8, n_v=16):

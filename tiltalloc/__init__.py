@@ -16,17 +16,9 @@ The public names are imported on first use, so ``import tiltalloc`` stays cheap:
 from __future__ import annotations
 
 import importlib
-from pathlib import Path
 from typing import Any
 
-__version__ = "0.2.0"
-
-# In a source checkout the layer folders sit beside this one (setuptools' package-dir maps
-# them under tiltalloc/ when installed); let them resolve from here too, so that running
-# from the repository root finds the same modules as the installed package.
-_here = Path(__file__).resolve().parent
-if not (_here / "alloc").is_dir() and (_here.parent / "alloc" / "__init__.py").is_file():
-    __path__.append(str(_here.parent))  # type: ignore[name-defined]  # noqa: F821
+from ._version import __version__
 
 # public name -> module that defines it
 _API = {
