@@ -1,7 +1,7 @@
 """Studies built from sweeps: what holds over many starts and parameters, not one.
 
-Each study runs one sweep (:func:`analysis.sweep.sweep`, so on Dask when it is large enough)
-and returns a :class:`Study`: its data, ``to_dict()``, ``plot()`` and a one-sentence
+Each study runs one sweep (:func:`tiltalloc.analysis.sweep.sweep`, so on Dask when it is large
+enough) and returns a :class:`Study`: its data, ``to_dict()``, ``plot()`` and a one-sentence
 ``finding`` written from the numbers.  ``quick=True`` makes each small (for CI and
 ``tiltalloc report --quick``).
 
@@ -9,7 +9,7 @@ and returns a :class:`Study`: its data, ``to_dict()``, ``plot()`` and a one-sent
   clipping (``pinv`` with the ``clip`` plant), over random initial position and velocity
   offsets: fraction diverging for each, distribution of the ISE ratio, the paper's start;
 - :func:`drift_vs_tilt_weight` -- (b) FL3 drift rate against the ``wpinv`` tilt weight, for
-  two gain sets, beside the drift theory's rate (:func:`analysis.drift.drift_rate`);
+  two gain sets, beside the drift theory's rate (:func:`tiltalloc.analysis.drift.drift_rate`);
 - :func:`mismatch_study` -- (c) ``nullspace`` against ``pinv`` under a grid of plant mass x
   K_F mismatch (needs the realism keys ``plant.mass``, ``plant.k_f``);
 - :func:`convergence_region` -- (d) the empirical region of convergence over a grid of
@@ -111,7 +111,7 @@ def gait_nnls_vs_clipping(n_starts: int = 500, position_box: float = 5.0,
     out : path, optional
         Keep the sweep's rows there (default a temporary directory).
     **engine
-        ``scheduler``, ``workers``, ``progress`` for :func:`analysis.sweep.sweep`.
+        ``scheduler``, ``workers``, ``progress`` for :func:`tiltalloc.analysis.sweep.sweep`.
 
     Returns
     -------
@@ -300,29 +300,15 @@ def _plot_drift(st: Study, fig) -> None:
 
 # --- (c) model mismatch -------------------------------------------------------------------
 
-MISMATCH_KEYS = ("plant.mass", "plant.k_f")
-
-
 def mismatch_study(mass_factors=None, kf_factors=None, duration: float = 100.0,
                    allocators=("pinv", "nullspace"), quick: bool = False, out=None,
                    **engine) -> Study:
     """``nullspace`` against ``pinv`` when the plant's mass and K_F differ from the model's.
 
-    Needs the realism keys ``plant.mass`` and ``plant.k_f``.
-
-    Raises
-    ------
-    alloc.errors.ConfigError
-        When the scenario keys do not exist (naming the missing ones).
+    The plant's mass and K_F are the realism keys ``plant.mass`` and ``plant.k_f``.
     """
     from tiltalloc.alloc import load_scenario
-    from tiltalloc.alloc.errors import ConfigError
-    from tiltalloc.alloc.scenario import SCENARIO_KEYS
 
-    missing = [k for k in MISMATCH_KEYS if k not in SCENARIO_KEYS]
-    if missing:
-        raise ConfigError(f"the mismatch study needs the scenario keys {', '.join(missing)} "
-                          "(plant realism), which this version does not have")
     if mass_factors is None:
         mass_factors = [0.8, 0.9, 1.0, 1.1, 1.2] if not quick else [0.8, 1.0, 1.2]
     if kf_factors is None:
@@ -358,9 +344,9 @@ def mismatch_study(mass_factors=None, kf_factors=None, duration: float = 100.0,
 
 
 def _predicted_beside(d: dict, name: str, rate, split, grid) -> str:
-    """The slow-manifold prediction (analysis.drift.mismatch_drift) beside the simulated
+    """The slow-manifold prediction (tiltalloc.analysis.mismatch_drift) beside the simulated
     split rate of each cell, at the cell's final split; one sentence for the finding."""
-    from .drift import mismatch_drift
+    from .mismatch_drift import mismatch_drift
 
     pred = np.full(rate.shape, np.nan)
     holds = np.zeros(rate.shape, dtype=bool)
@@ -429,7 +415,7 @@ def convergence_region(scenario: str = "gait", allocator: str = "pinv", extent: 
     ellipse : array (2, 2) or "certificate", optional
         A region ``{e : e' W^-1 e <= 1}`` of initial position offsets to draw over the grid;
         ``"certificate"`` draws the LMI region of the scenario's exact saturated model
-        (:func:`analysis.roa.roa_ellipsoid`, the gait loop's ``certified`` region): the
+        (:func:`tiltalloc.analysis.roa.roa_ellipsoid`, the gait loop's ``certified`` region): the
         grid starts (their velocity is the scenario's) that the ellipsoid contains, with
         the count of those that converge.  A loop with no exact model draws none and
         says so.

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from tiltalloc.alloc.allocators import available_allocators
 from tiltalloc.alloc.scenario import resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop
 from tiltalloc.analysis.frames import Family
@@ -148,7 +147,6 @@ def test_pinv_has_no_input_saturation_but_a_state_limit():
     assert np.max(np.linalg.eigvalsh(W[4:6, 4:6])) <= (10 * math.sin(math.pi / 6)) ** 2 * 1.001
 
 
-@pytest.mark.skipif("qp" not in available_allocators(), reason="qp not registered yet")
 def test_fl3_qp_saturation():
     sa = saturation_analysis("fl3", "qp", n_samples=200, seed=0, n_directions=6)
     assert sa.applicable and sa.ellipsoid["status"] == "optimal"
@@ -160,7 +158,6 @@ def test_fl3_qp_saturation():
     assert sa.verified_fraction == 1.0
 
 
-@pytest.mark.skipif("qp" not in available_allocators(), reason="qp not registered yet")
 def test_fl4_certificate_needs_the_split_held():
     """The FL4 model assumes the split holds during the transient.
 

@@ -37,11 +37,6 @@ KKT_TOL = 1e-9     # see kkt_error
 REFERENCES = ("qp-osqp", "qp-daqp")  # the fast references, on every example
 
 
-def need_qp() -> None:
-    if "qp" not in available_allocators():
-        pytest.skip("the native qp allocator is not registered yet")
-
-
 # --- the two criteria -----------------------------------------------------------------------
 
 def kkt_error(prob: AllocationProblem, u: np.ndarray, *, eps: float, wu, wv,
@@ -145,7 +140,6 @@ def _report_max_deviations():
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_qp_matches_osqp_daqp_and_kkt(case):
-    need_qp()
     prob, opts = case
     _count("random problems (qp vs osqp, daqp)")
     res = make_allocator("qp", **opts).allocate(prob)
@@ -216,7 +210,6 @@ def _objective(prob: AllocationProblem, u: np.ndarray, *, eps: float, wu, wv,
 def test_qp_worse_conditioned(case):
     """cond(B) up to 1e3: still agreement to 1e-6 with daqp, but KKT only to 1e-8 -- the
     native solver's push-through solve was seen at 3e-9 (daqp and quadprog below 1e-9)."""
-    need_qp()
     prob, opts = case
     res = make_allocator("qp", **opts).allocate(prob)
     assert res.status in (OK, AT_BOUND)
@@ -232,7 +225,6 @@ def test_qp_worse_conditioned(case):
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_qp_matches_cvxpy(case):
-    need_qp()
     prob, opts = case
     res = make_allocator("qp", **opts).allocate(prob)
     ref = make_allocator("qp-cvxpy", **opts).allocate(prob)
@@ -318,7 +310,6 @@ def tightened(prob: AllocationProblem, rng) -> AllocationProblem:
 
 @pytest.fixture(scope="module")
 def fl3_run():
-    need_qp()
     res = alloc.simulate("fl3", "qp", duration=200.0, every=1, overrides=FL3_LIMITS)
     assert res.ok, res.message
     return res
@@ -362,7 +353,6 @@ def test_qp_warm_start_along_fl3_run(fl3_run):
 
 def test_daqp_in_loop_matches_compiled_qp():
     """A short FL3 run with qp-daqp in the Python loop against the compiled qp run."""
-    need_qp()
     kw = {"duration": 15.0, "every": 1, "overrides": FL3_LIMITS}
     a = alloc.simulate("fl3", "qp", **kw)
     b = alloc.simulate("fl3", "qp-daqp", **kw)
@@ -383,10 +373,7 @@ def test_daqp_in_loop_matches_compiled_qp():
 # --- degenerate input ------------------------------------------------------------------------
 
 def _all_names() -> list[str]:
-    names = list(ext.BACKENDS)
-    if "qp" in available_allocators():
-        names.append("qp")
-    return names
+    return [*ext.BACKENDS, "qp"]
 
 
 INF = np.inf
@@ -542,7 +529,6 @@ def test_flat_direction_rule_accepts_only_what_the_cost_explains():
     """The case CI drew (cond(H) ~2e10): qp and daqp 1.5e-6 apart, daqp's cost above ours by
     2.5e-19; the rule accepts that, and refuses a point off in a steep direction or ours
     being the worse one."""
-    need_qp()
     prob = AllocationProblem(
         B=np.array([[-1.65961665, 6.07988692, -7.53304783], [7.57067737, 5.57831579, 2.83432516]]),
         nu=np.array([-7.97148863, 11.88313518]), lo=np.array([-0.01632747, -np.inf, -1.48915843]),

@@ -7,8 +7,6 @@ import numpy as np
 import pytest
 
 from tiltalloc.alloc import load_scenario, simulate
-from tiltalloc.alloc.errors import ConfigError
-from tiltalloc.alloc.scenario import SCENARIO_KEYS
 from tiltalloc.analysis import metrics as M
 from tiltalloc.analysis import studies as T
 
@@ -98,19 +96,6 @@ def test_drift_study_against_theory():
     st.plot()
 
 
-@pytest.mark.skipif(all(k in SCENARIO_KEYS for k in T.MISMATCH_KEYS),
-                    reason="the realism keys exist: the study runs (next test)")
-def test_mismatch_study_names_the_missing_keys():
-    with pytest.raises(ConfigError) as e:
-        T.mismatch_study(quick=True)
-    msg = str(e.value)
-    for k in T.MISMATCH_KEYS:
-        if k not in SCENARIO_KEYS:
-            assert k in msg
-
-
-@pytest.mark.skipif(not all(k in SCENARIO_KEYS for k in T.MISMATCH_KEYS),
-                    reason="needs plant.mass and plant.k_f (realism keys, not yet here)")
 def test_mismatch_study_runs():
     st = T.mismatch_study(quick=True, scheduler="inprocess")
     d = st.data
