@@ -1,27 +1,32 @@
 """Analysis of the FL loops: metrics and comparison, linear, saturation and drift analysis.
 
-Submodules (imported on first use, so that ``import analysis`` stays cheap and one missing
+Submodules (imported on first use, so that ``import tiltalloc.analysis`` stays cheap and one missing
 or broken analysis does not take the others down):
 
-- :mod:`analysis.metrics` -- the numbers of one run and the verdict with its thresholds;
-- :mod:`analysis.compare` -- one scenario with several allocators, in parallel
+- :mod:`tiltalloc.analysis.metrics` -- the numbers of one run and the verdict with its thresholds;
+- :mod:`tiltalloc.analysis.compare` -- one scenario with several allocators, in parallel
   (``tiltalloc compare``);
-- :mod:`analysis.sweep` -- grid and Monte Carlo sweeps on Dask, rows to Parquet
+- :mod:`tiltalloc.analysis.sweep` -- grid and Monte Carlo sweeps on Dask, rows to Parquet
   (``tiltalloc sweep``); the engine ``compare`` runs on;
-- :mod:`analysis.studies` -- the studies built from sweeps (gait NNLS vs clipping, drift
+- :mod:`tiltalloc.analysis.studies` -- the studies built from sweeps (gait NNLS vs clipping, drift
   rate, model mismatch, region of convergence);
-- :mod:`analysis.frames` -- the family of relative equilibria and the rotating frame (read
+- :mod:`tiltalloc.analysis.frames` -- the family of relative equilibria and the rotating frame (read
   from the loop's spec), shared by the analyses below;
-- :mod:`analysis.linear` -- the design's poles and margins, and the real loop linearised on
-  the orbit as a python-control model with its margins; :mod:`analysis.sampled` -- that loop
+- :mod:`tiltalloc.analysis.linear` -- the design's poles and margins beside the real loop's;
+  :mod:`tiltalloc.analysis.realloop` -- the real loop linearised on the orbit as a
+  python-control model, with its margins; :mod:`tiltalloc.analysis.sampled` -- that loop
   sampled, delayed and with motor lag;
-- :mod:`analysis.saturation` -- stability under saturation, composed of
-  :mod:`analysis.satmodel` (the model), :mod:`analysis.circle` (circle criterion),
-  :mod:`analysis.describing` (describing function), :mod:`analysis.roa` (LMI regions) and
-  :mod:`analysis.verify` (the full loop's check and the certificate statuses);
-- :mod:`analysis.drift` -- state-drift theory on any periodic path (``tiltalloc analyze``).
+- :mod:`tiltalloc.analysis.saturation` -- stability under saturation, composed of
+  :mod:`tiltalloc.analysis.satmodel` (the model), :mod:`tiltalloc.analysis.circle` (circle
+  criterion), :mod:`tiltalloc.analysis.describing` (describing function),
+  :mod:`tiltalloc.analysis.roa` (LMI regions) and :mod:`tiltalloc.analysis.verify` (the full loop's
+  check and the certificate statuses);
+- :mod:`tiltalloc.analysis.drift` -- state-drift theory on any periodic path
+  (``tiltalloc analyze``); :mod:`tiltalloc.analysis.mismatch_drift` -- the drift when the
+  plant is not the controller's model.  The theory is in ``docs/theory/``;
+- :mod:`tiltalloc.analysis.speed` -- the allocators' speed in the compiled loop, side by side.
 
-This package may import :mod:`alloc`, never :mod:`reports`.
+This package may import :mod:`tiltalloc.alloc`, never :mod:`tiltalloc.reports`.
 """
 
 from __future__ import annotations
@@ -29,8 +34,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__all__ = ["metrics", "compare", "sweep", "studies", "frames", "linear", "sampled",
-           "saturation", "satmodel", "circle", "describing", "roa", "verify", "drift"]
+__all__ = ["metrics", "compare", "sweep", "studies", "frames", "linear", "realloop", "sampled",
+           "saturation", "satmodel", "circle", "describing", "roa", "verify", "drift",
+           "mismatch_drift", "speed"]
 
 
 def __getattr__(name: str) -> Any:

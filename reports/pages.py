@@ -1,7 +1,7 @@
 """What the report holds: sections, and the pages registered in them.
 
 The report is data: a list of :class:`Section` and the pages that the functions registered
-with :func:`register_pages` return.  :mod:`reports.report` collects every page's runs and
+with :func:`register_pages` return.  :mod:`tiltalloc.reports.report` collects every page's runs and
 jobs, does each distinct one once (a run shared by two pages -- an experiment's figure and
 its comparison table -- is simulated once), draws the figures in worker processes and
 typesets the pages in section order.  A section without pages is left out.
@@ -27,14 +27,13 @@ analysis that has ``.to_dict()`` and ``.plot()``.
 from __future__ import annotations
 
 import importlib
-import math
-import platform
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from tiltalloc.analysis import metrics as M
 from tiltalloc.analysis.compare import RunOutcome, RunSpec
+from tiltalloc.analysis.speed import measure_speed
 
 from . import typeset as T
 
@@ -547,8 +546,8 @@ def analysis_pages(cfg: ReportConfig) -> list[Page]:
 # --- sweeps -------------------------------------------------------------------------------
 
 def sweep_plan(quick: bool = False) -> list[tuple]:
-    """The report's sweep studies: (title, function of ``analysis.studies``, cost[, keyword
-    arguments])."""
+    """The report's sweep studies: (title, function of ``tiltalloc.analysis.studies``, cost[,
+    keyword arguments])."""
     return list(SWEEP_STUDIES)
 
 
@@ -592,7 +591,7 @@ def _study_body(job_label: str) -> Callable[[PageData], str]:
 
 @register_pages
 def sweep_pages(cfg: ReportConfig) -> list[Page]:
-    """The studies over many runs (``analysis.studies``), run in this report's workers."""
+    """The studies over many runs (``tiltalloc.analysis.studies``), run in this report's workers."""
     from . import report as R  # sweep_plan() may be replaced there (tests shrink the report)
 
     out = []
@@ -694,59 +693,6 @@ def methods_pages(cfg: ReportConfig) -> list[Page]:
 
 
 # --- speed --------------------------------------------------------------------------------
-
-def _cpu_name() -> str:
-    try:
-        for line in open("/proc/cpuinfo", encoding="utf-8"):
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def measure_speed(duration: float = 100.0, repeats: int = 3,
-                  allocators: Sequence[str] = ("pinv", "wpinv", "nullspace", "gait", "qp"),
-                  scenario: str = "fl3", timing_samples: int = 50) -> dict[str, Any]:
-    """Steps per second of each allocator in the compiled loop, measured side by side.
-
-    Each repeat runs every allocator once, in turn, so a change of machine load hits them
-    alike; the fastest repeat counts.  Ratios are to ``pinv``.  Also the Python
-    ``allocate()`` time per call (:func:`analysis.metrics.time_allocation`).
-    """
-    import os
-
-    from tiltalloc.alloc import simulate
-
-    load0 = os.getloadavg()
-    names = _available(scenario, allocators)
-    best = {n: math.inf for n in names}
-    steps = {}
-    last = {}
-    for n in names:  # warm-up: load the compiled kernels outside the timing
-        simulate(scenario, n, duration=1.0)
-    for _ in range(repeats):
-        for n in names:
-            res = simulate(scenario, n, duration=duration, every=100)
-            best[n] = min(best[n], res.wall_time)
-            steps[n] = res.steps_done
-            last[n] = res
-    rows = []
-    ref = steps.get("pinv", 0) / best["pinv"] if "pinv" in best else math.nan
-    for n in names:
-        sps = steps[n] / best[n]
-        res = simulate(scenario, n, duration=10.0)
-        med, worst = M.time_allocation(res, n_samples=timing_samples)
-        rows.append({"name": n, "steps_per_second": sps, "ratio": sps / ref,
-                     "alloc_median_us": med * 1e6, "alloc_worst_us": worst * 1e6})
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover
-        cores = os.cpu_count() or 1
-    return {"scenario": scenario, "duration": duration, "repeats": repeats, "rows": rows,
-            "cpu": _cpu_name(), "cores": cores, "python": platform.python_version(),
-            "load_before": load0, "load_after": os.getloadavg()}
-
 
 def _speed_body(data: PageData) -> str:
     if data.config.deterministic:
