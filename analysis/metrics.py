@@ -159,7 +159,7 @@ def _tail_start(duration: float) -> float:
 
 
 def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMetrics:
-    """All table numbers of one :class:`~alloc.simulator.SimulationResult`.
+    """All table numbers of one :class:`~tiltalloc.alloc.simulator.SimulationResult`.
 
     Parameters
     ----------

@@ -10,7 +10,7 @@ Actuators*, 2011, Prop. 3.5; Hu & Lin 2001), with ``Y = G W`` and ``S = T^-1``::
 
 A symmetric saturation model is used for the one-sided clip: its sector condition holds
 wherever the symmetric one does, so the certificate is valid (and conservative) *for the
-model*; whether the model is the loop is :mod:`analysis.verify`'s question.
+model*; whether the model is the loop is :mod:`tiltalloc.analysis.verify`'s question.
 """
 
 from __future__ import annotations

@@ -9,8 +9,8 @@ loop has one, the split) settles.  Four statuses:
   error dynamics are exactly linear plus the plant's clip), and no sampled start diverged;
 * ``verified``: the orbit is asymptotically stable with the split mode included; the LMI
   ellipsoid of the full linearised loop (the generalised sector condition on the dead-zone
-  ``omega >= omega_min``, :func:`analysis.satmodel.linearised_model`) is shrunk until every
-  sampled start converges, and the shrink factor reported (the earlier construction, a
+  ``omega >= omega_min``, :func:`tiltalloc.analysis.satmodel.linearised_model`) is shrunk until
+  every sampled start converges, and the shrink factor reported (the earlier construction, a
   Lyapunov ellipsoid kept inside the unsaturated set, is shrunk the same way for comparison
   and is the fallback when the sector LMI gives no region);
 * ``refuted``: a sampled start inside the claimed region diverged;

@@ -8,8 +8,8 @@ evenly spread ones), so the numbers are for the problem that matters here, and e
 is timed on the same problems in the same process:
 
 1. ``qp`` and ``pinv`` inside a compiled micro-loop calling
-   :func:`alloc.allocators.kernel.allocate` over the sampled problems (what the simulator's
-   hot path pays), the median over repeats of the mean time per solve;
+   :func:`tiltalloc.alloc.allocators.kernel.allocate` over the sampled problems (what the
+   simulator's hot path pays), the median over repeats of the mean time per solve;
 2. every allocator's Python ``.allocate()`` call, one problem at a time (the median of the
    single-call times): the native ones pay the same call overhead as the library ones,
    which shows how much of a library's time is the solver and how much is Python;

@@ -1,9 +1,9 @@
 """The PDF report (``tiltalloc report``): figures, tables, analysis pages and findings.
 
-:func:`reports.report.build_report` is the entry point; :mod:`reports.figures` holds the
-page builders and the shared print style, :mod:`reports.findings` the sentences generated
-from the measured numbers, :mod:`reports.cli` the command.  May import :mod:`analysis` and
-:mod:`alloc`.
+:func:`tiltalloc.reports.report.build_report` is the entry point; :mod:`tiltalloc.reports.figures`
+holds the page builders and the shared print style, :mod:`tiltalloc.reports.findings` the sentences
+generated from the measured numbers, :mod:`tiltalloc.reports.cli` the command.  May import
+:mod:`tiltalloc.analysis` and :mod:`tiltalloc.alloc`.
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """Figures of the report, drawn by matplotlib as SVG for Typst to place on the page.
 
 Every figure is a :class:`matplotlib.figure.Figure` built without pyplot (no global state,
-no GUI) in the toolkit's style (:func:`alloc.plotting.style`) with print sizes
+no GUI) in the toolkit's style (:func:`tiltalloc.alloc.plotting.style`) with print sizes
 (:func:`report_style`), sized for the text area of an A4 page.  The panels are those of
-:mod:`alloc.plotting` (one set, shared with ``SimulationResult.plot``); every axis names its
-unit and every series in a legend is drawn.  :func:`svg_bytes` writes a figure with a fixed
+:mod:`tiltalloc.alloc.plotting` (one set, shared with ``SimulationResult.plot``); every axis names
+its unit and every series in a legend is drawn.  :func:`svg_bytes` writes a figure with a fixed
 hash salt and no date, so the same data give the same bytes.
 """
 
@@ -33,7 +33,7 @@ __all__ = ["LANDSCAPE_FIGURE", "PORTRAIT_FIGURE", "REPORT_STYLE", "report_style"
 LANDSCAPE_FIGURE = (10.6, 6.1)
 PORTRAIT_FIGURE = (7.0, 4.2)
 
-#: rc settings added to :data:`alloc.plotting.STYLE` for print (sizes in points at A4).
+#: rc settings added to :data:`tiltalloc.alloc.plotting.STYLE` for print (sizes in points at A4).
 REPORT_STYLE = {
     # a fixed title height: matplotlib's automatic one measures every tick label of every
     # axes at each draw (a third of a 16-panel page's rendering); no panel has top ticks
@@ -72,7 +72,7 @@ def font_paths() -> list[str]:
 
 @contextmanager
 def report_style() -> Iterator[None]:
-    """The toolkit's shared plot style (:func:`alloc.plotting.style`) plus print sizes."""
+    """The toolkit's shared plot style (:func:`tiltalloc.alloc.plotting.style`) plus print sizes."""
     import matplotlib as mpl
 
     from tiltalloc.alloc.plotting import style

@@ -1,8 +1,8 @@
 """Findings: sentences generated from the measured numbers of the report's runs.
 
-Every sentence is an f-string over :class:`analysis.metrics.RunMetrics` values, and its
+Every sentence is an f-string over :class:`tiltalloc.analysis.metrics.RunMetrics` values, and its
 wording (drifts / holds, diverges / keeps tracking, ...) is chosen by comparing those
-numbers with the thresholds of :mod:`analysis.metrics`.  Nothing here is a typed-in
+numbers with the thresholds of :mod:`tiltalloc.analysis.metrics`.  Nothing here is a typed-in
 conclusion: with other numbers the same code says other things, and a sentence whose
 runs failed is left out.
 """
@@ -219,7 +219,7 @@ def findings(rows_by_experiment: dict[str, list[M.RunMetrics]],
     analyses : dict, optional
         Analysis page title to its ``to_dict()`` (``None`` when it failed).
     experiments : dict, optional
-        Experiment key to :class:`reports.report.Experiment` (for durations).
+        Experiment key to :class:`tiltalloc.reports.report.Experiment` (for durations).
 
     Returns
     -------

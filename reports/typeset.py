@@ -1,6 +1,6 @@
 """Typst markup from Python values, and the compilation of a document to PDF.
 
-The report is one Typst document: :mod:`reports.report` writes its source (a preamble from
+The report is one Typst document: :mod:`tiltalloc.reports.report` writes its source (a preamble from
 ``templates/report.typ`` plus one block per page) into a temporary folder beside the SVG
 figures and compiles it with the ``typst`` package (a self-contained wheel with embedded
 fonts).  System fonts are ignored and the creation time is passed explicitly, so the same
