@@ -16,7 +16,8 @@ from tiltalloc.alloc.scenario import resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop
 from tiltalloc.analysis.drift import drift_analysis
 from tiltalloc.analysis.frames import Family, from_world, rotating_field
-from tiltalloc.analysis.linear import linear_analysis, real_loop, rotating_jacobian
+from tiltalloc.analysis.linear import linear_analysis, rotating_jacobian
+from tiltalloc.analysis.realloop import real_loop
 from tiltalloc.analysis.saturation import saturation_analysis
 from tiltalloc.analysis.verify import converges, initial_overrides, verify_region
 
@@ -77,8 +78,22 @@ def test_each_verified_region_holds_on_500_samples_after_its_shrink(scenario, al
         x = np.asarray(first["point"])
         W_then = np.asarray(c["W"]) * (first["scale"] / c["shrink"]) ** 2
         assert x @ np.linalg.solve(W_then, x) <= 1 + 1e-9
-        ov = initial_overrides(sc, Family.of(sc), x)
-        assert ov is not None and not converges(sc, ov, c["duration"], 1e-3, 0.0)
+        fam = Family.of(sc)
+        ov = initial_overrides(sc, fam, x)
+        assert ov is not None
+        # The start that shrank the region lies at the edge of the basin: what ends the orbit
+        # is a propeller driven to its lower limit (at omega = 0, B loses rank), and a start on
+        # that edge grazes it.  Which side it falls on is decided by the last bits of the
+        # arithmetic, which differ between machines (numba compiles for the host CPU, FMA
+        # contraction included): FL4 + gait's start here stops a propeller at -0.23 rad/s, the
+        # same start scaled by 0.99 converges with 11 rad/s left.  So the start must diverge,
+        # or graze the limit: come within 1 % of the orbit's propeller speed (~76 rad/s) of it,
+        # 3x the -0.23 rad/s overshoot seen here and 15x below the 11 rad/s of a start that
+        # converges with room to spare.
+        res = simulate(sc, duration=c["duration"], every=50, overrides=ov)
+        lowest = min(np.nanmin(res["omega1"]), np.nanmin(res["omega2"]))
+        edge = max(float(sc.get("limits.omega_min")), 0.0) + 0.01 * float(np.sqrt(fam.q(0.0))[0])
+        assert not converges(sc, ov, c["duration"], 1e-3, 0.0) or lowest <= edge, lowest
     else:
         assert first is None
     d = sa.to_dict()
@@ -265,17 +280,6 @@ def test_motor_lag_boundary_against_the_exact_gait_model():
 
 
 # --- predictions against the simulator's sampled, delayed and motor-lag modes --------------
-# (the realism keys: these run once controller.rate / controller.delay / motor.time_constant
-# exist in the scenario schema)
-
-def _has_realism():
-    from tiltalloc.alloc.scenario import SCENARIO_KEYS
-
-    return all(k in SCENARIO_KEYS for k in ("controller.rate", "controller.delay",
-                                            "motor.time_constant"))
-
-
-needs_realism = pytest.mark.skipif(not _has_realism(), reason="realism keys not on this branch")
 
 _NEAR = {"fl3": {"initial.omega": [75.98356856515926] * 2, "initial.alpha": 0.0},
          "gait": {"initial.omega": [75.98356856515926] * 2}}
@@ -293,7 +297,6 @@ def _sim_unstable(scenario, allocator, ov, T=200.0):
     return bool(late > 0.5 or late > 1.5 * mid)
 
 
-@needs_realism
 def test_largest_stable_delay_at_100_hz_matches_the_sampled_simulator():
     from tiltalloc.analysis.sampled import largest_stable_delay
 
@@ -304,7 +307,6 @@ def test_largest_stable_delay_at_100_hz_matches_the_sampled_simulator():
                                               "controller.delay": k + 1})
 
 
-@needs_realism
 def test_lowest_stable_rate_matches_the_sampled_simulator_to_5_percent():
     from tiltalloc.analysis.sampled import lowest_stable_rate
 
@@ -315,7 +317,6 @@ def test_lowest_stable_rate_matches_the_sampled_simulator_to_5_percent():
             == unstable
 
 
-@needs_realism
 @pytest.mark.parametrize("scenario,allocator", [("fl3", "nullspace"), ("gait", "pinv")])
 def test_motor_lag_boundary_matches_the_simulator_to_5_percent(scenario, allocator):
     from tiltalloc.analysis.sampled import motor_lag_boundary
