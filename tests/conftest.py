@@ -47,7 +47,7 @@ def _blocked_by_the_user(config) -> bool:
 def pytest_addhooks(pluginmanager):
     """Load the plugin (fixtures, ``--tiltalloc-allocator``) that ``addopts`` blocked, unless
     the caller blocked it too: called when this file registers, before the command line is
-    parsed, so the plugin's option is known."""
+    parsed, so the plugin's option is known (``unblock``: pluggy 1.4, pytest 8.1)."""
     if not _blocked_by_the_user(pluginmanager.get_plugin("pytestconfig")):
         pluginmanager.unblock(PLUGIN)
         pluginmanager.import_plugin(PLUGIN)
