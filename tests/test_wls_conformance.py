@@ -169,6 +169,7 @@ def problem(case):
         "epsilon": gamma.astype(float) ** 2, "weights": wu_n.astype(float),
         "output_weights": case["wv"].astype(float), "u_pref": case["up"].astype(float),
         "u0": case["u0"].astype(float), "c_ref": case["c_ref_us"].astype(float),
+        "c_iter": case["c_ref_iter"].astype(int),
     }
 
 
@@ -234,3 +235,68 @@ def test_bvls_is_not_a_safe_oracle(problem, oracle):
     assert cost > oracle["cost"][k] + 0.05
     assert kkt_violation(p["A"][k:k + 1], p["b"][k:k + 1], p["lb"][k:k + 1], p["ub"][k:k + 1],
                          res.x[None]).max() > 1e-6  # the oracle accepts 1e-9
+
+
+# --- tiltalloc against both references --------------------------------------------------------
+
+def _keywords(problem, rows=slice(None)):
+    p = problem
+    return {"weights": p["weights"][rows], "output_weights": p["output_weights"][rows],
+            "epsilon": p["epsilon"][rows], "u_pref": p["u_pref"][rows], "u0": p["u0"][rows]}
+
+
+def _check(u, problem, oracle, rows=slice(None), c_tol=C_REF_TOL, exact_tol=EXACT_TOL):
+    e_c = max_err(u, problem["c_ref"][rows])
+    e_x = max_err(u, oracle["u"][rows])
+    assert e_c.max() <= c_tol, ("vs C reference", e_c.max(), int(e_c.argmax()))
+    assert e_x.max() <= exact_tol, ("vs exact optimum", e_x.max(), int(e_x.argmax()))
+
+
+def test_qp_allocate_many_solves_all_1000(problem, oracle):
+    """Cold start from each case's u0 with an empty working set, as the C harness does."""
+    import tiltalloc
+
+    p = problem
+    out = tiltalloc.allocate_many(p["B"], p["nu"], p["lb"], p["ub"], method="qp",
+                                  **_keywords(p))
+    assert np.isin(out.status, (0, 1)).all(), np.unique(out.status)  # ok / at_bound
+    _check(out.u, p, oracle)
+    # the reported working set is the optimum's active set: -1 at lo, +1 at hi, 0 free
+    u = oracle["u"]
+    at_lo, at_hi = np.abs(u - p["lb"]) <= 1e-12, np.abs(u - p["ub"]) <= 1e-12
+    active = out.working_set != 0
+    assert np.all(out.working_set[active] == np.where(at_lo, -1, np.where(at_hi, 1, 0))[active])
+    assert np.all((out.working_set == 0) | at_lo | at_hi)
+    # the same iteration from the same start: the C solver's iteration counts (a few cases
+    # may differ by where ties between near-equal multipliers or steps fall)
+    assert np.mean(out.iterations == p["c_iter"]) >= 0.95
+
+
+def test_qp_allocate_one_by_one(problem, oracle):
+    """The single-problem API gives the same answers (every 4th case, to keep this quick)."""
+    import tiltalloc
+
+    p = problem
+    rows = np.arange(0, len(p["nu"]), 4)
+    U = np.empty((len(rows), N_IN))
+    for r, k in enumerate(rows):
+        kw = {key: v[k] for key, v in _keywords(p).items()}
+        res = tiltalloc.allocate(p["B"][k], p["nu"][k], p["lb"][k], p["ub"][k], method="qp",
+                                 working_set=np.zeros(N_IN, dtype=int), **kw)
+        assert int(res.status) in (0, 1), (k, res.status, res.message)
+        U[r] = res.u
+    _check(U, p, oracle, rows)
+
+
+@pytest.mark.parametrize("method, tol", [("qp-daqp", 1e-8), ("qp-osqp", 1e-6)])
+def test_library_backends_cross_check(problem, oracle, method, tol):
+    """The reference backends, on every 20th case, at their own (looser) accuracy."""
+    import tiltalloc
+
+    p = problem
+    rows = slice(0, None, 20)
+    out = tiltalloc.allocate_many(p["B"][rows], p["nu"][rows], p["lb"][rows], p["ub"][rows],
+                                  method=method, **_keywords(p, rows))
+    assert np.isin(out.status, (0, 1)).all(), np.unique(out.status)
+    e = max_err(out.u, oracle["u"][rows])
+    assert e.max() <= tol, (method, e.max())
