@@ -118,6 +118,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="runs per task (default: about 0.5 s of work)")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    al = sub.add_parser("allocate", help="solve the allocation problems in a .json/.toml/.npz "
+                        "file (any m x n), outside any loop")
+    al.add_argument("file", metavar="FILE", help="keys B, nu (one problem, or N stacked), "
+                    "optional lo, hi, weights, output_weights, epsilon, u_pref, u0, pin, "
+                    "pin_values")
+    al.add_argument("--method", metavar="NAME", help="qp (default), gait, rpi, pinv, wpinv, "
+                    "nullspace or a qp-<backend>")
+    al.add_argument("--out", metavar="FILE", help="write the results as JSON (- for stdout, "
+                    "the default)")
+
     r = sub.add_parser("report", help="write the PDF report on the built-in scenarios")
     r.add_argument("--out", default="tiltalloc-report.pdf", metavar="FILE", help="PDF path")
     r.add_argument("--quick", action="store_true", help="shorter runs (for CI)")
@@ -216,6 +226,27 @@ def _cmd_simulate(args) -> int:
     if res.message:  # e.g. a user allocator's bad results, taken as fallbacks
         print(f"tiltalloc: warning: {res.message}", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _cmd_allocate(args) -> int:
+    import json
+
+    from .alloc.allocators.problem_file import solve_file
+    from .alloc.io import STDOUT, check_output_path, write_text
+
+    out = args.out or STDOUT
+    check_output_path(out, allow_stdout=True)
+    res = solve_file(args.file, args.method)
+    write_text(out, json.dumps(res, indent=1) + "\n")
+    statuses = res["status"] if isinstance(res["status"], list) else [res["status"]]
+    failed = [s for s in statuses if s not in ("ok", "at_bound")]
+    if out != STDOUT:
+        print(f"wrote {out} ({res['problems']} problems, {len(failed)} not solved)")
+    if failed:
+        print(f"tiltalloc: {len(failed)} of {len(statuses)} problems not solved "
+              f"({', '.join(sorted(set(failed)))})", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _f(x, fmt: str) -> str:
@@ -401,6 +432,8 @@ def _dispatch(args) -> int:
             return _cmd_scenarios(args)
         if args.command == "simulate":
             return _cmd_simulate(args)
+        if args.command == "allocate":
+            return _cmd_allocate(args)
         if args.command == "compare":
             from .analysis.compare import run_cli
             return int(run_cli(args) or 0)

@@ -75,10 +75,19 @@ class AllocationProblem:
 
 @dataclass
 class AllocationResult:
-    """The inputs ``u`` an allocator chose and its :class:`~tiltalloc.alloc.status.Status`."""
+    """The inputs ``u`` an allocator chose and its :class:`~tiltalloc.alloc.status.Status`.
+
+    ``iterations`` (active-set iterations, redistribution rounds or Jacobi sweeps; 0 where
+    not counted), ``working_set`` (per input -1 at lo, 0 free, +1 at hi; None where not
+    kept) and ``message`` (why a status is not ``ok``, where known) are filled by the
+    standalone API (:func:`tiltalloc.allocate`) and the general m x n kernels.
+    """
 
     u: np.ndarray
     status: Status = Status.OK
+    iterations: int = 0
+    working_set: np.ndarray | None = None
+    message: str = ""
 
     @property
     def status_name(self) -> str:
@@ -131,7 +140,15 @@ class Allocator(ABC):
 
 
 class CompiledAllocator(Allocator):
-    """A built-in method whose kernel the simulator runs in its compiled loop."""
+    """A built-in method whose kernel the simulator runs in its compiled loop.
+
+    A 2 x 2 or 2 x 3 problem (the planar loops') goes to the fixed-size kernels of
+    :mod:`.kernel`, unchanged; any other m x n (m <= 8, n <= 16) to :mod:`.general`, with
+    the options ``epsilon``, ``weights`` and ``output_weights`` (padded with ones),
+    ``use_preference``, ``max_iter`` and ``rank_tol`` (relative, default
+    :data:`.general.RANK_TOL`).  ``gait`` there pins the inputs of the option ``pin``
+    (indices, default the last input, as the planar tilt) at their ``u_pref`` values.
+    """
 
     def __init__(self, **options):
         super().__init__(**options)
@@ -140,11 +157,18 @@ class CompiledAllocator(Allocator):
         self._iws = np.zeros(kernel.N_IWORK, dtype=np.int64)
         self._B = np.zeros((2, 3))
         self._v3 = [np.zeros(3) for _ in range(4)]
+        self._general: dict[tuple[int, int], Any] = {}
 
     def reset(self) -> None:
         self._iws[:] = 0
+        for state in self._general.values():
+            state["wset"][:] = 0
+            state["warm"] = False
 
     def allocate(self, problem: AllocationProblem) -> AllocationResult:
+        B = np.asarray(problem.B)
+        if B.ndim != 2 or B.shape[0] != 2 or B.shape[1] not in (2, 3):
+            return self._allocate_general(problem)
         n = problem.n
         B, (lo, hi, up, u) = self._B, self._v3
         B[:, :n] = problem.B
@@ -152,6 +176,55 @@ class CompiledAllocator(Allocator):
         status = kernel.allocate(self.kernel_id, n, B, np.asarray(problem.nu, dtype=float),
                                  lo, hi, up, self._AP, self._ws, self._iws, u)
         return AllocationResult(u[:n].copy(), int(status))
+
+    def _allocate_general(self, problem: AllocationProblem) -> AllocationResult:
+        from . import general
+
+        B = np.ascontiguousarray(problem.B, dtype=float)
+        if B.ndim != 2 or not (1 <= B.shape[0] <= general.MAX_M
+                               and 1 <= B.shape[1] <= general.MAX_N):
+            raise ConfigError(f"B of shape {B.shape} is not accepted: 1 to {general.MAX_M} "
+                              f"rows and 1 to {general.MAX_N} columns")
+        m, n = B.shape
+        state = self._general.get((m, n))
+        if state is None:
+            o = self.options
+
+            def vec(key, k):
+                v = np.ones(k)
+                given = np.atleast_1d(np.asarray(o.get(key, []), dtype=float))[:k]
+                v[:len(given)] = given
+                return v[None, :]
+
+            pin = np.atleast_1d(np.asarray(o.get("pin", [n - 1]), dtype=np.int64))
+            state = {"wv": vec("output_weights", m), "wu": vec("weights", n),
+                     "eps": np.array([float(o.get("epsilon", 1e-6))]),
+                     "work": general.workspace(m, n), "pin": pin, "u0": np.zeros((1, n)),
+                     "wset": np.zeros((1, n), dtype=np.int64), "warm": False}
+            self._general[(m, n)] = state
+        wv, wu, eps, work, pin = (state[k] for k in ("wv", "wu", "eps", "work", "pin"))
+        u0, wset = state["u0"], state["wset"]
+        lo = np.array(problem.lo, dtype=float).reshape(1, n)
+        hi = np.array(problem.hi, dtype=float).reshape(1, n)
+        up = np.asarray(problem.u_pref, dtype=float).reshape(1, n)
+        method = int(self.kernel_id)
+        if method == kernel.GAIT:
+            lo[0, pin] = hi[0, pin] = up[0, pin]
+        use_pref = bool(self.options.get("use_preference", False))
+        U = np.zeros((1, n))
+        status = np.zeros(1, dtype=np.int64)
+        iters = np.zeros(1, dtype=np.int64)
+        wout = np.zeros((1, n), dtype=np.int64)
+        general.solve_many(method, m, n, B[None], np.asarray(problem.nu, dtype=float)[None],
+                           lo, hi, wu, wv, eps, up, use_pref, u0, state["warm"], wset,
+                           float(self.options.get("rank_tol", general.RANK_TOL)),
+                           int(self.options.get("max_iter", general.MAX_ITER)), *work, U,
+                           status, iters, wout)
+        if method in (kernel.QP, kernel.GAIT):  # warm start of the next call
+            wset[:] = wout
+            u0[:] = U
+            state["warm"] = bool(status[0] <= kernel.FALLBACK)
+        return AllocationResult(U[0], int(status[0]), int(iters[0]), wout[0].astype(np.int8))
 
 
 # --- the registry ------------------------------------------------------------------------------
@@ -251,19 +324,16 @@ _IMPORT_STRING = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za
 
 
 def _fill() -> None:
-    """Register the built-in methods (and the library backends' entries) once.
-
-    They are registered on first use rather than at import, because :mod:`.builtin` itself
-    imports this module.
-    """
+    """Register the built-in methods and the library backends' entries once, from
+    :mod:`.catalog` (import strings: nothing is imported until first built)."""
     global _BUILTINS_LOADED
     if not _BUILTINS_LOADED:
-        _BUILTINS_LOADED = True  # first, so that builtin's own register() calls skip this
-        try:
-            from . import builtin  # noqa: F401  (fills the registry)
-        except BaseException:
-            _BUILTINS_LOADED = False
-            raise
+        from .catalog import BUILTINS, LIBRARY_BACKENDS
+
+        _BUILTINS_LOADED = True
+        for name, e in {**BUILTINS, **LIBRARY_BACKENDS}.items():
+            _REGISTRY.setdefault(name, Registration(name, e.target, e.description, e.loops,
+                                                    e.requires, e.library))
 
 
 def _refuse_taken(name: str, replace: bool) -> None:

@@ -24,12 +24,13 @@ __all__ = ["CvxpyAllocator"]
 
 
 class _CvxpyModel:
-    """One compiled DPP problem: ``n`` inputs, finite bounds at fixed positions."""
+    """One compiled DPP problem: ``m`` objectives, ``n`` inputs, finite bounds at fixed
+    positions."""
 
-    def __init__(self, n: int, lo_idx: tuple[int, ...], hi_idx: tuple[int, ...]):
+    def __init__(self, n: int, lo_idx: tuple[int, ...], hi_idx: tuple[int, ...], m: int = 2):
         self.u = cp.Variable(n)
-        self.A = cp.Parameter((2, n))
-        self.b = cp.Parameter(2)
+        self.A = cp.Parameter((m, n))
+        self.b = cp.Parameter(m)
         self.r = cp.Parameter(n, nonneg=True)
         self.c = cp.Parameter(n)
         self.lo_idx, self.hi_idx = list(lo_idx), list(hi_idx)
@@ -86,19 +87,19 @@ class CvxpyAllocator(QPAllocator):
             self._attempts = ((solver, dict(user) if user is not None else defaults[0]),)
 
     @staticmethod
-    def _model(n: int, lo: np.ndarray, hi: np.ndarray) -> _CvxpyModel:
+    def _model(n: int, lo: np.ndarray, hi: np.ndarray, m: int = 2) -> _CvxpyModel:
         """The compiled model for this shape (shared by all instances: the weights are
         parameters too, so a model holds no state but the solver's warm start)."""
         key = (n, tuple(int(i) for i in np.flatnonzero(np.isfinite(lo))),
-               tuple(int(i) for i in np.flatnonzero(np.isfinite(hi))))
-        m = _CVXPY_MODELS.get(key)
-        if m is None:
-            m = _CVXPY_MODELS[key] = _CvxpyModel(*key)
-        return m
+               tuple(int(i) for i in np.flatnonzero(np.isfinite(hi))), m)
+        model = _CVXPY_MODELS.get(key)
+        if model is None:
+            model = _CVXPY_MODELS[key] = _CvxpyModel(*key)
+        return model
 
     def solve(self, B, nu, lo, hi, u_p, wv, wu, eps):
         n = B.shape[1]
-        m = self._model(n, lo, hi)
+        m = self._model(n, lo, hi, B.shape[0])
         A = wv[:, None] * B
         r = math.sqrt(eps) * np.abs(wu)
         # scale the objective to O(1) (same minimiser): interior-point tolerances are

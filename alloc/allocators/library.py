@@ -103,14 +103,14 @@ def qp_matrices(B: np.ndarray, nu: np.ndarray, u_p: np.ndarray, wv: np.ndarray,
 
     Parameters
     ----------
-    B : ndarray, shape (2, n)
+    B : ndarray, shape (m, n)
         Effectiveness.
-    nu : ndarray, shape (2,)
+    nu : ndarray, shape (m,)
         Virtual command.
     u_p : ndarray, shape (n,)
         Preferred input (zeros when the preference is not used).
     wv, wu : ndarray
-        Diagonals of ``W_v`` (2) and ``W_u`` (n).
+        Diagonals of ``W_v`` (m) and ``W_u`` (n).
     eps : float
         Weight of the preference term.
 
@@ -200,13 +200,14 @@ class QPAllocator(Allocator):
         self._weights = o.get("weights", [1.0, 1.0, 1.0])
         self._output_weights = o.get("output_weights", [1.0, 1.0])
         self.failures = 0
-        self._w: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._w: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
-    def weights(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Diagonals ``(w_v, w_u)`` of ``W_v`` and ``W_u`` for ``n`` inputs."""
-        w = self._w.get(n)
+    def weights(self, n: int, m: int = 2) -> tuple[np.ndarray, np.ndarray]:
+        """Diagonals ``(w_v, w_u)`` of ``W_v`` (m objectives) and ``W_u`` (n inputs), the
+        options padded with ones."""
+        w = self._w.get((m, n))
         if w is None:
-            w = self._w[n] = (_vector(self._output_weights, 2), _vector(self._weights, n))
+            w = self._w[(m, n)] = (_vector(self._output_weights, m), _vector(self._weights, n))
         return w
 
     def preference(self, problem: AllocationProblem) -> np.ndarray:
@@ -235,7 +236,7 @@ class QPAllocator(Allocator):
         if not (np.isfinite(B).all() and np.isfinite(nu).all() and np.isfinite(u_p).all()):
             return AllocationResult(fallback_point(lo_in, hi_in), NONFINITE)
         lo, hi, bad = sanitise_bounds(lo_in, hi_in)
-        wv, wu = self.weights(B.shape[1])
+        wv, wu = self.weights(B.shape[1], B.shape[0])
         try:
             u = self.solve(B, nu, lo, hi, u_p, wv, wu, self.epsilon)
         except Exception:  # a backend's failure is a status, never an exception in the loop

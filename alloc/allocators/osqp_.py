@@ -64,52 +64,53 @@ class OSQPAllocator(QPAllocator):
     def __init__(self, **options):
         super().__init__(**options)
         self._settings = {**self.settings, **dict(self.options.get("osqp_settings", {}))}
-        self._solvers: dict[int, Any] = {}
+        self._solvers: dict[tuple[int, int], Any] = {}
 
     def reset(self) -> None:
         self._solvers.clear()
 
     @staticmethod
-    def _pattern(n: int) -> tuple[sp.csc_matrix, np.ndarray]:
-        """``A``'s fixed pattern (values of ones) and, per ``B`` entry, its data index."""
-        m = 2 + n
-        rows = [i for j in range(n) for i in (0, 1)] + [0, 1] + list(range(2, m))
-        cols = [j for j in range(n) for _ in (0, 1)] + [n, n + 1] + list(range(n))
-        A = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=(m, n + 2))
+    def _pattern(n: int, m: int = 2) -> tuple[sp.csc_matrix, np.ndarray]:
+        """``A``'s fixed pattern (values of ones) and, per ``B`` entry, its data index
+        (``m`` objectives, ``n`` inputs: ``A`` is ``(m + n) x (n + m)``)."""
+        rows = ([i for j in range(n) for i in range(m)] + list(range(m))
+                + list(range(m, m + n)))
+        cols = [j for j in range(n) for _ in range(m)] + list(range(n, n + m)) + list(range(n))
+        A = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=(m + n, n + m))
         A.sort_indices()
         # data index of B[i, j] (column j, row i) in CSC order
-        idx = np.empty((2, n), dtype=np.int64)
+        idx = np.empty((m, n), dtype=np.int64)
         for j in range(n):
             start = A.indptr[j]
             for k in range(start, A.indptr[j + 1]):
-                if A.indices[k] < 2:
+                if A.indices[k] < m:
                     idx[A.indices[k], j] = k
         return A, idx
 
     def solve(self, B, nu, lo, hi, u_p, wv, wu, eps):
-        n = B.shape[1]
-        Px = np.full(n + 2, 2.0)
+        m, n = B.shape
+        Px = np.full(n + m, 2.0)
         Px[:n] = (2.0 * eps) * (wu * wu)
-        q = np.zeros(n + 2)
+        q = np.zeros(n + m)
         q[:n] = -Px[:n] * u_p
-        lo_x = np.empty(n + 2)
-        hi_x = np.empty(n + 2)
-        lo_x[:2] = hi_x[:2] = wv * nu
-        lo_x[2:] = lo
-        hi_x[2:] = hi
-        entry = self._solvers.get(n)
+        lo_x = np.empty(n + m)
+        hi_x = np.empty(n + m)
+        lo_x[:m] = hi_x[:m] = wv * nu
+        lo_x[m:] = lo
+        hi_x[m:] = hi
+        entry = self._solvers.get((m, n))
         if entry is None:
-            A, idx = self._pattern(n)
+            A, idx = self._pattern(n, m)
             A.data[:] = 0.0
             A.data[idx] = wv[:, None] * B
-            for k in range(n, n + 2):  # the -I of z, then the I of the bound rows
+            for k in range(n, n + m):  # the -I of z, then the I of the bound rows
                 A.data[A.indptr[k]:A.indptr[k + 1]] = -1.0
             for j in range(n):
                 A.data[A.indptr[j + 1] - 1] = 1.0
             Ax = A.data.copy()
             s = osqp.OSQP()
             s.setup(sp.diags(Px, format="csc"), q, A, lo_x, hi_x, **self._settings)
-            self._solvers[n] = entry = (s, idx, Ax)
+            self._solvers[(m, n)] = entry = (s, idx, Ax)
         else:
             s, idx, Ax = entry
             Ax[idx] = wv[:, None] * B
@@ -124,7 +125,7 @@ class OSQPAllocator(QPAllocator):
             # and without over-relaxation (alpha = 1), which un-stalls the cases seen
             s.update_settings(eps_abs=self.retry_tolerance, eps_rel=self.retry_tolerance,
                               alpha=1.0)
-            s.warm_start(x=np.zeros(n + 2), y=np.zeros(n + 2))
+            s.warm_start(x=np.zeros(n + m), y=np.zeros(n + m))
             res = s.solve(raise_error=False)
             _raise_if_interrupted(res)
             s.update_settings(eps_abs=self._settings["eps_abs"],

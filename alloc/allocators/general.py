@@ -1,0 +1,590 @@
+"""Compiled allocation kernels for any m x n problem (m <= 8 objectives, n <= 16 inputs).
+
+The problem form is the planar one (:mod:`.kernel`, design section 6),
+
+    minimise ||W_v (B u - nu)||^2 + eps ||W_u (u - u_p)||^2   subject to  lo <= u <= hi,
+
+written as the least-squares problem ``min ||A u - b||`` with ``A = [W_v B; sqrt(eps) W_u]``
+(``(m + n) x n``) and ``b = [W_v nu; sqrt(eps) W_u u_p]``.  The planar loops keep their
+fixed-size 2-row kernels (:mod:`.kernel`); these are the general path, used by
+:func:`tiltalloc.allocate`, :func:`tiltalloc.allocate_many` and by every built-in
+:class:`~.base.Allocator` on a problem that is not 2 x 2 or 2 x 3.
+
+Workspaces are sized from (m, n) by :func:`workspace`; the kernels allocate nothing (no
+``np.linalg``: the small dense linear algebra is written out here).
+
+* ``pinv``, ``wpinv``, ``nullspace``: the (weighted) minimum-norm least-squares solution
+  ``u = u_p + W_u^-1 (B W_u^-1)^+ (nu - B u_p)`` from a one-sided Jacobi SVD of
+  ``B W_u^-1`` (rows orthogonalised by plane rotations until every pair is orthogonal to
+  1e-15 relative).  Rank: singular values ``sigma_i <= rank_tol * sigma_max`` are dropped
+  (``rank_tol`` = :data:`RANK_TOL` = 1e-10 by default, relative to ``sigma_max``, never an
+  absolute or determinant test); the status is ``SINGULAR`` when the rank is below m
+  (``u`` is still the truncated minimum-norm least-squares solution) or B is zero.  1e-10
+  sits far below the 1/cond ~ 5e-7 of the raw tilt-rotor Jacobian at hover and far above
+  the ~1e-15 rounding level of an exactly rank-deficient B.  Bounds are not used.
+* ``qp`` (and ``gait``, whose pinned inputs arrive as ``lo = hi``): Härkegård's primal
+  active-set method (QCAT ``wls_alloc``).  Each working-set subproblem is solved by a QR
+  factorisation of ``A_F`` (the free columns), kept up to date by Givens rotations as
+  columns leave (a bound becomes active) or join (a bound is released) -- never by the
+  normal equations, so the accuracy follows cond(A), not cond(A)^2.  Warm start: a working
+  set (``-1`` at lo, ``0`` free, ``+1`` at hi) and a starting point ``u0``.  A multiplier
+  counts as negative below ``-1e-13 |a_j| (|A u| + |b|)`` (its rounding level).
+* ``rpi``: the redistributed pseudo-inverse on the same factorisation (violators fixed at
+  their bound, never released).
+
+Status codes are those of :class:`~tiltalloc.alloc.status.Status` (``kernel.OK`` ...).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._jit import hot, inlined
+from .kernel import AT_BOUND, FALLBACK, GAIT, NONFINITE, NULLSPACE, OK, PINV, QP, RPI, SINGULAR
+
+__all__ = ["MAX_M", "MAX_N", "RANK_TOL", "MAX_ITER", "workspace", "solve_many",
+           "solve_ls_many"]
+
+MAX_M = 8
+MAX_N = 16
+RANK_TOL = 1e-10
+"""Default relative rank tolerance: ``sigma_i > RANK_TOL * sigma_max`` counts."""
+MAX_ITER = 100
+"""Default active-set iteration cap (Härkegård's ``imax``)."""
+
+# rows of the vector workspace (each of length m + n)
+V_B, V_R, V_C, V_UB, V_LO, V_HI, V_RES, V_P, V_CN = range(9)
+N_VEC = 9
+_REL = 1e-13       # multiplier sign tolerance, relative (see the module docstring)
+_ORTH = 1e-15      # Jacobi: rows count as orthogonal below this cosine
+_SWEEPS = 60
+
+
+def workspace(m: int, n: int) -> tuple[np.ndarray, ...]:
+    """The float and integer work arrays of one (m, n) problem: ``A`` ((m+n) x n), ``Q``
+    ((m+n) x (m+n)), ``R`` (n x n), the vectors ((9, m+n)) and the column order (n)."""
+    M = m + n
+    return (np.zeros((M, n)), np.zeros((M, M)), np.zeros((n, n)), np.zeros((N_VEC, M)),
+            np.zeros(n, dtype=np.int64))
+
+
+# --- Givens-updated QR of the free columns -----------------------------------------------
+
+@inlined
+def _rot(a, b):
+    """(c, s, r) with [c s; -s c] [a; b] = [r; 0]."""
+    r = math.sqrt(a * a + b * b)  # no overflow at these scales; hypot costs ~20 ns more
+    if r == 0.0:
+        return 1.0, 0.0, 0.0
+    return a / r, b / r, r
+
+
+@inlined
+def _rotate_q(M, Q, i, k, c, s):
+    """Q <- Q G^T for the rotation G acting on rows (i, k)."""
+    for r in range(M):
+        q1 = Q[r, i]
+        q2 = Q[r, k]
+        Q[r, i] = c * q1 + s * q2
+        Q[r, k] = -s * q1 + c * q2
+
+
+@hot
+def _qr_insert(M, md, A, j, Q, R, perm, nf, w):
+    """Append column j of A to the factorisation ``A_F = Q R`` (nf columns); returns nf+1.
+
+    Rows ``md..M-1`` of A are diagonal (``A[md + j, j]``) when ``md < M``: the problem
+    form's ``sqrt(eps) W_u`` block, whose zeros are skipped."""
+    tail = md < M
+    for i in range(M):
+        s = 0.0
+        for k in range(md):
+            s += Q[k, i] * A[k, j]
+        if tail:
+            s += Q[md + j, i] * A[md + j, j]
+        w[i] = s
+    for i in range(M - 1, nf, -1):
+        if w[i] == 0.0:
+            continue
+        c, s, r = _rot(w[i - 1], w[i])
+        w[i - 1] = r
+        w[i] = 0.0
+        _rotate_q(M, Q, i - 1, i, c, s)
+    for i in range(nf + 1):
+        R[i, nf] = w[i]
+    perm[nf] = j
+    return nf + 1
+
+
+@hot
+def _qr_delete(M, p, Q, R, perm, nf):
+    """Remove the p-th column (in factorisation order) from ``A_F = Q R``; returns nf-1."""
+    for q in range(p, nf - 1):
+        for i in range(q + 2):
+            R[i, q] = R[i, q + 1]
+        perm[q] = perm[q + 1]
+    nf -= 1
+    for q in range(p, nf):
+        a = R[q, q]
+        b = R[q + 1, q]
+        if b == 0.0:
+            continue
+        c, s, r = _rot(a, b)
+        R[q, q] = r
+        R[q + 1, q] = 0.0
+        for k in range(q + 1, nf):
+            a1 = R[q, k]
+            a2 = R[q + 1, k]
+            R[q, k] = c * a1 + s * a2
+            R[q + 1, k] = -s * a1 + c * a2
+        _rotate_q(M, Q, q, q + 1, c, s)
+    return nf
+
+
+@hot
+def _qr_remove_input(M, j, Q, R, perm, nf):
+    for p in range(nf):
+        if perm[p] == j:
+            return _qr_delete(M, p, Q, R, perm, nf)
+    return nf
+
+
+@hot
+def _ls_solve(M, Q, R, perm, nf, r, c, ub):
+    """ub[F] = argmin ||A_F z - r|| from the factorisation (back substitution)."""
+    for i in range(nf):
+        s = 0.0
+        for k in range(M):
+            s += Q[k, i] * r[k]
+        c[i] = s
+    for i in range(nf - 1, -1, -1):
+        s = c[i]
+        for k in range(i + 1, nf):
+            s -= R[i, k] * c[k]
+        c[i] = s / R[i, i]
+    for i in range(nf):
+        ub[perm[i]] = c[i]
+
+
+@hot
+def _factor_free(M, md, n, A, wset, Q, R, perm, w):
+    for i in range(M):
+        for k in range(M):
+            Q[i, k] = 1.0 if i == k else 0.0
+    nf = 0
+    for j in range(n):
+        if wset[j] == 0:
+            nf = _qr_insert(M, md, A, j, Q, R, perm, nf, w)
+    return nf
+
+
+@hot
+def _rhs_fixed(M, md, n, A, b, x, wset, r):
+    """r = b - sum over the fixed inputs of A_j x_j."""
+    for k in range(md):
+        s = b[k]
+        for j in range(n):
+            if wset[j] != 0:
+                s -= A[k, j] * x[j]
+        r[k] = s
+    if md < M:
+        for j in range(n):
+            r[md + j] = b[md + j] - (A[md + j, j] * x[j] if wset[j] != 0 else 0.0)
+
+
+@hot
+def _residual(M, md, n, A, b, x, res):
+    """res = A x - b; returns |A x|."""
+    nax = 0.0
+    for k in range(md):
+        s = 0.0
+        for j in range(n):
+            s += A[k, j] * x[j]
+        nax += s * s
+        res[k] = s - b[k]
+    if md < M:
+        for j in range(n):
+            s = A[md + j, j] * x[j]
+            nax += s * s
+            res[md + j] = s - b[md + j]
+    return math.sqrt(nax)
+
+
+@inlined
+def _column_dot(M, md, A, j, v):
+    s = 0.0
+    for k in range(md):
+        s += A[k, j] * v[k]
+    if md < M:
+        s += A[md + j, j] * v[md + j]
+    return s
+
+
+# --- the active-set solver on min ||A u - b||, lo <= u <= hi ---------------------------------
+
+@hot
+def bvls_core(M, md, n, A, b, lo, hi, x, wset, max_iter, Q, R, perm, vec):
+    """Härkegård's active-set iteration from the feasible ``x`` and working set ``wset``
+    (``lo[j] == hi[j]`` is a pinned input: in the set, never released).  ``A`` must have
+    full column rank on every free set (true for the problem form with eps > 0, w_u > 0);
+    rows ``md..M-1`` are its diagonal block when ``md < M`` (see :func:`_qr_insert`).
+    Returns ``(converged, iterations)``; ``x`` and ``wset`` hold the result."""
+    r = vec[V_R]
+    c = vec[V_C]
+    ub = vec[V_UB]
+    res = vec[V_RES]
+    cn = vec[V_CN]
+    nb = 0.0
+    for k in range(M):
+        nb += b[k] * b[k]
+    nb = math.sqrt(nb)
+    for j in range(n):
+        s = 0.0
+        for k in range(M):
+            s += A[k, j] * A[k, j]
+        cn[j] = math.sqrt(s)
+    nf = _factor_free(M, md, n, A, wset, Q, R, perm, c)
+    for it in range(max_iter):
+        _rhs_fixed(M, md, n, A, b, x, wset, r)
+        for j in range(n):
+            ub[j] = x[j]
+        if nf > 0:
+            _ls_solve(M, Q, R, perm, nf, r, c, ub)
+        # largest feasible step from x towards ub
+        alpha = 1.0
+        block = -1
+        for j in range(n):
+            if wset[j] != 0:
+                continue
+            d = ub[j] - x[j]
+            if ub[j] < lo[j] and d < 0.0:
+                a = (lo[j] - x[j]) / d
+                if a < alpha:
+                    alpha = a
+                    block = j
+            elif ub[j] > hi[j] and d > 0.0:
+                a = (hi[j] - x[j]) / d
+                if a < alpha:
+                    alpha = a
+                    block = j
+        if block >= 0:
+            for j in range(n):
+                if wset[j] == 0:
+                    x[j] += alpha * (ub[j] - x[j])
+            if ub[block] < lo[block]:
+                wset[block] = -1
+                x[block] = lo[block]
+            else:
+                wset[block] = 1
+                x[block] = hi[block]
+            nf = _qr_remove_input(M, block, Q, R, perm, nf)
+            continue
+        for j in range(n):
+            x[j] = ub[j]
+        # multipliers of the working set: release the most negative one
+        nax = _residual(M, md, n, A, b, x, res)
+        worst = 0.0
+        jw = -1
+        for j in range(n):
+            if wset[j] == 0 or lo[j] == hi[j]:
+                continue
+            g = _column_dot(M, md, A, j, res)
+            lam = g if wset[j] == -1 else -g  # >= 0 at the optimum
+            if lam < -_REL * cn[j] * (nax + nb) and lam < worst:
+                worst = lam
+                jw = j
+        if jw < 0:
+            return True, it + 1
+        wset[jw] = 0
+        nf = _qr_insert(M, md, A, jw, Q, R, perm, nf, c)
+    return False, max_iter
+
+
+@hot
+def _rpi_core(M, md, n, A, b, lo, hi, x, wset, Q, R, perm, vec):
+    """Redistributed pseudo-inverse on min ||A u - b||; returns (any fixed, rounds)."""
+    r = vec[V_R]
+    c = vec[V_C]
+    ub = vec[V_UB]
+    for j in range(n):
+        wset[j] = 0
+        if lo[j] == hi[j]:
+            wset[j] = -1
+            x[j] = lo[j]
+    nf = _factor_free(M, md, n, A, wset, Q, R, perm, c)
+    fixed = False
+    rounds = 0
+    for _ in range(n + 1):
+        rounds += 1
+        _rhs_fixed(M, md, n, A, b, x, wset, r)
+        for j in range(n):
+            ub[j] = x[j]
+        if nf > 0:
+            _ls_solve(M, Q, R, perm, nf, r, c, ub)
+        more = False
+        for j in range(n):
+            if wset[j] == 0 and ub[j] < lo[j]:
+                wset[j] = -1
+                x[j] = lo[j]
+                nf = _qr_remove_input(M, j, Q, R, perm, nf)
+                more = True
+            elif wset[j] == 0 and ub[j] > hi[j]:
+                wset[j] = 1
+                x[j] = hi[j]
+                nf = _qr_remove_input(M, j, Q, R, perm, nf)
+                more = True
+        if not more:
+            break
+        fixed = True
+    for j in range(n):
+        if wset[j] == 0:
+            x[j] = min(max(ub[j], lo[j]), hi[j])
+    return fixed, rounds
+
+
+# --- the minimum-norm solutions: one-sided Jacobi SVD ------------------------------------------
+
+@hot
+def _pinv_solve(m, n, B, r, wu, weighted, tol, G, V, sig, u):
+    """u = W^-1 (B W^-1)^+ r (truncated at tol * sigma_max); returns (rank, sweeps).
+
+    The rows of G = B W^-1 are orthogonalised in place by plane rotations accumulated in V
+    (``G_final = V^T G``): then ``B W^-1 = V Sigma U^T`` with the rows of ``G_final`` equal to
+    ``sigma_i u_i^T``, and ``(B W^-1)^+ r = sum_i G_i (V_i^T r) / sigma_i^2``.
+    """
+    for i in range(m):
+        for j in range(n):
+            G[i, j] = B[i, j] / wu[j] if weighted else B[i, j]
+        for k in range(m):
+            V[i, k] = 1.0 if i == k else 0.0
+    sweeps = 0
+    for _ in range(_SWEEPS):
+        sweeps += 1
+        rotated = False
+        for p in range(m - 1):
+            for q in range(p + 1, m):
+                a = 0.0
+                bb = 0.0
+                g = 0.0
+                for j in range(n):
+                    a += G[p, j] * G[p, j]
+                    bb += G[q, j] * G[q, j]
+                    g += G[p, j] * G[q, j]
+                if g == 0.0 or abs(g) <= _ORTH * math.sqrt(a * bb):
+                    continue
+                rotated = True
+                zeta = (bb - a) / (2.0 * g)
+                if abs(zeta) > 1e150:
+                    t = 0.5 / zeta
+                else:
+                    t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                s = c * t
+                for j in range(n):
+                    gp = G[p, j]
+                    gq = G[q, j]
+                    G[p, j] = c * gp - s * gq
+                    G[q, j] = s * gp + c * gq
+                for k in range(m):
+                    vp = V[k, p]
+                    vq = V[k, q]
+                    V[k, p] = c * vp - s * vq
+                    V[k, q] = s * vp + c * vq
+        if not rotated:
+            break
+    smax = 0.0
+    for i in range(m):
+        s = 0.0
+        for j in range(n):
+            s += G[i, j] * G[i, j]
+        sig[i] = math.sqrt(s)
+        smax = max(smax, sig[i])
+    for j in range(n):
+        u[j] = 0.0
+    rank = 0
+    if smax == 0.0:
+        return 0, sweeps
+    for i in range(m):
+        if sig[i] <= tol * smax:
+            continue
+        rank += 1
+        y = 0.0
+        for k in range(m):
+            y += V[k, i] * r[k]
+        y /= sig[i] * sig[i]
+        for j in range(n):
+            u[j] += G[i, j] * y
+    if weighted:
+        for j in range(n):
+            u[j] /= wu[j]
+    return rank, sweeps
+
+
+# --- one problem of the form, any method -------------------------------------------------------
+
+@hot
+def _sanitise(n, lo_in, hi_in, lo, hi):
+    """The planar kernel's rule: a NaN bound is no bound, an empty interval the point at
+    its midpoint (its finite end); returns True when that happened."""
+    bad = False
+    for j in range(n):
+        a = lo_in[j]
+        b = hi_in[j]
+        if a != a:
+            a = -np.inf
+            bad = True
+        if b != b:
+            b = np.inf
+            bad = True
+        if a > b:
+            mid = 0.5 * (a + b)
+            if not math.isfinite(mid):
+                mid = a if math.isfinite(a) else b
+            a = mid
+            b = mid
+            bad = True
+        lo[j] = a
+        hi[j] = b
+    return bad
+
+
+@hot
+def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, have_u0,
+              wset, rank_tol, max_iter, A, Q, R, vec, perm, u):
+    """Solve one m x n problem with ``method`` (a :mod:`.kernel` id); fill u[:n] and the
+    working set ``wset`` (in: the warm start, qp/gait only); return (status, iterations)."""
+    M = m + n
+    pref = use_pref or method == NULLSPACE
+    finite = True
+    for i in range(m):
+        if not math.isfinite(nu[i]):
+            finite = False
+        for j in range(n):
+            if not math.isfinite(B[i, j]):
+                finite = False
+    for j in range(n):
+        if pref and not math.isfinite(up[j]):
+            finite = False
+        if have_u0 and not math.isfinite(u0[j]):
+            finite = False
+    if not finite:
+        for j in range(n):
+            u[j] = min(max(0.0, lo_in[j]), hi_in[j]) if lo_in[j] <= hi_in[j] else 0.0
+            wset[j] = 0
+        return NONFINITE, 0
+    p = vec[V_P]
+    for j in range(n):
+        p[j] = up[j] if pref else 0.0
+    if method == PINV or method == 1 or method == NULLSPACE:  # 1: WPINV
+        r = vec[V_B]
+        for i in range(m):
+            s = nu[i]
+            if pref:
+                for j in range(n):
+                    s -= B[i, j] * p[j]
+            r[i] = s
+        rank, sweeps = _pinv_solve(m, n, B, r, wu, method != PINV, rank_tol, A, Q,
+                                   vec[V_RES], u)
+        for j in range(n):
+            u[j] += p[j]
+            wset[j] = 0
+        return (OK if rank == m else SINGULAR), sweeps
+    if method != QP and method != GAIT and method != RPI:
+        return SINGULAR, 0  # unknown method id: refuse rather than guess
+    lo = vec[V_LO]
+    hi = vec[V_HI]
+    bad = _sanitise(n, lo_in, hi_in, lo, hi)
+    b = vec[V_B]
+    se = math.sqrt(eps)
+    for i in range(m):
+        for j in range(n):
+            A[i, j] = wv[i] * B[i, j]
+        b[i] = wv[i] * nu[i]
+    for k in range(n):
+        for j in range(n):
+            A[m + k, j] = se * wu[j] if j == k else 0.0
+        b[m + k] = se * wu[k] * p[k]
+    if method == RPI:
+        fixed, rounds = _rpi_core(M, m, n, A, b, lo, hi, u, wset, Q, R, perm, vec)
+        if bad:
+            return FALLBACK, rounds
+        return (AT_BOUND if fixed else OK), rounds
+    # feasible start consistent with the working set
+    for j in range(n):
+        if lo[j] == hi[j]:
+            wset[j] = -1
+        elif wset[j] < 0 and not math.isfinite(lo[j]):
+            wset[j] = 0
+        elif wset[j] > 0 and not math.isfinite(hi[j]):
+            wset[j] = 0
+        elif wset[j] < -1 or wset[j] > 1:
+            wset[j] = 0
+        if wset[j] == -1:
+            u[j] = lo[j]
+        elif wset[j] == 1:
+            u[j] = hi[j]
+        else:
+            x0 = u0[j] if have_u0 else p[j]
+            u[j] = min(max(x0, lo[j]), hi[j])
+    done, iters = bvls_core(M, m, n, A, b, lo, hi, u, wset, max_iter, Q, R, perm, vec)
+    if not done or bad:
+        return FALLBACK, iters
+    for j in range(n):
+        if wset[j] != 0 and lo[j] != hi[j]:  # a pinned input is no active bound
+            return AT_BOUND, iters
+    return OK, iters
+
+
+@inlined
+def _row(X, i):
+    """Row i of a stacked array, or its only row when shared (leading axis 1)."""
+    return X[i if X.shape[0] > 1 else 0]
+
+
+@hot
+def solve_many(method, m, n, B, nu, lo, hi, wu, wv, eps, up, use_pref, u0, have_u0, wset_in,
+               rank_tol, max_iter, A, Q, R, vec, perm, U, status, iters, wset_out):
+    """:func:`solve_one` over N problems in one compiled loop.  Every input has a leading
+    problem axis of length N (stacked) or 1 (shared); U, status, iters, wset_out have N."""
+    N = U.shape[0]
+    for i in range(N):
+        ws = wset_out[i]
+        w0 = _row(wset_in, i)
+        for j in range(n):
+            ws[j] = w0[j]
+        st, it = solve_one(method, m, n, _row(B, i), _row(nu, i), _row(lo, i), _row(hi, i),
+                           _row(wu, i), _row(wv, i), eps[i if eps.shape[0] > 1 else 0],
+                           _row(up, i), use_pref, _row(u0, i), have_u0, ws, rank_tol,
+                           max_iter, A, Q, R, vec, perm, U[i])
+        status[i] = st
+        iters[i] = it
+
+
+@hot
+def solve_ls_many(Ast, bst, lo, hi, x0, max_iter, Q, R, vec, perm, U, status, iters, wset_out):
+    """min ||A_i z - b_i||, lo <= z <= hi over N stacked (or shared) problems from a cold
+    start at clip(x0) (the reduced problems of ``gait``'s matrix pins)."""
+    N = U.shape[0]
+    M = Ast.shape[1]
+    n = Ast.shape[2]
+    for i in range(N):
+        li = _row(lo, i)
+        hi_ = _row(hi, i)
+        xi = _row(x0, i)
+        x = U[i]
+        ws = wset_out[i]
+        for j in range(n):
+            ws[j] = 0
+            if li[j] == hi_[j]:
+                ws[j] = -1
+            x[j] = min(max(xi[j], li[j]), hi_[j])
+        done, it = bvls_core(M, M, n, _row(Ast, i), _row(bst, i), li, hi_, x, ws, max_iter,
+                             Q, R, perm, vec)
+        at = False
+        for j in range(n):
+            if ws[j] != 0 and li[j] != hi_[j]:
+                at = True
+        status[i] = FALLBACK if not done else (AT_BOUND if at else OK)
+        iters[i] = it

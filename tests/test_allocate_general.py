@@ -1,0 +1,367 @@
+"""Allocation on any m x n problem (issue 20): the general kernels and the standalone API.
+
+References are independent of the kernels: numpy's pinv/lstsq formulas for the unbounded
+methods, and for the bounded ones an exact KKT check written here (the free inputs solved
+again by numpy's lstsq with the others held where the solver left them; feasibility; the
+signs of the multipliers), plus daqp (through qpsolvers, not through the toolkit) on the
+objective.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import tiltalloc
+from tiltalloc.alloc.allocators import AllocationProblem, make_allocator
+from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.status import Status
+
+ROOT = Path(__file__).resolve().parents[1]
+SETTINGS = settings(max_examples=40, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow])
+
+
+# --- random problems ---------------------------------------------------------------------
+
+@st.composite
+def problems(draw, bounded=True):
+    m = draw(st.integers(1, 8))
+    n = draw(st.integers(m, 16))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    scale = 10.0 ** rng.uniform(-2, 2)
+    if draw(st.booleans()):  # rank-deficient
+        r = int(rng.integers(0, m)) if m > 1 else 0
+        B = scale * rng.normal(size=(m, r)) @ rng.normal(size=(r, n))
+    else:
+        B = scale * rng.normal(size=(m, n))
+    nu = scale * rng.normal(size=m) * 3
+    wu = rng.uniform(0.2, 5.0, n) if draw(st.booleans()) else np.ones(n)
+    wv = rng.uniform(0.2, 5.0, m) if draw(st.booleans()) else np.ones(m)
+    eps = float(draw(st.sampled_from([1e-6, 1e-4, 1e-2, 1.0])))
+    up = rng.normal(size=n) if draw(st.booleans()) else None
+    lo = -rng.uniform(0.0, 2.0, n)
+    hi = rng.uniform(0.0, 2.0, n)
+    kind = rng.integers(0, 4, n)            # 0 box, 1 lo = hi, 2 no lower, 3 no upper
+    lo[kind == 1] = hi[kind == 1]
+    lo[kind == 2] = -np.inf
+    hi[kind == 3] = np.inf
+    if not bounded:
+        lo[:], hi[:] = -np.inf, np.inf
+    return dict(B=B, nu=nu, lo=lo, hi=hi, weights=wu, output_weights=wv, epsilon=eps,
+                u_pref=up)
+
+
+def lsq_form(p):
+    """A = [W_v B; sqrt(eps) W_u], b = [W_v nu; sqrt(eps) W_u u_p] (numpy)."""
+    B, n = p["B"], p["B"].shape[1]
+    up = np.zeros(n) if p["u_pref"] is None else p["u_pref"]
+    r = np.sqrt(p["epsilon"]) * p["weights"]
+    A = np.vstack([p["output_weights"][:, None] * B, np.diag(r)])
+    b = np.concatenate([p["output_weights"] * p["nu"], r * up])
+    return A, b
+
+
+def assert_kkt(p, u, rtol=1e-8):
+    """u is the exact optimum: feasible; the free inputs are numpy's least-squares solution
+    with the rest held; the multipliers of the inputs at a bound have the right sign."""
+    A, b = lsq_form(p)
+    lo, hi = p["lo"], p["hi"]
+    assert np.all(lo <= u) and np.all(u <= hi)
+    tol = 1e-11 * (1 + np.abs(u))
+    at_lo = (np.abs(u - lo) <= tol) & (lo < hi)
+    at_hi = (np.abs(u - hi) <= tol) & (lo < hi)
+    fixed = at_lo | at_hi | (lo == hi)
+    free = ~fixed
+    if free.any():
+        rhs = b - A[:, fixed] @ u[fixed]
+        ref = np.linalg.lstsq(A[:, free], rhs, rcond=None)[0]
+        assert np.abs(ref - u[free]).max() <= lsq_tolerance(A[:, free], ref, rhs, rtol)
+    g = A.T @ (A @ u - b)                        # half the gradient
+    gs = 1e-9 * np.linalg.norm(A, axis=0) * (np.linalg.norm(A @ u) + np.linalg.norm(b))
+    assert np.all(g[at_lo] >= -gs[at_lo]), "wrong-signed multiplier at a lower bound"
+    assert np.all(g[at_hi] <= gs[at_hi]), "wrong-signed multiplier at an upper bound"
+
+
+def lsq_tolerance(A, x, rhs, rtol=1e-8):
+    """What least squares can resolve: ``rtol`` relative, or the perturbation bound
+    eps (kappa |x| + kappa^2 |r| / |A|) where the problem is worse conditioned than that
+    (a large residual on a rank-deficient B with a small eps)."""
+    s = np.linalg.svd(A, compute_uv=False)
+    kappa = s[0] / s[-1]
+    res = np.linalg.norm(A @ x - rhs)
+    bound = 2.2e-16 * (kappa * np.linalg.norm(x) + kappa**2 * res / s[0])
+    return max(rtol * (1.0 + np.abs(x).max()), 100 * bound)
+
+
+def objective(p, u):
+    A, b = lsq_form(p)
+    return float(np.sum((A @ u - b) ** 2))
+
+
+def daqp_reference(p):
+    import qpsolvers
+
+    A, b = lsq_form(p)
+    lo, hi = p["lo"], p["hi"]
+    rows, h = [], []
+    for i in range(len(lo)):
+        if np.isfinite(lo[i]):
+            rows.append(-np.eye(len(lo))[i])
+            h.append(-lo[i])
+        if np.isfinite(hi[i]):
+            rows.append(np.eye(len(lo))[i])
+            h.append(hi[i])
+    G = np.array(rows) if rows else None
+    hh = np.array(h) if rows else None
+    return qpsolvers.solve_qp(2 * A.T @ A, -2 * A.T @ b, G, hh, solver="daqp",
+                              primal_tol=1e-12, dual_tol=1e-12)
+
+
+# --- bounded methods: exact ----------------------------------------------------------------
+
+@SETTINGS
+@given(problems())
+def test_qp_is_the_exact_optimum(p):
+    res = tiltalloc.allocate(**p, method="qp")
+    assert res.status in (Status.OK, Status.AT_BOUND)
+    assert_kkt(p, res.u)
+    ref = daqp_reference(p)
+    if ref is not None:  # daqp works on the normal equations: compare the objective
+        f, fr = objective(p, res.u), objective(p, ref)
+        assert f <= fr * (1 + 1e-9) + 1e-12
+    # the working set says where the solution is
+    lo, hi = p["lo"], p["hi"]
+    ws = res.working_set
+    assert np.all(res.u[ws == 1] == hi[ws == 1]) and np.all(res.u[ws == -1] == lo[ws == -1])
+    # warm start from the final working set and u: the same point at once
+    again = tiltalloc.allocate(**p, method="qp", u0=res.u, working_set=ws)
+    assert again.iterations == 1
+    np.testing.assert_array_equal(again.working_set, ws)
+    assert_kkt(p, again.u)
+
+
+@SETTINGS
+@given(problems(), st.data())
+def test_gait_pins_by_index_and_solves_the_rest_exactly(p, data):
+    n = p["B"].shape[1]
+    k = data.draw(st.integers(1, n))
+    pin = data.draw(st.permutations(range(n)))[:k]
+    vals = np.random.default_rng(k).normal(size=k) * 3
+    res = tiltalloc.allocate(**p, method="gait", pin=pin, pin_values=vals)
+    assert np.all(res.u[pin] == vals)
+    q = dict(p)
+    q["lo"], q["hi"] = p["lo"].copy(), p["hi"].copy()
+    q["lo"][pin] = q["hi"][pin] = vals
+    assert_kkt(q, res.u)
+
+
+@settings(max_examples=25, deadline=None)
+@given(problems(bounded=False))
+def test_gait_matrix_pins_are_the_exact_equality_constrained_optimum(p):
+    n = p["B"].shape[1]
+    rng = np.random.default_rng(n)
+    k = int(rng.integers(1, n + 1))
+    C = rng.normal(size=(k, n))
+    d = rng.normal(size=k)
+    res = tiltalloc.allocate(**p, method="gait", pin=C, pin_values=d)
+    A, b = lsq_form(p)
+    # KKT of min ||A u - b||^2 s.t. C u = d, solved by numpy
+    K = np.block([[2 * A.T @ A, C.T], [C, np.zeros((k, k))]])
+    ref = np.linalg.solve(K, np.concatenate([2 * A.T @ b, d]))[:n]
+    scale = 1 + np.abs(ref).max()
+    assert np.abs(C @ res.u - d).max() <= 1e-9 * (1 + np.abs(d).max()) * np.abs(C).max() * n
+    # the bordered system squares the conditioning: compare at its accuracy
+    assert np.abs(res.u - ref).max() <= 1e-6 * scale * max(1.0, np.linalg.cond(K) * 1e-12)
+
+
+def test_pin_matrix_with_finite_bounds_is_refused():
+    with pytest.raises(ConfigError, match="pin matrix with finite bounds is not supported"):
+        tiltalloc.allocate(np.eye(2, 3), [1, 2], -np.ones(3), np.ones(3), method="gait",
+                           pin=np.ones((1, 3)), pin_values=[0.0])
+
+
+# --- unbounded methods against numpy -------------------------------------------------------
+
+@SETTINGS
+@given(problems(bounded=False))
+def test_pinv_family_matches_numpy(p):
+    B, nu = p["B"], p["nu"]
+    m, n = B.shape
+    wu = p["weights"]
+    up = np.zeros(n) if p["u_pref"] is None else p["u_pref"]
+    tol = 1e-10
+    rank = np.linalg.matrix_rank(B, tol=tol * np.linalg.norm(B, 2)) if np.any(B) else 0
+    Wi = np.diag(1 / wu)
+    refs = {"pinv": np.linalg.pinv(B, rcond=tol) @ nu,
+            "wpinv": Wi @ np.linalg.pinv(B @ Wi, rcond=tol) @ nu,
+            "nullspace": up + Wi @ np.linalg.pinv(B @ Wi, rcond=tol) @ (nu - B @ up)}
+    for method, ref in refs.items():
+        kw = dict(B=B, nu=nu, method=method)
+        if method != "pinv":
+            kw["weights"] = wu
+        if method == "nullspace":
+            kw["u_pref"] = up
+        res = tiltalloc.allocate(**kw)
+        assert res.status == (Status.OK if rank == m else Status.SINGULAR)
+        scale = 1 + np.abs(ref).max()
+        assert np.abs(res.u - ref).max() <= 1e-9 * scale, method
+
+
+def tilt_rotor_jacobian() -> np.ndarray:
+    """The raw tilt-rotor quadrotor's J at hover (6 x 8), from its definition."""
+    mass, g, L, KF, KM = 0.429, 9.8, 0.1785, 8.048e-6, 2.423e-7
+    Iinv = np.diag(1 / np.array([2.237568e-3, 2.985236e-3, 4.80374e-3]))
+    arms = np.array([[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]], dtype=float)
+    spin = np.array([-1, 1, -1, 1], dtype=float)
+    ez = np.array([0.0, 0.0, 1.0])
+    w = mass * g / (4 * KF)
+    J = np.zeros((6, 8))
+    for i, a in enumerate(arms):
+        r = L * a
+        nvec = ez                       # Rot(a, 0) e_z
+        dn = np.cross(a, ez)            # d/dalpha Rot(a, alpha) e_z at 0 (Rodrigues)
+        for col, d in ((i, nvec), (4 + i, w * dn)):
+            J[:3, col] = KF * d / mass
+            J[3:, col] = Iinv @ (np.cross(r, KF * d) - KM * spin[i] * d)
+    return J
+
+
+def test_tilt_rotor_jacobian_at_hover_is_not_singular():
+    J = tilt_rotor_jacobian()
+    cond = np.linalg.cond(J)
+    assert 1e6 < cond < 1e7  # about 2e6, computed rather than assumed
+    # the planar det test carried to 6 x 6 would call it singular
+    G = J @ J.T
+    assert np.linalg.det(G) < 1e-12 * np.trace(G) ** 6
+    nu = np.array([0.3, -0.2, 1.0, 0.5, -0.4, 0.2])
+    res = tiltalloc.allocate(J, nu, method="pinv")
+    assert res.status == Status.OK
+    ref = np.linalg.pinv(J) @ nu
+    np.testing.assert_allclose(res.u, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+
+
+# --- the API's contract ----------------------------------------------------------------------
+
+def test_bad_input_is_a_one_line_config_error():
+    B = np.ones((2, 3))
+    cases = [(dict(lo=[0, 0, 1], hi=[1, 1, 0]), r"lo > hi at input 2"),
+             (dict(method="nope"), r"unknown method 'nope'; accepted: pinv, wpinv"),
+             (dict(weights=[1, 0, 1]), r"weights\[0, 1\] = .* must be finite and > 0"),
+             (dict(lo=[0, np.nan, 0]), r"lo\[1\] is NaN"),
+             (dict(epsilon=0.0), r"epsilon.* must be finite and > 0"),
+             (dict(method="gait"), r"method 'gait' needs pin"),
+             (dict(method="pinv", pin=[0], pin_values=[1]), r"pin applies to the methods"),
+             (dict(working_set=[0, 2, 0]), r"working_set entries must be -1"),
+             (dict(lo=[0, 0]), r"lo must have shape \(3,\)")]
+    for kw, match in cases:
+        with pytest.raises(ConfigError, match=match) as info:
+            tiltalloc.allocate(B, [1.0, 2.0], **kw)
+        assert "\n" not in str(info.value)
+    with pytest.raises(ConfigError, match="accepted: 1 to 8 objectives"):
+        tiltalloc.allocate(np.ones((9, 9)), np.ones(9))
+    with pytest.raises(ConfigError, match="1 to 16 inputs"):
+        tiltalloc.allocate(np.ones((2, 17)), np.ones(2))
+    with pytest.raises(ConfigError, match=r"nu must have shape \(2,\)"):
+        tiltalloc.allocate(B, [1.0])
+    with pytest.raises(ConfigError, match=r"lo > hi at problem 1, input 0"):
+        tiltalloc.allocate_many(B, np.ones((2, 2)), lo=[[0, 0, 0], [2, 0, 0]], hi=[1, 1, 1])
+
+
+@pytest.mark.parametrize("method", ["qp", "pinv", "rpi", "nullspace"])
+def test_nonfinite_data_is_a_status_with_a_message(method):
+    B = np.ones((3, 4))
+    B[1, 2] = np.nan
+    res = tiltalloc.allocate(B, [1, 2, 3], lo=[0.5, -1, -1, -2], hi=[1, 1, 1, -1],
+                             method=method)
+    assert res.status == Status.NONFINITE and "non-finite entries in B" in res.message
+    np.testing.assert_array_equal(res.u, [0.5, 0, 0, -1])
+    res = tiltalloc.allocate(np.ones((3, 4)), [1, np.inf, 3], method=method)
+    assert res.status == "nonfinite" and "nu" in res.message
+    out = tiltalloc.allocate_many(np.ones((3, 4)), [[1, 2, 3], [1, np.nan, 3]], method=method)
+    assert out.status_names[1] == "nonfinite" and out.status[0] != Status.NONFINITE
+
+
+def test_allocate_many_equals_a_loop_of_allocate():
+    rng = np.random.default_rng(7)
+    N, m, n = 30, 4, 6
+    B = rng.normal(size=(N, m, n))
+    nu = rng.normal(size=(N, m)) * 2
+    lo = -rng.uniform(0.1, 1, (N, n))
+    hi = rng.uniform(0.1, 1, n)                     # shared
+    eps = 10.0 ** rng.uniform(-6, -2, N)            # stacked
+    wu = rng.uniform(0.5, 2, n)                     # shared
+    wv = rng.uniform(0.5, 2, (N, m))                # stacked
+    up = rng.normal(size=(N, n))
+    for method in ("qp", "rpi", "wpinv", "nullspace"):
+        out = tiltalloc.allocate_many(B, nu, lo, hi, method=method, epsilon=eps, weights=wu,
+                                      output_weights=wv, u_pref=up)
+        for i in range(N):
+            r = tiltalloc.allocate(B[i], nu[i], lo[i], hi, method=method, epsilon=eps[i],
+                                   weights=wu, output_weights=wv[i], u_pref=up[i])
+            np.testing.assert_array_equal(out.u[i], r.u)
+            assert out.status[i] == r.status and out.iterations[i] == r.iterations
+            np.testing.assert_array_equal(out.working_set[i], r.working_set)
+    # B shared
+    out = tiltalloc.allocate_many(B[0], nu, lo, hi)
+    r = tiltalloc.allocate(B[0], nu[3], lo[3], hi)
+    np.testing.assert_array_equal(out.u[3], r.u)
+
+
+@pytest.mark.parametrize("shape", [(4, 6), (6, 8), (6, 12), (1, 1), (8, 16)])
+@pytest.mark.parametrize("backend", ["qp-osqp", "qp-daqp"])
+def test_library_backends_solve_m_by_n(shape, backend):
+    rng = np.random.default_rng(sum(shape))
+    m, n = shape
+    B = rng.normal(size=shape)
+    nu = 3 * rng.normal(size=m)
+    lo, hi = -np.ones(n), np.ones(n)
+    ref = tiltalloc.allocate(B, nu, lo, hi, epsilon=1e-4)
+    got = tiltalloc.allocate(B, nu, lo, hi, method=backend, epsilon=1e-4)
+    assert got.status == ref.status
+    np.testing.assert_allclose(got.u, ref.u, atol=1e-6)
+    # and through the Allocator interface
+    a = make_allocator(backend, epsilon=1e-4)
+    np.testing.assert_allclose(a.allocate(AllocationProblem(B, nu, lo, hi, np.zeros(n))).u,
+                               ref.u, atol=1e-6)
+
+
+@pytest.mark.parametrize("method", ["pinv", "wpinv", "nullspace", "rpi", "qp", "gait"])
+def test_builtin_allocators_take_m_by_n(method):
+    rng = np.random.default_rng(3)
+    B = rng.normal(size=(4, 6))
+    nu = rng.normal(size=4)
+    lo, hi, up = -np.ones(6), np.ones(6), 0.1 * rng.normal(size=6)
+    opts = dict(weights=[1, 2, 1, 2, 1, 2], epsilon=1e-4, use_preference=True)
+    res = make_allocator(method, **opts).allocate(AllocationProblem(B, nu, lo, hi, up))
+    kw = {} if method == "pinv" else dict(weights=opts["weights"])
+    if method == "gait":
+        kw.update(pin=[5], pin_values=[up[5]])
+    ref = tiltalloc.allocate(B, nu, lo, hi, method=method, epsilon=1e-4, u_pref=up, **kw)
+    np.testing.assert_allclose(res.u, ref.u, atol=1e-12)
+    assert res.status == ref.status
+
+
+def test_registry_listing_imports_no_method_module():
+    """The import cycle base -> builtin -> base is gone: listing imports builtin not at all."""
+    code = """
+import json, sys
+from tiltalloc.alloc.allocators import available_allocators, registrations
+names = available_allocators()
+print(json.dumps({"builtin": "tiltalloc.alloc.allocators.builtin" in sys.modules,
+                  "pinv": registrations()["pinv"].target, "n": len(names)}))
+"""
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["builtin"] is False
+    assert out["pinv"] == "tiltalloc.alloc.allocators.builtin:Pinv"
