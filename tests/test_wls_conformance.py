@@ -113,12 +113,14 @@ def enumerate_working_sets(A, b, lb, ub, kkt_tol=1e-9):
     Returns
     -------
     u_kkt : (N, n) the candidate that passes the KKT test (NaN where none does)
+    ws_kkt : (N, n) its working set: -1 at lo, 0 free, +1 at hi (the first, if several pass)
     n_kkt : (N,) how many candidates pass
     spread : (N,) max abs difference between passing candidates (0 if one)
     u_best, cost_best : the cheapest feasible candidate and its cost ||A u - b||^2
     """
     N, _, n = A.shape
     u_kkt = np.full((N, n), np.nan)
+    ws_kkt = np.zeros((N, n), dtype=int)
     n_kkt = np.zeros(N, dtype=int)
     spread = np.zeros(N)
     u_best = np.full((N, n), np.nan)
@@ -130,8 +132,10 @@ def enumerate_working_sets(A, b, lb, ub, kkt_tol=1e-9):
             Q, R = np.linalg.qr(A[:, :, free])
         for pattern in itertools.product((False, True), repeat=len(fixed)):
             u = np.zeros((N, n))
+            ws = np.zeros(n, dtype=int)
             for i, upper in zip(fixed, pattern, strict=True):
                 u[:, i] = ub[:, i] if upper else lb[:, i]
+                ws[i] = 1 if upper else -1
             if free:
                 r = b - np.einsum("kij,kj->ki", A, u)
                 qtr = np.einsum("kij,ki->kj", Q, r)
@@ -145,9 +149,10 @@ def enumerate_working_sets(A, b, lb, ub, kkt_tol=1e-9):
             first = ok & (n_kkt == 0)
             again = ok & ~first
             u_kkt[first] = u[first]
+            ws_kkt[first] = ws
             spread[again] = np.maximum(spread[again], np.abs(u - u_kkt).max(axis=1)[again])
             n_kkt += ok
-    return u_kkt, n_kkt, spread, u_best, cost_best
+    return u_kkt, ws_kkt, n_kkt, spread, u_best, cost_best
 
 
 # --- fixtures ---------------------------------------------------------------------------------
@@ -176,9 +181,8 @@ def problem(case):
 @pytest.fixture(scope="module")
 def oracle(problem):
     p = problem
-    u_kkt, n_kkt, spread, u_best, cost_best = enumerate_working_sets(p["A"], p["b"], p["lb"],
-                                                                     p["ub"])
-    return {"u": u_kkt, "n_kkt": n_kkt, "spread": spread, "u_best": u_best, "cost": cost_best}
+    u, ws, n_kkt, spread, u_best, cost = enumerate_working_sets(p["A"], p["b"], p["lb"], p["ub"])
+    return {"u": u, "ws": ws, "n_kkt": n_kkt, "spread": spread, "u_best": u_best, "cost": cost}
 
 
 def max_err(u, ref):
@@ -200,6 +204,8 @@ def test_oracle_point_is_unique_and_optimal(problem, oracle):
     # strictly convex: A has full column rank in every case
     sigma = np.linalg.svd(problem["A"], compute_uv=False)
     assert sigma[:, -1].min() > 0.1 and (sigma[:, 0] / sigma[:, -1]).max() < 1e3
+    # one working set passes in every case: strict complementarity (no bound with a zero
+    # multiplier), so the optimal working set is unique too
     assert np.all(oracle["n_kkt"] == 1), np.flatnonzero(oracle["n_kkt"] != 1)
     # the KKT point is also the cheapest feasible candidate (the optimum lies on some face)
     assert max_err(oracle["u"], oracle["u_best"]).max() <= 1e-12
@@ -218,9 +224,11 @@ def test_wrong_gershgorin_convention_misses(case, problem):
     g_ok, _ = upstream_gamma(case["G"], case["wv"], case["wu"])
     g_bad, wu_n = upstream_gamma(case["G"], case["wv"], case["wu"], c_convention=False)
     assert np.median(np.abs(g_bad / g_ok - 1)) > 0.01
-    A, b = least_squares_form(case, g_bad, wu_n)
-    u_bad = enumerate_working_sets(A, b, problem["lb"], problem["ub"])[0]
-    assert np.mean(max_err(u_bad, problem["c_ref"]) > C_REF_TOL) > 0.5
+    rows = slice(0, None, 5)  # every 5th case is enough to show it (and twice as quick)
+    A, b = least_squares_form({k: v[rows] for k, v in case.items() if v.ndim}, g_bad[rows],
+                              wu_n[rows])
+    u_bad = enumerate_working_sets(A, b, problem["lb"][rows], problem["ub"][rows])[0]
+    assert np.mean(max_err(u_bad, problem["c_ref"][rows]) > C_REF_TOL) > 0.5
 
 
 def test_bvls_is_not_a_safe_oracle(problem, oracle):
@@ -261,12 +269,9 @@ def test_qp_allocate_many_solves_all_1000(problem, oracle):
                                   **_keywords(p))
     assert np.isin(out.status, (0, 1)).all(), np.unique(out.status)  # ok / at_bound
     _check(out.u, p, oracle)
-    # the reported working set is the optimum's active set: -1 at lo, +1 at hi, 0 free
-    u = oracle["u"]
-    at_lo, at_hi = np.abs(u - p["lb"]) <= 1e-12, np.abs(u - p["ub"]) <= 1e-12
-    active = out.working_set != 0
-    assert np.all(out.working_set[active] == np.where(at_lo, -1, np.where(at_hi, 1, 0))[active])
-    assert np.all((out.working_set == 0) | at_lo | at_hi)
+    # the reported working set is the optimum's (unique, see above)
+    wrong = np.flatnonzero((out.working_set != oracle["ws"]).any(axis=1))
+    assert wrong.size == 0, wrong[:10]
     # the same iteration from the same start: the C solver's iteration counts (a few cases
     # may differ by where ties between near-equal multipliers or steps fall)
     assert np.mean(out.iterations == p["c_iter"]) >= 0.95
