@@ -8,9 +8,10 @@ Run by hand, not by CI (about 30-60 s on a shared 2-core machine). The cases are
 run, on the same cases:
 
 1. ``qp`` through :func:`tiltalloc.allocate_many`, one compiled loop over a stack of R copies
-   of one case: ns per solve is the slope ``(t(2R) - t(R)) / R`` (each ``t`` the best of 3), so
-   the fixed cost of the Python call cancels and what is left is what a solve costs inside the
-   loop (plus ``allocate_many``'s per-problem input handling). Median and p95 over the cases.
+   of one case (every input stacked, B too, so no problem shares anything): ns per solve is
+   the slope ``(t(2R) - t(R)) / R`` (each ``t`` the best of 3), so the fixed cost of the
+   Python call cancels and what is left is what a solve costs inside the loop (plus
+   ``allocate_many``'s per-problem input handling). Median and p95 over the cases.
    - cold: from the case's ``u0`` with an empty working set (as the C harness does);
    - warm: from the case's own optimal solution and working set (the optimum found by the
      cold solve), i.e. the steady state of a loop whose problem did not change.
@@ -19,7 +20,8 @@ run, on the same cases:
    re-factorised by ``np.linalg.cholesky`` (then two hand-written triangular solves), as a
    plain port would write it; timed by the same slope over the same stacks, cold and warm.
 3. daqp, quadprog and OSQP through ``qpsolvers.solve_qp``: per call, Python overhead
-   included (best of 3 calls per case; 1 for OSQP), library default tolerances, and OSQP
+   included (best of 3 calls per case; 1 for OSQP; ``P = A^T A`` and ``q`` formed outside
+   the timed call), library default tolerances, and OSQP
    also at the tight settings of tiltalloc's ``qp-osqp`` backend.
 
 Every solver's answer is checked against the exact optimum (the test's working-set
