@@ -183,10 +183,50 @@ def test_gait_matrix_pins_are_the_exact_equality_constrained_optimum(p):
     assert np.abs(res.u - ref).max() <= 1e-6 * scale * max(1.0, np.linalg.cond(K) * 1e-12)
 
 
-def test_pin_matrix_with_finite_bounds_is_refused():
-    with pytest.raises(ConfigError, match="pin matrix with finite bounds is not supported"):
-        tiltalloc.allocate(np.eye(2, 3), [1, 2], -np.ones(3), np.ones(3), method="gait",
-                           pin=np.ones((1, 3)), pin_values=[0.0])
+@settings(max_examples=30, deadline=None)
+@given(problems(), st.data())
+def test_gait_matrix_pins_with_bounds_meet_the_kkt_conditions(p, data):
+    n = p["B"].shape[1]
+    if n < 3:
+        return
+    k = data.draw(st.integers(1, 2))
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**31)))
+    C = rng.normal(size=(k, n))
+    lo, hi = p["lo"], p["hi"]
+    d = C @ np.clip(rng.normal(size=n), lo, hi)      # feasible pins
+    res = tiltalloc.allocate(**p, method="gait", pin=C, pin_values=d)
+    assert res.status in (Status.OK, Status.AT_BOUND), res.message
+    u = res.u
+    assert np.all(lo <= u) and np.all(u <= hi)
+    assert np.abs(C @ u - d).max() <= 1e-10 * (1 + np.abs(d).max() + np.abs(C).max()
+                                                * np.abs(u).max())
+    A, b = lsq_form(p)
+    tol = 1e-11 * (1 + np.abs(u))
+    at_lo = (np.abs(u - lo) <= tol) & (lo < hi)
+    at_hi = (np.abs(u - hi) <= tol) & (lo < hi)
+    fixed = at_lo | at_hi | (lo == hi)
+    F = ~fixed
+    nf = int(F.sum())
+    if nf == 0 or np.linalg.matrix_rank(C[:, F]) < k:
+        return  # the pins alone fix the free inputs: nothing left to optimise
+    # the equality-constrained least squares on the free inputs, by numpy (KKT system)
+    AF, CF = A[:, F], C[:, F]
+    r = b - A[:, fixed] @ u[fixed]
+    K = np.block([[2 * AF.T @ AF, CF.T], [CF, np.zeros((k, k))]])
+    sol = np.linalg.solve(K, np.concatenate([2 * AF.T @ r, d - C[:, fixed] @ u[fixed]]))
+    zF, mu = sol[:nf], sol[nf:]
+    scale = 1 + np.abs(zF).max()
+    assert np.abs(zF - u[F]).max() <= 1e-7 * scale * max(1.0, np.linalg.cond(K) * 1e-9)
+    grad = 2 * A.T @ (A @ u - b) + C.T @ mu
+    gs = 1e-7 * (1 + np.abs(2 * A.T @ b).max() + np.abs(C.T @ mu).max())
+    assert np.all(grad[at_lo] >= -gs) and np.all(grad[at_hi] <= gs)
+
+
+def test_infeasible_matrix_pins_fall_back_with_a_message():
+    res = tiltalloc.allocate(np.eye(2, 3), [1, 2], -np.ones(3), np.ones(3), method="gait",
+                             pin=np.ones((1, 3)), pin_values=[5.0])  # sum u = 5 > 3
+    assert res.status == Status.FALLBACK and "not met inside the bounds" in res.message
+    assert np.all(np.abs(res.u) <= 1)
 
 
 # --- unbounded methods against numpy -------------------------------------------------------

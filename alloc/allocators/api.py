@@ -182,8 +182,8 @@ def _prepare(B, nu, lo, hi, method, weights, output_weights, epsilon, u_pref, u0
     if bad.any():
         i, j = (int(x) for x in np.argwhere(bad)[0])
         at = f"problem {i}, input {j}" if many else f"input {j}"
-        raise ConfigError(f"lo > hi at {at} ({float(lo_b[i, j])!r} > {float(hi_b[i, j])!r}); every lower "
-                          "bound must be <= its upper bound")
+        raise ConfigError(f"lo > hi at {at} ({float(lo_b[i, j])!r} > "
+                          f"{float(hi_b[i, j])!r}); every lower bound must be <= its upper bound")
     wu = _per_problem("weights", weights, N, n, 1.0, "W_u, one per input")
     wv = _per_problem("output_weights", output_weights, N, m, 1.0, "W_v, one per objective")
     _positive("weights", wu)
@@ -251,9 +251,6 @@ def _prepare_pins(P: _Problems, method: str, pin, pin_values) -> None:
         raise ConfigError("a pin matrix applies to method 'gait' only")
     if not np.isfinite(C).all():
         raise ConfigError("pin matrix must be finite")
-    if np.isfinite(P.lo).any() or np.isfinite(P.hi).any():
-        raise ConfigError("a pin matrix with finite bounds is not supported (not solved exactly "
-                          "yet); pin inputs by index, or give no bounds")
     s = np.linalg.svd(C, compute_uv=False)
     if s[-1] <= G.RANK_TOL * s[0]:
         raise ConfigError(f"pin matrix has rank < {C.shape[0]} (sigma_min/sigma_max = "
@@ -303,52 +300,110 @@ def _solve_compiled(P: _Problems, method: str, rank_tol: float, max_iter: int) -
     return AllocationBatch(U, status, iters, wout.astype(np.int8))
 
 
-def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
-    """``gait`` with C u = d: u = u_c + N z (N an orthonormal basis of null(C), u_c = C^+ d),
-    then the unconstrained least squares in z, solved compiled on A N by its QR."""
-    C, d = P.pin_matrix, P.pin_values
-    k, n, m = C.shape[0], P.n, P.m
-    _, _, Vt = np.linalg.svd(C)
-    Nb = Vt[k:].T                                   # n x (n - k)
-    uc = d @ np.linalg.pinv(C).T                     # (N' x n)
-    bad = _nonfinite(P)
+def _lsq_stack(P: _Problems) -> tuple[np.ndarray, np.ndarray]:
+    """A = [W_v B; sqrt(eps) W_u] (N, m+n, n) and b = [W_v nu; sqrt(eps) W_u u_p] (N, m+n),
+    non-finite data set to 0 (those problems get the nonfinite status)."""
+    N, m, n = P.N, P.m, P.n
     Bs = np.where(np.isfinite(P.B), P.B, 0.0)
     nus = np.where(np.isfinite(P.nu), P.nu, 0.0)
     ups = np.where(np.isfinite(P.up), P.up, 0.0)
-    se = np.sqrt(P.eps)[:, None]
-    rows_B = P.wv[:, :, None] * Bs                                    # (N', m, n)
-    rows_W = (se * P.wu)                                              # (N'', n)
-    NN = max(rows_B.shape[0], rows_W.shape[0])
-    A = np.zeros((NN, m + n, n))
-    A[:, :m] = rows_B
-    A[:, m:] = rows_W[:, None, :] * np.eye(n)[None]
-    b = np.zeros((max(NN, nus.shape[0], ups.shape[0]), m + n))
+    rw = np.sqrt(P.eps)[:, None] * P.wu                              # (N' or 1, n)
+    A = np.zeros((N, m + n, n))
+    A[:, :m] = P.wv[:, :, None] * Bs
+    A[:, m:] = rw[:, None, :] * np.eye(n)[None]
+    b = np.zeros((N, m + n))
     b[:, :m] = P.wv * nus
-    b[:, m:] = rows_W * ups
-    Ar = np.ascontiguousarray(A @ Nb)                                 # (NN, m+n, n-k)
-    NA = max(b.shape[0], uc.shape[0])
-    br = np.ascontiguousarray(np.broadcast_to(b, (NA, m + n))
-                              - np.einsum("imn,in->im", np.broadcast_to(A, (NA, m + n, n)),
-                                          np.broadcast_to(uc, (NA, n))))
-    nz = n - k
-    if nz == 0:
-        U[:] = np.broadcast_to(uc, U.shape)
+    b[:, m:] = rw * ups
+    return A, b
+
+
+def _ls_many(A, b, lo, hi, x0, max_iter):
+    """The compiled bounded least squares over stacked (A, b); (z, status, iterations, ws)."""
+    N, M, n = A.shape
+    Z = np.zeros((N, n))
+    st = np.zeros(N, dtype=np.int64)
+    it = np.zeros(N, dtype=np.int64)
+    ws = np.zeros((N, n), dtype=np.int64)
+    G.solve_ls_many(np.ascontiguousarray(A), np.ascontiguousarray(b), np.ascontiguousarray(lo),
+                    np.ascontiguousarray(hi), np.ascontiguousarray(x0), int(max_iter),
+                    np.zeros((M, M)), np.zeros((n, n)), np.zeros((G.N_VEC, M)),
+                    np.zeros(n, dtype=np.int64), Z, st, it, ws)
+    return Z, st, it, ws
+
+
+#: outer iterations of the augmented Lagrangian of bounded matrix pins, and its stop test
+_ALM_ITER = 60
+_ALM_TOL = 1e-13
+
+
+def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
+    """``gait`` with C u = d.
+
+    Without finite bounds: u = u_c + N z (N an orthonormal basis of null(C), u_c = C^+ d),
+    then the least squares in z, solved compiled on A N by its QR: exact in one step.
+
+    With bounds: the method of multipliers around the exact bounded solver.  Each outer
+    step solves ``min ||A u - b||^2 + mu^T (C u - d) + rho ||C u - d||^2`` over the box
+    exactly (the compiled active set on ``[A; sqrt(rho) C]``), then
+    ``mu += 2 rho (C u - d)``; it stops when ``|C u - d|`` is at rounding level
+    (``1e-13 (|d| + |C| |u|)``), where u with the box multipliers meets the KKT conditions of
+    the pinned problem.  ``rho = 100 |A|^2 / |C|^2``.  Pins that the box cannot meet, or no
+    convergence in 60 steps: status ``fallback`` with the last iterate.
+    """
+    C, d = P.pin_matrix, P.pin_values
+    k, n, N = C.shape[0], P.n, P.N
+    bad = _nonfinite(P)
+    A, b = _lsq_stack(P)
+    d = np.broadcast_to(d, (N, k))
+    lo = np.broadcast_to(P.lo, (N, n))
+    hi = np.broadcast_to(P.hi, (N, n))
+    if not (np.isfinite(lo).any() or np.isfinite(hi).any()):
+        _, _, Vt = np.linalg.svd(C)
+        Nb = Vt[k:].T                                   # n x (n - k)
+        uc = d @ np.linalg.pinv(C).T                     # (N, n)
+        if n == k:
+            U[:] = uc
+        else:
+            br = b - np.einsum("imn,in->im", A, uc)
+            inf = np.full((N, n - k), np.inf)
+            Z, st, it, _ = _ls_many(A @ Nb, br, -inf, inf, np.zeros((N, n - k)), max_iter)
+            U[:] = uc + Z @ Nb.T
+            status[:] = st
+            iters[:] = it
+        wout[:] = 0
     else:
-        M = m + n
-        inf = np.full((1, nz), np.inf)
-        Z = np.zeros((P.N, nz))
-        zst = np.zeros(P.N, dtype=np.int64)
-        zw = np.zeros((P.N, nz), dtype=np.int64)
-        G.solve_ls_many(Ar, br, -inf, inf, np.zeros((1, nz)), int(max_iter), np.zeros((M, M)),
-                        np.zeros((nz, nz)), np.zeros((G.N_VEC, M)),
-                        np.zeros(nz, dtype=np.int64), Z, zst, iters, zw)
-        U[:] = np.broadcast_to(uc, U.shape) + Z @ Nb.T
-        status[:] = zst
-    wout[:] = 0
+        rho = 100.0 * np.sum(A * A, axis=(1, 2)) / np.sum(C * C)     # (N,)
+        sr = np.sqrt(rho)
+        Aaug = np.concatenate([A, sr[:, None, None] * C[None]], axis=1)
+        mu = np.zeros((N, k))
+        x = np.where(np.isfinite(P.u0), P.u0, 0.0) if P.have_u0 else np.zeros((N, n))
+        x = np.clip(np.broadcast_to(x, (N, n)), lo, hi)
+        done = np.zeros(N, dtype=bool)
+        st = np.full(N, int(Status.FALLBACK), dtype=np.int64)
+        for _ in range(_ALM_ITER):
+            todo = ~done
+            baug = np.concatenate([b[todo], sr[todo, None] * (d[todo] - mu[todo]
+                                                              / (2 * rho[todo, None]))], axis=1)
+            Z, s_, it, ws = _ls_many(Aaug[todo], baug, lo[todo], hi[todo], x[todo], max_iter)
+            x[todo] = Z
+            iters[todo] += it
+            wout[todo] = ws
+            viol = Z @ C.T - d[todo]
+            mu[todo] += 2 * rho[todo, None] * viol
+            scale = np.abs(d[todo]).max(axis=1) + np.abs(C).max() * np.abs(Z).max(axis=1)
+            ok = (np.abs(viol).max(axis=1) <= _ALM_TOL * (1.0 + scale)) & (s_ <= Status.AT_BOUND)
+            idx = np.flatnonzero(todo)[ok]
+            st[idx] = s_[ok]
+            done[idx] = True
+            if done.all():
+                break
+        U[:] = x
+        status[:] = st
     if bad.any():
-        U[bad] = 0.0  # unbounded (a matrix pin takes no bounds): 0 is the clipped 0
+        U[bad] = np.clip(0.0, lo[bad], hi[bad])
         status[bad] = int(Status.NONFINITE)
         iters[bad] = 0
+        wout[bad] = 0
 
 
 def _solve_library(P: _Problems, method: str) -> AllocationBatch:
@@ -457,6 +512,9 @@ def allocate(B, nu, lo=None, hi=None, *, method: str = "qp", weights=None, outpu
     if st == Status.SINGULAR:
         msg = (f"B has rank < {P.m} (relative tolerance {rank_tol:g}); u is the minimum-norm "
                "least-squares solution")
+    elif st == Status.FALLBACK and P.pin_matrix is not None:
+        msg = ("the pins C u = pin_values were not met inside the bounds (infeasible, or no "
+               "convergence); u is the last iterate")
     elif st == Status.FALLBACK and method in _BOUNDED:
         msg = f"the active-set iteration cap ({max_iter}) was reached; u is the last iterate"
     return AllocationResult(out.u[0].copy(), st, int(out.iterations[0]),
