@@ -278,11 +278,11 @@ def test_qp_allocate_many_solves_all_1000(problem, oracle):
 
 
 def test_qp_allocate_one_by_one(problem, oracle):
-    """The single-problem API gives the same answers (every 4th case, to keep this quick)."""
+    """The single-problem API solves all 1000 too, each call a cold start."""
     import tiltalloc
 
     p = problem
-    rows = np.arange(0, len(p["nu"]), 4)
+    rows = np.arange(len(p["nu"]))
     U = np.empty((len(rows), N_IN))
     for r, k in enumerate(rows):
         kw = {key: v[k] for key, v in _keywords(p).items()}
