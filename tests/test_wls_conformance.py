@@ -267,13 +267,15 @@ def test_qp_allocate_many_solves_all_1000(problem, oracle):
     p = problem
     out = tiltalloc.allocate_many(p["B"], p["nu"], p["lb"], p["ub"], method="qp",
                                   **_keywords(p))
-    assert np.isin(out.status, (0, 1)).all(), np.unique(out.status)  # ok / at_bound
+    at_bound = (oracle["ws"] != 0).any(axis=1)
+    expected = np.where(at_bound, int(tiltalloc.Status.AT_BOUND), int(tiltalloc.Status.OK))
+    assert np.array_equal(out.status, expected), np.unique(out.status)
     _check(out.u, p, oracle)
     # the reported working set is the optimum's (unique, see above)
     wrong = np.flatnonzero((out.working_set != oracle["ws"]).any(axis=1))
     assert wrong.size == 0, wrong[:10]
     # the same iteration from the same start: the C solver's iteration counts (a few cases
-    # may differ by where ties between near-equal multipliers or steps fall)
+    # differ: float32 rounding in C decides near-ties between blocking bounds differently)
     assert np.mean(out.iterations == p["c_iter"]) >= 0.95
 
 
@@ -288,7 +290,7 @@ def test_qp_allocate_one_by_one(problem, oracle):
         kw = {key: v[k] for key, v in _keywords(p).items()}
         res = tiltalloc.allocate(p["B"][k], p["nu"][k], p["lb"][k], p["ub"][k], method="qp",
                                  working_set=np.zeros(N_IN, dtype=int), **kw)
-        assert int(res.status) in (0, 1), (k, res.status, res.message)
+        assert res.status in (tiltalloc.Status.OK, tiltalloc.Status.AT_BOUND), (k, res.message)
         U[r] = res.u
     _check(U, p, oracle, rows)
 
@@ -302,6 +304,7 @@ def test_library_backends_cross_check(problem, oracle, method, tol):
     rows = slice(0, None, 20)
     out = tiltalloc.allocate_many(p["B"][rows], p["nu"][rows], p["lb"][rows], p["ub"][rows],
                                   method=method, **_keywords(p, rows))
-    assert np.isin(out.status, (0, 1)).all(), np.unique(out.status)
+    solved = (int(tiltalloc.Status.OK), int(tiltalloc.Status.AT_BOUND))
+    assert np.isin(out.status, solved).all(), np.unique(out.status)
     e = max_err(out.u, oracle["u"][rows])
     assert e.max() <= tol, (method, e.max())
