@@ -292,10 +292,10 @@ def _solve_compiled(P: _Problems, method: str, rank_tol: float, max_iter: int) -
     if P.pin_matrix is not None:
         _solve_matrix_pins(P, U, status, iters, wout, max_iter)
     else:
-        A, Q, R, vec, perm = G.workspace(P.m, P.n)
+        A, T, ir, vec, perm = G.workspace(P.m, P.n)
         G.solve_many(kid, P.m, P.n, np.ascontiguousarray(P.B), P.nu, P.lo, P.hi, P.wu, P.wv,
                      P.eps, P.up, P.use_pref or method == "nullspace", P.u0, P.have_u0,
-                     P.wset, float(rank_tol), int(max_iter), A, Q, R, vec, perm, U, status,
+                     P.wset, float(rank_tol), int(max_iter), A, T, ir, vec, perm, U, status,
                      iters, wout)
     return AllocationBatch(U, status, iters, wout.astype(np.int8))
 
@@ -326,8 +326,8 @@ def _ls_many(A, b, lo, hi, x0, max_iter):
     ws = np.zeros((N, n), dtype=np.int64)
     G.solve_ls_many(np.ascontiguousarray(A), np.ascontiguousarray(b), np.ascontiguousarray(lo),
                     np.ascontiguousarray(hi), np.ascontiguousarray(x0), int(max_iter),
-                    np.zeros((M, M)), np.zeros((n, n)), np.zeros((G.N_VEC, M)),
-                    np.zeros(n, dtype=np.int64), Z, st, it, ws)
+                    np.zeros((M, max(M, n + 1))), np.zeros((2, M), dtype=np.int64),
+                    np.zeros((G.N_VEC, M)), np.zeros(n, dtype=np.int64), Z, st, it, ws)
     return Z, st, it, ws
 
 

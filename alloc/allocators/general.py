@@ -63,14 +63,22 @@ _SWEEPS = 60
 
 
 def workspace(m: int, n: int) -> tuple[np.ndarray, ...]:
-    """The float and integer work arrays of one (m, n) problem: ``A`` ((m+n) x n), ``Q``
-    ((m+n) x (m+n)), ``R`` (n x n), the vectors ((9, m+n)) and the column order (n)."""
+    """The work arrays of one (m, n) problem: ``A`` ((m+n) x n), ``T`` ((m+n) x (n+1), at
+    least square: the Jacobi rotations of the pinv family), the row bookkeeping of the
+    factorisation ((2, m+n) int), the vectors ((9, m+n)) and the column order (n)."""
     M = m + n
-    return (np.zeros((M, n)), np.zeros((M, M)), np.zeros((n, n)), np.zeros((N_VEC, M)),
-            np.zeros(n, dtype=np.int64))
+    return (np.zeros((M, n)), np.zeros((M, max(M, n + 1))), np.zeros((2, M), dtype=np.int64),
+            np.zeros((N_VEC, M)), np.zeros(n, dtype=np.int64))
 
 
-# --- Givens-updated QR of the free columns -----------------------------------------------
+# --- the factorisation of the free columns --------------------------------------------------
+#
+# T = Q^T [A b] is kept whole (every column, the fixed ones and b too), never Q: the rows
+# ir[0, :nf] of T, read in the columns perm[:nf], are the upper-triangular R of A_F = Q R;
+# the other rows ("rest", ir[1, row] == 0) are zero in every free column.  Bringing a column
+# in combines the rest rows that are non-zero in it into one new R row; taking one out
+# re-triangularises the rows below it.  Plane rotations only, so the accuracy is that of a
+# QR of A_F (it follows cond(A), not cond(A)^2).
 
 @inlined
 def _rot(a, b):
@@ -82,116 +90,125 @@ def _rot(a, b):
 
 
 @inlined
-def _rotate_q(M, Q, i, k, c, s):
-    """Q <- Q G^T for the rotation G acting on rows (i, k)."""
-    for r in range(M):
-        q1 = Q[r, i]
-        q2 = Q[r, k]
-        Q[r, i] = c * q1 + s * q2
-        Q[r, k] = -s * q1 + c * q2
+def _rotate_rows(T, ncol, r1, r2, c, s):
+    """Rows (r1, r2) of T <- [c s; -s c] (r1, r2), over the columns 0..ncol-1."""
+    for k in range(ncol):
+        t1 = T[r1, k]
+        t2 = T[r2, k]
+        T[r1, k] = c * t1 + s * t2
+        T[r2, k] = -s * t1 + c * t2
 
 
 @hot
-def _qr_insert(M, md, A, j, Q, R, perm, nf, w):
-    """Append column j of A to the factorisation ``A_F = Q R`` (nf columns); returns nf+1.
-
-    Rows ``md..M-1`` of A are diagonal (``A[md + j, j]``) when ``md < M``: the problem
-    form's ``sqrt(eps) W_u`` block, whose zeros are skipped."""
-    tail = md < M
-    for i in range(M):
-        s = 0.0
-        for k in range(md):
-            s += Q[k, i] * A[k, j]
-        if tail:
-            s += Q[md + j, i] * A[md + j, j]
-        w[i] = s
-    for i in range(M - 1, nf, -1):
-        if w[i] == 0.0:
+def _fact_insert(M, n, T, ir, perm, nf, j):
+    """Bring column j into the factorisation (nf free columns); returns nf + 1."""
+    ncol = n + 1
+    top = -1
+    for r in range(M):
+        if ir[1, r] != 0 or T[r, j] == 0.0:
             continue
-        c, s, r = _rot(w[i - 1], w[i])
-        w[i - 1] = r
-        w[i] = 0.0
-        _rotate_q(M, Q, i - 1, i, c, s)
-    for i in range(nf + 1):
-        R[i, nf] = w[i]
+        if top < 0:
+            top = r
+            continue
+        c, s, rr = _rot(T[top, j], T[r, j])
+        _rotate_rows(T, ncol, top, r, c, s)
+        T[top, j] = rr
+        T[r, j] = 0.0
+    if top < 0:  # column j is zero on the rest: take any rest row (A lacks rank; guarded)
+        for r in range(M):
+            if ir[1, r] == 0:
+                top = r
+                break
+    ir[0, nf] = top
+    ir[1, top] = 1
     perm[nf] = j
     return nf + 1
 
 
 @hot
-def _qr_delete(M, p, Q, R, perm, nf):
-    """Remove the p-th column (in factorisation order) from ``A_F = Q R``; returns nf-1."""
+def _fact_delete(n, T, ir, perm, nf, p):
+    """Take the p-th free column (factorisation order) out; returns nf - 1."""
+    ncol = n + 1
     for q in range(p, nf - 1):
-        for i in range(q + 2):
-            R[i, q] = R[i, q + 1]
         perm[q] = perm[q + 1]
-    nf -= 1
-    for q in range(p, nf):
-        a = R[q, q]
-        b = R[q + 1, q]
-        if b == 0.0:
-            continue
-        c, s, r = _rot(a, b)
-        R[q, q] = r
-        R[q + 1, q] = 0.0
-        for k in range(q + 1, nf):
-            a1 = R[q, k]
-            a2 = R[q + 1, k]
-            R[q, k] = c * a1 + s * a2
-            R[q + 1, k] = -s * a1 + c * a2
-        _rotate_q(M, Q, q, q + 1, c, s)
-    return nf
+    for q in range(p, nf - 1):
+        j = perm[q]
+        r1 = ir[0, q]
+        r2 = ir[0, q + 1]
+        b = T[r2, j]
+        if b != 0.0:
+            c, s, rr = _rot(T[r1, j], b)
+            _rotate_rows(T, ncol, r1, r2, c, s)
+            T[r1, j] = rr
+            T[r2, j] = 0.0
+    ir[1, ir[0, nf - 1]] = 0
+    return nf - 1
 
 
 @hot
-def _qr_remove_input(M, j, Q, R, perm, nf):
+def _fact_remove_input(n, T, ir, perm, nf, j):
     for p in range(nf):
         if perm[p] == j:
-            return _qr_delete(M, p, Q, R, perm, nf)
+            return _fact_delete(n, T, ir, perm, nf, p)
     return nf
 
 
 @hot
-def _ls_solve(M, Q, R, perm, nf, r, c, ub):
-    """ub[F] = argmin ||A_F z - r|| from the factorisation (back substitution)."""
-    for i in range(nf):
-        s = 0.0
-        for k in range(M):
-            s += Q[k, i] * r[k]
-        c[i] = s
-    for i in range(nf - 1, -1, -1):
-        s = c[i]
-        for k in range(i + 1, nf):
-            s -= R[i, k] * c[k]
-        c[i] = s / R[i, i]
-    for i in range(nf):
-        ub[perm[i]] = c[i]
+def _factor(M, md, n, A, b, wset, T, ir, perm):
+    """T = [A b] triangularised on the free columns; returns nf.
 
-
-@hot
-def _factor_free(M, md, n, A, wset, Q, R, perm, w):
-    for i in range(M):
-        for k in range(M):
-            Q[i, k] = 1.0 if i == k else 0.0
+    With a diagonal tail (``md < M``: rows md + j hold A[md + j, j], the problem form's
+    sqrt(eps) W_u), the free columns' tail rows are R already, and the md dense rows are
+    folded into it by rotations -- about m nf (n + 1) operations instead of a full QR."""
+    for r in range(M):
+        for k in range(n):
+            T[r, k] = A[r, k]
+        T[r, n] = b[r]
+        ir[1, r] = 0
     nf = 0
-    for j in range(n):
-        if wset[j] == 0:
-            nf = _qr_insert(M, md, A, j, Q, R, perm, nf, w)
-    return nf
-
-
-@hot
-def _rhs_fixed(M, md, n, A, b, x, wset, r):
-    """r = b - sum over the fixed inputs of A_j x_j."""
-    for k in range(md):
-        s = b[k]
-        for j in range(n):
-            if wset[j] != 0:
-                s -= A[k, j] * x[j]
-        r[k] = s
     if md < M:
         for j in range(n):
-            r[md + j] = b[md + j] - (A[md + j, j] * x[j] if wset[j] != 0 else 0.0)
+            if wset[j] == 0:
+                ir[0, nf] = md + j
+                ir[1, md + j] = 1
+                perm[nf] = j
+                nf += 1
+        ncol = n + 1
+        for i in range(md):
+            for q in range(nf):
+                j = perm[q]
+                if T[i, j] == 0.0:
+                    continue
+                r1 = ir[0, q]
+                c, s, rr = _rot(T[r1, j], T[i, j])
+                _rotate_rows(T, ncol, r1, i, c, s)
+                T[r1, j] = rr
+                T[i, j] = 0.0
+    else:
+        for j in range(n):
+            if wset[j] == 0:
+                nf = _fact_insert(M, n, T, ir, perm, nf, j)
+    return nf
+
+
+@hot
+def _fact_solve(n, T, ir, perm, nf, x, wset, c, ub):
+    """ub[F] = argmin ||A_F z - (b - A_W x_W)|| from the factorisation."""
+    for q in range(nf):
+        r = ir[0, q]
+        s = T[r, n]
+        for j in range(n):
+            if wset[j] != 0:
+                s -= T[r, j] * x[j]
+        c[q] = s
+    for q in range(nf - 1, -1, -1):
+        r = ir[0, q]
+        s = c[q]
+        for k in range(q + 1, nf):
+            s -= T[r, perm[k]] * c[k]
+        c[q] = s / T[r, perm[q]]
+    for q in range(nf):
+        ub[perm[q]] = c[q]
 
 
 @hot
@@ -225,13 +242,12 @@ def _column_dot(M, md, A, j, v):
 # --- the active-set solver on min ||A u - b||, lo <= u <= hi ---------------------------------
 
 @hot
-def bvls_core(M, md, n, A, b, lo, hi, x, wset, max_iter, Q, R, perm, vec):
+def bvls_core(M, md, n, A, b, lo, hi, x, wset, max_iter, T, ir, perm, vec):
     """Härkegård's active-set iteration from the feasible ``x`` and working set ``wset``
     (``lo[j] == hi[j]`` is a pinned input: in the set, never released).  ``A`` must have
     full column rank on every free set (true for the problem form with eps > 0, w_u > 0);
-    rows ``md..M-1`` are its diagonal block when ``md < M`` (see :func:`_qr_insert`).
+    rows ``md..M-1`` are its diagonal block when ``md < M`` (see :func:`_factor`).
     Returns ``(converged, iterations)``; ``x`` and ``wset`` hold the result."""
-    r = vec[V_R]
     c = vec[V_C]
     ub = vec[V_UB]
     res = vec[V_RES]
@@ -245,13 +261,12 @@ def bvls_core(M, md, n, A, b, lo, hi, x, wset, max_iter, Q, R, perm, vec):
         for k in range(M):
             s += A[k, j] * A[k, j]
         cn[j] = math.sqrt(s)
-    nf = _factor_free(M, md, n, A, wset, Q, R, perm, c)
+    nf = _factor(M, md, n, A, b, wset, T, ir, perm)
     for it in range(max_iter):
-        _rhs_fixed(M, md, n, A, b, x, wset, r)
         for j in range(n):
             ub[j] = x[j]
         if nf > 0:
-            _ls_solve(M, Q, R, perm, nf, r, c, ub)
+            _fact_solve(n, T, ir, perm, nf, x, wset, c, ub)
         # largest feasible step from x towards ub
         alpha = 1.0
         block = -1
@@ -279,7 +294,7 @@ def bvls_core(M, md, n, A, b, lo, hi, x, wset, max_iter, Q, R, perm, vec):
             else:
                 wset[block] = 1
                 x[block] = hi[block]
-            nf = _qr_remove_input(M, block, Q, R, perm, nf)
+            nf = _fact_remove_input(n, T, ir, perm, nf, block)
             continue
         for j in range(n):
             x[j] = ub[j]
@@ -298,14 +313,13 @@ def bvls_core(M, md, n, A, b, lo, hi, x, wset, max_iter, Q, R, perm, vec):
         if jw < 0:
             return True, it + 1
         wset[jw] = 0
-        nf = _qr_insert(M, md, A, jw, Q, R, perm, nf, c)
+        nf = _fact_insert(M, n, T, ir, perm, nf, jw)
     return False, max_iter
 
 
 @hot
-def _rpi_core(M, md, n, A, b, lo, hi, x, wset, Q, R, perm, vec):
+def _rpi_core(M, md, n, A, b, lo, hi, x, wset, T, ir, perm, vec):
     """Redistributed pseudo-inverse on min ||A u - b||; returns (any fixed, rounds)."""
-    r = vec[V_R]
     c = vec[V_C]
     ub = vec[V_UB]
     for j in range(n):
@@ -313,27 +327,26 @@ def _rpi_core(M, md, n, A, b, lo, hi, x, wset, Q, R, perm, vec):
         if lo[j] == hi[j]:
             wset[j] = -1
             x[j] = lo[j]
-    nf = _factor_free(M, md, n, A, wset, Q, R, perm, c)
+    nf = _factor(M, md, n, A, b, wset, T, ir, perm)
     fixed = False
     rounds = 0
     for _ in range(n + 1):
         rounds += 1
-        _rhs_fixed(M, md, n, A, b, x, wset, r)
         for j in range(n):
             ub[j] = x[j]
         if nf > 0:
-            _ls_solve(M, Q, R, perm, nf, r, c, ub)
+            _fact_solve(n, T, ir, perm, nf, x, wset, c, ub)
         more = False
         for j in range(n):
             if wset[j] == 0 and ub[j] < lo[j]:
                 wset[j] = -1
                 x[j] = lo[j]
-                nf = _qr_remove_input(M, j, Q, R, perm, nf)
+                nf = _fact_remove_input(n, T, ir, perm, nf, j)
                 more = True
             elif wset[j] == 0 and ub[j] > hi[j]:
                 wset[j] = 1
                 x[j] = hi[j]
-                nf = _qr_remove_input(M, j, Q, R, perm, nf)
+                nf = _fact_remove_input(n, T, ir, perm, nf, j)
                 more = True
         if not more:
             break
@@ -452,7 +465,7 @@ def _sanitise(n, lo_in, hi_in, lo, hi):
 
 @hot
 def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, have_u0,
-              wset, rank_tol, max_iter, A, Q, R, vec, perm, u):
+              wset, rank_tol, max_iter, A, T, ir, vec, perm, u):
     """Solve one m x n problem with ``method`` (a :mod:`.kernel` id); fill u[:n] and the
     working set ``wset`` (in: the warm start, qp/gait only); return (status, iterations)."""
     M = m + n
@@ -485,7 +498,7 @@ def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, 
                 for j in range(n):
                     s -= B[i, j] * p[j]
             r[i] = s
-        rank, sweeps = _pinv_solve(m, n, B, r, wu, method != PINV, rank_tol, A, Q,
+        rank, sweeps = _pinv_solve(m, n, B, r, wu, method != PINV, rank_tol, A, T,
                                    vec[V_RES], u)
         for j in range(n):
             u[j] += p[j]
@@ -507,7 +520,7 @@ def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, 
             A[m + k, j] = se * wu[j] if j == k else 0.0
         b[m + k] = se * wu[k] * p[k]
     if method == RPI:
-        fixed, rounds = _rpi_core(M, m, n, A, b, lo, hi, u, wset, Q, R, perm, vec)
+        fixed, rounds = _rpi_core(M, m, n, A, b, lo, hi, u, wset, T, ir, perm, vec)
         if bad:
             return FALLBACK, rounds
         return (AT_BOUND if fixed else OK), rounds
@@ -528,7 +541,7 @@ def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, 
         else:
             x0 = u0[j] if have_u0 else p[j]
             u[j] = min(max(x0, lo[j]), hi[j])
-    done, iters = bvls_core(M, m, n, A, b, lo, hi, u, wset, max_iter, Q, R, perm, vec)
+    done, iters = bvls_core(M, m, n, A, b, lo, hi, u, wset, max_iter, T, ir, perm, vec)
     if not done or bad:
         return FALLBACK, iters
     for j in range(n):
@@ -545,7 +558,7 @@ def _row(X, i):
 
 @hot
 def solve_many(method, m, n, B, nu, lo, hi, wu, wv, eps, up, use_pref, u0, have_u0, wset_in,
-               rank_tol, max_iter, A, Q, R, vec, perm, U, status, iters, wset_out):
+               rank_tol, max_iter, A, T, ir, vec, perm, U, status, iters, wset_out):
     """:func:`solve_one` over N problems in one compiled loop.  Every input has a leading
     problem axis of length N (stacked) or 1 (shared); U, status, iters, wset_out have N."""
     N = U.shape[0]
@@ -557,13 +570,13 @@ def solve_many(method, m, n, B, nu, lo, hi, wu, wv, eps, up, use_pref, u0, have_
         st, it = solve_one(method, m, n, _row(B, i), _row(nu, i), _row(lo, i), _row(hi, i),
                            _row(wu, i), _row(wv, i), eps[i if eps.shape[0] > 1 else 0],
                            _row(up, i), use_pref, _row(u0, i), have_u0, ws, rank_tol,
-                           max_iter, A, Q, R, vec, perm, U[i])
+                           max_iter, A, T, ir, vec, perm, U[i])
         status[i] = st
         iters[i] = it
 
 
 @hot
-def solve_ls_many(Ast, bst, lo, hi, x0, max_iter, Q, R, vec, perm, U, status, iters, wset_out):
+def solve_ls_many(Ast, bst, lo, hi, x0, max_iter, T, ir, vec, perm, U, status, iters, wset_out):
     """min ||A_i z - b_i||, lo <= z <= hi over N stacked (or shared) problems from a cold
     start at clip(x0) (the reduced problems of ``gait``'s matrix pins)."""
     N = U.shape[0]
@@ -581,7 +594,7 @@ def solve_ls_many(Ast, bst, lo, hi, x0, max_iter, Q, R, vec, perm, U, status, it
                 ws[j] = -1
             x[j] = min(max(xi[j], li[j]), hi_[j])
         done, it = bvls_core(M, M, n, _row(Ast, i), _row(bst, i), li, hi_, x, ws, max_iter,
-                             Q, R, perm, vec)
+                             T, ir, perm, vec)
         at = False
         for j in range(n):
             if ws[j] != 0 and li[j] != hi_[j]:
