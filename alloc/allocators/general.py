@@ -90,9 +90,11 @@ def _rot(a, b):
 
 
 @inlined
-def _rotate_rows(T, ncol, r1, r2, c, s):
-    """Rows (r1, r2) of T <- [c s; -s c] (r1, r2), over the columns 0..ncol-1."""
-    for k in range(ncol):
+def _rotate_rows(T, perm, t0, n, r1, r2, c, s):
+    """Rows (r1, r2) of T <- [c s; -s c] (r1, r2), over the columns perm[t0:] and b (the
+    others are zero in both rows)."""
+    for t in range(t0, n + 1):
+        k = perm[t] if t < n else n
         t1 = T[r1, k]
         t2 = T[r2, k]
         T[r1, k] = c * t1 + s * t2
@@ -101,8 +103,15 @@ def _rotate_rows(T, ncol, r1, r2, c, s):
 
 @hot
 def _fact_insert(M, n, T, ir, perm, nf, j):
-    """Bring column j into the factorisation (nf free columns); returns nf + 1."""
-    ncol = n + 1
+    """Bring column j into the factorisation (nf free columns); returns nf + 1.
+
+    ``perm`` is a permutation of the columns: the free ones in factorisation order, then the
+    fixed ones."""
+    for t in range(nf, n):
+        if perm[t] == j:
+            perm[t] = perm[nf]
+            perm[nf] = j
+            break
     top = -1
     for r in range(M):
         if ir[1, r] != 0 or T[r, j] == 0.0:
@@ -111,7 +120,7 @@ def _fact_insert(M, n, T, ir, perm, nf, j):
             top = r
             continue
         c, s, rr = _rot(T[top, j], T[r, j])
-        _rotate_rows(T, ncol, top, r, c, s)
+        _rotate_rows(T, perm, nf + 1, n, top, r, c, s)
         T[top, j] = rr
         T[r, j] = 0.0
     if top < 0:  # column j is zero on the rest: take any rest row (A lacks rank; guarded)
@@ -121,26 +130,26 @@ def _fact_insert(M, n, T, ir, perm, nf, j):
                 break
     ir[0, nf] = top
     ir[1, top] = 1
-    perm[nf] = j
     return nf + 1
 
 
 @hot
 def _fact_delete(n, T, ir, perm, nf, p):
     """Take the p-th free column (factorisation order) out; returns nf - 1."""
-    ncol = n + 1
+    j = perm[p]
     for q in range(p, nf - 1):
         perm[q] = perm[q + 1]
+    perm[nf - 1] = j
     for q in range(p, nf - 1):
-        j = perm[q]
+        k = perm[q]
         r1 = ir[0, q]
         r2 = ir[0, q + 1]
-        b = T[r2, j]
+        b = T[r2, k]
         if b != 0.0:
-            c, s, rr = _rot(T[r1, j], b)
-            _rotate_rows(T, ncol, r1, r2, c, s)
-            T[r1, j] = rr
-            T[r2, j] = 0.0
+            c, s, rr = _rot(T[r1, k], b)
+            _rotate_rows(T, perm, q + 1, n, r1, r2, c, s)
+            T[r1, k] = rr
+            T[r2, k] = 0.0
     ir[1, ir[0, nf - 1]] = 0
     return nf - 1
 
@@ -159,47 +168,68 @@ def _factor(M, md, n, A, b, wset, T, ir, perm):
 
     With a diagonal tail (``md < M``: rows md + j hold A[md + j, j], the problem form's
     sqrt(eps) W_u), the free columns' tail rows are R already, and the md dense rows are
-    folded into it by rotations -- about m nf (n + 1) operations instead of a full QR."""
+    folded into it by one Householder reflection per column (on m + 1 rows): about
+    2 (m + 1) n^2 / 2 operations instead of a full QR."""
     for r in range(M):
         for k in range(n):
             T[r, k] = A[r, k]
         T[r, n] = b[r]
         ir[1, r] = 0
     nf = 0
+    for j in range(n):
+        if wset[j] == 0:
+            perm[nf] = j
+            nf += 1
+    t = nf
+    for j in range(n):
+        if wset[j] != 0:
+            perm[t] = j
+            t += 1
     if md < M:
-        for j in range(n):
-            if wset[j] == 0:
-                ir[0, nf] = md + j
-                ir[1, md + j] = 1
-                perm[nf] = j
-                nf += 1
-        ncol = n + 1
-        for i in range(md):
-            for q in range(nf):
-                j = perm[q]
-                if T[i, j] == 0.0:
-                    continue
-                r1 = ir[0, q]
-                c, s, rr = _rot(T[r1, j], T[i, j])
-                _rotate_rows(T, ncol, r1, i, c, s)
-                T[r1, j] = rr
-                T[i, j] = 0.0
-    else:
-        for j in range(n):
-            if wset[j] == 0:
-                nf = _fact_insert(M, n, T, ir, perm, nf, j)
+        # one Householder reflection per free column, on its tail row and the md dense rows
+        for q in range(nf):
+            k = perm[q]
+            r1 = md + k
+            ir[0, q] = r1
+            ir[1, r1] = 1
+            x0 = T[r1, k]
+            ss = 0.0
+            for i in range(md):
+                ss += T[i, k] * T[i, k]
+            if ss == 0.0:
+                continue
+            nx = math.sqrt(x0 * x0 + ss)
+            alpha = -nx if x0 >= 0.0 else nx
+            v0 = x0 - alpha                        # v = (v0, T[0:md, k])
+            beta = 1.0 / (nx * (nx + abs(x0)))     # 2 / (v^T v)
+            for t in range(q + 1, n + 1):
+                c = perm[t] if t < n else n
+                w = v0 * T[r1, c]
+                for i in range(md):
+                    w += T[i, k] * T[i, c]
+                w *= beta
+                T[r1, c] -= w * v0
+                for i in range(md):
+                    T[i, c] -= w * T[i, k]
+            T[r1, k] = alpha
+            for i in range(md):
+                T[i, k] = 0.0
+        return nf
+    nfree = nf
+    nf = 0
+    for q in range(nfree):
+        nf = _fact_insert(M, n, T, ir, perm, nf, perm[q])
     return nf
 
 
 @hot
-def _fact_solve(n, T, ir, perm, nf, x, wset, c, ub):
+def _fact_solve(n, T, ir, perm, nf, x, c, ub):
     """ub[F] = argmin ||A_F z - (b - A_W x_W)|| from the factorisation."""
     for q in range(nf):
         r = ir[0, q]
         s = T[r, n]
-        for j in range(n):
-            if wset[j] != 0:
-                s -= T[r, j] * x[j]
+        for t in range(nf, n):
+            s -= T[r, perm[t]] * x[perm[t]]
         c[q] = s
     for q in range(nf - 1, -1, -1):
         r = ir[0, q]
@@ -266,7 +296,7 @@ def bvls_core(M, md, n, A, b, lo, hi, x, wset, max_iter, T, ir, perm, vec):
         for j in range(n):
             ub[j] = x[j]
         if nf > 0:
-            _fact_solve(n, T, ir, perm, nf, x, wset, c, ub)
+            _fact_solve(n, T, ir, perm, nf, x, c, ub)
         # largest feasible step from x towards ub
         alpha = 1.0
         block = -1
@@ -335,7 +365,7 @@ def _rpi_core(M, md, n, A, b, lo, hi, x, wset, T, ir, perm, vec):
         for j in range(n):
             ub[j] = x[j]
         if nf > 0:
-            _fact_solve(n, T, ir, perm, nf, x, wset, c, ub)
+            _fact_solve(n, T, ir, perm, nf, x, c, ub)
         more = False
         for j in range(n):
             if wset[j] == 0 and ub[j] < lo[j]:
