@@ -174,13 +174,22 @@ def test_gait_matrix_pins_are_the_exact_equality_constrained_optimum(p):
     d = rng.normal(size=k)
     res = tiltalloc.allocate(**p, method="gait", pin=C, pin_values=d)
     A, b = lsq_form(p)
-    # KKT of min ||A u - b||^2 s.t. C u = d, solved by numpy
-    K = np.block([[2 * A.T @ A, C.T], [C, np.zeros((k, k))]])
-    ref = np.linalg.solve(K, np.concatenate([2 * A.T @ b, d]))[:n]
-    scale = 1 + np.abs(ref).max()
     assert np.abs(C @ res.u - d).max() <= 1e-9 * (1 + np.abs(d).max()) * np.abs(C).max() * n
-    # the bordered system squares the conditioning: compare at its accuracy
-    assert np.abs(res.u - ref).max() <= 1e-6 * scale * max(1.0, np.linalg.cond(K) * 1e-12)
+    # min ||A u - b|| s.t. C u = d by scipy/numpy: u = C^+ d + N z, N = null(C), z by lstsq
+    from scipy.linalg import null_space
+
+    uc = np.linalg.lstsq(C, d, rcond=None)[0]
+    N = null_space(C)
+    if N.shape[1] == 0:
+        np.testing.assert_allclose(res.u, uc, atol=1e-9 * (1 + np.abs(uc).max()))
+        return
+    rhs = b - A @ uc
+    z = np.linalg.lstsq(A @ N, rhs, rcond=None)[0]
+    ref = uc + N @ z
+    assert np.abs(res.u - ref).max() <= lsq_tolerance(A @ N, z, rhs)
+    # and the KKT condition: the gradient is orthogonal to null(C)
+    g = A.T @ (A @ res.u - b)
+    assert np.abs(N.T @ g).max() <= 1e-8 * (1 + np.abs(A.T @ b).max())
 
 
 @settings(max_examples=30, deadline=None)

@@ -281,16 +281,10 @@ def bvls_core(M, md, n, A, b, lo, hi, x, wset, max_iter, T, ir, perm, vec):
     c = vec[V_C]
     ub = vec[V_UB]
     res = vec[V_RES]
-    cn = vec[V_CN]
     nb = 0.0
     for k in range(M):
         nb += b[k] * b[k]
     nb = math.sqrt(nb)
-    for j in range(n):
-        s = 0.0
-        for k in range(M):
-            s += A[k, j] * A[k, j]
-        cn[j] = math.sqrt(s)
     nf = _factor(M, md, n, A, b, wset, T, ir, perm)
     for it in range(max_iter):
         for j in range(n):
@@ -337,9 +331,11 @@ def bvls_core(M, md, n, A, b, lo, hi, x, wset, max_iter, T, ir, perm, vec):
                 continue
             g = _column_dot(M, md, A, j, res)
             lam = g if wset[j] == -1 else -g  # >= 0 at the optimum
-            if lam < -_REL * cn[j] * (nax + nb) and lam < worst:
-                worst = lam
-                jw = j
+            if lam < worst:
+                cn = math.sqrt(_column_dot(M, md, A, j, A[:, j]))
+                if lam < -_REL * cn * (nax + nb):
+                    worst = lam
+                    jw = j
         if jw < 0:
             return True, it + 1
         wset[jw] = 0
