@@ -383,6 +383,19 @@ def test_library_backends_solve_m_by_n(shape, backend):
                                ref.u, atol=1e-6)
 
 
+def test_every_installed_library_backend_solves_6_by_8():
+    from tiltalloc.alloc.allocators.api import accepted_methods
+
+    rng = np.random.default_rng(68)
+    B, nu = rng.normal(size=(6, 8)), 3 * rng.normal(size=6)
+    lo, hi = -np.ones(8), np.ones(8)
+    ref = tiltalloc.allocate(B, nu, lo, hi, epsilon=1e-4)
+    tol = {"qp-highs": 1e-6, "qp-scs": 1e-6}  # registered, not references (library.py)
+    for name in [m for m in accepted_methods() if m.startswith("qp-")]:
+        got = tiltalloc.allocate(B, nu, lo, hi, method=name, epsilon=1e-4)
+        np.testing.assert_allclose(got.u, ref.u, atol=tol.get(name, 1e-8), err_msg=name)
+
+
 @pytest.mark.parametrize("method", ["pinv", "wpinv", "nullspace", "rpi", "qp", "gait"])
 def test_builtin_allocators_take_m_by_n(method):
     rng = np.random.default_rng(3)

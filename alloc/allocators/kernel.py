@@ -31,7 +31,7 @@ A_EPS = 0          # eps of the problem form (qp)
 A_WU = 1           # W_u diagonal, 3 entries (1, 2, 3)
 A_WV = 4           # W_v diagonal, 2 entries (4, 5)
 A_PREF = 6         # 1.0: use the loop's u_pref, 0.0: u_p = 0
-A_SING_TOL = 7     # relative determinant below which B B^T counts as singular
+A_SING_TOL = 7     # det(B B^T) / tr^2 below which B counts as singular (sigma ratio ~1e-6)
 A_MAX_ITER = 8     # active-set iteration cap
 N_APARAMS = 9
 
@@ -74,6 +74,12 @@ def weighted_pinv(n, B, nu, AP, weighted, up, use_pref, tol, u):
 
     With W = I and u_p = 0 this is the paper's pinv (eq. 12); with u_p it is pinv plus the
     null-space term (I - B^+ B) u_p.  Weights are read from AP when ``weighted``.
+
+    Singular when ``det(G) <= tol tr(G)^2`` for G = B W^-2 B^T (tol = ``A_SING_TOL``,
+    1e-12): for two rows this is the closed form of a relative singular-value test, since
+    with G's eigenvalues sigma_1^2 >= sigma_2^2 and r = (sigma_2 / sigma_1)^2,
+    det / tr^2 = r / (1 + r)^2 ~ r, i.e. singular when sigma_min / sigma_max < ~1e-6.  The
+    general m x n kernels (:mod:`.general`) test sigma_min / sigma_max from an SVD instead.
     """
     r0 = nu[0]
     r1 = nu[1]
