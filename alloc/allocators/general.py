@@ -24,9 +24,11 @@ Workspaces are sized from (m, n) by :func:`workspace`; the kernels allocate noth
   the ~1e-15 rounding level of an exactly rank-deficient B.  Bounds are not used.
 * ``qp`` (and ``gait``, whose pinned inputs arrive as ``lo = hi``): Härkegård's primal
   active-set method (QCAT ``wls_alloc``).  Each working-set subproblem is solved by a QR
-  factorisation of ``A_F`` (the free columns), kept up to date by Givens rotations as
-  columns leave (a bound becomes active) or join (a bound is released) -- never by the
-  normal equations, so the accuracy follows cond(A), not cond(A)^2.  Warm start: a working
+  factorisation of ``A_F`` (the free columns), kept as ``T = Q^T [A b]`` and brought up to
+  date by Givens rotations as columns leave (a bound becomes active) or join (a bound is
+  released); the cold factorisation folds the m dense rows into the ``sqrt(eps) W_u`` rows
+  (R already) by one Householder reflection per column.  Never the normal equations, so
+  the accuracy follows cond(A), not cond(A)^2.  Warm start: a working
   set (``-1`` at lo, ``0`` free, ``+1`` at hi) and a starting point ``u0``.  A multiplier
   counts as negative below ``-1e-13 |a_j| (|A u| + |b|)`` (its rounding level).
 * ``rpi``: the redistributed pseudo-inverse on the same factorisation (violators fixed at
@@ -55,8 +57,8 @@ MAX_ITER = 100
 """Default active-set iteration cap (Härkegård's ``imax``)."""
 
 # rows of the vector workspace (each of length m + n)
-V_B, V_R, V_C, V_UB, V_LO, V_HI, V_RES, V_P, V_CN = range(9)
-N_VEC = 9
+V_B, V_C, V_UB, V_LO, V_HI, V_RES, V_P = range(7)
+N_VEC = 7
 _REL = 1e-13       # multiplier sign tolerance, relative (see the module docstring)
 _ORTH = 1e-15      # Jacobi: rows count as orthogonal below this cosine
 _SWEEPS = 60
@@ -65,7 +67,7 @@ _SWEEPS = 60
 def workspace(m: int, n: int) -> tuple[np.ndarray, ...]:
     """The work arrays of one (m, n) problem: ``A`` ((m+n) x n), ``T`` ((m+n) x (n+1), at
     least square: the Jacobi rotations of the pinv family), the row bookkeeping of the
-    factorisation ((2, m+n) int), the vectors ((9, m+n)) and the column order (n)."""
+    factorisation ((2, m+n) int), the vectors ((7, m+n)) and the column order (n)."""
     M = m + n
     return (np.zeros((M, n)), np.zeros((M, max(M, n + 1))), np.zeros((2, M), dtype=np.int64),
             np.zeros((N_VEC, M)), np.zeros(n, dtype=np.int64))
