@@ -427,3 +427,7 @@ print(json.dumps({"builtin": "tiltalloc.alloc.allocators.builtin" in sys.modules
     out = json.loads(p.stdout.strip().splitlines()[-1])
     assert out["builtin"] is False
     assert out["pinv"] == "tiltalloc.alloc.allocators.builtin:Pinv"
+    # a class imported directly still carries its registered name
+    from tiltalloc.alloc.allocators.builtin import ActiveSetQP, GaitSchedule
+
+    assert (ActiveSetQP.name, GaitSchedule.name) == ("qp", "gait")

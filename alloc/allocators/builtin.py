@@ -87,3 +87,10 @@ class RedistributedPinv(CompiledAllocator):
     description = BUILTINS["rpi"].description
     kernel_id = kernel.RPI
     honours_limits = True
+
+
+# the catalog is the one source of the names: a class imported directly (not through the
+# registry) carries its registered name too
+for _name, _entry in BUILTINS.items():
+    globals()[_entry.target.partition(":")[2]].name = _name
+del _name, _entry
