@@ -87,18 +87,20 @@ def accepted_methods() -> list[str]:
 # --- validation --------------------------------------------------------------------------------
 
 def _array(name: str, value: Any, dtype=float) -> np.ndarray:
+    """``value`` as a C-contiguous array of ``dtype`` (no copy when it is one already: the
+    solvers only read their inputs)."""
     try:
-        return np.array(value, dtype=dtype)
+        return np.ascontiguousarray(value, dtype=dtype)
     except (TypeError, ValueError):
         raise ConfigError(f"{name} must be an array of numbers, not {shorten(value)}") from None
 
 
 def _per_problem(name: str, value: Any, N: int, k: int, default: float | None,
-                 what: str) -> np.ndarray:
+                 what: str, dtype=float) -> np.ndarray:
     """``value`` as an (N' x k) array, N' = 1 (shared) or N (stacked); None -> default."""
     if value is None:
-        return np.full((1, k), default)
-    a = _array(name, value)
+        return np.full((1, k), default, dtype=dtype)
+    a = _array(name, value, dtype)
     if a.ndim == 0 and k == 1:
         a = a.reshape(1, 1)
     if a.ndim == 1 and a.shape == (k,):
@@ -110,6 +112,8 @@ def _per_problem(name: str, value: Any, N: int, k: int, default: float | None,
 
 
 def _positive(name: str, a: np.ndarray) -> None:
+    if np.all(a > 0.0) and np.all(a < np.inf):  # false for NaN too
+        return
     bad = ~(np.isfinite(a) & (a > 0))
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
@@ -198,7 +202,7 @@ def _prepare(B, nu, lo, hi, method, weights, output_weights, epsilon, u_pref, u0
         wset = np.zeros((1, n), dtype=np.int64)
     else:
         w = _per_problem("working_set", working_set, N, n, 0.0, "-1, 0 or +1 per input")
-        if not np.isin(w, (-1, 0, 1)).all():
+        if not (np.all(np.abs(w) <= 1.0) and np.all(w == np.rint(w))):
             raise ConfigError("working_set entries must be -1 (at lo), 0 (free) or +1 (at hi)")
         wset = w.astype(np.int64)
     P = _Problems(m, n, N, B, nu, lo, hi, wu, wv, eps, up, u_pref is not None, x0,
