@@ -431,3 +431,42 @@ print(json.dumps({"builtin": "tiltalloc.alloc.allocators.builtin" in sys.modules
     from tiltalloc.alloc.allocators.builtin import ActiveSetQP, GaitSchedule
 
     assert (ActiveSetQP.name, GaitSchedule.name) == ("qp", "gait")
+
+
+def test_iteration_cap_is_a_fallback_status_with_a_feasible_u():
+    rng = np.random.default_rng(9)
+    B, nu = rng.normal(size=(4, 6)), 5 * rng.normal(size=4)
+    lo, hi = -0.1 * np.ones(6), 0.1 * np.ones(6)
+    full = tiltalloc.allocate(B, nu, lo, hi)
+    assert full.iterations > 1
+    res = tiltalloc.allocate(B, nu, lo, hi, max_iter=1)
+    assert res.status == Status.FALLBACK and "iteration cap (1)" in res.message
+    assert np.all((lo <= res.u) & (res.u <= hi))
+    for bad, match in ((dict(max_iter=0), "max_iter"), (dict(rank_tol=2.0), "rank_tol")):
+        with pytest.raises(ConfigError, match=match):
+            tiltalloc.allocate(B, nu, **bad)
+
+
+def test_index_pins_through_a_library_backend_agree_with_gait():
+    rng = np.random.default_rng(10)
+    B, nu = rng.normal(size=(6, 8)), 3 * rng.normal(size=6)
+    lo, hi = -np.ones(8), np.ones(8)
+    kw = dict(pin=[1, 4], pin_values=[0.5, -2.0], epsilon=1e-4)
+    ref = tiltalloc.allocate(B, nu, lo, hi, method="gait", **kw)
+    got = tiltalloc.allocate(B, nu, lo, hi, method="qp-daqp", **kw)
+    np.testing.assert_allclose(got.u, ref.u, atol=1e-8)
+    assert got.u[4] == -2.0 and ref.status == got.status
+
+
+def test_planar_and_general_paths_find_the_same_optimum():
+    """A 2 x 3 problem: the loops' fixed-size qp (Allocator interface) and the general one."""
+    rng = np.random.default_rng(11)
+    qp = make_allocator("qp", epsilon=1e-6)
+    for _ in range(20):
+        B, nu = rng.normal(size=(2, 3)), 3 * rng.normal(size=2)
+        lo, hi = -rng.uniform(0.1, 1, 3), rng.uniform(0.1, 1, 3)
+        qp.reset()
+        planar = qp.allocate(AllocationProblem(B, nu, lo, hi, np.zeros(3)))
+        general = tiltalloc.allocate(B, nu, lo, hi, epsilon=1e-6)
+        np.testing.assert_allclose(planar.u, general.u, atol=1e-9)
+        assert int(planar.status) == int(general.status)
