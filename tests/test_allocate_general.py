@@ -470,3 +470,29 @@ def test_planar_and_general_paths_find_the_same_optimum():
         general = tiltalloc.allocate(B, nu, lo, hi, epsilon=1e-6)
         np.testing.assert_allclose(planar.u, general.u, atol=1e-9)
         assert int(planar.status) == int(general.status)
+
+
+def test_the_battery_draws_general_shapes_for_a_method_that_claims_them():
+    from tiltalloc import AllocationResult, Allocator
+    from tiltalloc.testing import (
+        GENERAL_SHAPES,
+        assert_allocates_finite,
+        degenerate_problems,
+        random_problems,
+        resolve_allocator,
+    )
+
+    class TwoRowsOnly(Allocator):
+        any_shape = True  # claimed, wrongly
+
+        def allocate(self, p):
+            return AllocationResult(np.linalg.lstsq(p.B[:2], p.nu[:2], rcond=None)[0][:3])
+
+    assert resolve_allocator(TwoRowsOnly).any_shape and not resolve_allocator(
+        type("Plain", (Allocator,), {"allocate": TwoRowsOnly.allocate})).any_shape
+    assert resolve_allocator("qp").any_shape and resolve_allocator("qp-daqp").any_shape
+    assert {p.B.shape for sh in GENERAL_SHAPES for p in random_problems(shape=sh)} == set(
+        GENERAL_SHAPES)
+    assert {p.B.shape for p in degenerate_problems("fl3", "nonfinite-nu", (6, 8))} == {(6, 8)}
+    with pytest.raises(AssertionError, match=r"u has shape \(3,\), expected \(6,\)"):
+        assert_allocates_finite(TwoRowsOnly(), random_problems(shape=(4, 6)))

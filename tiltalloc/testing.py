@@ -54,9 +54,12 @@ item                                              property
 
 A method declares the properties it claims with class attributes of
 :class:`~tiltalloc.Allocator` (``honours_limits``, ``holds_split``); the battery checks
-exactly those and reports the others as skipped.  The battery calls ``allocate()``
-directly on its own problems as well as inside the loop, so a method whose raw output is
-non-finite fails even though the loop would turn that output into a stop.
+exactly those and reports the others as skipped.  A method that claims ``any_shape`` (every
+built-in and library method does) also gets the random and degenerate problems of
+:data:`GENERAL_SHAPES` (4 x 6, 6 x 8) in the three ``allocate()`` checks of its first loop.
+The battery calls ``allocate()`` directly on its own problems as well as inside the loop, so
+a method whose raw output is non-finite fails even though the loop would turn that output
+into a stop.
 
 The neighbourhood of the random starts, ``|dp| <= 1 m`` and ``|dv| <= 0.5 m/s`` around each
 scenario's initial position and velocity (uniform in each disc), is where the built-in
@@ -79,6 +82,7 @@ import numpy as np
 __all__ = ["assert_tracks", "assert_respects_limits", "assert_holds_split",
            "assert_no_nonfinite", "assert_converges_from", "assert_certified",
            "assert_allocates_finite", "assert_allocates_within_bounds", "random_problems",
+           "GENERAL_SHAPES", "N_GENERAL_PROBLEMS",
            "degenerate_problems", "random_starts", "conformance", "Conformance",
            "resolve_allocator", "load_spec", "ellipse_scenario", "DURATION", "TRACK_TOL",
            "TRACK_AFTER",
@@ -98,6 +102,11 @@ MISMATCH_TOL = 2.0       # m: largest position error after TRACK_AFTER under tha
 #   (the controller's model is then wrong: every loop settles at a steady offset of its own,
 #   0.5 m (gait) to 1.2 m (FL3), the same for every built-in; a lost loop is far beyond)
 N_RANDOM_PROBLEMS = 200  # random problems per loop shape
+#: the m x n shapes (beyond the loops' 2 x 3 and 2 x 2) whose random and degenerate problems
+#: the battery also draws for a method that claims ``any_shape``: a 4 x 6 mixer, a 6 x 8
+#: tilt-rotor quadrotor
+GENERAL_SHAPES: tuple[tuple[int, int], ...] = ((4, 6), (6, 8))
+N_GENERAL_PROBLEMS = 50  # random problems per general shape
 #: scenario overrides under which the omega limits and rate caps are active in each loop
 #: (``pinv`` violates every one of them in a DURATION run; ``qp`` meets them)
 LIMIT_OVERRIDES: dict[str, dict[str, Any]] = {
@@ -323,6 +332,7 @@ class _Target:
     loops: tuple[str, ...]
     honours_limits: bool
     holds_split: bool
+    any_shape: bool = False
 
     def make(self, scenario=None):
         """A fresh instance (the instance itself if one was given) with the scenario's
@@ -379,7 +389,8 @@ def resolve_allocator(allocator, options: dict[str, Any] | None = None) -> _Targ
                         f"registered allocator name, got {allocator!r}")
     return _Target(label, allocator, opts, tuple(proto.loops),
                    bool(getattr(proto, "honours_limits", False)),
-                   bool(getattr(proto, "holds_split", False)))
+                   bool(getattr(proto, "holds_split", False)),
+                   bool(getattr(proto, "any_shape", False)))
 
 
 def _run(scenario, allocator, overrides: dict[str, Any] | None = None,
@@ -600,8 +611,12 @@ def _thrust_inputs(loop: str) -> bool:
     return get_loop(loop).tilt_scheduled
 
 
-def _shape(loop: str) -> tuple[int, np.ndarray, float]:
-    """Inputs, typical column scale of B and of nu in ``loop``'s problems."""
+def _shape(loop: str, shape: tuple[int, int] | None = None
+           ) -> tuple[int, np.ndarray, float]:
+    """Inputs, typical column scale of B and of nu in ``loop``'s problems (or in an m x n
+    ``shape``: unit columns, nu ~ 3)."""
+    if shape is not None:
+        return shape[1], np.ones(shape[1]), 3.0
     if _thrust_inputs(loop):  # a = (1/m) R J q: entries ~ k_f/m, nu ~ the acceleration
         return 2, np.array([1e-3, 1e-3]), 10.0
     # FL3/FL4: speed columns 2 omega k_f/m ~ 0.3, the tilt column ~ |a| ~ 10
@@ -609,25 +624,27 @@ def _shape(loop: str) -> tuple[int, np.ndarray, float]:
 
 
 def random_problems(loop: str = "fl3", count: int = N_RANDOM_PROBLEMS, seed: int = 0,
-                    bounded: bool = True) -> list:
-    """Random well-conditioned problems of ``loop``'s shape (2 x 3, or 2 x 2 for gait).
+                    bounded: bool = True, shape: tuple[int, int] | None = None) -> list:
+    """Random well-conditioned problems of ``loop``'s shape (2 x 3, or 2 x 2 for gait), or
+    of an m x n ``shape`` (e.g. one of :data:`GENERAL_SHAPES`; ``loop`` is then unused).
 
     ``B`` has the loop's column scales and a condition number of ``B B^T`` below 1e6;
     with ``bounded`` each input gets a box (some sides infinite) that holds ``u_pref``,
     chosen so that bounds are often active; else the box is the whole line.
     """
-    n, cs, ns = _shape(loop)
+    n, cs, ns = _shape(loop, shape)
+    m = 2 if shape is None else shape[0]
     rng = np.random.default_rng(seed)
     out = []
     while len(out) < count:
-        B = rng.standard_normal((2, n)) * cs
+        B = rng.standard_normal((m, n)) * cs
         if np.linalg.cond(B @ B.T) > 1e6:
             continue
-        nu = rng.standard_normal(2) * ns
+        nu = rng.standard_normal(m) * ns
         u0 = np.linalg.lstsq(B, nu, rcond=None)[0]  # where an unbounded method would go
         if bounded:
             width = np.abs(u0) + 1e-3
-            thrusts = _thrust_inputs(loop)
+            thrusts = shape is None and _thrust_inputs(loop)
             if thrusts:
                 lo = rng.uniform(0.0, 1.0, n) * width
             else:
@@ -647,38 +664,51 @@ def random_problems(loop: str = "fl3", count: int = N_RANDOM_PROBLEMS, seed: int
     return out
 
 
-def degenerate_problems(loop: str, case: str) -> list:
-    """The degenerate problems of one case (see :data:`DEGENERATE_CASES`) in ``loop``'s shape.
+def degenerate_problems(loop: str, case: str, shape: tuple[int, int] | None = None) -> list:
+    """The degenerate problems of one case (see :data:`DEGENERATE_CASES`) in ``loop``'s shape
+    (or in an m x n ``shape``).
 
     ``singular-B``: a rank-one and a zero ``B``, with ``nu`` in and off its range, bounded
     and not; ``nonfinite-nu``: NaN or infinite ``nu``; ``nonfinite-B``: a NaN or infinite
     entry of ``B``; ``empty-box``: ``lo > hi`` on one input.
     """
-    n, cs, ns = _shape(loop)
+    n, cs, ns = _shape(loop, shape)
+    m = 2 if shape is None else shape[0]
     inf = np.inf
-    a = np.array([1.0, 2.0])
-    b = np.array([1.0, -0.5, 0.25])[:n] * cs
-    good = np.array([[1.0, 0.3, -0.4], [0.2, 1.0, 0.5]])[:, :n] * cs
-    thrusts = _thrust_inputs(loop)
+    if shape is None:
+        a = np.array([1.0, 2.0])
+        b = np.array([1.0, -0.5, 0.25])[:n] * cs
+        good = np.array([[1.0, 0.3, -0.4], [0.2, 1.0, 0.5]])[:, :n] * cs
+        off = np.array([1.0, -1.0])
+    else:
+        a = np.arange(1.0, m + 1.0)
+        b = np.cos(np.arange(n))
+        good = np.eye(m, n) + 0.3 * np.sin(np.add.outer(np.arange(m), 2 * np.arange(n)))
+        off = np.where(np.arange(m) % 2 == 0, 1.0, -1.0)  # not along a: off the range
+    thrusts = shape is None and _thrust_inputs(loop)
     box = (np.zeros(n), np.full(n, 1e4)) if thrusts else (np.full(n, -50.0), np.full(n, 50.0))
     free = (np.zeros(n), np.full(n, inf)) if thrusts else (np.full(n, -inf), np.full(n, inf))
     up = np.full(n, 100.0) if thrusts else np.zeros(n)
     cases: dict[str, list] = {"singular-B": [], "nonfinite-nu": [], "nonfinite-B": [],
                               "empty-box": []}
-    for B in (np.outer(a, b), np.zeros((2, n))):
-        for nu in (ns * a / np.linalg.norm(a), ns * np.array([1.0, -1.0])):
+    for B in (np.outer(a, b), np.zeros((m, n))):
+        for nu in (ns * a / np.linalg.norm(a), ns * off):
             for lo, hi in (box, free):
                 cases["singular-B"].append(_problem(B, nu, lo, hi, up))
-    for nu in ([np.nan, 1.0], [inf, 1.0], [1.0, -inf], [np.nan, np.nan]):
+    for bad in ([np.nan, 1.0], [inf, 1.0], [1.0, -inf], [np.nan, np.nan]):
+        nu = np.ones(m)
+        nu[:min(2, m)] = bad[:min(2, m)]
         cases["nonfinite-nu"].append(_problem(good, nu, *box, up))
+    first = np.zeros(m)
+    first[0] = ns
     for val in (np.nan, inf):
-        for idx in ((0, 0), (1, n - 1)):
+        for idx in ((0, 0), (m - 1, n - 1)):
             B = good.copy()
             B[idx] = val
-            cases["nonfinite-B"].append(_problem(B, [ns, 0.0], *box, up))
+            cases["nonfinite-B"].append(_problem(B, first, *box, up))
     lo, hi = box[0].copy(), box[1].copy()
     lo[0], hi[0] = 10.0, 5.0
-    cases["empty-box"].append(_problem(good, [ns, -ns], lo, hi, np.clip(up, lo, hi)))
+    cases["empty-box"].append(_problem(good, ns * off, lo, hi, np.clip(up, lo, hi)))
     try:
         return cases[case]
     except KeyError:
@@ -884,21 +914,35 @@ class Conformance:
         assert_tracks(res, tol=MISMATCH_TOL)
 
     # -- finite output -----------------------------------------------------------------
+    # (a method that claims ``any_shape`` gets the GENERAL_SHAPES' problems too, in its
+    # first loop's items)
+    def _general(self, loop) -> tuple[tuple[int, int], ...]:
+        t = type(self).target
+        return GENERAL_SHAPES if t.any_shape and loop == t.loops[0] else ()
+
     def test_finite_on_random_problems(self, loop):
         alloc = type(self).target.make(CIRCLE_SCENARIOS[loop])
         assert_allocates_finite(alloc, random_problems(loop, seed=1))
         assert_allocates_finite(alloc, random_problems(loop, seed=2, bounded=False))
+        for shape in self._general(loop):
+            for seed, bounded in ((1, True), (2, False)):
+                assert_allocates_finite(alloc, random_problems(
+                    loop, N_GENERAL_PROBLEMS, seed, bounded, shape=shape))
 
     def test_finite_on_degenerate_problems(self, loop, case):
         alloc = type(self).target.make(CIRCLE_SCENARIOS[loop])
-        assert_allocates_finite(alloc, degenerate_problems(loop, case),
-                                nonfinite_input=case.startswith("nonfinite"))
+        for shape in (None, *self._general(loop)):
+            assert_allocates_finite(alloc, degenerate_problems(loop, case, shape),
+                                    nonfinite_input=case.startswith("nonfinite"))
 
     # -- claims ------------------------------------------------------------------------
     def test_respects_bounds_on_random_problems(self, loop):
         self._claim("honours_limits")
-        assert_allocates_within_bounds(type(self).target.make(CIRCLE_SCENARIOS[loop]),
-                                       random_problems(loop, seed=3))
+        alloc = type(self).target.make(CIRCLE_SCENARIOS[loop])
+        assert_allocates_within_bounds(alloc, random_problems(loop, seed=3))
+        for shape in self._general(loop):
+            assert_allocates_within_bounds(alloc, random_problems(
+                loop, N_GENERAL_PROBLEMS, 3, shape=shape))
 
     def test_respects_limits_in_loop(self, loop):
         self._claim("honours_limits")

@@ -110,6 +110,9 @@ class Allocator(ABC):
     #: inside [lo, hi], so omega inside its limits; it holds the thrust split still
     honours_limits: ClassVar[bool] = False
     holds_split: ClassVar[bool] = False
+    #: it takes any m x n problem (m <= 8, n <= 16), not only the loops' 2 x 3 / 2 x 2: the
+    #: battery then draws its random and degenerate problems in more shapes too
+    any_shape: ClassVar[bool] = False
 
     def __init__(self, **options):
         self.options = dict(options)
@@ -140,7 +143,7 @@ class Allocator(ABC):
 
 
 class CompiledAllocator(Allocator):
-    """A built-in method whose kernel the simulator runs in its compiled loop.
+    """A built-in method whose kernel the simulator runs in its compiled loop (any shape).
 
     A 2 x 2 or 2 x 3 problem (the planar loops') goes to the fixed-size kernels of
     :mod:`.kernel`, unchanged; any other m x n (m <= 8, n <= 16) to :mod:`.general`, with
@@ -149,6 +152,8 @@ class CompiledAllocator(Allocator):
     :data:`.general.RANK_TOL`).  ``gait`` there pins the inputs of the option ``pin``
     (indices, default the last input, as the planar tilt) at their ``u_pref`` values.
     """
+
+    any_shape = True
 
     def __init__(self, **options):
         super().__init__(**options)

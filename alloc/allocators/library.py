@@ -191,6 +191,7 @@ class QPAllocator(Allocator):
     loops: ClassVar[tuple[str, ...]] = ("fl3", "gait", "fl4")
     kernel_id: ClassVar[int | None] = None
     honours_limits: ClassVar[bool] = True  # the bounded problem, solved to tolerance
+    any_shape: ClassVar[bool] = True       # any m x n (m objectives, n inputs)
 
     def __init__(self, **options):
         super().__init__(**options)
