@@ -54,9 +54,12 @@ item                                              property
 
 A method declares the properties it claims with class attributes of
 :class:`~tiltalloc.Allocator` (``honours_limits``, ``holds_split``); the battery checks
-exactly those and reports the others as skipped.  The battery calls ``allocate()``
-directly on its own problems as well as inside the loop, so a method whose raw output is
-non-finite fails even though the loop would turn that output into a stop.
+exactly those and reports the others as skipped.  A method that claims ``any_shape`` (every
+built-in and library method does) also gets the random and degenerate problems of
+:data:`GENERAL_SHAPES` (4 x 6, 6 x 8) in the three ``allocate()`` checks of its first loop.
+The battery calls ``allocate()`` directly on its own problems as well as inside the loop, so
+a method whose raw output is non-finite fails even though the loop would turn that output
+into a stop.
 
 The neighbourhood of the random starts, ``|dp| <= 1 m`` and ``|dv| <= 0.5 m/s`` around each
 scenario's initial position and velocity (uniform in each disc), is where the built-in
@@ -84,9 +87,11 @@ from .targets import load_spec, resolve_allocator
 from .thresholds import (
     DEGENERATE_CASES,
     DURATION,
+    GENERAL_SHAPES,
     LIMIT_OVERRIDES,
     MASS_MISMATCH,
     MISMATCH_TOL,
+    N_GENERAL_PROBLEMS,
     N_RANDOM_PROBLEMS,
     SPLIT_MAX_ANGLE,
     START_POSITION,
@@ -103,4 +108,4 @@ __all__ = ["assert_tracks", "assert_respects_limits", "assert_holds_split",
            "resolve_allocator", "load_spec", "ellipse_scenario", "DURATION", "TRACK_TOL",
            "TRACK_AFTER", "SPLIT_MAX_ANGLE", "START_POSITION", "START_VELOCITY", "STARTS",
            "LIMIT_OVERRIDES", "MASS_MISMATCH", "MISMATCH_TOL", "N_RANDOM_PROBLEMS",
-           "DEGENERATE_CASES"]
+           "GENERAL_SHAPES", "N_GENERAL_PROBLEMS", "DEGENERATE_CASES"]

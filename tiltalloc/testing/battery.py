@@ -22,9 +22,11 @@ from .targets import Target, resolve_allocator, run
 from .thresholds import (
     CIRCLE_SCENARIOS,
     DEGENERATE_CASES,
+    GENERAL_SHAPES,
     LIMIT_OVERRIDES,
     MASS_MISMATCH,
     MISMATCH_TOL,
+    N_GENERAL_PROBLEMS,
     SPLIT_LOOPS,
     STARTS,
 )
@@ -112,21 +114,35 @@ class Conformance:
         assert_tracks(res, tol=MISMATCH_TOL)
 
     # -- finite output -----------------------------------------------------------------
+    # (a method that claims ``any_shape`` gets the GENERAL_SHAPES' problems too, in its
+    # first loop's items)
+    def _general(self, loop) -> tuple[tuple[int, int], ...]:
+        t = type(self).target
+        return GENERAL_SHAPES if t.any_shape and loop == t.loops[0] else ()
+
     def test_finite_on_random_problems(self, loop):
         alloc = type(self).target.make(CIRCLE_SCENARIOS[loop])
         assert_allocates_finite(alloc, random_problems(loop, seed=1))
         assert_allocates_finite(alloc, random_problems(loop, seed=2, bounded=False))
+        for shape in self._general(loop):
+            for seed, bounded in ((1, True), (2, False)):
+                assert_allocates_finite(alloc, random_problems(
+                    loop, N_GENERAL_PROBLEMS, seed, bounded, shape=shape))
 
     def test_finite_on_degenerate_problems(self, loop, case):
         alloc = type(self).target.make(CIRCLE_SCENARIOS[loop])
-        assert_allocates_finite(alloc, degenerate_problems(loop, case),
-                                nonfinite_input=case.startswith("nonfinite"))
+        for shape in (None, *self._general(loop)):
+            assert_allocates_finite(alloc, degenerate_problems(loop, case, shape),
+                                    nonfinite_input=case.startswith("nonfinite"))
 
     # -- claims ------------------------------------------------------------------------
     def test_respects_bounds_on_random_problems(self, loop):
         self._claim("honours_limits")
-        assert_allocates_within_bounds(type(self).target.make(CIRCLE_SCENARIOS[loop]),
-                                       random_problems(loop, seed=3))
+        alloc = type(self).target.make(CIRCLE_SCENARIOS[loop])
+        assert_allocates_within_bounds(alloc, random_problems(loop, seed=3))
+        for shape in self._general(loop):
+            assert_allocates_within_bounds(alloc, random_problems(
+                loop, N_GENERAL_PROBLEMS, 3, shape=shape))
 
     def test_respects_limits_in_loop(self, loop):
         self._claim("honours_limits")

@@ -37,8 +37,12 @@ def _thrust_inputs(loop: str) -> bool:
     return get_loop(loop).tilt_scheduled
 
 
-def _shape(loop: str) -> tuple[int, np.ndarray, float]:
-    """Inputs, typical column scale of B and of nu in ``loop``'s problems."""
+def _shape(loop: str, shape: tuple[int, int] | None = None
+           ) -> tuple[int, np.ndarray, float]:
+    """Inputs, typical column scale of B and of nu in ``loop``'s problems (or in an m x n
+    ``shape``: unit columns, nu ~ 3)."""
+    if shape is not None:
+        return shape[1], np.ones(shape[1]), 3.0
     if _thrust_inputs(loop):  # a = (1/m) R J q: entries ~ k_f/m, nu ~ the acceleration
         return 2, np.array([1e-3, 1e-3]), 10.0
     # FL3/FL4: speed columns 2 omega k_f/m ~ 0.3, the tilt column ~ |a| ~ 10
@@ -46,25 +50,27 @@ def _shape(loop: str) -> tuple[int, np.ndarray, float]:
 
 
 def random_problems(loop: str = "fl3", count: int = N_RANDOM_PROBLEMS, seed: int = 0,
-                    bounded: bool = True) -> list:
-    """Random well-conditioned problems of ``loop``'s shape (2 x 3, or 2 x 2 for gait).
+                    bounded: bool = True, shape: tuple[int, int] | None = None) -> list:
+    """Random well-conditioned problems of ``loop``'s shape (2 x 3, or 2 x 2 for gait), or
+    of an m x n ``shape`` (e.g. one of :data:`GENERAL_SHAPES`; ``loop`` is then unused).
 
     ``B`` has the loop's column scales and a condition number of ``B B^T`` below 1e6;
     with ``bounded`` each input gets a box (some sides infinite) that holds ``u_pref``,
     chosen so that bounds are often active; else the box is the whole line.
     """
-    n, cs, ns = _shape(loop)
+    n, cs, ns = _shape(loop, shape)
+    m = 2 if shape is None else shape[0]
     rng = np.random.default_rng(seed)
     out = []
     while len(out) < count:
-        B = rng.standard_normal((2, n)) * cs
+        B = rng.standard_normal((m, n)) * cs
         if np.linalg.cond(B @ B.T) > 1e6:
             continue
-        nu = rng.standard_normal(2) * ns
+        nu = rng.standard_normal(m) * ns
         u0 = np.linalg.lstsq(B, nu, rcond=None)[0]  # where an unbounded method would go
         if bounded:
             width = np.abs(u0) + 1e-3
-            thrusts = _thrust_inputs(loop)
+            thrusts = shape is None and _thrust_inputs(loop)
             if thrusts:
                 lo = rng.uniform(0.0, 1.0, n) * width
             else:
@@ -84,38 +90,51 @@ def random_problems(loop: str = "fl3", count: int = N_RANDOM_PROBLEMS, seed: int
     return out
 
 
-def degenerate_problems(loop: str, case: str) -> list:
-    """The degenerate problems of one case (see :data:`DEGENERATE_CASES`) in ``loop``'s shape.
+def degenerate_problems(loop: str, case: str, shape: tuple[int, int] | None = None) -> list:
+    """The degenerate problems of one case (see :data:`DEGENERATE_CASES`) in ``loop``'s shape
+    (or in an m x n ``shape``).
 
     ``singular-B``: a rank-one and a zero ``B``, with ``nu`` in and off its range, bounded
     and not; ``nonfinite-nu``: NaN or infinite ``nu``; ``nonfinite-B``: a NaN or infinite
     entry of ``B``; ``empty-box``: ``lo > hi`` on one input.
     """
-    n, cs, ns = _shape(loop)
+    n, cs, ns = _shape(loop, shape)
+    m = 2 if shape is None else shape[0]
     inf = np.inf
-    a = np.array([1.0, 2.0])
-    b = np.array([1.0, -0.5, 0.25])[:n] * cs
-    good = np.array([[1.0, 0.3, -0.4], [0.2, 1.0, 0.5]])[:, :n] * cs
-    thrusts = _thrust_inputs(loop)
+    if shape is None:
+        a = np.array([1.0, 2.0])
+        b = np.array([1.0, -0.5, 0.25])[:n] * cs
+        good = np.array([[1.0, 0.3, -0.4], [0.2, 1.0, 0.5]])[:, :n] * cs
+        off = np.array([1.0, -1.0])
+    else:
+        a = np.arange(1.0, m + 1.0)
+        b = np.cos(np.arange(n))
+        good = np.eye(m, n) + 0.3 * np.sin(np.add.outer(np.arange(m), 2 * np.arange(n)))
+        off = np.where(np.arange(m) % 2 == 0, 1.0, -1.0)  # not along a: off the range
+    thrusts = shape is None and _thrust_inputs(loop)
     box = (np.zeros(n), np.full(n, 1e4)) if thrusts else (np.full(n, -50.0), np.full(n, 50.0))
     free = (np.zeros(n), np.full(n, inf)) if thrusts else (np.full(n, -inf), np.full(n, inf))
     up = np.full(n, 100.0) if thrusts else np.zeros(n)
     cases: dict[str, list] = {"singular-B": [], "nonfinite-nu": [], "nonfinite-B": [],
                               "empty-box": []}
-    for B in (np.outer(a, b), np.zeros((2, n))):
-        for nu in (ns * a / np.linalg.norm(a), ns * np.array([1.0, -1.0])):
+    for B in (np.outer(a, b), np.zeros((m, n))):
+        for nu in (ns * a / np.linalg.norm(a), ns * off):
             for lo, hi in (box, free):
                 cases["singular-B"].append(_problem(B, nu, lo, hi, up))
-    for nu in ([np.nan, 1.0], [inf, 1.0], [1.0, -inf], [np.nan, np.nan]):
+    for bad in ([np.nan, 1.0], [inf, 1.0], [1.0, -inf], [np.nan, np.nan]):
+        nu = np.ones(m)
+        nu[:min(2, m)] = bad[:min(2, m)]
         cases["nonfinite-nu"].append(_problem(good, nu, *box, up))
+    first = np.zeros(m)
+    first[0] = ns
     for val in (np.nan, inf):
-        for idx in ((0, 0), (1, n - 1)):
+        for idx in ((0, 0), (m - 1, n - 1)):
             B = good.copy()
             B[idx] = val
-            cases["nonfinite-B"].append(_problem(B, [ns, 0.0], *box, up))
+            cases["nonfinite-B"].append(_problem(B, first, *box, up))
     lo, hi = box[0].copy(), box[1].copy()
     lo[0], hi[0] = 10.0, 5.0
-    cases["empty-box"].append(_problem(good, [ns, -ns], lo, hi, np.clip(up, lo, hi)))
+    cases["empty-box"].append(_problem(good, ns * off, lo, hi, np.clip(up, lo, hi)))
     try:
         return cases[case]
     except KeyError:

@@ -28,6 +28,7 @@ class Target:
     loops: tuple[str, ...]
     honours_limits: bool
     holds_split: bool
+    any_shape: bool = False
 
     def make(self, scenario=None):
         """A fresh instance (the instance itself if one was given) with the scenario's
@@ -77,7 +78,8 @@ def resolve_allocator(allocator, options: dict[str, Any] | None = None) -> Targe
                         f"registered allocator name, got {allocator!r}")
     return Target(label, allocator, opts, tuple(proto.loops),
                    bool(getattr(proto, "honours_limits", False)),
-                   bool(getattr(proto, "holds_split", False)))
+                   bool(getattr(proto, "holds_split", False)),
+                   bool(getattr(proto, "any_shape", False)))
 
 
 def run(scenario, allocator, overrides: dict[str, Any] | None = None,

@@ -8,7 +8,7 @@ from typing import Any
 __all__ = ["DURATION", "TRACK_TOL", "TRACK_AFTER", "SPLIT_MAX_ANGLE", "START_POSITION",
            "START_VELOCITY", "STARTS", "MASS_MISMATCH", "MISMATCH_TOL", "N_RANDOM_PROBLEMS",
            "LIMIT_OVERRIDES", "SPLIT_LOOPS", "CIRCLE_SCENARIOS", "ELLIPSE", "DEGENERATE_CASES",
-           "NONFINITE_OK"]
+           "NONFINITE_OK", "GENERAL_SHAPES", "N_GENERAL_PROBLEMS"]
 
 DURATION = 25.0          # s: length of every run of the battery
 TRACK_TOL = 1e-3         # m: largest position error allowed after TRACK_AFTER
@@ -22,6 +22,11 @@ MISMATCH_TOL = 2.0       # m: largest position error after TRACK_AFTER under tha
 #   (the controller's model is then wrong: every loop settles at a steady offset of its own,
 #   0.5 m (gait) to 1.2 m (FL3), the same for every built-in; a lost loop is far beyond)
 N_RANDOM_PROBLEMS = 200  # random problems per loop shape
+#: the m x n shapes (beyond the loops' 2 x 3 and 2 x 2) whose random and degenerate problems
+#: the battery also draws for a method that claims ``any_shape``: a 4 x 6 mixer, a 6 x 8
+#: tilt-rotor quadrotor
+GENERAL_SHAPES: tuple[tuple[int, int], ...] = ((4, 6), (6, 8))
+N_GENERAL_PROBLEMS = 50  # random problems per general shape
 #: scenario overrides under which the omega limits and rate caps are active in each loop
 #: (``pinv`` violates every one of them in a DURATION run; ``qp`` meets them)
 LIMIT_OVERRIDES: dict[str, dict[str, Any]] = {
