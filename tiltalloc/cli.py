@@ -257,11 +257,9 @@ def _f(x, fmt: str) -> str:
 def _speed(sps, steps) -> str:
     if sps is None or not steps:
         return ""
-    if sps >= 1e6:
-        return f" at {sps / 1e6:.2f} M steps/s"
-    if sps >= 1e3:
-        return f" at {sps / 1e3:.3g} k steps/s"
-    return f" at {sps:.3g} steps/s"
+    # always in M steps/s: a unit that flipped to k under load made the same run read
+    # differently (and failed the README's examples)
+    return f" at {sps / 1e6:.3g} M steps/s"
 
 
 def _progress(args) -> bool:
