@@ -49,13 +49,20 @@ import concurrent.futures as cf
 import contextlib
 import itertools
 import logging
+import multiprocessing as mp
 import os
 import signal
 import socket
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
+from multiprocessing import resource_tracker
 from typing import Any
+from urllib.parse import urlsplit
+
+from threadpoolctl import threadpool_limits
+from tqdm import tqdm
 
 from .errors import ConfigError
 
@@ -127,8 +134,6 @@ def worker_setup() -> None:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
     try:
-        from threadpoolctl import threadpool_limits
-
         threadpool_limits(limits=1)
     except Exception:  # noqa: BLE001 - a speed setting; the work is the same without it
         pass
@@ -151,8 +156,6 @@ def check_scheduler(scheduler: str | None) -> None:
     """
     if scheduler is None or scheduler in (INPROCESS, LOCAL, PROCESSES):
         return
-    from urllib.parse import urlsplit
-
     u = urlsplit(str(scheduler))
     try:
         port = u.port
@@ -180,8 +183,6 @@ def check_scheduler(scheduler: str | None) -> None:
 
 def forks() -> bool:
     """Whether ``"processes"`` can fork here (else it runs the work in this process)."""
-    import multiprocessing as mp
-
     return "fork" in mp.get_all_start_methods()
 
 
@@ -214,8 +215,6 @@ class Engine:
         if scheduler == INPROCESS:
             self.kind, self.where = INPROCESS, "this process"
         elif scheduler == PROCESSES:
-            import multiprocessing as mp
-
             self.kind = PROCESSES
             self.where = f"{self.workers} forked worker processes"
             self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=mp.get_context("fork"),
@@ -227,13 +226,12 @@ class Engine:
     # -- Dask ------------------------------------------------------------------------------
 
     def _start_dask(self, address: str | None) -> None:
-        from distributed import Client, LocalCluster
+        from distributed import Client, LocalCluster  # deferred: Dask takes ~1 s to import
 
         for name in ("distributed", "tornado"):  # the cluster's chatter stays off the terminal
             logging.getLogger(name).setLevel(logging.ERROR)
         if address is None:
-            import multiprocessing as mp
-
+            # deferred (Dask): only a local cluster needs them
             import dask
             from distributed.deploy.spec import SpecCluster
 
@@ -267,9 +265,6 @@ class Engine:
                     started["client"] = Client(cluster)
                 except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
                     started["error"] = exc
-
-            import threading
-            from multiprocessing import resource_tracker
 
             # started here, not by the first spawn in Dask's thread: its launch unblocks
             # SIGINT and SIGTERM in the launching thread, and the workers spawned after it
@@ -317,9 +312,7 @@ class Engine:
         if before is None:
             self._close_dask(_ABORT_TIMEOUT)
             return
-        import multiprocessing as mp
-
-        from distributed.deploy.spec import SpecCluster
+        from distributed.deploy.spec import SpecCluster  # deferred: Dask, loaded by now
 
         clusters = set(SpecCluster._instances) - before[1]
         for cl in clusters:
@@ -389,7 +382,7 @@ class Engine:
         futures = list(futures)
         while True:
             if self.kind == "dask":
-                from distributed import wait
+                from distributed import wait  # deferred: Dask, loaded by now
 
                 try:
                     done = wait(futures, timeout=_POLL, return_when="FIRST_COMPLETED").done
@@ -493,8 +486,6 @@ def execute(fn: Callable, tasks: Iterable[tuple], on_result: Callable[[tuple, An
     str
         Where the work ran (for the summary line).
     """
-    from tqdm import tqdm
-
     if in_process:
         scheduler = INPROCESS
     elif scheduler is None:
@@ -522,8 +513,6 @@ def execute(fn: Callable, tasks: Iterable[tuple], on_result: Callable[[tuple, An
             for t in tasks:
                 take(t, eng.submit(fn, *t))
             return eng.where
-        import threading
-
         # the overlapped work starts now, beside the workers' start-up (seconds)
         side: dict[str, Any] = {}
 

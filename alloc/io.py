@@ -23,6 +23,7 @@ import stat
 import sys
 import tempfile
 from collections.abc import Iterator
+from enum import Enum
 from typing import IO, Any
 
 import numpy as np
@@ -177,8 +178,6 @@ def json_safe(x: Any) -> Any:
     The numeric arrays of results never reach here with non-finite values (runs keep only
     finite rows), so ``None`` and ``"inf"`` appear only where a value is absent or unset.
     """
-    from enum import Enum
-
     if isinstance(x, dict):
         return {str(k): json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):

@@ -22,7 +22,7 @@ STYLE = {
 
 def style():
     """Context manager applying the toolkit's plot style."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: matplotlib, only when a figure is drawn
 
     return plt.rc_context(STYLE)
 
@@ -179,7 +179,7 @@ def plot_result(result, fig=None):
     The thrust-direction panel shows the mid line phi and its admissible bounds phi +- theta
     measured from the direction from the vehicle to the centre (the paper's Fig. 10).
     """
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: matplotlib, only when a figure is drawn
 
     with style():
         if fig is None:

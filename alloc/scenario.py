@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import copy
 import difflib
+import json
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -18,8 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from .allocators.base import make_allocator
 from .errors import ConfigError, shorten
-from .loops import SATURATION_MODELS, LoopSpec, get_loop
+from .loops import LOOPS, SATURATION_MODELS, LoopSpec, get_loop
 from .references import REFERENCE_KINDS, Reference, get_reference_kind
 from .vehicle import Vehicle
 
@@ -487,8 +490,6 @@ def _split_assignment(text: str) -> tuple[str, str]:
 
 
 def _loop_names() -> list[str]:
-    from .loops import LOOPS
-
     return list(LOOPS)
 
 
@@ -566,8 +567,6 @@ def _toml_value(v: Any) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str):
-        import json
-
         return json.dumps(v)  # a JSON string is a TOML basic string
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
@@ -575,9 +574,6 @@ def _toml_value(v: Any) -> str:
 
 
 def _toml_key(k: str) -> str:
-    import json
-    import re
-
     return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
 
 
@@ -627,8 +623,6 @@ def resolve_scenario(scenario: str | Path | Scenario, allocator: str | None = No
                      overrides: list[str] | dict | None = None) -> Scenario:
     """Load a scenario, apply ``overrides`` and set its allocator (``None`` keeps the
     scenario's); :class:`ConfigError` if the allocator does not apply to the loop."""
-    from .allocators.base import make_allocator
-
     sc = load_scenario(scenario)
     if overrides:
         sc = sc.with_overrides(overrides)

@@ -157,7 +157,7 @@ class Reference(ABC):
 
     def kernel_parameters(self) -> np.ndarray:
         """The vector the compiled kernel reads (layout in :mod:`.kernel`)."""
-        from .kernel import pack
+        from .kernel import pack  # deferred: numba; the reference classes load without it
 
         cache = getattr(self, "_kernel_parameters", None)
         if cache is None:

@@ -14,6 +14,7 @@ import time
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from ..allocators import kernel as K
 from ..allocators.base import AllocationProblem, Allocator, check_allocator_arg, make_allocator
@@ -429,6 +430,4 @@ def _check_size(duration: float, dt: float, every: int, n_cols: int) -> tuple[in
 def _progress(total: int, enabled: bool, desc: str):
     if not enabled:
         return None
-    from tqdm import tqdm
-
     return tqdm(total=total, desc=desc, unit="step", unit_scale=True, delay=2.0, leave=False)

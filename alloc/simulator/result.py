@@ -13,6 +13,7 @@ import numpy as np
 
 from ..errors import SimulationError
 from ..io import atomic_writer, json_safe, write_text
+from ..plotting import plot_result
 from ..scenario import Scenario
 from ..status import Status
 
@@ -183,6 +184,4 @@ class SimulationResult:
 
     def plot(self, fig=None):
         """Trajectory, error, omega^2 and thrust direction (the paper's Fig. 7-10)."""
-        from ..plotting import plot_result
-
         return plot_result(self, fig=fig)

@@ -26,6 +26,7 @@ from .. import engine as E
 from ..allocators import kernel as K
 from ..loops import dispatch as D
 from . import integrator as I
+from .driver import ClosedLoop, simulate
 
 __all__ = ["warm_kernels", "warm_runs", "WarmUp"]
 
@@ -60,8 +61,6 @@ def _cached(dispatcher: Any) -> bool:
 
 
 def _do(kind: str, scenario: Any) -> None:
-    from .driver import ClosedLoop, simulate
-
     try:
         if kind == "run":
             simulate(scenario, "pinv", duration=2.0 * float(scenario.get("sim.dt")))
@@ -125,8 +124,6 @@ def warm_runs(runs: Iterable[tuple[Any, str]], *, closed_loop: bool = False,
     then one step of each distinct loop and allocator: what a method imports on its first
     call (a library backend, a Python allocator's module) is imported here too, before
     the caller's workers start."""
-    from .driver import simulate
-
     runs = list(runs)
     info = warm_kernels([sc for sc, _ in runs], closed_loop=closed_loop, processes=processes)
     seen: set[tuple[str, str]] = set()

@@ -1,0 +1,242 @@
+"""Imports inside functions are kept only to defer a heavy library (issue 19).
+
+An import inside a function hides a dependency from the reader and from the tools that draw
+the structure, so the toolkit's imports sit at the top of their modules, except where one
+defers a heavy library, so that ``import tiltalloc`` and the command line's start-up stay
+cheap (``tests/test_architecture.py::test_import_tiltalloc_is_lazy``,
+``benchmarks/bench_startup.py``).  Such an import names a library in :data:`HEAVY`, or a
+module of the toolkit whose module-level imports reach one (directly or through other
+toolkit modules), and carries a comment on its line or the line above saying why (a group of
+such imports, one right below the other, may share the comment above the first).  Imports
+under ``if TYPE_CHECKING:`` never run and do not count.
+"""
+
+from __future__ import annotations
+
+import ast
+import io
+import tokenize
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: source folder -> the package it installs as
+PACKAGES = {"tiltalloc": "tiltalloc", "alloc": "tiltalloc.alloc",
+            "analysis": "tiltalloc.analysis", "reports": "tiltalloc.reports"}
+
+#: the libraries slow enough to import (or optional at run time) that a function may defer them
+HEAVY = frozenset({"numba", "control", "matplotlib", "dask", "distributed", "cvxpy", "pyarrow",
+                   "typst", "scipy"})
+
+#: folders whose function-level imports another branch rewrites (issue 19's allocators work);
+#: the scan still reports them, the test leaves them to that branch
+EXEMPT = ("alloc/allocators/",)
+
+
+def module_files(root: Path = ROOT) -> dict[str, Path]:
+    """Installed module name -> source file, for every module of the toolkit."""
+    out: dict[str, Path] = {}
+    for folder, pkg in PACKAGES.items():
+        for path in sorted((root / folder).rglob("*.py")):
+            rel = path.relative_to(root / folder).with_suffix("").parts
+            if rel[-1] == "__init__":
+                rel = rel[:-1]
+            out[".".join((pkg, *rel))] = path
+    return out
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def _imports(tree: ast.AST) -> list[tuple[ast.Import | ast.ImportFrom, bool]]:
+    """Every import node with whether it sits inside a function, skipping the bodies of
+    ``if TYPE_CHECKING:``."""
+    out = []
+    stack: list[tuple[ast.AST, bool]] = [(tree, False)]
+    while stack:
+        node, in_function = stack.pop()
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            stack.extend((n, in_function) for n in node.orelse)
+            continue
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            out.append((node, in_function))
+            continue
+        inner = in_function or isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef,
+                                                 ast.Lambda))
+        stack.extend((n, inner) for n in ast.iter_child_nodes(node))
+    return sorted(out, key=lambda t: t[0].lineno)
+
+
+def _targets(node: ast.Import | ast.ImportFrom, name: str, is_pkg: bool) -> list[str]:
+    """The absolute dotted names an import statement asks for (``from m import a`` gives
+    ``m.a``, which is a module or an attribute of ``m``)."""
+    if isinstance(node, ast.Import):
+        return [a.name for a in node.names]
+    if node.level:
+        here = name.split(".") if is_pkg else name.split(".")[:-1]
+        base = here[:len(here) - node.level + 1]
+        mod = ".".join(base + ([node.module] if node.module else []))
+    else:
+        mod = node.module or ""
+    return [f"{mod}.{a.name}" for a in node.names]
+
+
+def _toolkit_module(target: str, files: dict) -> str | None:
+    """The deepest toolkit module a dotted name reaches, or None outside the toolkit."""
+    parts = target.split(".")
+    while parts and ".".join(parts) not in files:
+        parts.pop()
+    return ".".join(parts) if parts else None
+
+
+def _with_parents(module: str) -> list[str]:
+    """Importing ``a.b.c`` runs ``a``, ``a.b`` and ``a.b.c``."""
+    parts = module.split(".")
+    return [".".join(parts[:i]) for i in range(1, len(parts) + 1)]
+
+
+def heavy_reach(root: Path = ROOT) -> dict[str, set[str]]:
+    """Toolkit module -> the heavy libraries that importing it loads, through module-level
+    imports only (its own, its parent packages', and those of every toolkit module they
+    import, transitively)."""
+    files = module_files(root)
+    direct: dict[str, set[str]] = {}
+    edges: dict[str, set[str]] = {}
+    for name, path in files.items():
+        direct[name], edges[name] = set(), set()
+        tree = ast.parse(path.read_text(), str(path))
+        for node, in_function in _imports(tree):
+            if in_function:
+                continue
+            for target in _targets(node, name, path.name == "__init__.py"):
+                mod = _toolkit_module(target, files)
+                if mod is not None:
+                    edges[name].update(m for m in _with_parents(mod) if m in files)
+                elif target.split(".")[0] in HEAVY:
+                    direct[name].add(target.split(".")[0])
+        edges[name].update(m for m in _with_parents(name)[:-1] if m in files)
+    reach: dict[str, set[str]] = {}
+    for name in files:
+        seen, todo, libs = {name}, [name], set()
+        while todo:
+            m = todo.pop()
+            libs |= direct[m]
+            todo.extend(e for e in edges[m] - seen)
+            seen |= edges[m]
+        reach[name] = libs
+    return reach
+
+
+def _comment_lines(source: str) -> set[int]:
+    """Lines holding a comment."""
+    toks = tokenize.generate_tokens(io.StringIO(source).readline)
+    return {t.start[0] for t in toks if t.type == tokenize.COMMENT}
+
+
+def function_imports(root: Path = ROOT) -> list[dict]:
+    """Every import inside a function of the toolkit: file, line, what it imports, the heavy
+    libraries it loads that its module does not load already at its top (empty: it defers
+    nothing heavy, so it belongs at the top) and whether a comment sits on its line or the
+    line above (or above the group of imports, one per line, that it ends)."""
+    files = module_files(root)
+    reach = heavy_reach(root)
+    out = []
+    for name, path in files.items():
+        source = path.read_text()
+        comments = _comment_lines(source)
+        # the last line of each function-level import -> whether it is commented: an import
+        # right below a commented one (a group) shares its comment
+        group: dict[int, bool] = {}
+        for node, in_function in _imports(ast.parse(source, str(path))):
+            if not in_function:
+                continue
+            commented = bool({node.lineno, node.lineno - 1} & comments) or group.get(
+                node.lineno - 1, False)
+            group[node.end_lineno] = commented
+            heavy: set[str] = set()
+            targets = _targets(node, name, path.name == "__init__.py")
+            for target in targets:
+                mod = _toolkit_module(target, files)
+                if mod is not None:
+                    heavy |= reach[mod]
+                elif target.split(".")[0] in HEAVY:
+                    heavy.add(target.split(".")[0])
+            out.append({"file": path.relative_to(root).as_posix(), "line": node.lineno,
+                        "imports": targets, "heavy": sorted(heavy - reach[name]),
+                        "commented": commented})
+    return out
+
+
+def problems(root: Path = ROOT, exempt: tuple[str, ...] = EXEMPT) -> list[str]:
+    """One line per function-level import that is not a commented deferral of a heavy
+    library."""
+    out = []
+    for imp in function_imports(root):
+        if imp["file"].startswith(exempt):
+            continue
+        where = f"{imp['file']}:{imp['line']} ({', '.join(imp['imports'])})"
+        if not imp["heavy"]:
+            out.append(f"{where}: defers nothing heavy, move it to the top of the module")
+        elif not imp["commented"]:
+            out.append(f"{where}: defers {', '.join(imp['heavy'])}; say so in a comment")
+    return out
+
+
+def test_function_level_imports_only_defer_heavy_libraries():
+    found = problems()
+    assert not found, "imports inside functions:\n" + "\n".join(found)
+
+
+def test_the_scan_sees_a_light_import_hidden_in_a_function(tmp_path):
+    """The check can fail: in a throw-away toolkit tree, a stdlib import and an import of a
+    light toolkit module inside functions are flagged, so is a deferral of a heavy library
+    with no comment (also after a blank line below a commented group), and an import of a
+    heavy toolkit module from a module that loads that library already; a commented
+    deferral, a commented group, an import of a toolkit module that reaches matplotlib
+    through another module, and one under ``if TYPE_CHECKING:`` pass."""
+    for d in PACKAGES:
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "__init__.py").write_text("")
+    pkg = tmp_path / "alloc"
+    (pkg / "light.py").write_text("import json\n")
+    (pkg / "plot.py").write_text("import matplotlib.pyplot as plt\n")
+    (pkg / "uses_plot.py").write_text("from . import plot\n")
+    (pkg / "user.py").write_text(
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n"
+        "    from . import light\n"
+        "def a():\n"
+        "    import json\n"                                    # 5: stdlib
+        "def b():\n"
+        "    from .light import x\n"                           # 7: light toolkit module
+        "def c():\n"
+        "    import scipy.linalg\n"                            # 9: heavy, no comment
+        "def d():\n"
+        "    import cvxpy  # deferred: slow to import\n"      # 11: fine
+        "def e():\n"
+        "    # deferred: pulls in matplotlib\n"
+        "    from .uses_plot import f\n"                       # 14: fine, transitively heavy
+        "def g():\n"
+        "    if TYPE_CHECKING:\n"
+        "        from . import light\n"
+        "def h():\n"
+        "    # deferred: Dask\n"
+        "    import dask\n"                                    # 20: fine
+        "    from distributed import (\n"                      # 21: fine, in the group
+        "        Client)\n"
+        "    import pyarrow\n"                                 # 23: fine, in the group
+        "\n"
+        "    import typst\n")                                  # 25: after a blank line
+    (pkg / "heavy_user.py").write_text(
+        "import matplotlib\n"
+        "def f():\n"
+        "    from .plot import plt  # deferred: matplotlib, but loaded already\n")  # 3
+    assert heavy_reach(tmp_path)["tiltalloc.alloc.uses_plot"] == {"matplotlib"}
+    found = problems(tmp_path)
+    assert [p.split(" ")[0] for p in found] == [
+        "alloc/heavy_user.py:3", "alloc/user.py:5", "alloc/user.py:7", "alloc/user.py:9",
+        "alloc/user.py:25"]
+    assert all("move it to the top" in found[i] for i in (0, 1, 2))
+    assert "defers scipy" in found[3] and "defers typst" in found[4]
