@@ -19,9 +19,9 @@ from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
 
 from .drift import DriftAnalysis, drift_analysis
 from .frames import is_relative_equilibrium
-from .linear import check_gains, linear_analysis
+from .linear import LinearAnalysis, check_gains, linear_analysis
 from .mismatch_drift import mismatch_drift, plant_mismatch
-from .saturation import saturation_analysis
+from .saturation import SaturationAnalysis, saturation_analysis
 
 __all__ = ["run_cli", "analyze", "format_summary", "section_lines", "linear_lines",
            "saturation_lines"]
@@ -103,9 +103,6 @@ def section_lines(result) -> list[str]:
     :class:`~.linear.LinearAnalysis`, :class:`~.saturation.SaturationAnalysis` or
     :class:`~.drift.DriftAnalysis`, the last without its table of numbers), without the
     section's heading; the report prints them."""
-    from .linear import LinearAnalysis
-    from .saturation import SaturationAnalysis
-
     if isinstance(result, LinearAnalysis):
         return linear_lines(result)
     if isinstance(result, SaturationAnalysis):

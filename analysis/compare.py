@@ -20,6 +20,12 @@ from typing import Any
 import numpy as np
 
 from tiltalloc.alloc import engine as E
+from tiltalloc.alloc.allocators import available_allocators, make_allocator
+from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.io import check_output_path as _check_writable
+from tiltalloc.alloc.io import json_safe, write_text
+from tiltalloc.alloc.scenario import load_scenario
+from tiltalloc.alloc.simulator import simulate, warm_runs
 
 from . import metrics as M
 
@@ -94,8 +100,6 @@ def _thin(result, keep: int, head: float = 20.0, tail: float = 10.0):
 
 def _run_one(spec: RunSpec) -> RunOutcome:
     """Do one run (in a worker process); any exception becomes a failed row."""
-    from tiltalloc.alloc import load_scenario, simulate
-
     duration = spec.duration
     try:
         sc = load_scenario(spec.scenario)
@@ -202,9 +206,6 @@ def runs_in_process(specs: Sequence[RunSpec], workers: int, scheduler: str | Non
 def _warm(specs) -> None:
     """Compile or load each loop's kernel here (the missing ones in parallel processes),
     and run one step of each loop and allocator, before workers start."""
-    from tiltalloc.alloc import load_scenario
-    from tiltalloc.alloc.simulator import warm_runs
-
     runs = []
     for sp in specs:
         try:
@@ -224,10 +225,6 @@ def check_allocators(scenario, names: Sequence[str]) -> list[str]:
     tiltalloc.alloc.errors.ConfigError
         For an empty list or a method that does not apply to the loop.
     """
-    from tiltalloc.alloc import load_scenario
-    from tiltalloc.alloc.allocators import available_allocators, make_allocator
-    from tiltalloc.alloc.errors import ConfigError
-
     sc = load_scenario(scenario)
     clean: list[str] = []
     for n in names:
@@ -304,8 +301,6 @@ def compare(scenario, allocators: Sequence[str], duration: float | None = None,
     -------
     Comparison
     """
-    from tiltalloc.alloc import load_scenario
-
     sc = load_scenario(scenario)
     if overrides:
         sc = sc.with_overrides(overrides)
@@ -327,10 +322,6 @@ def run_cli(args) -> int:
 
     Returns 0 when every run completed (whatever its verdict), 1 when a run failed.
     """
-    from tiltalloc.alloc import load_scenario
-    from tiltalloc.alloc.io import check_output_path as _check_writable
-    from tiltalloc.alloc.io import json_safe, write_text
-
     if args.json:
         _check_writable(args.json)
     sc = load_scenario(args.scenario, args.sets)

@@ -7,6 +7,7 @@ ignored (the standard first-harmonic approximation).
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import control
@@ -45,8 +46,6 @@ def describing_function_analysis(model: SaturatedModel, amplitudes=None, omega=N
     for i, name in enumerate(model.channel_names):
         H = model.channel_loop(i)
         F = nonlinearity(model, i)
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # poles on the imaginary axis: a Nyquist warning
             resp = control.describing_function_response(H, F, A, omega=w, warn_nyquist=False)

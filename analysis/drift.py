@@ -277,7 +277,7 @@ class DriftAnalysis:
 
     def plot(self, fig=None):
         """omega^2 predicted vs simulated, and the drift rate over the family."""
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # deferred: matplotlib, only when a figure is drawn
 
         if fig is None:
             fig = plt.figure(figsize=(10, 4))

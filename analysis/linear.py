@@ -18,7 +18,7 @@ from typing import Any
 
 import control
 import numpy as np
-from scipy.optimize import linear_sum_assignment
+from scipy.optimize import linear_sum_assignment, minimize_scalar
 
 from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.io import json_safe
@@ -72,8 +72,6 @@ def loop_transfer(gains) -> control.TransferFunction:
 
 def sensitivity_peak(Lsys: control.TransferFunction) -> tuple[float, float]:
     """``max |1/(1 + L(jw))|`` and its frequency (dense grid, then golden refinement)."""
-    from scipy.optimize import minimize_scalar
-
     w = np.logspace(-3, 3, 6001)
     S = 1.0 / (1.0 + Lsys(1j * w))
     i = int(np.argmax(np.abs(S)))
@@ -232,7 +230,7 @@ class LinearAnalysis:
 
     def plot(self, fig=None):
         """Pole map (designed, expected in the rotating frame, linearised) and |S(jw)|."""
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # deferred: matplotlib, only when a figure is drawn
 
         if fig is None:
             fig = plt.figure(figsize=(10, 4))

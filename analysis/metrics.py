@@ -59,6 +59,9 @@ from typing import Any
 
 import numpy as np
 
+from tiltalloc.alloc.allocators import make_allocator
+from tiltalloc.alloc.io import json_safe
+from tiltalloc.alloc.simulator import ClosedLoop
 from tiltalloc.alloc.simulator.result import RECOVERY_ERROR
 
 __all__ = ["RunMetrics", "compute_metrics", "integral_squared_error", "verdict",
@@ -149,8 +152,6 @@ class RunMetrics:
     def to_dict(self) -> dict[str, Any]:
         """Plain dict, JSON-ready through the toolkit's one sanitiser
         (:func:`tiltalloc.alloc.io.json_safe`: NaN becomes None, inf ``"inf"``)."""
-        from tiltalloc.alloc.io import json_safe
-
         return json_safe(asdict(self))
 
 
@@ -325,9 +326,6 @@ def time_allocation(result, n_samples: int = TIMING_SAMPLES, seed: int = 0,
     (median, worst) : (float, float)
         Seconds per call.
     """
-    from tiltalloc.alloc.allocators import make_allocator
-    from tiltalloc.alloc.simulator import ClosedLoop
-
     sc = result.scenario
     loop = sc.loop
     if allocator is None:

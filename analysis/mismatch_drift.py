@@ -442,7 +442,7 @@ class MismatchDrift:
 
     def plot(self, fig=None):
         """The split's slow rate over the family, mismatched against matched."""
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # deferred: matplotlib, only when a figure is drawn
 
         if fig is None:
             fig = plt.figure(figsize=(6, 4))

@@ -15,6 +15,7 @@ model*; whether the model is the loop is :mod:`tiltalloc.analysis.verify`'s ques
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -44,7 +45,7 @@ def roa_ellipsoid(model: SaturatedModel, margin: float = 1e-6,
         vector ``S``); the LMIs re-checked on the returned numbers, in the scaled
         coordinates (``lmi1_max_eig < 0``, ``lmi2_min_eig >= 0``).
     """
-    import cvxpy as cp
+    import cvxpy as cp  # deferred: cvxpy is slow to import; only the LMI needs it
 
     n, m = model.B.shape
     lims = ([(np.atleast_2d(model.E), float(model.r))] if model.E is not None else []) + [
@@ -114,9 +115,7 @@ def _solve(prob) -> tuple[str, str | None]:
     An ``optimal_inaccurate`` answer is kept (its variables restored) unless a later solver
     does better: the caller re-checks the LMIs on the numbers, whatever the status says.
     """
-    import warnings
-
-    import cvxpy as cp
+    import cvxpy as cp  # deferred: cvxpy is slow to import; only the LMI needs it
 
     status, used, kept = "not solved", None, None
     for solver in ("CLARABEL", "SCS"):

@@ -30,6 +30,7 @@ import numpy as np
 from tiltalloc.alloc.io import json_safe
 from tiltalloc.alloc.plotting import finish_layout
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
+from tiltalloc.alloc.simulator import ClosedLoop
 
 from .circle import CircleCriterion, circle_criterion, frequency_response, largest_sector
 from .describing import OneSidedSaturation, describing_function_analysis, nonlinearity
@@ -127,7 +128,7 @@ class SaturationAnalysis:
 
     def plot(self, fig=None):
         """Ellipsoid (position projection) with the samples, and each channel's Nyquist."""
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # deferred: matplotlib, only when a figure is drawn
 
         if fig is None:
             fig = plt.figure(figsize=(10, 4))
@@ -448,6 +449,4 @@ def _counts(v: dict[str, Any]) -> dict[str, Any]:
 
 
 def _closed_loop(sc: Scenario):
-    from tiltalloc.alloc.simulator import ClosedLoop
-
     return ClosedLoop(sc)

@@ -27,7 +27,17 @@ from typing import Any
 
 import numpy as np
 
+from tiltalloc.alloc.io import json_safe
+from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
+from tiltalloc.alloc.simulator import simulate
+
 from . import metrics as M
+from .drift import drift_rate
+from .frames import Family, from_world
+from .mismatch_drift import mismatch_drift
+from .roa import roa_ellipsoid
+from .satmodel import saturated_model
+from .sweep import sweep
 
 __all__ = ["Study", "gait_nnls_vs_clipping", "drift_vs_tilt_weight", "mismatch_study",
            "convergence_region"]
@@ -46,14 +56,12 @@ class Study:
     _figsize: tuple[float, float] = field(default=(9.0, 3.8), repr=False)
 
     def to_dict(self) -> dict[str, Any]:
-        from tiltalloc.alloc.io import json_safe
-
         return json_safe({"name": self.name, "title": self.title, "params": self.params,
                           "data": self.data, "finding": self.finding})
 
     def plot(self, fig=None):
         """The study's figure (matplotlib)."""
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # deferred: matplotlib, only when a figure is drawn
 
         fig = fig or plt.figure(figsize=self._figsize)
         if fig.get_layout_engine() is None:  # labels must fit (a caller's engine is kept)
@@ -74,8 +82,6 @@ def _outdir(out):
 
 def _run(spec: dict, out, **kw):
     """Run ``spec`` and return its rows as a dict of numpy arrays (by column)."""
-    from .sweep import sweep
-
     with _outdir(out) as d:
         res = sweep(spec, d, resume=out is not None, **kw)
         t = res.rows()
@@ -119,8 +125,6 @@ def gait_nnls_vs_clipping(n_starts: int = 500, position_box: float = 5.0,
         ``data``: per start the offsets, each method's ISE, final error and verdict, the ISE
         ratio qp/pinv (where both converge); the counts and quantiles; the paper's start.
     """
-    from tiltalloc.alloc import load_scenario, simulate
-
     n = 60 if quick else int(n_starts)
     sets = {"plant.saturation": "clip"}
     spec = {"scenario": "gait", "allocators": ["pinv", "qp"], "duration": float(duration),
@@ -229,8 +233,6 @@ def drift_vs_tilt_weight(tilt_weights=None, gain_sets: dict[str, list[float]] | 
     duration : float
         Simulated time [s] (``quick``: 40).
     """
-    from .drift import drift_rate
-
     if tilt_weights is None:
         tilt_weights = np.logspace(-2, 2, 5 if quick else 9)
     w = [float(x) for x in tilt_weights]
@@ -248,8 +250,6 @@ def drift_vs_tilt_weight(tilt_weights=None, gain_sets: dict[str, list[float]] | 
                                          overrides={"allocator.weights": [1.0, 1.0, w[j]]}))
                         for j in range(len(w))] for i in range(len(gains))])
     names = list(gains)
-    from tiltalloc.alloc import load_scenario
-
     theta = float(load_scenario("fl3").get("vehicle.theta"))
     interior = np.abs(split) < 0.95 * theta   # the split has not reached the cone's edge
     a = np.abs(rate[0])
@@ -307,8 +307,6 @@ def mismatch_study(mass_factors=None, kf_factors=None, duration: float = 100.0,
 
     The plant's mass and K_F are the realism keys ``plant.mass`` and ``plant.k_f``.
     """
-    from tiltalloc.alloc import load_scenario
-
     if mass_factors is None:
         mass_factors = [0.8, 0.9, 1.0, 1.1, 1.2] if not quick else [0.8, 1.0, 1.2]
     if kf_factors is None:
@@ -346,8 +344,6 @@ def mismatch_study(mass_factors=None, kf_factors=None, duration: float = 100.0,
 def _predicted_beside(d: dict, name: str, rate, split, grid) -> str:
     """The slow-manifold prediction (tiltalloc.analysis.mismatch_drift) beside the simulated
     split rate of each cell, at the cell's final split; one sentence for the finding."""
-    from .mismatch_drift import mismatch_drift
-
     pred = np.full(rate.shape, np.nan)
     holds = np.zeros(rate.shape, dtype=bool)
     for i, m in enumerate(grid["plant.mass"]):
@@ -468,12 +464,6 @@ def _certified_level(scenario: str, allocator: str, xs: np.ndarray, extent: floa
                      ) -> tuple[dict[str, Any] | None, str]:
     """``x' W^-1 x`` of the LMI region over the grid's plane of initial positions (the
     other coordinates at the scenario's initial values), on a fine grid for the contour."""
-    from tiltalloc.alloc.scenario import resolve_scenario
-
-    from .frames import Family, from_world
-    from .roa import roa_ellipsoid
-    from .satmodel import saturated_model
-
     sc = resolve_scenario(scenario, allocator)
     model, why = saturated_model(sc)
     if model is None or not model.exact:

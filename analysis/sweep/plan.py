@@ -14,6 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from tiltalloc.alloc.scenario import Scenario
+from tiltalloc.alloc.simulator import simulate
+
 from .. import metrics as M
 from .spec import _DISTRIBUTIONS, RandomAxis, _apply
 
@@ -40,8 +43,6 @@ class _Plan:
     """What a worker needs to turn run indices into rows (built once per worker)."""
 
     def __init__(self, d: dict[str, Any]):
-        from tiltalloc.alloc.scenario import Scenario
-
         self.allocators = d["allocators"]
         self.duration = float(d["duration"])
         self.seed = int(d["seed"])
@@ -78,8 +79,6 @@ class _Plan:
         return out
 
     def row(self, i: int) -> dict[str, Any]:
-        from tiltalloc.alloc import simulate
-
         point, a = divmod(i, len(self.allocators))
         name = self.allocators[a]
         vals = self.values(point)
@@ -117,8 +116,6 @@ def run_batch(spec_json: str, indices: tuple[int, ...]) -> list[dict[str, Any]]:
 
 def warm(spec_json: str, duration: float | None = None) -> float:
     """Compile or load every allocator's kernel (one short run each); the seconds taken."""
-    from tiltalloc.alloc import simulate
-
     t0 = time.perf_counter()
     plan = _plan(spec_json)
     for name in plan.allocators:

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from tiltalloc.alloc.io import json_safe
+
 from .. import metrics as M
 from .spec import SweepSpec
 
@@ -43,7 +45,7 @@ class Sweep:
 
     def rows(self, columns: Sequence[str] | None = None):
         """The rows as a ``pyarrow.Table`` sorted by ``index``."""
-        import pyarrow.parquet as pq
+        import pyarrow.parquet as pq  # deferred: pyarrow, only where rows are written or read
 
         t = pq.read_table(self.path, columns=list(columns) if columns else None)
         if "index" in t.column_names:
@@ -66,7 +68,7 @@ class Sweep:
     def quantiles(self, qs: Sequence[float] = (0.05, 0.25, 0.5, 0.75, 0.95)
                   ) -> dict[str, dict[str, list[float]]]:
         """Per allocator and metric: quantiles of the finite values (one column at a time)."""
-        import pyarrow.compute as pc
+        import pyarrow.compute as pc  # deferred: pyarrow, only where rows are written or read
         import pyarrow.parquet as pq
 
         out: dict[str, dict[str, list[float]]] = {n: {} for n in self.spec.allocators}
@@ -107,8 +109,6 @@ class Sweep:
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
-        from tiltalloc.alloc.io import json_safe
-
         return json_safe({"path": str(self.path), "spec": self.spec.to_dict() | {"base": None},
                           "n_runs": self.n_runs, "n_written": self.n_written,
                           "verdicts": self.verdict_counts() if self.n_written else {},
@@ -119,7 +119,7 @@ class Sweep:
     def plot(self, metric: str = "final_error", fig=None):
         """A heat map of the median ``metric`` over a 2-D grid, a line over a 1-D grid, or
         the distribution of ``metric`` per allocator for a random sweep."""
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # deferred: matplotlib, only when a figure is drawn
 
         spec = self.spec
         n_alloc = len(spec.allocators)

@@ -13,6 +13,7 @@ import numpy as np
 
 from tiltalloc.alloc import engine as E
 from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.io import check_output_path
 
 from . import store
 from .plan import _plan, run_batch, warm
@@ -101,8 +102,6 @@ def sweep(spec: str | os.PathLike | dict | SweepSpec, out: str | os.PathLike | N
         out = f"{stem}-sweep"
     out = Path(out)
     if plot is not None:
-        from tiltalloc.alloc.io import check_output_path
-
         check_output_path(plot)
     if workers is not None and workers < 1:
         raise ConfigError(f"workers = {workers} must be >= 1")
@@ -153,7 +152,7 @@ def sweep(spec: str | os.PathLike | dict | SweepSpec, out: str | os.PathLike | N
     res = Sweep(out, sp, sp.n_runs, written, written - int(done.sum()), where,
                 time.perf_counter() - t_start, batch_size, failed, interrupted)
     if plot is not None and written and not interrupted:
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # deferred: matplotlib, only when a figure is drawn
 
         fig = res.plot()
         fig.savefig(plot, dpi=120)

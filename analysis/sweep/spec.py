@@ -6,6 +6,7 @@ scenario key's type and range here, before any run.
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import os
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.scenario import SCENARIO_KEYS, load_scenario
 
 from ..compare import check_allocators
 
@@ -91,12 +93,8 @@ class SweepSpec:
 
 
 def _field(key: str):
-    from tiltalloc.alloc.scenario import SCENARIO_KEYS
-
     f = SCENARIO_KEYS.get(key)
     if f is None:
-        import difflib
-
         close = difflib.get_close_matches(key, SCENARIO_KEYS, n=1)
         raise _err(f"unknown key {key!r}{' (did you mean ' + close[0] + '?)' if close else ''}"
                    f"; accepted: {', '.join(SCENARIO_KEYS)}")
@@ -217,8 +215,6 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
         With one line naming the problem: an unknown key, an axis with no values, a
         distribution with wrong parameters, random axes with ``samples = 0`` ...
     """
-    from tiltalloc.alloc import load_scenario
-
     if isinstance(spec, SweepSpec):
         return spec
     text = ""

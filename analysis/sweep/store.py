@@ -6,6 +6,7 @@ Every file is written to a hidden temporary name and renamed, so it is whole or 
 
 from __future__ import annotations
 
+import importlib.metadata as md
 import json
 import os
 import platform
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.scenario import Scenario
 
 from .plan import ROW_METRICS, _columns_of
 from .spec import SweepSpec, _as_toml, _field
@@ -25,9 +27,7 @@ from .spec import SweepSpec, _as_toml, _field
 __all__ = ["prepare_out", "write_part", "schema", "batches"]
 
 def schema(spec: SweepSpec):
-    import pyarrow as pa
-
-    from tiltalloc.alloc.scenario import Scenario
+    import pyarrow as pa  # deferred: pyarrow, only where rows are written or read
 
     base = Scenario(json.loads(json.dumps(spec.base)))
     types = {"float64": pa.float64(), "int64": pa.int64(), "bool": pa.bool_(),
@@ -46,8 +46,6 @@ def schema(spec: SweepSpec):
 
 
 def _versions() -> dict[str, str]:
-    import importlib.metadata as md
-
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
     try:
         out["tiltalloc"] = md.version("tiltalloc")
@@ -88,7 +86,7 @@ def prepare_out(out: Path, spec: SweepSpec, resume: bool) -> np.ndarray:
             diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
             raise ConfigError(f"--resume: the spec differs from the one in {out} (in "
                        f"{', '.join(diff)}); use the same spec or another --out")
-        import pyarrow.parquet as pq
+        import pyarrow.parquet as pq  # deferred: pyarrow, only where rows are written or read
 
         for p in parts:
             idx = pq.read_table(p, columns=["index"]).column(0).to_numpy()
@@ -104,7 +102,7 @@ def prepare_out(out: Path, spec: SweepSpec, resume: bool) -> np.ndarray:
 
 
 def write_part(out: Path, schema, rows: list[dict[str, Any]]) -> Path:
-    import pyarrow as pa
+    import pyarrow as pa  # deferred: pyarrow, only where rows are written or read
     import pyarrow.parquet as pq
 
     rows = sorted(rows, key=lambda r: r["index"])
