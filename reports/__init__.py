@@ -15,7 +15,7 @@ __all__ = ["build_report"]
 
 def __getattr__(name: str) -> Any:
     if name == "build_report":
-        from .report import build_report
+        from .report import build_report  # deferred: numba, the whole toolkit
 
         return build_report
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

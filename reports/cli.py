@@ -5,6 +5,9 @@ from __future__ import annotations
 import os
 import sys
 
+from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.io import check_output_path as _check_writable
+
 __all__ = ["run_cli"]
 
 
@@ -20,10 +23,7 @@ def run_cli(args) -> int:
     -------
     int
     """
-    from tiltalloc.alloc.errors import ConfigError
-    from tiltalloc.alloc.io import check_output_path as _check_writable
-
-    from .report import build_report, source_date
+    from .report import build_report, source_date  # deferred: numba, the whole toolkit
 
     out = args.out
     if os.path.isdir(out):

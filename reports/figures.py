@@ -11,9 +11,12 @@ hash salt and no date, so the same data give the same bytes.
 from __future__ import annotations
 
 import io
+import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
+
+from cycler import cycler
 
 from tiltalloc.alloc.plotting import (
     panel_direction,
@@ -23,6 +26,7 @@ from tiltalloc.alloc.plotting import (
     panel_split,
     panel_thrust,
     panel_trajectory,
+    style,
 )
 
 __all__ = ["LANDSCAPE_FIGURE", "PORTRAIT_FIGURE", "REPORT_STYLE", "report_style", "PANELS",
@@ -55,7 +59,7 @@ REPORT_STYLE = {
     "path.simplify_threshold": 0.5,
     "agg.path.chunksize": 20000,
     "axes.formatter.limits": (-3, 5),
-    "axes.prop_cycle": __import__("cycler").cycler(
+    "axes.prop_cycle": cycler(
         color=["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf"]),
 }
 
@@ -63,9 +67,7 @@ REPORT_STYLE = {
 def font_paths() -> list[str]:
     """The folders of the fonts the figures' text names (matplotlib's DejaVu and STIX, which
     its mathtext falls back on), for Typst to set the SVG text in."""
-    import os
-
-    import matplotlib
+    import matplotlib  # deferred: matplotlib; this module loads without it
 
     return [os.path.join(matplotlib.get_data_path(), "fonts", "ttf")]
 
@@ -73,9 +75,7 @@ def font_paths() -> list[str]:
 @contextmanager
 def report_style() -> Iterator[None]:
     """The toolkit's shared plot style (:func:`tiltalloc.alloc.plotting.style`) plus print sizes."""
-    import matplotlib as mpl
-
-    from tiltalloc.alloc.plotting import style
+    import matplotlib as mpl  # deferred: matplotlib, only when a figure is drawn
 
     with style(), mpl.rc_context(REPORT_STYLE):
         yield
@@ -112,7 +112,7 @@ def experiment_figure(columns: Sequence[tuple[str, Any]], rows: Sequence[tuple[s
     -------
     matplotlib.figure.Figure
     """
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # deferred: matplotlib, only when a figure is drawn
 
     fig = Figure(figsize=size)
     nr, nc = len(rows), len(columns)
@@ -149,7 +149,7 @@ def svg_bytes(fig) -> bytes:
     with report_style():
         fig.savefig(buf, format="svg", metadata={"Date": None})
     try:
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # deferred: pyplot, only to release its figures
 
         plt.close(fig)
     except Exception:  # noqa: BLE001 - a figure built without pyplot
@@ -161,9 +161,10 @@ def analysis_figure(result):
     """An analysis result's own ``.plot()``, in the report's style, drawn into a figure of
     the page's width (without pyplot) with the report's fixed margins
     (:class:`.layout.FixedMargins`: no layout pass measuring every label first)."""
+    # deferred: matplotlib (.layout imports it), only when a figure is drawn
     from matplotlib.figure import Figure
 
-    from .layout import FixedMargins
+    from .layout import FixedMargins  # deferred: matplotlib, as above
 
     engine = FixedMargins()
     with report_style():

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from tiltalloc.alloc.scenario import load_scenario
 from tiltalloc.analysis import metrics as M
 
 __all__ = ["findings", "symbols"]
@@ -236,8 +237,6 @@ def findings(rows_by_experiment: dict[str, list[M.RunMetrics]],
 
     theta = math.pi / 6
     try:
-        from tiltalloc.alloc import load_scenario
-
         theta = load_scenario("fl3").vehicle.theta
     except Exception:  # noqa: BLE001
         pass

@@ -31,11 +31,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from tiltalloc.alloc.allocators import available_allocators, describe_allocators
 from tiltalloc.analysis import metrics as M
+from tiltalloc.analysis.cli import section_lines
 from tiltalloc.analysis.compare import RunOutcome, RunSpec
 from tiltalloc.analysis.speed import measure_speed
 
 from . import typeset as T
+from .figures import analysis_svg, experiment_figure, report_style
+from .findings import findings
 
 __all__ = ["Section", "SECTIONS", "Page", "PageData", "Job", "ReportConfig", "register_pages",
            "PAGE_FACTORIES", "collect_pages", "experiment_runs", "analysis_job",
@@ -202,8 +206,6 @@ def collect_pages(config: ReportConfig) -> list[Page]:
 # --- helpers for pages --------------------------------------------------------------------
 
 def _available(loop: str, names) -> list[str]:
-    from tiltalloc.alloc.allocators import available_allocators
-
     have = set(available_allocators(loop))
     return [n for n in names if n in have]
 
@@ -221,8 +223,6 @@ def experiment_runs(scenario: str, duration: float, allocators: Sequence[str],
 def run_analysis(module: str, function: str, **kwargs) -> dict[str, Any]:
     """Do one analysis in a worker: its ``to_dict()`` and its ``.plot()`` as SVG, or the
     error (never raises: a failed analysis is a page saying so)."""
-    from .figures import analysis_svg
-
     try:
         res = getattr(importlib.import_module(module), function)(**kwargs)
     except Exception as exc:  # noqa: BLE001
@@ -237,8 +237,6 @@ def run_analysis(module: str, function: str, **kwargs) -> dict[str, Any]:
     except Exception as exc:  # noqa: BLE001
         return {"ok": False, "error": f"plot: {type(exc).__name__}: {exc}", "data": data,
                 "call": f"{module}.{function}"}
-    from tiltalloc.analysis.cli import section_lines
-
     try:  # what `tiltalloc analyze` prints for this result, for the page's table
         lines = section_lines(res)
     except TypeError:  # a study: its finding is its text
@@ -256,8 +254,6 @@ def analysis_job(label: str, module: str, function: str, cost: float = 1.0,
 
 def experiment_figure_job(data: PageData):
     """Figure of an experiment page (``params``: ``rows``, ``window``)."""
-    from .figures import experiment_figure, report_style
-
     cols = []
     for o in data.outcomes():
         m = o.metrics
@@ -616,8 +612,6 @@ _ALLOCATOR_PROSE = {
 
 
 def _methods_body(data: PageData) -> str:
-    from tiltalloc.alloc.allocators import describe_allocators
-
     descs = describe_allocators()
     items = []
     for name in ("pinv", "wpinv", "nullspace", "gait", "rpi", "qp"):
@@ -730,8 +724,6 @@ def speed_pages(cfg: ReportConfig) -> list[Page]:
 # --- findings -----------------------------------------------------------------------------
 
 def _findings_body(data: PageData) -> str:
-    from .findings import findings
-
     rows, exps, ana = {}, {}, {}
     for pd in (data.report or {}).values():
         e = pd.params.get("experiment")

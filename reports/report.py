@@ -29,13 +29,21 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
+import pypdf
+from tqdm import tqdm
+
+from tiltalloc.alloc import __version__
 from tiltalloc.alloc.engine import default_workers
+from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.scenario import SCENARIO_KEYS, load_scenario
 from tiltalloc.analysis.compare import RunOutcome
 
 from . import typeset as TS
+from .figures import font_paths
 from .pages import (
     PLOT_ROWS,
     REPORT_ALLOCATORS,
@@ -89,8 +97,6 @@ def source_date() -> tuple[_dt.datetime, bool]:
         try:
             return _dt.datetime.fromtimestamp(int(sde), _dt.UTC), True
         except (ValueError, OverflowError, OSError):
-            from tiltalloc.alloc.errors import ConfigError
-
             raise ConfigError(f"SOURCE_DATE_EPOCH={sde!r} is not a Unix time in seconds"
                               ) from None
     return _dt.datetime.now(_dt.UTC).replace(microsecond=0), False
@@ -127,8 +133,6 @@ def _versions() -> list[str]:
             m = importlib.import_module(mod)
             v = getattr(m, "__version__", None)
             if v is None:
-                from importlib.metadata import version
-
                 v = version(mod)
             out.append(f"{mod} {v}")
         except Exception:  # noqa: BLE001
@@ -138,8 +142,6 @@ def _versions() -> list[str]:
 
 def count_pdf_pages(path: str | Path) -> int:
     """Number of sheets of a PDF (pypdf)."""
-    import pypdf
-
     return len(pypdf.PdfReader(str(path)).pages)
 
 
@@ -151,8 +153,6 @@ def _date_markup(d: _dt.datetime) -> str:
 
 
 def _title_page(info: dict[str, Any], pages: list[Page]) -> str:
-    from tiltalloc.alloc import load_scenario
-
     T = TS
     runs = {}
     for p in pages:
@@ -190,9 +190,6 @@ def _title_page(info: dict[str, Any], pages: list[Page]) -> str:
 
 
 def _scenario_table() -> str:
-    from tiltalloc.alloc import load_scenario
-    from tiltalloc.alloc.scenario import SCENARIO_KEYS
-
     names = ("fl3", "gait", "fl4")
     flat = [load_scenario(n).flat() for n in names]
 
@@ -263,8 +260,6 @@ class _Progress:
     def __init__(self, enabled: bool):
         self.bar = None
         if enabled:
-            from tqdm import tqdm
-
             tqdm.monitor_interval = 0  # no monitor thread: the pool forks
             # a terminal that reports no size (some ptys) would get no bar at all
             size = shutil.get_terminal_size((80, 24))
@@ -336,11 +331,7 @@ def build_report(out: str | Path = "tiltalloc-report.pdf", quick: bool = False,
 
 def _build(out: Path, quick: bool, bar: _Progress, workers: int | None, say, png_dir,
            source_dir, t_start: float) -> ReportInfo:
-    from tiltalloc.alloc import __version__
-
     if not out.resolve().parent.is_dir() or out.is_dir():
-        from tiltalloc.alloc.errors import ConfigError
-
         raise ConfigError(f"cannot write {out}: "
                           + ("it is a directory" if out.is_dir() else
                              f"directory {out.resolve().parent} does not exist"))
@@ -388,8 +379,6 @@ def _build(out: Path, quick: bool, bar: _Progress, workers: int | None, say, png
         source, sections = _document(info, pages, datas, figs)
         shutil.copyfile(TS.TEMPLATE, work / "report.typ")
         (work / "main.typ").write_text(source, encoding="utf-8")
-        from .figures import font_paths
-
         pdf = TS.compile_pdf(work / "main.typ", date, font_paths())
         tmp.write_bytes(pdf)
         umask = os.umask(0)

@@ -19,8 +19,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from tiltalloc.alloc import engine as E
+from tiltalloc.alloc.scenario import load_scenario
+from tiltalloc.alloc.simulator import warm_runs
+from tiltalloc.analysis import metrics as M
 from tiltalloc.analysis.compare import RunOutcome, RunSpec, run_many
 
+from .figures import svg_bytes
 from .pages import Page, PageData, ReportConfig
 
 __all__ = ["execute_run", "run_key", "Task", "tasks_of", "preload", "execute", "page_data"]
@@ -72,8 +76,6 @@ def _do_task(kind: str, payload: Any) -> Any:
     fig = func(data)
     if fig is None or isinstance(fig, bytes):
         return fig
-    from .figures import svg_bytes
-
     return svg_bytes(fig)
 
 
@@ -117,14 +119,11 @@ def preload(tasks: dict[str, Task], workers: int) -> None:
     matplotlib twice, nor load (cold: compile) the same numba kernels each.  A preload that
     fails is harmless: the task does the same again and reports its own error.
     """
-    import matplotlib
+    import matplotlib  # deferred: matplotlib, preloaded here for the figure tasks
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.backends.backend_svg  # noqa: F401
+    import matplotlib.backends.backend_svg  # noqa: F401 - deferred: matplotlib, as above
     import matplotlib.figure  # noqa: F401
-
-    from tiltalloc.alloc import load_scenario
-    from tiltalloc.alloc.simulator import warm_runs
 
     # the runs' kernels, one per loop, and the pieces the analyses step from Python
     # (ClosedLoop: the problem, the plant, the allocator): loaded here once -- the missing
@@ -193,8 +192,6 @@ def execute(tasks: dict[str, Task], cfg: ReportConfig, workers: int,
 def _failed(t: Task, exc: BaseException) -> Any:
     msg = f"{type(exc).__name__}: {exc}"
     if t.kind == "run":
-        from tiltalloc.analysis import metrics as M
-
         sp = t.payload
         return RunOutcome(sp, M.failed_metrics(str(sp.scenario), sp.name,
                                                float(sp.duration or 0.0), msg))

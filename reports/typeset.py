@@ -224,7 +224,7 @@ def compile_pdf(main: Path, date: _dt.datetime, fonts: Sequence[str] = (),
     folders of the fonts the figures' text needs, besides Typst's own (never the system's,
     so that every machine sets the same text).
     """
-    import typst
+    import typst  # deferred: typst, only when the PDF is compiled
 
     kw = {"ppi": ppi} if ppi else {}
     return typst.compile(str(main), root=str(main.parent), ignore_system_fonts=True,
