@@ -4,17 +4,20 @@ An import inside a function hides a dependency from the reader and from the tool
 the structure, so the toolkit's imports sit at the top of their modules, except where one
 defers a heavy library, so that ``import tiltalloc`` and the command line's start-up stay
 cheap (``tests/test_architecture.py::test_import_tiltalloc_is_lazy``,
-``benchmarks/bench_startup.py``).  Such an import names a library in :data:`HEAVY`, or a
-module of the toolkit whose module-level imports reach one (directly or through other
-toolkit modules), and carries a comment on its line or the line above saying why (a group of
-such imports, one right below the other, may share the comment above the first).  Imports
-under ``if TYPE_CHECKING:`` never run and do not count.
+``benchmarks/bench_startup.py``), or a library that is no dependency of the toolkit (pytest,
+for the conformance battery).  Such an import names a library in :data:`HEAVY` or
+:data:`NOT_DEPENDENCIES`, or a module of the toolkit whose module-level imports reach one
+(directly or through other toolkit modules) and that its own module does not load already;
+and it carries a comment on its line or the line above saying why (a group of such imports,
+one right below the other, may share the comment above the first; a linter pragma alone is
+no reason).  Imports under ``if TYPE_CHECKING:`` never run and do not count.
 """
 
 from __future__ import annotations
 
 import ast
 import io
+import re
 import tokenize
 from pathlib import Path
 
@@ -24,9 +27,15 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"tiltalloc": "tiltalloc", "alloc": "tiltalloc.alloc",
             "analysis": "tiltalloc.analysis", "reports": "tiltalloc.reports"}
 
-#: the libraries slow enough to import (or optional at run time) that a function may defer them
+#: the libraries slow enough to import that a function may defer them
 HEAVY = frozenset({"numba", "control", "matplotlib", "dask", "distributed", "cvxpy", "pyarrow",
                    "typst", "scipy"})
+
+#: libraries that are not dependencies at all (the ``test`` extra brings them): imported at
+#: the top, they would make the module fail to import without them
+NOT_DEPENDENCIES = frozenset({"pytest"})
+
+DEFERRABLE = HEAVY | NOT_DEPENDENCIES
 
 #: folders whose function-level imports another branch rewrites (issue 19's allocators work);
 #: the scan still reports them, the test leaves them to that branch
@@ -114,7 +123,7 @@ def heavy_reach(root: Path = ROOT) -> dict[str, set[str]]:
                 mod = _toolkit_module(target, files)
                 if mod is not None:
                     edges[name].update(m for m in _with_parents(mod) if m in files)
-                elif target.split(".")[0] in HEAVY:
+                elif target.split(".")[0] in DEFERRABLE:
                     direct[name].add(target.split(".")[0])
         edges[name].update(m for m in _with_parents(name)[:-1] if m in files)
     reach: dict[str, set[str]] = {}
@@ -129,10 +138,16 @@ def heavy_reach(root: Path = ROOT) -> dict[str, set[str]]:
     return reach
 
 
+#: linter pragmas, which say nothing about why
+_PRAGMA = re.compile(r"noqa(:\s*[A-Z]+[0-9]+(\s*,\s*[A-Z]+[0-9]+)*)?|type:\s*ignore(\[[^]]*\])?"
+                     r"|pragma:\s*no\s*cover", re.IGNORECASE)
+
+
 def _comment_lines(source: str) -> set[int]:
-    """Lines holding a comment."""
+    """Lines holding a comment that says something (not a linter pragma alone)."""
     toks = tokenize.generate_tokens(io.StringIO(source).readline)
-    return {t.start[0] for t in toks if t.type == tokenize.COMMENT}
+    return {t.start[0] for t in toks if t.type == tokenize.COMMENT
+            and _PRAGMA.sub("", t.string).strip("#-:; \t")}
 
 
 def function_imports(root: Path = ROOT) -> list[dict]:
@@ -161,7 +176,7 @@ def function_imports(root: Path = ROOT) -> list[dict]:
                 mod = _toolkit_module(target, files)
                 if mod is not None:
                     heavy |= reach[mod]
-                elif target.split(".")[0] in HEAVY:
+                elif target.split(".")[0] in DEFERRABLE:
                     heavy.add(target.split(".")[0])
             out.append({"file": path.relative_to(root).as_posix(), "line": node.lineno,
                         "imports": targets, "heavy": sorted(heavy - reach[name]),
@@ -192,7 +207,8 @@ def test_function_level_imports_only_defer_heavy_libraries():
 def test_the_scan_sees_a_light_import_hidden_in_a_function(tmp_path):
     """The check can fail: in a throw-away toolkit tree, a stdlib import and an import of a
     light toolkit module inside functions are flagged, so is a deferral of a heavy library
-    with no comment (also after a blank line below a commented group), and an import of a
+    with no comment (also after a blank line below a commented group, or with a linter
+    pragma for its only comment), and an import of a
     heavy toolkit module from a module that loads that library already; a commented
     deferral, a commented group, an import of a toolkit module that reaches matplotlib
     through another module, and one under ``if TYPE_CHECKING:`` pass."""
@@ -228,7 +244,9 @@ def test_the_scan_sees_a_light_import_hidden_in_a_function(tmp_path):
         "        Client)\n"
         "    import pyarrow\n"                                 # 23: fine, in the group
         "\n"
-        "    import typst\n")                                  # 25: after a blank line
+        "    import typst\n"                                   # 25: after a blank line
+        "def i():\n"
+        "    import matplotlib  # noqa: F401\n")               # 27: a pragma says no why
     (pkg / "heavy_user.py").write_text(
         "import matplotlib\n"
         "def f():\n"
@@ -237,6 +255,7 @@ def test_the_scan_sees_a_light_import_hidden_in_a_function(tmp_path):
     found = problems(tmp_path)
     assert [p.split(" ")[0] for p in found] == [
         "alloc/heavy_user.py:3", "alloc/user.py:5", "alloc/user.py:7", "alloc/user.py:9",
-        "alloc/user.py:25"]
+        "alloc/user.py:25", "alloc/user.py:27"]
     assert all("move it to the top" in found[i] for i in (0, 1, 2))
     assert "defers scipy" in found[3] and "defers typst" in found[4]
+    assert "defers matplotlib" in found[5]

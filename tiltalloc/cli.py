@@ -13,13 +13,19 @@ A closed standard output (``| head``) ends the command quietly.  This is the top
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import os
 import signal
 import sys
 from collections.abc import Sequence
 
+from ._version import __version__
 from .alloc.errors import ConfigError, TiltallocError, shorten
+from .alloc.io import STDOUT, check_output_paths
+from .alloc.references import REFERENCE_KINDS
+from .alloc.status import Status
+from .reports.cli import run_cli as report_cli
 
 __all__ = ["main", "run", "build_parser"]
 
@@ -63,8 +69,6 @@ def _every(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="tiltalloc", description="Control allocation in feedback-linearisation "
                 "loops of the tilt vehicle (Shen & Tsuchiya).")
-    from . import __version__
-
     p.add_argument("--version", action="version", version=f"tiltalloc {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sc = sub.add_parser("scenarios", help="list the built-in scenarios, allocators and --set "
@@ -127,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_scenarios(args) -> int:
+    # deferred (numba): each command loads only what it runs, so --help stays quick
     from .alloc.allocators import describe_allocators
     from .alloc.scenario import SCENARIO_KEYS, builtin_scenarios, load_scenario, to_toml
 
@@ -146,8 +151,6 @@ def _cmd_scenarios(args) -> int:
     print("--set keys:")
     for key, f in SCENARIO_KEYS.items():
         print(f"  {key:27s} {f.explain()}")
-    from .alloc.references import REFERENCE_KINDS
-
     for kind, cls in REFERENCE_KINDS.items():
         print(f"reference keys of kind {kind}:")
         for k, (_, _, text) in cls.keys.items():
@@ -156,10 +159,9 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from .alloc.io import STDOUT, check_output_paths
+    # deferred (numba), as above
     from .alloc.scenario import load_scenario
     from .alloc.simulator import simulate
-    from .alloc.status import Status
 
     sc = load_scenario(args.scenario, args.sets)
     check_output_paths({"--csv": args.csv, "--json": args.json}, allow_stdout=True)
@@ -298,8 +300,6 @@ def run() -> None:
     the buffered output are run and flushed first."""
     rc = main()
     if rc in (128 + signal.SIGINT, 128 + signal.SIGTERM):
-        import atexit
-
         with contextlib.suppress(BaseException):
             atexit._run_exitfuncs()
         _stop_resource_tracker()
@@ -365,17 +365,16 @@ def _dispatch(args) -> int:
         if args.command == "simulate":
             return _cmd_simulate(args)
         if args.command == "compare":
-            from .analysis.compare import run_cli
+            from .analysis.compare import run_cli  # deferred: numba
             return int(run_cli(args) or 0)
         if args.command == "sweep":
-            from .analysis.sweep import run_cli
+            from .analysis.sweep import run_cli  # deferred: numba
             return int(run_cli(args) or 0)
         if args.command == "analyze":
-            from .analysis.cli import run_cli
+            from .analysis.cli import run_cli  # deferred: numba, SciPy, python-control
             return int(run_cli(args) or 0)
         if args.command == "report":
-            from .reports.cli import run_cli
-            return int(run_cli(args) or 0)
+            return int(report_cli(args) or 0)
     except ConfigError:
         raise
     except TiltallocError as exc:

@@ -43,7 +43,7 @@ def pytest_configure(config: pytest.Config) -> None:
     specs = config.getoption("tiltalloc_allocator", default=None) or []
     if not specs:
         return
-    from tiltalloc.testing import load_spec, resolve_allocator
+    from tiltalloc.testing import load_spec, resolve_allocator  # deferred: numba
 
     search = [str(config.invocation_params.dir), str(config.rootpath)]
     targets = []
@@ -79,7 +79,7 @@ def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config
     targets = config.stash.get(_TARGETS, None)
     if not targets:
         return
-    from tiltalloc import testing
+    from tiltalloc import testing  # deferred: numba (a session without the battery skips it)
 
     for spec, obj, _ in targets:
         mod = types.ModuleType(f"tiltalloc_conformance[{spec}]")
@@ -109,7 +109,7 @@ def tiltalloc_scenario(request):
         @pytest.mark.parametrize("tiltalloc_scenario", ["fl3", "fl4"], indirect=True)
         def test_mine(tiltalloc_scenario, tiltalloc_run): ...
     """
-    from tiltalloc.alloc import load_scenario
+    from tiltalloc.alloc.scenario import load_scenario  # deferred: numba, as above
 
     name, overrides = _param(request)
     sc = load_scenario(name)
@@ -126,8 +126,9 @@ def tiltalloc_run(tiltalloc_scenario):
     (default: the scenario's); ``options`` go to :func:`tiltalloc.simulate` (``duration``,
     ``dt``, ``every``, ...).
     """
-    from tiltalloc.alloc import simulate
+    # deferred: numba, as above
     from tiltalloc.alloc.allocators import Allocator
+    from tiltalloc.alloc.simulator import simulate
 
     def run(scenario=None, allocator=None, overrides=None, **options):
         if isinstance(allocator, type) and issubclass(allocator, Allocator):
