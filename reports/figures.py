@@ -16,8 +16,6 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from cycler import cycler
-
 from tiltalloc.alloc.plotting import (
     panel_direction,
     panel_error,
@@ -59,7 +57,7 @@ REPORT_STYLE = {
     "path.simplify_threshold": 0.5,
     "agg.path.chunksize": 20000,
     "axes.formatter.limits": (-3, 5),
-    "axes.prop_cycle": cycler(
+    "axes.prop_cycle": __import__("cycler").cycler(
         color=["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf"]),
 }
 
