@@ -18,6 +18,8 @@ from __future__ import annotations
 import ast
 import io
 import re
+import subprocess
+import sys
 import tokenize
 from pathlib import Path
 
@@ -36,6 +38,10 @@ HEAVY = frozenset({"numba", "control", "matplotlib", "dask", "distributed", "cvx
 NOT_DEPENDENCIES = frozenset({"pytest"})
 
 DEFERRABLE = HEAVY | NOT_DEPENDENCIES
+
+#: entry modules that must start without more: there numpy counts as heavy too (``tiltalloc
+#: --help`` runs in 0.1 s without it, 0.3 s with it, measured)
+ENTRY_POINTS = {"tiltalloc/cli.py": DEFERRABLE | {"numpy"}}
 
 #: folders whose function-level imports another branch rewrites (issue 19's allocators work);
 #: the scan still reports them, the test leaves them to that branch
@@ -106,8 +112,8 @@ def _with_parents(module: str) -> list[str]:
     return [".".join(parts[:i]) for i in range(1, len(parts) + 1)]
 
 
-def heavy_reach(root: Path = ROOT) -> dict[str, set[str]]:
-    """Toolkit module -> the heavy libraries that importing it loads, through module-level
+def heavy_reach(root: Path = ROOT, libs: frozenset[str] = DEFERRABLE) -> dict[str, set[str]]:
+    """Toolkit module -> the libraries of ``libs`` that importing it loads, through module-level
     imports only (its own, its parent packages', and those of every toolkit module they
     import, transitively)."""
     files = module_files(root)
@@ -123,18 +129,18 @@ def heavy_reach(root: Path = ROOT) -> dict[str, set[str]]:
                 mod = _toolkit_module(target, files)
                 if mod is not None:
                     edges[name].update(m for m in _with_parents(mod) if m in files)
-                elif target.split(".")[0] in DEFERRABLE:
+                elif target.split(".")[0] in libs:
                     direct[name].add(target.split(".")[0])
         edges[name].update(m for m in _with_parents(name)[:-1] if m in files)
     reach: dict[str, set[str]] = {}
     for name in files:
-        seen, todo, libs = {name}, [name], set()
+        seen, todo, found = {name}, [name], set()
         while todo:
             m = todo.pop()
-            libs |= direct[m]
+            found |= direct[m]
             todo.extend(e for e in edges[m] - seen)
             seen |= edges[m]
-        reach[name] = libs
+        reach[name] = found
     return reach
 
 
@@ -156,10 +162,12 @@ def function_imports(root: Path = ROOT) -> list[dict]:
     nothing heavy, so it belongs at the top) and whether a comment sits on its line or the
     line above (or above the group of imports, one per line, that it ends)."""
     files = module_files(root)
-    reach = heavy_reach(root)
+    reaches = {libs: heavy_reach(root, libs) for libs in {DEFERRABLE, *ENTRY_POINTS.values()}}
     out = []
     for name, path in files.items():
         source = path.read_text()
+        libs = ENTRY_POINTS.get(path.relative_to(root).as_posix(), DEFERRABLE)
+        reach = reaches[libs]
         comments = _comment_lines(source)
         # the last line of each function-level import -> whether it is commented: an import
         # right below a commented one (a group) shares its comment
@@ -176,7 +184,7 @@ def function_imports(root: Path = ROOT) -> list[dict]:
                 mod = _toolkit_module(target, files)
                 if mod is not None:
                     heavy |= reach[mod]
-                elif target.split(".")[0] in DEFERRABLE:
+                elif target.split(".")[0] in libs:
                     heavy.add(target.split(".")[0])
             out.append({"file": path.relative_to(root).as_posix(), "line": node.lineno,
                         "imports": targets, "heavy": sorted(heavy - reach[name]),
@@ -259,3 +267,25 @@ def test_the_scan_sees_a_light_import_hidden_in_a_function(tmp_path):
     assert all("move it to the top" in found[i] for i in (0, 1, 2))
     assert "defers scipy" in found[3] and "defers typst" in found[4]
     assert "defers matplotlib" in found[5]
+
+
+def test_the_command_lines_entry_may_defer_numpy_and_nothing_else_may(tmp_path):
+    """:data:`ENTRY_POINTS`: in ``tiltalloc/cli.py`` a toolkit module that loads numpy may be
+    deferred; the same import anywhere else is flagged."""
+    for d in PACKAGES:
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "__init__.py").write_text("")
+    (tmp_path / "alloc" / "io.py").write_text("import numpy as np\n")
+    body = "def f():\n    from tiltalloc.alloc.io import x  # deferred: numpy\n"
+    (tmp_path / "tiltalloc" / "cli.py").write_text(body)
+    (tmp_path / "tiltalloc" / "api.py").write_text(body)
+    assert [p.split(" ")[0] for p in problems(tmp_path)] == ["tiltalloc/api.py:2"]
+
+
+def test_help_loads_no_numpy():
+    """What :data:`ENTRY_POINTS` keeps: ``tiltalloc --help`` builds its parser without numpy."""
+    code = ("import sys\nfrom tiltalloc import cli\ncli.build_parser().format_help()\n"
+            "print(sorted(m for m in ('numpy', *HEAVY) if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code.replace("HEAVY", repr(sorted(HEAVY)))],
+                         capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

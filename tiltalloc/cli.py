@@ -22,10 +22,7 @@ from collections.abc import Sequence
 
 from ._version import __version__
 from .alloc.errors import ConfigError, TiltallocError, shorten
-from .alloc.io import STDOUT, check_output_paths
-from .alloc.references import REFERENCE_KINDS
 from .alloc.status import Status
-from .reports.cli import run_cli as report_cli
 
 __all__ = ["main", "run", "build_parser"]
 
@@ -131,8 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_scenarios(args) -> int:
-    # deferred (numba): each command loads only what it runs, so --help stays quick
+    # deferred (numba, numpy): each command loads only what it runs, so --help stays quick
     from .alloc.allocators import describe_allocators
+    from .alloc.references import REFERENCE_KINDS
     from .alloc.scenario import SCENARIO_KEYS, builtin_scenarios, load_scenario, to_toml
 
     if args.show:
@@ -159,7 +157,8 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    # deferred (numba), as above
+    # deferred (numba, numpy), as above
+    from .alloc.io import STDOUT, check_output_paths
     from .alloc.scenario import load_scenario
     from .alloc.simulator import simulate
 
@@ -374,7 +373,8 @@ def _dispatch(args) -> int:
             from .analysis.cli import run_cli  # deferred: numba, SciPy, python-control
             return int(run_cli(args) or 0)
         if args.command == "report":
-            return int(report_cli(args) or 0)
+            from .reports.cli import run_cli  # deferred: numpy (tiltalloc.alloc.io)
+            return int(run_cli(args) or 0)
     except ConfigError:
         raise
     except TiltallocError as exc:
