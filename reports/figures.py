@@ -57,8 +57,9 @@ REPORT_STYLE = {
     "path.simplify_threshold": 0.5,
     "agg.path.chunksize": 20000,
     "axes.formatter.limits": (-3, 5),
-    "axes.prop_cycle": __import__("cycler").cycler(
-        color=["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf"]),
+    # as matplotlibrc writes it (parsed by matplotlib), so this table needs no import
+    "axes.prop_cycle": "cycler(color=['#1f77b4', '#d62728', '#2ca02c', '#9467bd', "
+                       "'#ff7f0e', '#17becf'])",
 }
 
 

@@ -45,7 +45,7 @@ ENTRY_POINTS = {"tiltalloc/cli.py": DEFERRABLE | {"numpy"}}
 
 #: folders whose function-level imports another branch rewrites (issue 19's allocators work);
 #: the scan still reports them, the test leaves them to that branch
-EXEMPT = ("alloc/allocators/",)
+EXEMPT: tuple[str, ...] = ()
 
 
 def module_files(root: Path = ROOT) -> dict[str, Path]:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import atexit
 import contextlib
+import json
 import os
 import signal
 import sys
@@ -230,8 +231,7 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_allocate(args) -> int:
-    import json
-
+    # deferred: the solver loads numba and numpy, which --help and the other commands skip
     from .alloc.allocators.problem_file import solve_file
     from .alloc.io import STDOUT, check_output_path, write_text
 

@@ -36,7 +36,8 @@ from ..errors import ConfigError, shorten
 from ..status import Status
 from . import general as G
 from . import kernel as K
-from .base import AllocationProblem, AllocationResult
+from .base import AllocationProblem, AllocationResult, library_backends, make_allocator
+from .library import BOUND_TOL
 
 __all__ = ["allocate", "allocate_many", "AllocationBatch", "COMPILED_METHODS", "accepted_methods"]
 
@@ -79,8 +80,6 @@ class AllocationBatch:
 
 def accepted_methods() -> list[str]:
     """The built-in methods, then the installed library backends (nothing imported)."""
-    from .base import library_backends
-
     return list(COMPILED_METHODS) + sorted(library_backends())
 
 
@@ -411,9 +410,6 @@ def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
 
 
 def _solve_library(P: _Problems, method: str) -> AllocationBatch:
-    from .base import make_allocator
-    from .library import BOUND_TOL
-
     U = np.zeros((P.N, P.n))
     status = np.zeros(P.N, dtype=np.int64)
     wout = np.zeros((P.N, P.n), dtype=np.int8)

@@ -43,7 +43,8 @@ import numpy as np
 
 from ..errors import ConfigError, UnknownAllocatorError, shorten
 from ..status import Status
-from . import kernel
+from . import general, kernel
+from .catalog import BUILTINS, LIBRARY_BACKENDS
 from .kernel import AT_BOUND, FALLBACK, NONFINITE, OK, SINGULAR, STATUS_NAMES
 
 __all__ = ["AllocationProblem", "AllocationResult", "Allocator", "CompiledAllocator",
@@ -183,8 +184,6 @@ class CompiledAllocator(Allocator):
         return AllocationResult(u[:n].copy(), int(status))
 
     def _allocate_general(self, problem: AllocationProblem) -> AllocationResult:
-        from . import general
-
         B = np.ascontiguousarray(problem.B, dtype=float)
         if B.ndim != 2 or not (1 <= B.shape[0] <= general.MAX_M
                                and 1 <= B.shape[1] <= general.MAX_N):
@@ -333,8 +332,6 @@ def _fill() -> None:
     :mod:`.catalog` (import strings: nothing is imported until first built)."""
     global _BUILTINS_LOADED
     if not _BUILTINS_LOADED:
-        from .catalog import BUILTINS, LIBRARY_BACKENDS
-
         _BUILTINS_LOADED = True
         for name, e in {**BUILTINS, **LIBRARY_BACKENDS}.items():
             _REGISTRY.setdefault(name, Registration(name, e.target, e.description, e.loops,
