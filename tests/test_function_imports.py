@@ -43,8 +43,7 @@ DEFERRABLE = HEAVY | NOT_DEPENDENCIES
 #: --help`` runs in 0.1 s without it, 0.3 s with it, measured)
 ENTRY_POINTS = {"tiltalloc/cli.py": DEFERRABLE | {"numpy"}}
 
-#: folders whose function-level imports another branch rewrites (issue 19's allocators work);
-#: the scan still reports them, the test leaves them to that branch
+#: folders the test leaves out (none: every layer follows the rule)
 EXEMPT: tuple[str, ...] = ()
 
 
