@@ -143,7 +143,9 @@ class _Problems:
 
 def _prepare(B, nu, lo, hi, method, weights, output_weights, epsilon, u_pref, u0, pin,
              pin_values, working_set, many: bool) -> _Problems:
-    if not isinstance(method, str) or method not in accepted_methods():
+    # a built-in name needs no look-up of the installed libraries (~0.1 ms a call)
+    if not isinstance(method, str) or (method not in COMPILED_METHODS
+                                       and method not in accepted_methods()):
         raise ConfigError(f"unknown method {shorten(method)}; accepted: "
                           f"{', '.join(accepted_methods())}")
     B = _array("B", B)

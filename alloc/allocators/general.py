@@ -45,6 +45,7 @@ import numpy as np
 
 from .._jit import hot, inlined
 from .kernel import AT_BOUND, FALLBACK, GAIT, NONFINITE, NULLSPACE, OK, PINV, QP, RPI, SINGULAR
+from .pushthrough import N_GRAM_VEC, NEED_QR, gram_core
 
 __all__ = ["MAX_M", "MAX_N", "RANK_TOL", "MAX_ITER", "workspace", "solve_many",
            "solve_ls_many"]
@@ -67,10 +68,12 @@ _SWEEPS = 60
 def workspace(m: int, n: int) -> tuple[np.ndarray, ...]:
     """The work arrays of one (m, n) problem: ``A`` ((m+n) x n), ``T`` ((m+n) x (n+1), at
     least square: the Jacobi rotations of the pinv family), the row bookkeeping of the
-    factorisation ((2, m+n) int), the vectors ((7, m+n)) and the column order (n)."""
+    factorisation ((2, m+n) int), the vectors ((7 + 8, m+n): this module's, then those of
+    :func:`.pushthrough.gram_core`) and the column order (n)."""
     M = m + n
-    return (np.zeros((M, n)), np.zeros((M, max(M, n + 1))), np.zeros((2, M), dtype=np.int64),
-            np.zeros((N_VEC, M)), np.zeros(n, dtype=np.int64))
+    return (np.zeros((max(M, 2 * m), n)), np.zeros((M, max(M, n + 1, 2 * m))),
+            np.zeros((2, M), dtype=np.int64),
+            np.zeros((N_VEC + N_GRAM_VEC, M)), np.zeros(n, dtype=np.int64))
 
 
 # --- the factorisation of the free columns --------------------------------------------------
@@ -491,6 +494,20 @@ def _sanitise(n, lo_in, hi_in, lo, hi):
     return bad
 
 
+@inlined
+def _lsq_form(m, n, B, nu, wu, wv, eps, p, A, b):
+    """A = [W_v B; sqrt(eps) W_u], b = [W_v nu; sqrt(eps) W_u p]."""
+    se = math.sqrt(eps)
+    for i in range(m):
+        for j in range(n):
+            A[i, j] = wv[i] * B[i, j]
+        b[i] = wv[i] * nu[i]
+    for k in range(n):
+        for j in range(n):
+            A[m + k, j] = se * wu[j] if j == k else 0.0
+        b[m + k] = se * wu[k] * p[k]
+
+
 @hot
 def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, have_u0,
               wset, rank_tol, max_iter, A, T, ir, vec, perm, u):
@@ -537,17 +554,9 @@ def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, 
     lo = vec[V_LO]
     hi = vec[V_HI]
     bad = _sanitise(n, lo_in, hi_in, lo, hi)
-    b = vec[V_B]
-    se = math.sqrt(eps)
-    for i in range(m):
-        for j in range(n):
-            A[i, j] = wv[i] * B[i, j]
-        b[i] = wv[i] * nu[i]
-    for k in range(n):
-        for j in range(n):
-            A[m + k, j] = se * wu[j] if j == k else 0.0
-        b[m + k] = se * wu[k] * p[k]
     if method == RPI:
+        b = vec[V_B]
+        _lsq_form(m, n, B, nu, wu, wv, eps, p, A, b)
         fixed, rounds = _rpi_core(M, m, n, A, b, lo, hi, u, wset, T, ir, perm, vec)
         if bad:
             return FALLBACK, rounds
@@ -569,7 +578,15 @@ def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, 
         else:
             x0 = u0[j] if have_u0 else p[j]
             u[j] = min(max(x0, lo[j]), hi[j])
-    done, iters = bvls_core(M, m, n, A, b, lo, hi, u, wset, max_iter, T, ir, perm, vec)
+    code, iters = gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, u, wset, max_iter, A, T,
+                            vec[N_VEC:], perm)
+    done = code > 0
+    if code == NEED_QR:  # too ill-conditioned for the small SPD system: QR from here on
+        b = vec[V_B]
+        _lsq_form(m, n, B, nu, wu, wv, eps, p, A, b)
+        done, more = bvls_core(M, m, n, A, b, lo, hi, u, wset, max_iter - iters, T, ir, perm,
+                               vec)
+        iters += more
     if not done or bad:
         return FALLBACK, iters
     for j in range(n):

@@ -1,0 +1,309 @@
+"""The fast path of the general ``qp``: Härkegård's active set on a tiny SPD system per working set.
+
+With ``n_F`` free inputs (the set F) and the others held at ``x_W``, the working-set
+subproblem of
+
+    minimise ||W_v (B u - nu)||^2 + eps ||W_u (u - u_p)||^2
+
+is, for ``d = u_F - p_F`` and ``r = nu - B_W x_W - B_F p_F``, with ``V = W_v^2``,
+``D = W_F^-2``:
+
+* ``n_F > m``: the m x m "push-through" system ``G y = r``,
+  ``G = B_F D B_F^T + eps V^-1``, then ``d = D B_F^T y`` (the planar kernel's ``_eqp``,
+  any m);
+* ``n_F <= m``: the ``n_F x n_F`` normal system ``H d = B_F^T V r``,
+  ``H = B_F^T V B_F + eps W_F^2``.
+
+Both are symmetric positive definite for any B since eps > 0, and at most m x m (8 x 8).
+The matrix is formed afresh for each working set (``n_F m^2 / 2`` products, so the result is
+a function of the working set alone: a warm start reproduces the cold solve bit for bit) and
+factorised by a hand-written Cholesky.  One step of iterative refinement follows, its
+residual computed from B, the weights and eps, never from the formed matrix (for the
+push-through form, the residual of the augmented system ``eps V^-1 y + B_F d = r``,
+``d = D B_F^T y``; for the normal form, ``B_F^T V (r - B_F d) - eps W_F^2 d``).  The
+Cholesky solve has a relative error of about ``c kappa u`` (``kappa`` the condition number
+of the Jacobi-scaled matrix, u = 1.1e-16); a refinement step multiplies it by the same
+factor, so one step leaves ``(c kappa u)^2`` plus the rounding of the residual, the level of
+a QR solve, while ``c kappa u`` is well below 1.
+
+The condition is bounded from the Cholesky factor: with ``S = diag(G)^-1/2``,
+``kappa_2(S G S) <= tr(S G S) tr((S G S)^-1) = m sum_i G_ii (G^-1)_ii`` (at most m^2
+times too large), ``(G^-1)_ii`` the squared norm of column i of ``L^-1``.  Above
+:data:`KAPPA_MAX` = 1e8 (then ``c kappa u`` may exceed ~1e-7, and its square the 1e-14
+that QR reaches; also where a pivot is not positive) the fast path stops and reports it:
+the caller continues from the same feasible point and working set with the QR active set
+of :mod:`.general`, whose accuracy follows ``cond(A)`` instead.  On the wls-alloc cases
+(``cond(H) <= 4e5`` by their choice of eps) the fast path never stops.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .._jit import hot, inlined
+
+__all__ = ["KAPPA_MAX", "REL", "gram_core", "N_GRAM_VEC"]
+
+KAPPA_MAX = 1e8
+"""Bound on the scaled condition estimate above which the QR path takes over."""
+REL = 1e-13
+"""Multiplier sign tolerance, relative (the QR path's, see :mod:`.general`)."""
+
+# rows of the vector work array ``gv`` (each of length >= max(m, n))
+G_R, G_Y, G_T, G_S, G_EV, G_R0, G_UB, G_DW = range(8)
+N_GRAM_VEC = 8
+
+STOPPED, CONVERGED, NEED_QR = 0, 1, -1
+
+
+@inlined
+def _spd_inverse(k, T, c0, gd):
+    """T[:k, c0:c0 + k] <- the inverse of the SPD matrix in the lower triangle of T[:k, :k]
+    (by T = L D L^T, then L^-T D^-1 L^-1); ``gd`` the matrix's diagonal.  Returns the
+    bound ``k sum_i G_ii (G^-1)_ii`` on the scaled condition number, -1 on a pivot <= 0.
+
+    T[:k, :k] ends with L strictly below the diagonal, L D strictly above (transposed),
+    D^-1 on it; an explicit inverse, so that each solve is one product with short
+    dependency chains (the solves are refined, see the module docstring)."""
+    for j in range(k):
+        dj = T[j, j]
+        for q in range(j):
+            dj -= T[j, q] * T[q, j]
+        if not dj > 0.0:
+            return -1.0
+        inv = 1.0 / dj
+        T[j, j] = inv
+        for i in range(j + 1, k):
+            t = T[i, j]
+            for q in range(j):
+                t -= T[i, q] * T[q, j]
+            T[j, i] = t
+            T[i, j] = t * inv
+    # X = L^-1 (unit lower) strictly below the diagonal of the inverse's block
+    for i in range(k):
+        for r in range(i + 1, k):
+            t = -T[r, i]
+            for q in range(i + 1, r):
+                t -= T[r, q] * T[q, c0 + i]
+            T[r, c0 + i] = t
+    # G^-1 = X^T D^-1 X on and above the diagonal, then mirrored
+    kap = 0.0
+    for a in range(k):
+        for b in range(a, k):
+            acc = T[b, b] if b == a else T[b, c0 + a] * T[b, b]
+            for q in range(b + 1, k):
+                acc += T[q, c0 + a] * T[q, q] * T[q, c0 + b]
+            T[a, c0 + b] = acc
+        kap += gd[a] * T[a, c0 + a]
+    for a in range(k):
+        for b in range(a + 1, k):
+            T[b, c0 + a] = T[a, c0 + b]
+    return k * kap
+
+
+@inlined
+def _matvec(k, T, c0, v, out):
+    """out <- T[:k, c0:c0 + k] v."""
+    for a in range(k):
+        acc = 0.0
+        for b in range(k):
+            acc += T[a, c0 + b] * v[b]
+        out[a] = acc
+
+
+@hot
+def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv, idx):
+    """Härkegård's active set from the feasible ``x`` and working set ``wset`` (-1 at lo,
+    0 free, +1 at hi; ``lo == hi`` is pinned, never released), each working set solved as in
+    the module docstring.  Work arrays: ``Bs`` (>= 2m x n), ``T`` (>= m x 2m), ``gv`` the
+    ``N_GRAM_VEC`` vectors (length >= max(m, n)), ``idx`` (n ints).
+
+    Returns ``(code, iterations)``: ``CONVERGED`` (1), ``STOPPED`` (0, the cap reached) or
+    ``NEED_QR`` (-1: a working set too ill-conditioned for this path; ``x`` and ``wset``
+    are the feasible state to continue from, ``iterations`` those spent)."""
+    r = gv[G_R]
+    y = gv[G_Y]
+    t = gv[G_T]
+    s = gv[G_S]
+    ev = gv[G_EV]
+    r0 = gv[G_R0]
+    ub = gv[G_UB]
+    dw = gv[G_DW]
+    # per problem: D = W_u^-2, B D and V B (rows m..2m-1 of Bs), eps V^-1, r0 = nu - B p
+    for j in range(n):
+        dw[j] = 1.0 / (wu[j] * wu[j])
+    for a in range(m):
+        v = wv[a] * wv[a]
+        ev[a] = eps / v
+        acc = nu[a]
+        for j in range(n):
+            Bs[a, j] = B[a, j] * dw[j]
+            Bs[m + a, j] = B[a, j] * v
+            acc -= B[a, j] * p[j]
+        r0[a] = acc
+    # the free inputs in increasing order (so that each matrix depends on the set alone)
+    nf = 0
+    for j in range(n):
+        if wset[j] == 0:
+            idx[nf] = j
+            nf += 1
+    for it in range(max_iter):
+        # r = nu - B_W x_W - B_F p_F
+        for a in range(m):
+            r[a] = r0[a]
+        for j in range(n):
+            if wset[j] != 0:
+                dx = x[j] - p[j]
+                for a in range(m):
+                    r[a] -= B[a, j] * dx
+        # s <- V (B ub - nu) at the subproblem's solution (for the multipliers)
+        if nf > m:
+            for a in range(m):
+                for b in range(a + 1):
+                    acc = ev[a] if a == b else 0.0
+                    for q in range(nf):
+                        acc += Bs[a, idx[q]] * B[b, idx[q]]
+                    T[a, b] = acc
+                t[a] = T[a, a]
+            if not 0.0 < _spd_inverse(m, T, m, t) <= KAPPA_MAX:
+                return NEED_QR, it
+            _matvec(m, T, m, r, y)
+            # one refinement step on the augmented system: t = r - eps V^-1 y - B_F d
+            for a in range(m):
+                t[a] = r[a] - ev[a] * y[a]
+            for q in range(nf):
+                j = idx[q]
+                acc = 0.0
+                for a in range(m):
+                    acc += Bs[a, j] * y[a]
+                for a in range(m):
+                    t[a] -= B[a, j] * acc
+            _matvec(m, T, m, t, s)
+            for a in range(m):
+                y[a] += s[a]
+                s[a] = -eps * y[a]
+            for q in range(nf):
+                j = idx[q]
+                acc = p[j]
+                for a in range(m):
+                    acc += Bs[a, j] * y[a]
+                ub[j] = acc
+        elif nf > 0:
+            for a in range(nf):
+                ja = idx[a]
+                for b in range(a + 1):
+                    jb = idx[b]
+                    acc = eps / dw[ja] if a == b else 0.0
+                    for i in range(m):
+                        acc += Bs[m + i, ja] * B[i, jb]
+                    T[a, b] = acc
+                t[a] = T[a, a]
+                acc = 0.0
+                for i in range(m):
+                    acc += Bs[m + i, ja] * r[i]
+                s[a] = acc
+            if not 0.0 < _spd_inverse(nf, T, nf, t) <= KAPPA_MAX:
+                return NEED_QR, it
+            _matvec(nf, T, nf, s, y)
+            # one refinement step: t = B_F^T V (r - B_F d) - eps W_F^2 d
+            for i in range(m):
+                acc = r[i]
+                for a in range(nf):
+                    acc -= B[i, idx[a]] * y[a]
+                s[i] = acc
+            for a in range(nf):
+                ja = idx[a]
+                acc = -eps * y[a] / dw[ja]
+                for i in range(m):
+                    acc += Bs[m + i, ja] * s[i]
+                t[a] = acc
+            _matvec(nf, T, nf, t, s)
+            for a in range(nf):
+                y[a] += s[a]
+                ub[idx[a]] = p[idx[a]] + y[a]
+            for i in range(m):
+                acc = r[i]
+                for a in range(nf):
+                    acc -= B[i, idx[a]] * y[a]
+                s[i] = -acc * (wv[i] * wv[i])
+        else:
+            for i in range(m):
+                s[i] = -r[i] * (wv[i] * wv[i])
+        # largest feasible step from x towards ub
+        alpha = 1.0
+        block = -1
+        qb = -1
+        for q in range(nf):
+            j = idx[q]
+            u = ub[j]
+            if u < lo[j]:
+                a = (lo[j] - x[j]) / (u - x[j])
+                if a < alpha:
+                    alpha = a
+                    block = j
+                    qb = q
+            elif u > hi[j]:
+                a = (hi[j] - x[j]) / (u - x[j])
+                if a < alpha:
+                    alpha = a
+                    block = j
+                    qb = q
+        if block >= 0:
+            for q in range(nf):
+                j = idx[q]
+                x[j] += alpha * (ub[j] - x[j])
+            if ub[block] < lo[block]:
+                wset[block] = -1
+                x[block] = lo[block]
+            else:
+                wset[block] = 1
+                x[block] = hi[block]
+            nf -= 1
+            for q in range(qb, nf):
+                idx[q] = idx[q + 1]
+            continue
+        for q in range(nf):
+            j = idx[q]
+            x[j] = ub[j]
+        # multipliers of the working set: g = B^T V (B x - nu) + eps W_u^2 (x - p)
+        worst = 0.0
+        jw = -1
+        nax = -1.0
+        nb = 0.0
+        for j in range(n):
+            if wset[j] == 0 or lo[j] == hi[j]:
+                continue
+            g = eps * (x[j] - p[j]) / dw[j]
+            for i in range(m):
+                g += B[i, j] * s[i]
+            lam = g if wset[j] == -1 else -g  # >= 0 at the optimum
+            if lam < worst:
+                if nax < 0.0:  # |A x| and |b| of the least-squares form, once
+                    nax = 0.0
+                    for i in range(m):
+                        v = wv[i] * wv[i]
+                        bx = nu[i] + s[i] / v
+                        nax += v * bx * bx
+                        nb += v * nu[i] * nu[i]
+                    for k in range(n):
+                        v = eps / dw[k]
+                        nax += v * x[k] * x[k]
+                        nb += v * p[k] * p[k]
+                    nax = math.sqrt(nax)
+                    nb = math.sqrt(nb)
+                cn = eps / dw[j]
+                for i in range(m):
+                    cn += Bs[m + i, j] * B[i, j]
+                if lam < -REL * math.sqrt(cn) * (nax + nb):
+                    worst = lam
+                    jw = j
+        if jw < 0:
+            return CONVERGED, it + 1
+        wset[jw] = 0
+        q = nf
+        while q > 0 and idx[q - 1] > jw:
+            idx[q] = idx[q - 1]
+            q -= 1
+        idx[q] = jw
+        nf += 1
+    return STOPPED, max_iter
