@@ -45,7 +45,7 @@ import numpy as np
 
 from .._jit import hot, inlined
 from .kernel import AT_BOUND, FALLBACK, GAIT, NONFINITE, NULLSPACE, OK, PINV, QP, RPI, SINGULAR
-from .pushthrough import N_GRAM_VEC, NEED_QR, gram_core
+from .pushthrough import N_GRAM_VEC, NEED_QR, gram_solve
 
 __all__ = ["MAX_M", "MAX_N", "RANK_TOL", "MAX_ITER", "workspace", "solve_many",
            "solve_ls_many"]
@@ -578,8 +578,8 @@ def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, 
         else:
             x0 = u0[j] if have_u0 else p[j]
             u[j] = min(max(x0, lo[j]), hi[j])
-    code, iters = gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, u, wset, max_iter, A, T,
-                            vec[N_VEC:], perm)
+    code, iters = gram_solve(m, n, B, nu, wv, wu, eps, p, lo, hi, u, wset, max_iter, A, T,
+                             vec[N_VEC:], perm)
     done = code > 0
     if code == NEED_QR:  # too ill-conditioned for the small SPD system: QR from here on
         b = vec[V_B]

@@ -42,7 +42,7 @@ import math
 
 from .._jit import hot, inlined
 
-__all__ = ["KAPPA_MAX", "REL", "gram_core", "N_GRAM_VEC"]
+__all__ = ["KAPPA_MAX", "REL", "gram_core", "gram_solve", "N_GRAM_VEC"]
 
 KAPPA_MAX = 1e8
 """Bound on the scaled condition estimate above which the QR path takes over."""
@@ -307,3 +307,20 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
         idx[q] = jw
         nf += 1
     return STOPPED, max_iter
+
+
+@inlined
+def gram_solve(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv, idx):
+    """:func:`gram_core`, with (m, n) as compile-time constants for the mixer shapes of
+    issue 20 (4 x 6 hexacopter, 6 x 8 tilt-rotor quadrotor, 6 x 12 omnidirectional
+    hexacopter): numba compiles one version per constant pair, in which LLVM unrolls the
+    short loops (measured ~1.4x faster than run-time sizes on 4 x 6).  Every other shape
+    runs the run-time-sized version.  Each extra version costs ~10 s of first compilation
+    (then cached), hence only these."""
+    if m == 4 and n == 6:
+        return gram_core(4, 6, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv, idx)
+    if m == 6 and n == 8:
+        return gram_core(6, 8, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv, idx)
+    if m == 6 and n == 12:
+        return gram_core(6, 12, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv, idx)
+    return gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv, idx)
