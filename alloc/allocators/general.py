@@ -23,12 +23,26 @@ Workspaces are sized from (m, n) by :func:`workspace`; the kernels allocate noth
   sits far below the 1/cond ~ 5e-7 of the raw tilt-rotor Jacobian at hover and far above
   the ~1e-15 rounding level of an exactly rank-deficient B.  Bounds are not used.
 * ``qp`` (and ``gait``, whose pinned inputs arrive as ``lo = hi``): Härkegård's primal
-  active-set method (QCAT ``wls_alloc``).  Each working-set subproblem is solved by a QR
-  factorisation of ``A_F`` (the free columns), kept as ``T = Q^T [A b]`` and brought up to
-  date by Givens rotations as columns leave (a bound becomes active) or join (a bound is
-  released); the cold factorisation folds the m dense rows into the ``sqrt(eps) W_u`` rows
-  (R already) by one Householder reflection per column.  Never the normal equations, so
-  the accuracy follows cond(A), not cond(A)^2.  Warm start: a working
+  active-set method (QCAT ``wls_alloc``).  Two ways of solving each working-set
+  subproblem, the first tried first:
+
+  - fast path (:mod:`.pushthrough`): a tiny SPD system, never larger than m x m -- the
+    push-through form ``(B_F W_F^-2 B_F^T + eps W_v^-2) y = r`` when more inputs are free
+    than there are objectives, else the ``n_F x n_F`` normal equations -- formed afresh
+    for the working set, inverted through a hand-written ``L D L^T``, then one step of
+    iterative refinement whose residual comes from B, the weights and eps (not from the
+    formed matrix), so the result is that of a QR solve while ``kappa u`` is small.
+    ``(m, n)`` are compile-time constants for 4 x 6, 6 x 8 and 6 x 12.
+  - QR path (here), taken over from the same feasible point and working set when the
+    fast path's condition bound from its factor, ``m sum_i G_ii (G^-1)_ii``, exceeds
+    :data:`.pushthrough.KAPPA_MAX` = 1e8 (or a pivot is not positive): a QR factorisation
+    of ``A_F`` (the free columns), kept as ``T = Q^T [A b]`` and brought up to date by
+    Givens rotations as columns leave (a bound becomes active) or join (a bound is
+    released); the cold factorisation folds the m dense rows into the ``sqrt(eps) W_u``
+    rows (R already) by one Householder reflection per column.  No normal equations, so
+    its accuracy follows cond(A), not cond(A)^2.
+
+  Warm start: a working
   set (``-1`` at lo, ``0`` free, ``+1`` at hi) and a starting point ``u0``.  A multiplier
   counts as negative below ``-1e-13 |a_j| (|A u| + |b|)`` (its rounding level).
 * ``rpi``: the redistributed pseudo-inverse on the same factorisation (violators fixed at
@@ -468,7 +482,7 @@ def _pinv_solve(m, n, B, r, wu, weighted, tol, G, V, sig, u):
 
 # --- one problem of the form, any method -------------------------------------------------------
 
-@hot
+@inlined
 def _sanitise(n, lo_in, hi_in, lo, hi):
     """The planar kernel's rule: a NaN bound is no bound, an empty interval the point at
     its midpoint (its finite end); returns True when that happened."""
@@ -508,7 +522,7 @@ def _lsq_form(m, n, B, nu, wu, wv, eps, p, A, b):
         b[m + k] = se * wu[k] * p[k]
 
 
-@hot
+@inlined
 def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, have_u0,
               wset, rank_tol, max_iter, A, T, ir, vec, perm, u):
     """Solve one m x n problem with ``method`` (a :mod:`.kernel` id); fill u[:n] and the
