@@ -32,7 +32,6 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -216,10 +215,19 @@ WORKLOADS = [("fl3 + pinv", "fl3", "pinv", []),
              ("fl4 + pinv", "fl4", "pinv", [])]
 
 
-def _child(tree: str) -> dict[str, float]:
-    env = dict(os.environ, PYTHONPATH=tree)
+def _child(tree: str | None) -> dict[str, float]:
+    """The workloads in a child process: of the checkout ``tree`` (an older tree, whose
+    package resolves from its own root), or of the installed tiltalloc (``None``; run
+    outside the source tree, so that its ``tiltalloc/`` folder cannot shadow the install)."""
+    env = dict(os.environ)
+    if tree is None:
+        env.pop("PYTHONPATH", None)
+        env["PYTHONSAFEPATH"] = "1"
+    else:
+        env["PYTHONPATH"] = tree
     res = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(WORKLOADS)], env=env,
-                         capture_output=True, text=True, cwd=tree, check=True)
+                         capture_output=True, text=True, cwd=tree or os.path.expanduser("~"),
+                         check=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
@@ -228,10 +236,9 @@ def against_baseline(repeats: int = 4) -> None:
     if not base:
         print("everything off vs the previous main: set TILTALLOC_BASELINE to its checkout")
         return
-    here = str(Path(__file__).resolve().parents[1])
     best: dict[str, dict[str, float]] = {"new": {}, "base": {}}
     for _ in range(repeats):
-        for who, tree in (("new", here), ("base", base)):
+        for who, tree in (("new", None), ("base", base)):
             for k, v in _child(tree).items():
                 best[who][k] = max(best[who].get(k, 0.0), v)
     print(f"{'everything off, side by side (best of ' + str(repeats) + ')':52s} "
