@@ -13,6 +13,7 @@ still disables it).  Child processes get ``PYTHONSAFEPATH=1``: a
 either.
 """
 
+import contextlib
 import os
 import shlex
 import sys
@@ -20,6 +21,7 @@ from importlib.util import find_spec
 from pathlib import Path
 
 import matplotlib
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = "tiltalloc.pytest_plugin"
@@ -34,6 +36,9 @@ matplotlib.use("Agg")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 pytest_plugins = ["pytester"]
+
+#: one built-in scenario per loop: what the session warm-up compiles
+WARM_SCENARIOS = ("fl3", "gait", "fl4")
 
 
 def _blocked_by_the_user(config) -> bool:
@@ -51,3 +56,46 @@ def pytest_addhooks(pluginmanager):
     if not _blocked_by_the_user(pluginmanager.get_plugin("pytestconfig")):
         pluginmanager.unblock(PLUGIN)
         pluginmanager.import_plugin(PLUGIN)
+
+
+def pytest_configure(config):
+    """Compile (or load) every built-in loop's kernels once, in parallel processes, before
+    any test runs: in the xdist controller before it starts the workers, which then load
+    them from numba's disk cache instead of each compiling the same kernels (cold, the six
+    took 140 s of wall time in two processes on the loaded 2-core machine), or in the only
+    process without xdist.
+    Not for ``--collect-only`` (nothing runs), nor in a worker (``workerinput``)."""
+    if hasattr(config, "workerinput") or config.option.collectonly:
+        return
+    if getattr(config.option, "dist", "no") == "load":
+        # -n's default scheduling, made group-aware: tests marked xdist_group (the signal
+        # tests, modules sharing an expensive module-scoped fixture) run on one worker,
+        # the rest are balanced test by test as before
+        config.option.dist = "loadgroup"
+    from tiltalloc.alloc import load_scenario
+    from tiltalloc.alloc.simulator import warm_kernels
+
+    # a kernel that does not compile fails the tests that use it, each saying why
+    with contextlib.suppress(Exception):
+        warm_kernels([load_scenario(n) for n in WARM_SCENARIOS], closed_loop=True)
+
+
+@pytest.fixture
+def run_cli(capsys):
+    """``run_cli(*args)`` runs ``tiltalloc.cli.main(args)`` in this process and returns
+    ``(exit status, stdout, stderr)``: the CLI without a new interpreter (each re-imports
+    numba and the kernels, 2-3 s).  argparse's ``SystemExit`` becomes its status; any other
+    exception (a traceback) fails the test.  Tests of signals, imports, start-up and process
+    exit start a process instead."""
+    from tiltalloc.cli import main
+
+    def run(*args) -> tuple[int, str, str]:
+        capsys.readouterr()  # what the test printed before is not the command's
+        try:
+            rc = main([str(a) for a in args])
+        except SystemExit as exc:  # argparse: --help, a usage error
+            rc = 0 if exc.code is None else exc.code
+        out, err = capsys.readouterr()
+        return rc, out, err
+
+    return run

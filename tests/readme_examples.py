@@ -7,8 +7,9 @@ and are not examples.
 
 Comparison (:func:`compare`):
 
-- timing fields are masked on both sides: ``1.82 M steps/s``, ``in 11.3 s``, and the
-  wall-clock columns (``alloc med``, ``alloc worst``, ``speed``) of a comparison table;
+- timing fields are masked on both sides: ``1.82 M steps/s`` (or ``719 k steps/s``),
+  ``in 11.3 s``, and the wall-clock columns (``alloc med``, ``alloc worst``, ``speed``) of
+  a comparison table;
 - runs of spaces count as one (a table's alignment follows its widest cell), and blank
   lines do not count;
 - a README line ``...`` stands for any number of output lines, and a line ending in
@@ -42,7 +43,8 @@ README = ROOT / "README.md"
 
 TIMING_COLUMNS = ("alloc med", "alloc worst", "speed")
 _MASKS = [
-    (re.compile(r"\d+(?:\.\d+)?\s*M steps/s"), "<T> M steps/s"),
+    # k or M: on a loaded machine a run's speed drops below 1 M steps/s
+    (re.compile(r"\d+(?:\.\d+)?\s*[kM] steps/s"), "<T> steps/s"),
     (re.compile(r"\bin \d+(?:\.\d+)? s\b"), "in <T> s"),
 ]
 
@@ -55,10 +57,14 @@ class Example:
     command: str         # without the ``$ ``
     expected: list[str]  # the README's output lines, indentation removed
 
-    def argv(self) -> list[str]:
+    def args(self) -> list[str]:
+        """The arguments after ``tiltalloc``: what ``tiltalloc.cli.main`` takes."""
         words = shlex.split(self.command)
         assert words[0] == "tiltalloc", self.command
-        return [sys.executable, "-m", "tiltalloc", *words[1:]]
+        return words[1:]
+
+    def argv(self) -> list[str]:
+        return [sys.executable, "-m", "tiltalloc", *self.args()]
 
 
 def examples(text: str | None = None) -> list[Example]:
@@ -97,11 +103,16 @@ def examples(text: str | None = None) -> list[Example]:
     return out
 
 
+#: the environment of every example: no reproducible-build date, a wide terminal
+ENV_SET, ENV_UNSET = {"COLUMNS": "200"}, ("SOURCE_DATE_EPOCH",)
+
+
 def run(ex: Example, cwd: Path, timeout: float = 600.0) -> tuple[int, str]:
-    """Run one example as a user would (a fresh process, in ``cwd``): status, stdout."""
-    env = dict(os.environ)
-    env.pop("SOURCE_DATE_EPOCH", None)
-    env["COLUMNS"] = "200"
+    """Run one example as a user would (a fresh process, in ``cwd``): status, stdout.  The
+    test runs them in its own process instead (``main()``, in ``cwd``, with this
+    environment): the same output without a new interpreter per example."""
+    env = {k: v for k, v in os.environ.items() if k not in ENV_UNSET}
+    env.update(ENV_SET)
     # stdout only: progress bars and warnings go to stderr, which the README does not show
     p = subprocess.run(ex.argv(), cwd=cwd, env=env, capture_output=True,
                        text=True, timeout=timeout)

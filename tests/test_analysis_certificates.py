@@ -1,8 +1,6 @@
 """Issue 11: true certificates, python-control models of the real loop, periodic drift."""
 
 import math
-import subprocess
-import sys
 
 import control
 import numpy as np
@@ -216,11 +214,10 @@ def test_circle_only_analyses_refuse_a_fourier_path():
 
 @pytest.mark.parametrize("args", [["fl3", "--set", "controller.gains=-3,3,1"],
                                   ["gait", "--allocator", "nullspace"]])
-def test_analyze_bad_input_is_one_line_and_exit_2(args):
-    r = subprocess.run([sys.executable, "-m", "tiltalloc", "analyze", *args],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2
-    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+def test_analyze_bad_input_is_one_line_and_exit_2(run_cli, args):
+    rc, _, err = run_cli("analyze", *args)
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
 def test_ellipse_orbit_is_not_a_relative_equilibrium_but_the_circle_is():

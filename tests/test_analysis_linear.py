@@ -188,6 +188,7 @@ def test_reported_lower_gain_margins_are_the_eigenvalue_boundary(scenario, alloc
                 assert s1 != s2, (m["input"], g)
 
 
+@pytest.mark.slow
 def test_fl4_gait_unstable_window_at_ddomega1_is_seen_in_simulation():
     """fl4 + gait at ddomega1: python-control's crossing at 0.147 is the boundary; the loop
     is unstable on (0.033, 0.147) and stable again below -- the short nonlinear simulation

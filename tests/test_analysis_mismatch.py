@@ -100,9 +100,15 @@ def test_scalar_mass_mismatch_is_the_null_vector_formula_at_the_controllers_leve
     assert m.rate == pytest.approx(expect, rel=1e-6)
 
 
+# the fl3 thrust-coefficient and tilt cases find their equilibrium slowly (25-120 s each)
+_SLOW = pytest.mark.slow
+
+
 @pytest.mark.parametrize("scenario,ov", [
-    ("fl3", {"plant.mass": 1.1}), ("fl3", {"plant.k_f": [1.1 * K, K]}),
-    ("fl3", {"plant.k_f": [K, 0.5 * K]}), ("fl3", {"plant.theta": 0.6}),
+    ("fl3", {"plant.mass": 1.1}),
+    pytest.param("fl3", {"plant.k_f": [1.1 * K, K]}, marks=_SLOW),
+    pytest.param("fl3", {"plant.k_f": [K, 0.5 * K]}, marks=_SLOW),
+    pytest.param("fl3", {"plant.theta": 0.6}, marks=_SLOW),
     ("fl4", {"plant.mass": 0.9}), ("fl4", {"plant.k_f": [K, 1.1 * K]})],
     ids=lambda o: o if isinstance(o, str) else ",".join(f"{k}={v}" for k, v in o.items()))
 def test_nullspace_holds_where_predicted(scenario, ov):
@@ -174,6 +180,7 @@ def test_mismatch_study_has_the_prediction_beside_the_simulation():
     assert "predicted from the slow manifold" in st.finding
 
 
+@pytest.mark.slow
 def test_drift_analysis_under_mismatch_integrates_the_mismatched_slow_flow():
     """analyze's drift table under plant.k_f = (1.1 K, K): the slow flow of the mismatched
     loop's invariant manifold predicts omega^2 to 0.5 % over 2000 s, where the model's own

@@ -40,12 +40,13 @@ def _forbidden(name: str, banned: tuple[str, ...]) -> bool:
     return False
 
 
-def _imports_of(path: Path):
-    """Every module a file imports, and every string that names a tiltalloc module."""
+def _imports_of(path: Path, root: Path = ROOT):
+    """Every module a file imports, and every string that names a tiltalloc module (``path``
+    lies in a layer folder of ``root``)."""
     tree = ast.parse(path.read_text(), str(path))
     pkg = {"alloc": "tiltalloc.alloc", "analysis": "tiltalloc.analysis",
-           "reports": "tiltalloc.reports"}[path.relative_to(ROOT).parts[0]]
-    here = ".".join([pkg, *path.relative_to(ROOT).parts[1:-1]])
+           "reports": "tiltalloc.reports"}[path.relative_to(root).parts[0]]
+    here = ".".join([pkg, *path.relative_to(root).parts[1:-1]])
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
@@ -77,13 +78,13 @@ def test_no_layer_imports_a_layer_above_it():
 
 
 def test_the_layering_check_sees_a_violation(tmp_path):
-    """The check above can fail: an import string reaching up is caught."""
-    f = ROOT / "alloc" / "_layering_probe.py"
+    """The check above can fail: an import string reaching up is caught.  The probe is a
+    layer folder of its own under ``tmp_path``, not a file in the source tree, where tests
+    running beside this one (xdist) would find it."""
+    f = tmp_path / "alloc" / "_layering_probe.py"
+    f.parent.mkdir()
     f.write_text('import importlib\nM = importlib.import_module("tiltalloc.reports.report")\n')
-    try:
-        found = [n for _, n in _imports_of(f) if _forbidden(n, LAYERS["alloc"])]
-    finally:
-        f.unlink()
+    found = [n for _, n in _imports_of(f, tmp_path) if _forbidden(n, LAYERS["alloc"])]
     assert found == ["tiltalloc.reports.report"]
 
 
@@ -234,20 +235,16 @@ def test_on_the_ellipse_nullspace_holds_the_split_and_pinv_drifts():
     (["reference.kind=spiral"], "reference.kind"),
     (["reference.cos_x=-10"], "reference.cos_x"),
 ])
-def test_bad_references_exit_2_with_one_line(sets, words):
-    from tiltalloc.cli import main
-
+def test_bad_references_exit_2_with_one_line(run_cli, sets, words):
     with pytest.raises(ConfigError, match=words.split()[0]):
         load_scenario("fl3", sets)
     args = ["simulate", "fl3", "--duration", "1", "--no-progress"]
     for s in sets:
         args += ["--set", s]
-    r = subprocess.run([sys.executable, "-m", "tiltalloc", *args], capture_output=True,
-                       text=True, cwd=ROOT, timeout=300)
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0], r.stderr
-    assert main(args) == 2
+    rc, _, err = run_cli(*args)
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], err
 
 
 def test_every_loop_is_a_spec_with_named_state():

@@ -1,17 +1,10 @@
 """The command-line contract of design section 9."""
 
 import csv
-import subprocess
-import sys
 
 import pytest
 
 from tiltalloc.cli import main
-
-
-def run(*args):
-    return subprocess.run([sys.executable, "-m", "tiltalloc", *args], capture_output=True,
-                          text=True)
 
 
 @pytest.mark.parametrize("args, what", [
@@ -27,18 +20,18 @@ def run(*args):
     (["simulate", "fl3", "--set", "plant.saturation=soft"], "plant.saturation"),
     (["simulate", "fl3", "--set", "novalue"], "KEY=VALUE"),
 ])
-def test_bad_input_exits_2_with_one_line(args, what):
-    p = run(*args)
-    assert p.returncode == 2
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and what in lines[0], p.stderr
+def test_bad_input_exits_2_with_one_line(run_cli, args, what):
+    rc, _, err = run_cli(*args)
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and what in lines[0], err
     assert "accepted" in lines[0] or "expected" in lines[0] or "must" in lines[0] \
         or "available" in lines[0] or "takes" in lines[0]
 
 
-def test_unknown_allocator_lists_available():
-    p = run("simulate", "fl3", "--allocator", "zzz")
-    assert "pinv" in p.stderr and "qp" in p.stderr
+def test_unknown_allocator_lists_available(run_cli):
+    _, _, err = run_cli("simulate", "fl3", "--allocator", "zzz")
+    assert "pinv" in err and "qp" in err
 
 
 def test_simulate_writes_csv_in_contract_order(tmp_path, capsys):
@@ -53,20 +46,20 @@ def test_simulate_writes_csv_in_contract_order(tmp_path, capsys):
     assert "final error" in text and "steps/s" in text
 
 
-def test_singular_run_reports_and_keeps_csv(tmp_path):
+def test_singular_run_reports_and_keeps_csv(tmp_path, run_cli):
     out = tmp_path / "sing.csv"
-    p = run("simulate", "fl3", "--set", "initial.omega=0,0", "--csv", str(out))
-    assert p.returncode == 1
-    assert "t = 0 s" in p.stderr and "singular" in p.stderr
+    rc, _, err = run_cli("simulate", "fl3", "--set", "initial.omega=0,0", "--csv", str(out))
+    assert rc == 1
+    assert "t = 0 s" in err and "singular" in err
     rows = list(csv.reader(out.open()))
     assert len(rows) == 2 and rows[0][0] == "t"
 
 
-def test_scenarios_lists_everything():
-    p = run("scenarios")
-    assert p.returncode == 0
+def test_scenarios_lists_everything(run_cli):
+    rc, out, _ = run_cli("scenarios")
+    assert rc == 0
     for word in ("fl3", "gait", "fl4", "pinv", "nullspace", "qp", "vehicle.mass", "sim.dt"):
-        assert word in p.stdout
+        assert word in out
 
 
 def test_simulate_json_is_strict_json(tmp_path):
@@ -79,6 +72,6 @@ def test_simulate_json_is_strict_json(tmp_path):
     assert len(d["data"]["t"]) == 201 and d["columns"][:2] == ["t", "x"]
 
 
-def test_unwritable_output_fails_before_running(tmp_path):
-    p = run("simulate", "fl3", "--csv", str(tmp_path / "missing" / "x.csv"))
-    assert p.returncode == 2 and "cannot write" in p.stderr and "steps" not in p.stdout
+def test_unwritable_output_fails_before_running(tmp_path, run_cli):
+    rc, out, err = run_cli("simulate", "fl3", "--csv", str(tmp_path / "missing" / "x.csv"))
+    assert rc == 2 and "cannot write" in err and "steps" not in out

@@ -10,6 +10,10 @@ from tiltalloc.analysis import compare as C
 from tiltalloc.analysis import metrics as M
 from tiltalloc.cli import main
 
+# the module-scoped fixture `fl3_300` is computed once per xdist worker: the module's tests
+# run on one worker (conftest turns -n's scheduling into --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("test_compare")
+
 
 @pytest.fixture(scope="module")
 def fl3_300():

@@ -31,6 +31,10 @@ from tiltalloc.alloc.allocators.base import (
 from tiltalloc.alloc.errors import UnknownAllocatorError
 from tiltalloc.alloc.loops import dispatch as D
 
+# the module-scoped fixture `fl3_run` is computed once per xdist worker: the module's tests
+# run on one worker (conftest turns -n's scheduling into --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("test_qp_crosscheck")
+
 WEAK = ("qp-highs", "qp-scs")  # registered backends that reach ~1e-5 at best: not references
 AGREE_TOL = 1e-6   # |u - u_ref| <= AGREE_TOL (1 + |u_ref|), per component
 KKT_TOL = 1e-9     # see kkt_error

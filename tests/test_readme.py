@@ -21,7 +21,7 @@ def test_python_examples_run(capsys):
 def test_quick_start_is_what_ci_runs():
     text = README.read_text()
     ci = (README.parent / ".ci" / "run").read_text()
-    test_cmd = 'pip install ".[test]" && python -m pytest -q'
+    test_cmd = 'pip install ".[test]" && python -m pytest -q -n auto'
     assert test_cmd in text and test_cmd in ci
 
 
@@ -41,9 +41,16 @@ def test_examples_are_found():
 
 
 @pytest.mark.parametrize("ex", EXAMPLES, ids=[f"README.md:{e.line}" for e in EXAMPLES])
-def test_readme_example_prints_what_the_readme_shows(ex, tmp_path):
-    rc, out = RX.run(ex, tmp_path)
-    assert rc == 0, out
+def test_readme_example_prints_what_the_readme_shows(ex, tmp_path, monkeypatch, run_cli):
+    """In this process, through ``main()``, in an empty directory with the examples'
+    environment (``readme_examples.run`` starts a process, for the maintainer's script)."""
+    monkeypatch.chdir(tmp_path)
+    for k, v in RX.ENV_SET.items():
+        monkeypatch.setenv(k, v)
+    for k in RX.ENV_UNSET:
+        monkeypatch.delenv(k, raising=False)
+    rc, out, err = run_cli(*ex.args())
+    assert rc == 0, out + err
     why = RX.compare(ex.expected, out.splitlines())
     assert why is None, (f"README.md:{ex.line} `{ex.command}` prints something else; see "
                          f"`python tests/readme_examples.py --diff`:\n{why}")
@@ -53,6 +60,7 @@ def test_comparison_rules():
     # timing fields are masked, spacing and blank lines do not count
     assert RX.compare(["a at 1.8 M steps/s", "", "wrote x in 3.0 s"],
                       ["a   at 2.5 M steps/s", "wrote x in 11.2 s"]) is None
+    assert RX.compare(["a at 1.8 M steps/s"], ["a at 719 k steps/s"]) is None
     # anything else must be equal
     assert RX.compare(["final error 2.2e-07 m"], ["final error 2.3e-07 m"]) is not None
     assert RX.compare(["in 3 s (17 pages)"], ["in 4 s (16 pages)"]) is not None

@@ -12,6 +12,10 @@ from tiltalloc.alloc.scenario import SCENARIO_KEYS
 from tiltalloc.analysis import metrics as M
 from tiltalloc.cli import main
 
+# the module-scoped fixture `fault_runs` is computed once per xdist worker: the module's tests
+# run on one worker (conftest turns -n's scheduling into --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("test_realism")
+
 REALISM_DEFAULTS = {
     "motor.time_constant": 0.0, "motor.max_rate": "inf", "fault.time": "inf",
     "fault.propeller": 2, "fault.kind": "loss", "fault.effectiveness": 0.0,

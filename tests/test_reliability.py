@@ -1,7 +1,10 @@
 """Issue 12: nothing lost, nothing replaced, no traceback; scenario files that cannot lie.
 
-Each test is named after the defect it pins (``d05b`` = item 5, second bullet of the issue)
-and runs the command the issue shows, or its API equivalent.
+Each test is named after the behaviour it checks; its docstring names the defect of issue 12
+(the reliability round) it pins (``D5b`` = item 5, second bullet of the issue).  Each runs
+the command the issue shows, in this process through ``main()`` (the ``run_cli`` fixture),
+or in a new process where the defect is about the process: signals, a broken pipe, imports,
+the environment it starts in.
 """
 
 from __future__ import annotations
@@ -26,8 +29,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tiltalloc.cli import main
-
 REPO = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ)  # the installed tiltalloc (conftest: PYTHONSAFEPATH, no source folder)
 ENV.pop("SOURCE_DATE_EPOCH", None)
@@ -36,17 +37,6 @@ ENV.pop("SOURCE_DATE_EPOCH", None)
 def run(*args, env=None, **kw):
     return subprocess.run([sys.executable, "-m", "tiltalloc", *args], capture_output=True,
                           text=True, env=env or ENV, cwd=kw.pop("cwd", REPO), **kw)
-
-
-def call(*args) -> tuple[int, str, str]:
-    """main() in this process: (exit status, stdout, stderr); a traceback fails the test."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = main(list(args))
-        except SystemExit as exc:  # argparse
-            rc = exc.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 def one_line_error(rc, err, *words, status=2):
@@ -74,9 +64,12 @@ def _copy_package(dst: Path) -> Path:
     return dst
 
 
-def test_d01_no_writable_cache_locator_never_crashes():
+@pytest.mark.slow  # compiles every kernel from nothing in new processes
+def test_a_read_only_install_without_a_cache_directory_runs():
     """`tiltalloc --help` and a run, with neither the package directory nor a user cache
-    directory writable (HOME=/nonexistent, NUMBA_CACHE_DIR unwritable)."""
+    directory writable (HOME=/nonexistent, NUMBA_CACHE_DIR unwritable).
+
+    Issue 12 (the reliability round), D1."""
     root = Path(tempfile.mkdtemp(prefix="tiltalloc-ro-"))
     try:
         os.chmod(root, 0o755)
@@ -122,10 +115,13 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow  # compiles every kernel from nothing in new processes
 @pytest.mark.parametrize("keep", [True, False], ids=["temporary-cache", "uncached"])
-def test_d01_no_locator_available_as_root_too(tmp_path, keep):
+def test_without_a_numba_cache_locator_it_warns_once_and_runs(tmp_path, keep):
     """The same situation made in-process, so that it also runs where the tests run as root
-    (root can write a read-only directory): the toolkit warns once and runs."""
+    (root can write a read-only directory): the toolkit warns once and runs.
+
+    Issue 12 (the reliability round), D1."""
     env = {k: v for k, v in ENV.items() if not k.startswith("NUMBA")}
     env["TMPDIR"] = str(tmp_path)
     for args in (["--help"], ["simulate", "fl3", "--duration", "0.05", "--no-progress"]):
@@ -154,15 +150,17 @@ def _device(d: Path, name: str = "null") -> str:
     return str(path)
 
 
-def test_d02_report_out_refuses_device_and_symlink(tmp_path):
+def test_report_out_refuses_a_device_and_a_symlink(tmp_path, run_cli):
+    """`report --out` refuses a device and a symbolic link, and leaves both as they were.
+    Issue 12 (the reliability round), D2."""
     target = tmp_path / "real.pdf"
     target.write_bytes(b"keep me")
     link = tmp_path / "link.pdf"
     link.symlink_to(target)
     dev = _device(tmp_path)
     for out, what in ((dev, "not a regular file"), (str(link), "symbolic link")):
-        p = run("report", "--quick", "--out", out, timeout=600)
-        one_line_error(p.returncode, p.stderr, "cannot write", what)
+        rc, _, err = run_cli("report", "--quick", "--out", out)
+        one_line_error(rc, err, "cannot write", what)
     assert link.is_symlink() and target.read_bytes() == b"keep me"
     assert not stat.S_ISREG(os.lstat(dev).st_mode)
 
@@ -180,30 +178,36 @@ def test_d02_report_out_refuses_device_and_symlink(tmp_path):
     ["compare", "fl3", "--allocators", "pinv", "--duration", "0.05", "--json"],
     ["report", "--quick", "--out"],
 ])
-def test_d10a_every_output_is_checked_before_any_run(tmp_path, cmd, make, what):
-    rc, out, err = call(*cmd, make(tmp_path))
+def test_every_output_path_is_checked_before_any_run(tmp_path, cmd, make, what, run_cli):
+    """A directory, a device, an unwritable or too long path is refused before anything runs.
+    Issue 12 (the reliability round), D10a."""
+    rc, out, err = run_cli(*cmd, make(tmp_path))
     one_line_error(rc, err, "cannot write", what)
     assert out == ""  # nothing ran
 
 
-def test_d10b_a_failed_csv_still_writes_the_json(tmp_path, monkeypatch):
+def test_a_failed_csv_write_still_writes_the_json(tmp_path, monkeypatch, run_cli):
+    """A CSV that cannot be written (full disk) is reported, and the JSON is still written.
+    Issue 12 (the reliability round), D10b."""
     from tiltalloc.alloc.simulator import result
 
     def broken(self, path):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(result.SimulationResult, "to_csv", broken)
-    rc, out, err = call("simulate", "fl3", "--duration", "0.1", "--no-progress",
-                        "--csv", str(tmp_path / "a.csv"), "--json", str(tmp_path / "a.json"))
+    rc, out, err = run_cli("simulate", "fl3", "--duration", "0.1", "--no-progress",
+                           "--csv", str(tmp_path / "a.csv"), "--json", str(tmp_path / "a.json"))
     assert rc == 1 and "No space left" in err and "Traceback" not in err
     assert not (tmp_path / "a.csv").exists()
     assert json.loads((tmp_path / "a.json").read_text())["summary"]["status"] == "ok"
 
 
-def test_d10c_same_path_for_csv_and_json_is_bad_input(tmp_path):
+def test_the_same_path_for_csv_and_json_is_bad_input(tmp_path, run_cli):
+    """`--csv` and `--json` naming one file is bad input, and nothing is written.
+    Issue 12 (the reliability round), D10c."""
     p = tmp_path / "same"
-    rc, out, err = call("simulate", "fl3", "--duration", "0.05", "--csv", str(p),
-                        "--json", str(tmp_path / "." / "same"))
+    rc, out, err = run_cli("simulate", "fl3", "--duration", "0.05", "--csv", str(p),
+                           "--json", str(tmp_path / "." / "same"))
     one_line_error(rc, err, "same file")
     assert out == "" and not p.exists()
 
@@ -260,10 +264,12 @@ def _signal_during(args, sig, wait_for, timeout=240):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("signals")  # see test_signals.py
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 @pytest.mark.parametrize("cmd", ["compare", "report"])
-def test_d03_d09a_signals_stop_workers_and_leave_complete_or_no_output(tmp_path, sig, cmd):
-    """SIGTERM behaves as SIGINT: exit 143/130, one line, no worker left, no output."""
+def test_a_signal_stops_the_workers_and_leaves_complete_or_no_output(tmp_path, sig, cmd):
+    """SIGTERM behaves as SIGINT: exit 143/130, one line, no worker left, no output.
+    Issue 12 (the reliability round), D3 and D9a."""
     out = tmp_path / ("t.json" if cmd == "compare" else "r.pdf")
     if cmd == "compare":
         args = ["compare", "fl3", "--allocators", "pinv,qp,nullspace", "--duration", "200000",
@@ -285,9 +291,12 @@ def test_d03_d09a_signals_stop_workers_and_leave_complete_or_no_output(tmp_path,
 
 
 @pytest.mark.slow
-def test_d09a_interrupt_in_the_report_pdf_phase_is_not_lost(tmp_path):
+@pytest.mark.xdist_group("signals")  # see test_signals.py
+def test_an_interrupt_in_the_report_pdf_phase_is_not_lost(tmp_path):
     """SIGINT once the simulations are done (their workers gone): the PDF phase.  Before,
-    it was sometimes swallowed (exit 0) or ended in a zlib.error traceback."""
+    it was sometimes swallowed (exit 0) or ended in a zlib.error traceback.
+
+    Issue 12 (the reliability round), D9a."""
     out = tmp_path / "r.pdf"
     seen = {"kids": False}
 
@@ -303,8 +312,10 @@ def test_d09a_interrupt_in_the_report_pdf_phase_is_not_lost(tmp_path):
 
 
 @pytest.mark.slow
-def test_d04_interrupt_during_csv_write_leaves_old_file_or_complete(tmp_path):
-    """SIGTERM while a 2e6-row CSV is written: the old file stays whole, no temp left."""
+@pytest.mark.xdist_group("signals")  # see test_signals.py
+def test_sigterm_during_a_csv_write_leaves_the_old_file_whole(tmp_path):
+    """SIGTERM while a 2e6-row CSV is written: the old file stays whole, no temp left.
+    Issue 12 (the reliability round), D4."""
     out = tmp_path / "big.csv"
     out.write_text("old\n")
     args = ["simulate", "fl3", "--duration", "20000", "--every", "1", "--csv", str(out),
@@ -319,7 +330,9 @@ def test_d04_interrupt_during_csv_write_leaves_old_file_or_complete(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["big.csv"]
 
 
-def test_d04_full_disk_leaves_no_partial_file(tmp_path, monkeypatch):
+def test_a_full_disk_leaves_the_old_file_and_no_partial_one(tmp_path, monkeypatch, run_cli):
+    """A full disk at the final rename: the old file stays, no temporary is left.
+    Issue 12 (the reliability round), D4."""
     from tiltalloc.alloc import io as aio
 
     target = tmp_path / "run.csv"
@@ -328,15 +341,16 @@ def test_d04_full_disk_leaves_no_partial_file(tmp_path, monkeypatch):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(aio.os, "replace", fake_replace)
-    rc, out, err = call("simulate", "fl3", "--duration", "0.1", "--no-progress",
-                        "--csv", str(target))
+    rc, out, err = run_cli("simulate", "fl3", "--duration", "0.1", "--no-progress",
+                           "--csv", str(target))
     assert rc == 1 and "No space left on device" in err and "Traceback" not in err
     assert target.read_text() == "previous\n"
     assert [p.name for p in tmp_path.iterdir()] == ["run.csv"]
 
 
-def test_d09b_osqp_sigint_is_an_interrupt():
-    """OSQP catches SIGINT during its solve and returns OSQP_SIGINT: that must interrupt."""
+def test_a_sigint_that_osqp_swallows_is_an_interrupt():
+    """OSQP catches SIGINT during its solve and returns OSQP_SIGINT: that must interrupt.
+    Issue 12 (the reliability round), D9b."""
     osqp = pytest.importorskip("osqp")
     # the premise, on OSQP itself: a SIGINT during a long solve gives no KeyboardInterrupt,
     # only the status "interrupted"
@@ -388,22 +402,29 @@ def test_d09b_osqp_sigint_is_an_interrupt():
     ["--duration", "1e308"], ["--dt", "1e-320"], ["--every", "99999999999999999999"],
     ["--set", "sim.every=1e20"], ["--set", "sim.every=99999999999999999999"],
 ])
-def test_d05a_overflowing_numbers_are_bad_input_or_run(args):
-    rc, out, err = call("simulate", "fl3", "--no-progress", "--duration", "0.05", *args)
+def test_overflowing_numbers_are_bad_input_or_run(args, run_cli):
+    """Numbers that overflow (a huge duration, a subnormal step, a huge --every) are a
+    one-line error, or run.
+    Issue 12 (the reliability round), D5a."""
+    rc, out, err = run_cli("simulate", "fl3", "--no-progress", "--duration", "0.05", *args)
     if rc == 0:
         assert "every" in " ".join(args)  # a huge --every records the first and last rows
     else:
         one_line_error(rc, err)
 
 
-def test_d05b_step_ceiling():
-    rc, out, err = call("simulate", "fl3", "--dt", "1e-9", "--duration", "1e6")
+def test_more_than_1e9_steps_is_bad_input(run_cli):
+    """A run of more than 1e9 steps is bad input naming --duration or --dt.
+    Issue 12 (the reliability round), D5b."""
+    rc, out, err = run_cli("simulate", "fl3", "--dt", "1e-9", "--duration", "1e6")
     line = one_line_error(rc, err, "1e+15 steps", "1e+09")
     assert "--duration" in line or "--dt" in line
 
 
-def test_d05c_row_ceiling():
-    rc, out, err = call("simulate", "fl3", "--duration", "1e7", "--every", "1")
+def test_too_many_recorded_rows_is_bad_input(run_cli):
+    """A run recording too many rows is bad input naming --every, before anything runs.
+    Issue 12 (the reliability round), D5c."""
+    rc, out, err = run_cli("simulate", "fl3", "--duration", "1e7", "--every", "1")
     line = one_line_error(rc, err, "rows")
     assert "--every" in line and out == ""
 
@@ -412,7 +433,9 @@ def test_d05c_row_ceiling():
 
 @pytest.mark.parametrize("allocator", ["pinv", "wpinv", "nullspace", "qp", "rpi", "gait",
                                        "qp-osqp", "user"])
-def test_d06_zero_effectiveness_is_singular_for_every_allocator(allocator):
+def test_zero_effectiveness_is_singular_for_every_allocator(allocator, run_cli):
+    """Zero thrust (omega = 0) stops the run as singular at t = 0 for every allocator, a user's too.
+    Issue 12 (the reliability round), D6."""
     from tiltalloc.alloc import simulate
     from tiltalloc.alloc.allocators import AllocationResult, Allocator
 
@@ -425,15 +448,17 @@ def test_d06_zero_effectiveness_is_singular_for_every_allocator(allocator):
     alloc = Lstsq() if allocator == "user" else allocator
     res = simulate("fl3", alloc, duration=1.0, overrides={"initial.omega": [0.0, 0.0]})
     assert res.status == "singular" and res.stop_time == 0.0
-    rc, out, err = call("simulate", "fl3", "--allocator",
-                        "pinv" if allocator == "user" else allocator, "--set",
-                        "initial.omega=0,0", "--duration", "1", "--no-progress")
+    rc, out, err = run_cli("simulate", "fl3", "--allocator",
+                           "pinv" if allocator == "user" else allocator, "--set",
+                           "initial.omega=0,0", "--duration", "1", "--no-progress")
     assert rc == 1 and "singular" in err
 
 
 # -- 8: the API never silently runs something else ----------------------------------------
 
-def test_d08_wrong_allocator_argument_and_register():
+def test_a_wrong_allocator_argument_or_a_taken_name_is_refused():
+    """simulate refuses a non-allocator; register refuses a taken name unless replace=True.
+    Issue 12 (the reliability round), D8."""
     import tiltalloc
     from tiltalloc.alloc.allocators import Allocator, available_allocators, register, unregister
     from tiltalloc.alloc.allocators.builtin import Pinv
@@ -458,15 +483,18 @@ def test_d08_wrong_allocator_argument_and_register():
 
 # -- 7: non-finite runs -------------------------------------------------------------------
 
-def test_d07_nonfinite_run_writes_no_nan(tmp_path):
+def test_a_nonfinite_run_writes_no_nan(tmp_path, run_cli):
+    """A run whose state overflows stops with status nonfinite, and no NaN reaches stdout,
+    CSV or JSON.
+    Issue 12 (the reliability round), D7."""
     csv_p, json_p = tmp_path / "nf.csv", tmp_path / "nf.json"
-    p = run("simulate", "fl3", "--set", "initial.omega=1e200,1e200", "--duration", "1",
-            "--csv", str(csv_p), "--json", str(json_p), "--no-progress")
-    assert p.returncode == 1
+    rc, out, err = run_cli("simulate", "fl3", "--set", "initial.omega=1e200,1e200", "--duration",
+                           "1", "--csv", str(csv_p), "--json", str(json_p), "--no-progress")
+    assert rc == 1
     # 7c: no nan on stdout, no numpy warning
-    assert "nan" not in p.stdout.lower() and "RuntimeWarning" not in p.stderr
-    assert p.stderr.strip().splitlines()[-1].startswith("tiltalloc: run stopped")
-    assert "non-finite" in p.stderr
+    assert "nan" not in out.lower() and "RuntimeWarning" not in err
+    assert err.strip().splitlines()[-1].startswith("tiltalloc: run stopped")
+    assert "non-finite" in err
     # 7a: every CSV field a finite number; the stop row (if any) has a stopping status
     rows = list(csv.reader(csv_p.open()))
     assert all(math.isfinite(float(v)) for r in rows[1:] for v in r)
@@ -478,7 +506,9 @@ def test_d07_nonfinite_run_writes_no_nan(tmp_path):
     assert d["parameters"]["limits.omega_max"] == "inf"  # unset limits as documented
 
 
-def test_d07_stop_row_is_the_last_finite_state():
+def test_the_stop_row_is_the_last_finite_state():
+    """A run that blows up keeps its rows up to the last finite state.
+    Issue 12 (the reliability round), D7."""
     from tiltalloc.alloc import simulate
     from tiltalloc.alloc.allocators import AllocationResult, Allocator
 
@@ -519,27 +549,34 @@ FL3_MIN = 'base = "fl3"\n'
     (b"[[vehicle]]\nmass = 1\n", "vehicle"),
     (b"x = [1, 'a'\n", "not valid TOML"),
 ])
-def test_d11_d13_bad_scenario_files_are_one_line(tmp_path, content, what):
+def test_a_bad_scenario_file_is_a_one_line_error(tmp_path, content, what, run_cli):
+    """A scenario file that is binary, malformed or misspelt is a one-line error naming the problem.
+    Issue 12 (the reliability round), D11 and D13."""
     f = tmp_path / "s.toml"
     f.write_bytes(content)
-    rc, out, err = call("simulate", str(f), "--duration", "0.05", "--no-progress")
+    rc, out, err = run_cli("simulate", str(f), "--duration", "0.05", "--no-progress")
     one_line_error(rc, err, what)
 
 
-def test_d11_unreadable_and_missing_name(tmp_path):
+def test_an_unreadable_file_is_refused_and_a_missing_name_is_the_stem(tmp_path, run_cli):
+    """A file without a name takes its stem; a directory or an unreadable file cannot be read.
+    Issue 12 (the reliability round), D11."""
     f = tmp_path / "mine.toml"
     f.write_text(FL3_MIN + "[vehicle]\nmass = 2.0\n")
-    rc, out, err = call("simulate", str(f), "--duration", "0.05", "--no-progress")
+    rc, out, err = run_cli("simulate", str(f), "--duration", "0.05", "--no-progress")
     assert rc == 0 and out.startswith("mine + pinv"), err  # the name defaults to the stem
     d = tmp_path / "dir.toml"
     d.mkdir()
-    one_line_error(*call("simulate", str(d))[::2], "cannot read")
+    one_line_error(*run_cli("simulate", str(d))[::2], "cannot read")
     if os.geteuid() != 0:
         f.chmod(0)
-        one_line_error(*call("simulate", str(f))[::2], "cannot read")
+        one_line_error(*run_cli("simulate", str(f))[::2], "cannot read")
 
 
-def test_d13_file_gives_only_what_differs_and_show_round_trips(tmp_path):
+def test_a_scenario_file_gives_only_what_differs_and_show_round_trips(tmp_path, run_cli):
+    """A file overrides only what it names, and `scenarios --show` writes a file that loads
+    back the same.
+    Issue 12 (the reliability round), D13."""
     from tiltalloc.alloc import load_scenario
 
     f = tmp_path / "heavy.toml"
@@ -549,7 +586,7 @@ def test_d13_file_gives_only_what_differs_and_show_round_trips(tmp_path):
     from tiltalloc.alloc.scenario import builtin_scenarios
 
     for name in [*builtin_scenarios(), str(f)]:
-        rc, out, err = call("scenarios", "--show", name)
+        rc, out, err = run_cli("scenarios", "--show", name)
         assert rc == 0, err
         g = tmp_path / "shown.toml"
         g.write_text(out)
@@ -557,27 +594,34 @@ def test_d13_file_gives_only_what_differs_and_show_round_trips(tmp_path):
         assert back.data == load_scenario(name).data
 
 
-def test_d14a_nan_is_named():
-    rc, out, err = call("simulate", "fl3", "--set", "initial.omega=nan,nan")
+def test_a_nan_input_is_named(run_cli):
+    """A NaN input is named as not finite. Issue 12 (the reliability round), D14a."""
+    rc, out, err = run_cli("simulate", "fl3", "--set", "initial.omega=nan,nan")
     one_line_error(rc, err, "nan", "finite")
 
 
-def test_d14b_theta_bound_is_shown_exactly():
-    rc, out, err = call("simulate", "fl3", "--set", "vehicle.theta=1.5708")
+def test_the_theta_bound_is_shown_exactly(run_cli):
+    """The bound on vehicle.theta is shown to full precision, and a value just below it runs.
+    Issue 12 (the reliability round), D14b."""
+    rc, out, err = run_cli("simulate", "fl3", "--set", "vehicle.theta=1.5708")
     line = one_line_error(rc, err, "vehicle.theta")
     assert "<= 1.5708" not in line and "1.5707963" in line
-    rc, out, err = call("simulate", "fl3", "--set", "vehicle.theta=1.5707", "--duration",
-                        "0.02", "--no-progress")
+    rc, out, err = run_cli("simulate", "fl3", "--set", "vehicle.theta=1.5707", "--duration",
+                           "0.02", "--no-progress")
     assert rc in (0, 1) and "Traceback" not in err
 
 
-def test_d14c_missing_toml_file_says_so(tmp_path):
-    rc, out, err = call("simulate", str(tmp_path / "nope.toml"))
+def test_a_missing_toml_file_says_it_does_not_exist(tmp_path, run_cli):
+    """A missing .toml file is reported as missing, not as an unknown scenario.
+    Issue 12 (the reliability round), D14c."""
+    rc, out, err = run_cli("simulate", str(tmp_path / "nope.toml"))
     line = one_line_error(rc, err, "does not exist")
     assert "unknown scenario" not in line
 
 
-def test_d14d_analyze_failure_says_why(monkeypatch):
+def test_an_analyze_failure_says_why(monkeypatch, run_cli):
+    """An analysis that fails says which one and why, exit status 1.
+    Issue 12 (the reliability round), D14d."""
     from tiltalloc.alloc.errors import SimulationError
     from tiltalloc.analysis import cli as acli
 
@@ -587,7 +631,7 @@ def test_d14d_analyze_failure_says_why(monkeypatch):
 
     monkeypatch.setattr(acli, "analyze", fake)
     monkeypatch.setattr(acli, "format_summary", lambda r: "summary")
-    rc, out, err = call("analyze", "fl3")
+    rc, out, err = run_cli("analyze", "fl3")
     one_line_error(rc, err, "drift", "singular", status=1)
 
 
@@ -598,7 +642,10 @@ def test_d14d_analyze_failure_says_why(monkeypatch):
     (lambda p: __import__("tiltalloc").AllocationResult(np.full(p.n, np.nan), 0), "finite"),
     (lambda p: 1 / 0, "ZeroDivisionError"),
 ])
-def test_d14e_bad_allocator_result_is_a_fallback_naming_the_method(bad, what):
+def test_a_bad_allocator_result_is_a_fallback_naming_the_method(bad, what):
+    """An allocator returning None, a bad status, a wrong shape, NaN or raising is named in
+    the fallback message.
+    Issue 12 (the reliability round), D14e."""
     from tiltalloc.alloc import simulate
     from tiltalloc.alloc.allocators import Allocator
 
@@ -618,32 +665,40 @@ def test_d14e_bad_allocator_result_is_a_fallback_naming_the_method(bad, what):
     assert res.status in ("ok", "singular")
 
 
-def test_d14f_allocator_name_is_not_a_number():
-    rc, out, err = call("scenarios")
+def test_scenarios_does_not_call_allocator_name_a_number(run_cli):
+    """`scenarios` does not list allocator.name as a number.
+    Issue 12 (the reliability round), D14f."""
+    rc, out, err = run_cli("scenarios")
     line = next(ln for ln in out.splitlines() if "allocator.name" in ln)
     assert "a number" not in line
 
 
-def test_d14g_long_values_are_not_echoed_whole():
+def test_long_values_are_not_echoed_whole(run_cli):
+    """A 100 000-character value is not echoed whole in the error line.
+    Issue 12 (the reliability round), D14g."""
     big = "9" * 100_000 + "x"
     for args in (["--set", f"vehicle.mass={big}"], ["--allocator", big],
                  ["--set", f"allocator.name={big}"], ["--set", f"{big}=1"]):
-        rc, out, err = call("simulate", "fl3", *args)
+        rc, out, err = run_cli("simulate", "fl3", *args)
         line = one_line_error(rc, err)
         assert len(line) < 2000
 
 
-def test_d14h_every_zero_is_automatic():
-    rc, out, err = call("simulate", "fl3", "--every", "0", "--duration", "0.5", "--no-progress")
+def test_every_zero_means_automatic(run_cli):
+    """`--every 0` and `sim.every=0` both mean the automatic recording interval.
+    Issue 12 (the reliability round), D14h."""
+    rc, out, err = run_cli("simulate", "fl3", "--every", "0", "--duration", "0.5", "--no-progress")
     assert rc == 0, err
-    rc2, out2, _ = call("simulate", "fl3", "--set", "sim.every=0", "--duration", "0.5",
-                        "--no-progress")
+    rc2, out2, _ = run_cli("simulate", "fl3", "--set", "sim.every=0", "--duration", "0.5",
+                           "--no-progress")
     assert rc2 == 0 and out.splitlines()[1] == out2.splitlines()[1]
 
 
-def test_d14i_python_loop_speed_is_not_zero():
-    rc, out, err = call("simulate", "fl3", "--allocator", "qp-osqp", "--duration", "0.2",
-                        "--no-progress")
+def test_the_python_loop_speed_is_not_shown_as_zero(run_cli):
+    """The speed of a slow Python-loop run is not printed as 0.00 M steps/s.
+    Issue 12 (the reliability round), D14i."""
+    rc, out, err = run_cli("simulate", "fl3", "--allocator", "qp-osqp", "--duration", "0.2",
+                           "--no-progress")
     assert rc == 0, err
     assert "0.00 M steps/s" not in out and "steps/s" in out
 
@@ -651,9 +706,11 @@ def test_d14i_python_loop_speed_is_not_zero():
 # -- 12: other tracebacks -----------------------------------------------------------------
 
 @pytest.mark.slow
-def test_d12a_empty_source_date_epoch(tmp_path):
+def test_an_empty_source_date_epoch_means_unset(tmp_path):
     """An empty SOURCE_DATE_EPOCH means unset (numpy.f2py, imported on the way, died on
-    int(''))."""
+    int('')).
+
+    Issue 12 (the reliability round), D12a."""
     out = tmp_path / "r.pdf"
     p = run("report", "--quick", "--out", str(out), env={**ENV, "SOURCE_DATE_EPOCH": ""},
             timeout=900)
@@ -663,7 +720,9 @@ def test_d12a_empty_source_date_epoch(tmp_path):
     one_line_error(p.returncode, p.stderr, "SOURCE_DATE_EPOCH")
 
 
-def test_d12b_broken_pipe_is_quiet():
+def test_a_broken_pipe_is_quiet():
+    """A reader that closes the pipe early gets no traceback and no BrokenPipeError.
+    Issue 12 (the reliability round), D12b."""
     for args in (["scenarios"], ["simulate", "fl3", "--duration", "1", "--csv", "-"]):
         p = subprocess.Popen([sys.executable, "-m", "tiltalloc", *args], env=ENV, cwd=REPO,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -676,21 +735,22 @@ def test_d12b_broken_pipe_is_quiet():
 
 # -- stdout, quiet, progress ----------------------------------------------------------------
 
-def test_dash_means_stdout_and_summary_goes_to_stderr():
-    p = run("simulate", "fl3", "--duration", "1", "--csv", "-")
-    assert p.returncode == 0
-    rows = list(csv.reader(io.StringIO(p.stdout)))
+def test_dash_means_stdout_and_summary_goes_to_stderr(run_cli):
+    rc, out, err = run_cli("simulate", "fl3", "--duration", "1", "--csv", "-")
+    assert rc == 0
+    rows = list(csv.reader(io.StringIO(out)))
     assert rows[0][0] == "t" and len(rows) == 102
-    assert "fl3 + pinv" in p.stderr
-    p = run("simulate", "fl3", "--duration", "1", "--json", "-")
-    assert json.loads(p.stdout)["summary"]["status"] == "ok"
+    assert "fl3 + pinv" in err
+    rc, out, err = run_cli("simulate", "fl3", "--duration", "1", "--json", "-")
+    assert json.loads(out)["summary"]["status"] == "ok"
 
 
-def test_quiet_prints_only_errors():
-    p = run("simulate", "fl3", "--duration", "0.5", "--quiet")
-    assert p.returncode == 0 and p.stdout == "" and p.stderr == ""
-    p = run("simulate", "fl3", "--duration", "0.5", "--quiet", "--set", "initial.omega=0,0")
-    assert p.returncode == 1 and p.stdout == "" and "singular" in p.stderr
+def test_quiet_prints_only_errors(run_cli):
+    rc, out, err = run_cli("simulate", "fl3", "--duration", "0.5", "--quiet")
+    assert rc == 0 and out == "" and err == ""
+    rc, out, err = run_cli("simulate", "fl3", "--duration", "0.5", "--quiet", "--set",
+                           "initial.omega=0,0")
+    assert rc == 1 and out == "" and "singular" in err
 
 
 # -- hypothesis: the --set grammar and random TOML documents --------------------------------
@@ -726,11 +786,11 @@ def _allowed(rc, err):
 
 @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
 @given(st.lists(_assignment, min_size=1, max_size=4))
-def test_hypothesis_set_grammar(assignments):
+def test_hypothesis_set_grammar(run_cli, assignments):
     args = ["simulate", "fl3", "--no-progress", "--quiet"]
     for a in assignments:
         args += ["--set", a]
-    rc, out, err = call(*args, "--duration", "0.03", "--dt", "0.01")
+    rc, out, err = run_cli(*args, "--duration", "0.03", "--dt", "0.01")
     _allowed(rc, err)
 
 
@@ -767,13 +827,13 @@ def _toml_documents(draw):
 
 @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
 @given(_toml_documents())
-def test_hypothesis_random_toml_documents(text):
+def test_hypothesis_random_toml_documents(run_cli, text):
     d = Path(tempfile.mkdtemp(prefix="tiltalloc-hyp-"))
     try:
         f = d / "s.toml"
         f.write_text(text, encoding="utf-8", errors="surrogatepass")
-        rc, out, err = call("simulate", str(f), "--no-progress", "--quiet", "--duration",
-                            "0.03", "--dt", "0.01")
+        rc, out, err = run_cli("simulate", str(f), "--no-progress", "--quiet", "--duration",
+                               "0.03", "--dt", "0.01")
         _allowed(rc, err)
     finally:
         shutil.rmtree(d, ignore_errors=True)

@@ -18,6 +18,10 @@ from tiltalloc.reports import report as R
 from tiltalloc.reports import tasks as RT
 from tiltalloc.reports import typeset as TS
 
+# the module-scoped fixture `quick_pair` is computed once per xdist worker: the module's tests
+# run on one worker (conftest turns -n's scheduling into --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("test_report")
+
 EPOCH = "1700000000"  # 2023-11-14 22:13:20 UTC
 A4 = (595.28, 841.89)  # points
 

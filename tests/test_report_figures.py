@@ -10,6 +10,10 @@ from tiltalloc.reports import figures as F
 from tiltalloc.reports import layout as LY
 from tiltalloc.reports import pages as PG
 
+# the module-scoped fixture `results` is computed once per xdist worker: the module's tests
+# run on one worker (conftest turns -n's scheduling into --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("test_report_figures")
+
 
 def _report_results():
     """The result objects of the quick report's analysis and sweep pages."""

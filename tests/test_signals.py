@@ -21,8 +21,11 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(),
-                                reason="reads a process's CPU time and children in /proc")
+pytestmark = [pytest.mark.skipif(not Path("/proc/self/stat").exists(),
+                                 reason="reads a process's CPU time and children in /proc"),
+              # one at a time on one xdist worker (with test_reliability's signal tests):
+              # two measured commands beside each other would each be the other's load
+              pytest.mark.xdist_group("signals")]
 
 #: the budget from the signal to the command's exit and its process group's end [s]
 BUDGET = 2.0

@@ -10,6 +10,10 @@ from tiltalloc.alloc import load_scenario, simulate
 from tiltalloc.analysis import metrics as M
 from tiltalloc.analysis import studies as T
 
+# the module-scoped fixture `gait` is computed once per xdist worker: the module's tests
+# run on one worker (conftest turns -n's scheduling into --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("test_studies")
+
 
 def _ise(res) -> float:
     # Simpson's rule on the recorded rows: a different quadrature than the metric's

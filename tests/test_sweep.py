@@ -155,7 +155,9 @@ def _check_complete(out: Path, n_runs: int) -> None:
     assert len(combos) == n_runs
 
 
-def test_resume_after_sigkill(tmp_path):
+def test_resume_after_sigkill(tmp_path, run_cli):
+    """A sweep killed by SIGKILL (a process of its own) resumes, here through ``main()``, and
+    writes every run once."""
     spec = tmp_path / "long.toml"
     spec.write_text(LONG)
     out = tmp_path / "out"
@@ -171,16 +173,14 @@ def test_resume_after_sigkill(tmp_path):
     k = len(list(out.glob("part-*.parquet")))
     assert 3 <= k < 20
     (out / ".part-x.tmp").write_bytes(b"half a file")  # what a kill mid-write leaves
-    r = subprocess.run(cmd + ["--scheduler", "inprocess", "--resume"], env=ENV,
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert f"40 of 40 runs written ({40 - 2 * k} new" in r.stdout
+    rc, stdout, stderr = run_cli(*cmd[3:], "--scheduler", "inprocess", "--resume")
+    assert rc == 0, stderr
+    assert f"40 of 40 runs written ({40 - 2 * k} new" in stdout
     assert not list(out.glob(".part-*"))
     _check_complete(out, 40)
     # once complete, resuming again runs nothing
-    r = subprocess.run(cmd + ["--resume"], env=ENV, capture_output=True, text=True,
-                       timeout=60)
-    assert r.returncode == 0 and "(0 new" in r.stdout
+    rc, stdout, _ = run_cli(*cmd[3:], "--resume")
+    assert rc == 0 and "(0 new" in stdout
     _check_complete(out, 40)
 
 

@@ -29,6 +29,10 @@ from tiltalloc.testing import (
     random_starts,
 )
 
+# the module-scoped fixture `certified_gait` is computed once per xdist worker: the module's tests
+# run on one worker (conftest turns -n's scheduling into --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("test_testing")
+
 
 class NanAfter(Allocator):
     """pinv that returns NaN from t = 1 s on: the loop must stop there, not integrate NaN."""
