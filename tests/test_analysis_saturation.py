@@ -94,6 +94,7 @@ def test_gait_model_is_the_loop():
     assert n_clipped > 5
 
 
+@pytest.mark.slow  # a sampled certificate and its verification: about 20 s under load
 def test_gait_roa_certificate_and_its_verification():
     sa = saturation_analysis("gait", None, n_samples=200, seed=0)
     assert sa.applicable and sa.exact
@@ -158,6 +159,7 @@ def test_fl3_qp_saturation():
     assert sa.verified_fraction == 1.0
 
 
+@pytest.mark.slow  # a sampled certificate: about 200 s under load
 def test_fl4_certificate_needs_the_split_held():
     """The FL4 model assumes the split holds during the transient.
 

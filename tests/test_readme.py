@@ -40,7 +40,13 @@ def test_examples_are_found():
     assert all(e.expected for e in EXAMPLES)  # each shows its output
 
 
-@pytest.mark.parametrize("ex", EXAMPLES, ids=[f"README.md:{e.line}" for e in EXAMPLES])
+# the quick report (22 pages): the longest example by far, 54 s measured under load
+_SLOW_EXAMPLES = ("report",)
+
+
+@pytest.mark.parametrize("ex", [
+    pytest.param(e, marks=[pytest.mark.slow] if e.args()[0] in _SLOW_EXAMPLES else [])
+    for e in EXAMPLES], ids=[f"README.md:{e.line}" for e in EXAMPLES])
 def test_readme_example_prints_what_the_readme_shows(ex, tmp_path, monkeypatch, run_cli):
     """In this process, through ``main()``, in an empty directory with the examples'
     environment (``readme_examples.run`` starts a process, for the maintainer's script)."""

@@ -215,6 +215,7 @@ def dask_cluster(tmp_path):
             _kill_group(p)
 
 
+@pytest.mark.slow  # a scheduler, two workers and a 1500-s sweep: 30-40 s
 def test_real_cluster_survives_a_killed_worker(dask_cluster, tmp_path):
     addr, procs = dask_cluster
     spec = tmp_path / "long.toml"
