@@ -59,15 +59,25 @@ def pytest_addhooks(pluginmanager):
 
 
 def pytest_configure(config):
-    """Compile (or load) every built-in loop's kernels once, in parallel processes, before
-    any test runs: in the xdist controller before it starts the workers, which then load
-    them from numba's disk cache instead of each compiling the same kernels (cold, the six
-    took 140 s of wall time in two processes on the loaded 2-core machine), or in the only
-    process without xdist.
-    Not for ``--collect-only`` (nothing runs), nor in a worker (``workerinput``)."""
-    if hasattr(config, "workerinput") or config.option.collectonly:
+    """Under xdist (``-n``), in the controller before it starts the workers: compile (or
+    load) every built-in loop's kernels once, in parallel processes, so that the workers
+    load them from numba's disk cache instead of each compiling the same kernels (cold, the
+    six took 140 s of wall time in two processes on the loaded 2-core machine).  Without
+    xdist one process compiles what its tests need, when they need it: a run of one file,
+    or the packaging tests' runs in fresh installs, compile nothing more.  Never for
+    ``--collect-only`` (nothing runs), nor in a worker (``workerinput``)."""
+    if hasattr(config, "workerinput"):
+        # a worker parses only the command line (``-n``), not the scheduling chosen below:
+        # it sends its tests' groups when the controller says it schedules by group
+        if config.workerinput.get("tiltalloc_loadgroup"):
+            config.option.loadgroup = True
         return
-    if getattr(config.option, "dist", "no") == "load":
+    if config.option.collectonly:
+        return
+    dist = getattr(config.option, "dist", "no")  # "no": xdist absent, or not distributing
+    if dist == "no":
+        return
+    if dist == "load":
         # -n's default scheduling, made group-aware: tests marked xdist_group (the signal
         # tests, modules sharing an expensive module-scoped fixture) run on one worker,
         # the rest are balanced test by test as before
@@ -78,6 +88,12 @@ def pytest_configure(config):
     # a kernel that does not compile fails the tests that use it, each saying why
     with contextlib.suppress(Exception):
         warm_kernels([load_scenario(n) for n in WARM_SCENARIOS], closed_loop=True)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):
+    """xdist's controller, per worker: tell it whether tests are scheduled by group."""
+    node.workerinput["tiltalloc_loadgroup"] = node.config.getvalue("dist") == "loadgroup"
 
 
 @pytest.fixture
