@@ -5,6 +5,8 @@ runs it with the properties its class claims (``honours_limits``, ``holds_split`
 external backend runs in the Python loop, so it gets fewer random starts.
 """
 
+import pytest
+
 from tiltalloc.testing import conformance
 
 TestPinv = conformance("pinv")
@@ -13,4 +15,5 @@ TestRpi = conformance("rpi")
 TestNullSpace = conformance("nullspace")
 TestQP = conformance("qp")
 TestGait = conformance("gait")
-TestQPDaqp = conformance("qp-daqp", starts=2)
+# slow: the external backend steps in the Python loop (its battery took ~150 s under load)
+TestQPDaqp = pytest.mark.slow(conformance("qp-daqp", starts=2))

@@ -108,6 +108,7 @@ def _junit(path: Path) -> dict[str, dict[str, _Case]]:
     return out
 
 
+@pytest.mark.slow  # the battery against each broken allocator in new sessions: 160 s under load
 def test_each_broken_allocator_fails_exactly_the_check_it_breaks(pytester):
     pytester.makepyfile(broken=BROKEN)
     # two random starts per loop: enough to see the checks pass or fail, and quicker
@@ -215,6 +216,7 @@ def _collect(*args) -> list[str]:
     return [line for line in out.stdout.splitlines() if "::" in line]
 
 
+@pytest.mark.slow  # two collections of the whole suite in new processes: 30 s under load
 def test_the_project_collects_the_same_tests_plus_the_battery():
     plain = _collect("-p", "no:tiltalloc.pytest_plugin")
     with_plugin = _collect()
@@ -274,6 +276,7 @@ def test_the_fixtures(pytester):
     pytester.runpytest_subprocess(*PLUGIN).assert_outcomes(passed=5)
 
 
+@pytest.mark.slow  # the example's whole battery in a new session: 86 s under load
 def test_the_example_passes_as_ci_runs_it(pytester):
     """examples/my_allocator in place: a correct user allocator passes every check it is
     given -- the whole battery, with both claims -- and the example's own fixture tests."""
