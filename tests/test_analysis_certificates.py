@@ -46,6 +46,7 @@ _PREF = {"allocator.use_preference": True}
 @pytest.mark.parametrize("scenario,allocator,ov", [
     ("fl3", "nullspace", None), ("fl3", "gait", None), ("fl3", "qp", _PREF),
     ("fl4", "nullspace", None), ("fl4", "gait", None), ("fl4", "qp", _PREF)])
+@pytest.mark.slow  # 500 sampled starts per region: 7-95 s each under load
 def test_each_verified_region_holds_on_500_samples_after_its_shrink(scenario, allocator, ov):
     sc = resolve_scenario(scenario, allocator, ov)
     sa = saturation_analysis(sc, None, n_samples=10, seed=0, n_directions=1)

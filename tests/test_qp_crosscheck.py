@@ -141,6 +141,7 @@ def _report_max_deviations():
         print("counts:", ", ".join(f"{k} {v}" for k, v in sorted(_COUNT.items())))
 
 
+@pytest.mark.slow  # hundreds of random problems: 12-32 s under load
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_qp_matches_osqp_daqp_and_kkt(case):
@@ -226,6 +227,7 @@ def test_qp_worse_conditioned(case):
     assert d <= AGREE_TOL
 
 
+@pytest.mark.slow  # hundreds of random problems: 12-32 s under load
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_qp_matches_cvxpy(case):
@@ -238,6 +240,7 @@ def test_qp_matches_cvxpy(case):
     assert d <= AGREE_TOL
 
 
+@pytest.mark.slow  # hundreds of random problems: 12-32 s under load
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_references_satisfy_kkt(case):

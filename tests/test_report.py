@@ -54,6 +54,7 @@ def _outline(reader):
     return top, children
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 def test_every_page_is_a4_and_the_outline_has_one_entry_per_section(quick_pair):
     info, a, _, rc = quick_pair
     assert rc == 0 and a.is_file()
@@ -79,6 +80,7 @@ def test_every_page_is_a4_and_the_outline_has_one_entry_per_section(quick_pair):
     assert reader.metadata.creation_date.year == 2023  # from SOURCE_DATE_EPOCH
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 def test_paper_figures_are_named_in_the_captions(quick_pair):
     _, a, _, _ = quick_pair
     text = " ".join(p.extract_text() for p in pypdf.PdfReader(a).pages)
@@ -99,6 +101,7 @@ def _ulp(cell: str) -> float:
     return 10.0 ** (exp - dec)
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 @pytest.mark.parametrize("key", ["fl3-10", "fl4-long"])
 def test_table_text_holds_the_numbers_of_its_json(quick_pair, key):
     """The table's rows, read back from the PDF's text, are the run's metrics (to_dict, the
@@ -133,6 +136,7 @@ def test_table_text_holds_the_numbers_of_its_json(quick_pair, key):
     assert checked >= 3 * len(numeric)
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 def test_analysis_pages_print_what_analyze_prints(quick_pair):
     """The real loop's margins, the sampled-data and motor-lag predictions and the
     certificate are on the analysis pages, as numbers of the analysis's own JSON."""
@@ -147,6 +151,7 @@ def test_analysis_pages_print_what_analyze_prints(quick_pair):
     assert sat["certificate"]["status"].upper() in text
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 def test_tables_have_units_and_no_wall_clock(quick_pair):
     info = quick_pair[0]
     cols = PG.comparison_columns()
@@ -156,6 +161,7 @@ def test_tables_have_units_and_no_wall_clock(quick_pair):
     assert "speed" not in info.tables  # deterministic build: no measurement at all
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 def test_runs_and_verdicts(quick_pair):
     info = quick_pair[0]
     assert set(info.outcomes) == {"fl3-10", "fl3-long", "gait-10", "fl4-10", "fl4-long",
@@ -177,6 +183,7 @@ def test_runs_and_verdicts(quick_pair):
     assert by["fl4-long"]["pinv, clamp"].verdict != "diverges"
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 def test_fl4_thrust_panel_is_zero_after_the_crossing_under_clip(quick_pair):
     """Fig. 25's row plots the thrust the clip plant gives: zero while omega < 0, where
     omega^2 of the controller's omega climbs back."""
@@ -209,6 +216,7 @@ def test_fl4_thrust_panel_is_zero_after_the_crossing_under_clip(quick_pair):
     assert d["saturation"] == "clamp" and np.all(d["F2"] >= 0)
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 def test_direction_panel_shows_a_difference(quick_pair):
     """Fig. 15 (end window of the long FL3 run): the mid line of pinv sits visibly off the
     direction to the centre, that of nullspace on it."""
@@ -243,6 +251,7 @@ def test_direction_panel_wraps_a_whole_turn_and_breaks_the_line_there():
     assert np.array_equal(d["t"][ok], res["t"])
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 def test_findings_are_generated_from_numbers(quick_pair):
     info = quick_pair[0]
     p = next(o.metrics for o in info.outcomes["fl3-long"] if o.metrics.allocator == "pinv")
@@ -254,6 +263,7 @@ def test_findings_are_generated_from_numbers(quick_pair):
     assert any("no drift" in s for s in again) and not any("drifted" in s for s in again)
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 def test_deterministic(quick_pair):
     _, a, b, _ = quick_pair
     assert a.read_bytes() == b.read_bytes()

@@ -63,6 +63,7 @@ def _misplaced(fig) -> list[str]:
     return bad
 
 
+@pytest.mark.slow  # results: every analysis behind the report's figures, 23 s under load
 def test_every_label_of_every_analysis_figure_fits(results):
     assert len(results) >= 8  # the analysis pages and the sweep studies
     bad = {k: _misplaced(F.analysis_figure(res)) for k, res in results.items()}
@@ -70,6 +71,7 @@ def test_every_label_of_every_analysis_figure_fits(results):
     assert not bad, bad
 
 
+@pytest.mark.slow  # results: every analysis behind the report's figures, 23 s under load
 def test_the_check_sees_a_label_pushed_out(results, monkeypatch):
     """The check can fail: with no room for the labels (y labels off the figure's left edge
     and into the left panel) it reports both."""
