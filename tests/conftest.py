@@ -13,6 +13,7 @@ still disables it).  Child processes get ``PYTHONSAFEPATH=1``: a
 either.
 """
 
+import contextlib
 import os
 import shlex
 import sys
@@ -20,6 +21,7 @@ from importlib.util import find_spec
 from pathlib import Path
 
 import matplotlib
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = "tiltalloc.pytest_plugin"
@@ -34,6 +36,9 @@ matplotlib.use("Agg")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 pytest_plugins = ["pytester"]
+
+#: one built-in scenario per loop: what the session warm-up compiles
+WARM_SCENARIOS = ("fl3", "gait", "fl4")
 
 
 def _blocked_by_the_user(config) -> bool:
@@ -51,3 +56,62 @@ def pytest_addhooks(pluginmanager):
     if not _blocked_by_the_user(pluginmanager.get_plugin("pytestconfig")):
         pluginmanager.unblock(PLUGIN)
         pluginmanager.import_plugin(PLUGIN)
+
+
+def pytest_configure(config):
+    """Under xdist (``-n``), in the controller before it starts the workers: compile (or
+    load) every built-in loop's kernels once, in parallel processes, so that the workers
+    load them from numba's disk cache instead of each compiling the same kernels (cold, the
+    six took 140 s of wall time in two processes on the loaded 2-core machine).  Without
+    xdist one process compiles what its tests need, when they need it: a run of one file,
+    or the packaging tests' runs in fresh installs, compile nothing more.  Never for
+    ``--collect-only`` (nothing runs), nor in a worker (``workerinput``)."""
+    if hasattr(config, "workerinput"):
+        # a worker parses only the command line (``-n``), not the scheduling chosen below:
+        # it sends its tests' groups when the controller says it schedules by group
+        if config.workerinput.get("tiltalloc_loadgroup"):
+            config.option.loadgroup = True
+        return
+    if config.option.collectonly:
+        return
+    dist = getattr(config.option, "dist", "no")  # "no": xdist absent, or not distributing
+    if dist == "no":
+        return
+    if dist == "load":
+        # -n's default scheduling, made group-aware: tests marked xdist_group (the signal
+        # tests, modules sharing an expensive module-scoped fixture) run on one worker,
+        # the rest are balanced test by test as before
+        config.option.dist = "loadgroup"
+    from tiltalloc.alloc import load_scenario
+    from tiltalloc.alloc.simulator import warm_kernels
+
+    # a kernel that does not compile fails the tests that use it, each saying why
+    with contextlib.suppress(Exception):
+        warm_kernels([load_scenario(n) for n in WARM_SCENARIOS], closed_loop=True)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):
+    """xdist's controller, per worker: tell it whether tests are scheduled by group."""
+    node.workerinput["tiltalloc_loadgroup"] = node.config.getvalue("dist") == "loadgroup"
+
+
+@pytest.fixture
+def run_cli(capsys):
+    """``run_cli(*args)`` runs ``tiltalloc.cli.main(args)`` in this process and returns
+    ``(exit status, stdout, stderr)``: the CLI without a new interpreter (each re-imports
+    numba and the kernels, 2-3 s).  argparse's ``SystemExit`` becomes its status; any other
+    exception (a traceback) fails the test.  Tests of signals, imports, start-up and process
+    exit start a process instead."""
+    from tiltalloc.cli import main
+
+    def run(*args) -> tuple[int, str, str]:
+        capsys.readouterr()  # what the test printed before is not the command's
+        try:
+            rc = main([str(a) for a in args])
+        except SystemExit as exc:  # argparse: --help, a usage error
+            rc = 0 if exc.code is None else exc.code
+        out, err = capsys.readouterr()
+        return rc, out, err
+
+    return run

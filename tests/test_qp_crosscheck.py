@@ -31,6 +31,10 @@ from tiltalloc.alloc.allocators.base import (
 from tiltalloc.alloc.errors import UnknownAllocatorError
 from tiltalloc.alloc.loops import dispatch as D
 
+# the module-scoped fixture `fl3_run` is computed once per xdist worker: the module's tests
+# run on one worker (conftest turns -n's scheduling into --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("test_qp_crosscheck")
+
 WEAK = ("qp-highs", "qp-scs")  # registered backends that reach ~1e-5 at best: not references
 AGREE_TOL = 1e-6   # |u - u_ref| <= AGREE_TOL (1 + |u_ref|), per component
 KKT_TOL = 1e-9     # see kkt_error
@@ -137,6 +141,7 @@ def _report_max_deviations():
         print("counts:", ", ".join(f"{k} {v}" for k, v in sorted(_COUNT.items())))
 
 
+@pytest.mark.slow  # hundreds of random problems: 12-32 s under load
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_qp_matches_osqp_daqp_and_kkt(case):
@@ -222,6 +227,7 @@ def test_qp_worse_conditioned(case):
     assert d <= AGREE_TOL
 
 
+@pytest.mark.slow  # hundreds of random problems: 12-32 s under load
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_qp_matches_cvxpy(case):
@@ -234,6 +240,7 @@ def test_qp_matches_cvxpy(case):
     assert d <= AGREE_TOL
 
 
+@pytest.mark.slow  # hundreds of random problems: 12-32 s under load
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_references_satisfy_kkt(case):

@@ -10,6 +10,10 @@ from tiltalloc.reports import figures as F
 from tiltalloc.reports import layout as LY
 from tiltalloc.reports import pages as PG
 
+# the module-scoped fixture `results` is computed once per xdist worker: the module's tests
+# run on one worker (conftest turns -n's scheduling into --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("test_report_figures")
+
 
 def _report_results():
     """The result objects of the quick report's analysis and sweep pages."""
@@ -59,6 +63,7 @@ def _misplaced(fig) -> list[str]:
     return bad
 
 
+@pytest.mark.slow  # results: every analysis behind the report's figures, 23 s under load
 def test_every_label_of_every_analysis_figure_fits(results):
     assert len(results) >= 8  # the analysis pages and the sweep studies
     bad = {k: _misplaced(F.analysis_figure(res)) for k, res in results.items()}
@@ -66,6 +71,7 @@ def test_every_label_of_every_analysis_figure_fits(results):
     assert not bad, bad
 
 
+@pytest.mark.slow  # results: every analysis behind the report's figures, 23 s under load
 def test_the_check_sees_a_label_pushed_out(results, monkeypatch):
     """The check can fail: with no room for the labels (y labels off the figure's left edge
     and into the left panel) it reports both."""
