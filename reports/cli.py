@@ -8,6 +8,8 @@ import sys
 from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.io import check_output_path as _check_writable
 
+from .dates import source_date
+
 __all__ = ["run_cli"]
 
 
@@ -23,17 +25,19 @@ def run_cli(args) -> int:
     -------
     int
     """
-    from .report import build_report, source_date  # deferred: numba, the whole toolkit
+    if os.environ.get("SOURCE_DATE_EPOCH") == "":
+        # empty means unset (as most tools read it)
+        del os.environ["SOURCE_DATE_EPOCH"]
+    # a bad SOURCE_DATE_EPOCH fails here, before the report's imports: they reach
+    # numpy.f2py, which dies on it at import
+    source_date()
+    from .report import build_report  # deferred: numba, the whole toolkit
 
     out = args.out
     if os.path.isdir(out):
         raise ConfigError(f"cannot write {out}: it is a directory; give a file name "
                           "such as report.pdf")
     _check_writable(out)
-    if os.environ.get("SOURCE_DATE_EPOCH") == "":
-        # empty means unset (as most tools read it); the PDF writer would choke on it
-        del os.environ["SOURCE_DATE_EPOCH"]
-    source_date()  # a bad SOURCE_DATE_EPOCH fails here, before any simulation
     quiet = getattr(args, "quiet", False)
     build_report(out, quick=bool(args.quick),
                  progress=not getattr(args, "no_progress", False) and not quiet

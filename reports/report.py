@@ -43,6 +43,7 @@ from tiltalloc.alloc.scenario import SCENARIO_KEYS, load_scenario
 from tiltalloc.analysis.compare import RunOutcome
 
 from . import typeset as TS
+from .dates import source_date
 from .figures import font_paths
 from .pages import (
     PLOT_ROWS,
@@ -89,18 +90,6 @@ class ReportInfo:
 
 
 # --- provenance ---------------------------------------------------------------------------
-
-def source_date() -> tuple[_dt.datetime, bool]:
-    """The report's date and whether it came from ``SOURCE_DATE_EPOCH``."""
-    sde = os.environ.get("SOURCE_DATE_EPOCH")
-    if sde:
-        try:
-            return _dt.datetime.fromtimestamp(int(sde), _dt.UTC), True
-        except (ValueError, OverflowError, OSError):
-            raise ConfigError(f"SOURCE_DATE_EPOCH={sde!r} is not a Unix time in seconds"
-                              ) from None
-    return _dt.datetime.now(_dt.UTC).replace(microsecond=0), False
-
 
 def git_describe() -> str:
     """Commit of the tiltalloc source tree (``unknown`` outside a git checkout).
