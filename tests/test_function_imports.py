@@ -23,11 +23,7 @@ import sys
 import tokenize
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-#: source folder -> the package it installs as
-PACKAGES = {"tiltalloc": "tiltalloc", "alloc": "tiltalloc.alloc",
-            "analysis": "tiltalloc.analysis", "reports": "tiltalloc.reports"}
+from source_tree import PACKAGES, ROOT, is_type_checking, module_files  # tests/ is on sys.path
 
 #: the libraries slow enough to import that a function may defer them
 HEAVY = frozenset({"numba", "control", "matplotlib", "dask", "distributed", "cvxpy", "pyarrow",
@@ -47,21 +43,6 @@ ENTRY_POINTS = {"tiltalloc/cli.py": DEFERRABLE | {"numpy"}}
 EXEMPT: tuple[str, ...] = ()
 
 
-def module_files(root: Path = ROOT) -> dict[str, Path]:
-    """Installed module name -> source file, for every module of the toolkit."""
-    out: dict[str, Path] = {}
-    for folder, pkg in PACKAGES.items():
-        for path in sorted((root / folder).rglob("*.py")):
-            rel = path.relative_to(root / folder).with_suffix("").parts
-            if rel[-1] == "__init__":
-                rel = rel[:-1]
-            out[".".join((pkg, *rel))] = path
-    return out
-
-
-def _is_type_checking(test: ast.expr) -> bool:
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
 
 
 def _imports(tree: ast.AST) -> list[tuple[ast.Import | ast.ImportFrom, bool]]:
@@ -71,7 +52,7 @@ def _imports(tree: ast.AST) -> list[tuple[ast.Import | ast.ImportFrom, bool]]:
     stack: list[tuple[ast.AST, bool]] = [(tree, False)]
     while stack:
         node, in_function = stack.pop()
-        if isinstance(node, ast.If) and _is_type_checking(node.test):
+        if isinstance(node, ast.If) and is_type_checking(node.test):
             stack.extend((n, in_function) for n in node.orelse)
             continue
         if isinstance(node, (ast.Import, ast.ImportFrom)):

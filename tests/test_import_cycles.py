@@ -11,28 +11,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-#: source folder -> the package it installs as
-PACKAGES = {"tiltalloc": "tiltalloc", "alloc": "tiltalloc.alloc",
-            "analysis": "tiltalloc.analysis", "reports": "tiltalloc.reports"}
-
-
-def module_files(root: Path = ROOT) -> dict[str, Path]:
-    """Installed module name -> source file, for every module of the toolkit."""
-    out: dict[str, Path] = {}
-    for folder, pkg in PACKAGES.items():
-        for path in sorted((root / folder).rglob("*.py")):
-            rel = path.relative_to(root / folder).with_suffix("").parts
-            if rel[-1] == "__init__":
-                rel = rel[:-1]
-            out[".".join((pkg, *rel))] = path
-    return out
-
-
-def _is_type_checking(test: ast.expr) -> bool:
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+from source_tree import ROOT, is_type_checking, module_files  # tests/ is on sys.path
 
 
 def _import_nodes(tree: ast.AST):
@@ -40,7 +19,7 @@ def _import_nodes(tree: ast.AST):
     stack = [tree]
     while stack:
         node = stack.pop()
-        if isinstance(node, ast.If) and _is_type_checking(node.test):
+        if isinstance(node, ast.If) and is_type_checking(node.test):
             stack.extend(node.orelse)
             continue
         if isinstance(node, (ast.Import, ast.ImportFrom)):
