@@ -59,7 +59,7 @@ import numpy as np
 
 from .._jit import hot, inlined
 from .kernel import AT_BOUND, FALLBACK, GAIT, NONFINITE, NULLSPACE, OK, PINV, QP, RPI, SINGULAR
-from .pushthrough import N_GRAM_VEC, NEED_QR, gram_solve
+from .pushthrough import N_GRAM_VEC, NEED_QR, gram_solve, join_bound
 
 __all__ = ["MAX_M", "MAX_N", "RANK_TOL", "MAX_ITER", "workspace", "solve_many",
            "solve_ls_many"]
@@ -331,12 +331,7 @@ def bvls_core(M, md, n, A, b, lo, hi, x, wset, max_iter, T, ir, perm, vec):
             for j in range(n):
                 if wset[j] == 0:
                     x[j] += alpha * (ub[j] - x[j])
-            if ub[block] < lo[block]:
-                wset[block] = -1
-                x[block] = lo[block]
-            else:
-                wset[block] = 1
-                x[block] = hi[block]
+            join_bound(block, ub, lo, hi, wset, x)
             nf = _fact_remove_input(n, T, ir, perm, nf, block)
             continue
         for j in range(n):

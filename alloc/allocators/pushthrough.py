@@ -42,7 +42,20 @@ import math
 
 from .._jit import hot, inlined
 
-__all__ = ["KAPPA_MAX", "REL", "gram_core", "gram_solve", "N_GRAM_VEC"]
+__all__ = ["KAPPA_MAX", "REL", "gram_core", "gram_solve", "join_bound", "N_GRAM_VEC"]
+
+
+@inlined
+def join_bound(block, ub, lo, hi, wset, x):
+    """The blocking input joins the working set at the bound it met (the step towards ``ub``
+    was cut there); both general active-set solvers share this."""
+    if ub[block] < lo[block]:
+        wset[block] = -1
+        x[block] = lo[block]
+    else:
+        wset[block] = 1
+        x[block] = hi[block]
+
 
 KAPPA_MAX = 1e8
 """Bound on the scaled condition estimate above which the QR path takes over."""
@@ -252,12 +265,7 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
             for q in range(nf):
                 j = idx[q]
                 x[j] += alpha * (ub[j] - x[j])
-            if ub[block] < lo[block]:
-                wset[block] = -1
-                x[block] = lo[block]
-            else:
-                wset[block] = 1
-                x[block] = hi[block]
+            join_bound(block, ub, lo, hi, wset, x)
             nf -= 1
             for q in range(qb, nf):
                 idx[q] = idx[q + 1]
