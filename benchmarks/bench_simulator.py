@@ -17,8 +17,11 @@
 6. Everything off against the main this branch started from, side by side: set
    ``TILTALLOC_BASELINE`` to a checkout of that commit (e.g.
    ``git archive d3b2997 | tar -x -C /tmp/base``).  Both trees run the same workloads in
-   child processes, alternating A, B, A, B, ... so that the machine's load hits both alike;
-   each figure is the best of its repeats.  The target is a ratio within 5 %.
+   child processes, one workload per process, alternating A, B, A, B, ... so that the
+   machine's load hits both alike; each figure is the best over its processes.  Many
+   processes, not many runs in one: on the reference VM a whole process runs either fast or
+   ~1.6x slower (seen in both trees, on either core, with ASLR off), so a best of a few
+   processes compared that luck, not the trees.  The target is a ratio within 5 %.
 Each figure is the best of a few repeats of the process's CPU time (``time.process_time``:
 the kernels are single-threaded, so on an idle machine it equals the wall time, and on a
 shared one it leaves out the time other processes held the core).
@@ -205,8 +208,9 @@ out = {}
 for name, sc, al, sets in json.loads(sys.argv[1]):
     simulate(sc, al, duration=1.0, overrides=sets)  # load the cached kernels
     t0 = time.process_time()
-    r = simulate(sc, al, duration=2000.0, every=1000, overrides=sets)
-    out[name] = r.n_steps / (time.process_time() - t0)  # CPU time, as best() measures
+    for _ in range(3):
+        r = simulate(sc, al, duration=2000.0, every=1000, overrides=sets)
+    out[name] = 3 * r.n_steps / (time.process_time() - t0)  # CPU time, as best() measures
 print(json.dumps(out))
 """
 
@@ -215,7 +219,7 @@ WORKLOADS = [("fl3 + pinv", "fl3", "pinv", []),
              ("fl4 + pinv", "fl4", "pinv", [])]
 
 
-def _child(tree: str | None) -> dict[str, float]:
+def _child(tree: str | None, workloads: list) -> dict[str, float]:
     """The workloads in a child process: of the checkout ``tree`` (an older tree, whose
     package resolves from its own root), or of the installed tiltalloc (``None``; run
     outside the source tree, so that its ``tiltalloc/`` folder cannot shadow the install)."""
@@ -225,23 +229,24 @@ def _child(tree: str | None) -> dict[str, float]:
         env["PYTHONSAFEPATH"] = "1"
     else:
         env["PYTHONPATH"] = tree
-    res = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(WORKLOADS)], env=env,
+    res = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(workloads)], env=env,
                          capture_output=True, text=True, cwd=tree or os.path.expanduser("~"),
                          check=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def against_baseline(repeats: int = 4) -> None:
+def against_baseline(repeats: int = 12) -> None:
     base = os.environ.get("TILTALLOC_BASELINE")
     if not base:
         print("everything off vs the previous main: set TILTALLOC_BASELINE to its checkout")
         return
     best: dict[str, dict[str, float]] = {"new": {}, "base": {}}
     for _ in range(repeats):
-        for who, tree in (("new", None), ("base", base)):
-            for k, v in _child(tree).items():
-                best[who][k] = max(best[who].get(k, 0.0), v)
-    print(f"{'everything off, side by side (best of ' + str(repeats) + ')':52s} "
+        for w in WORKLOADS:
+            for who, tree in (("new", None), ("base", base)):
+                for k, v in _child(tree, [w]).items():
+                    best[who][k] = max(best[who].get(k, 0.0), v)
+    print(f"{'everything off, side by side (best of ' + str(repeats) + ' processes)':52s} "
           f"{'this tree':>12s} {'baseline':>12s} {'ratio':>7s}")
     for name, *_ in WORKLOADS:
         a, b = best["new"][name], best["base"][name]
