@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import importlib
 import json
 import math
 import os
@@ -20,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from . import tilt3d  # noqa: F401 - registers the 3-D loop (fl3d)
 from .allocators.base import make_allocator
 from .errors import ConfigError, shorten
 from .loops import LOOPS, SATURATION_MODELS, LoopSpec, get_loop
@@ -191,6 +193,26 @@ SCENARIO_KEYS: dict[str, _Field] = {
 #: the realism sections, which a scenario file may leave out
 REALISM_SECTIONS = ("motor", "fault", "noise", "disturbance")
 
+_FAMILY_KEYS: dict[str, dict[str, _Field]] = {}
+
+
+def loop_keys(loop: LoopSpec) -> dict[str, _Field]:
+    """The key table of a loop: :data:`SCENARIO_KEYS` for the planar loops, else the table of
+    the loop family's own key module (:attr:`LoopSpec.keys`, e.g. the 3-D loop's)."""
+    if not loop.keys:
+        return SCENARIO_KEYS
+    table = _FAMILY_KEYS.get(loop.keys)
+    if table is None:
+        mod = importlib.import_module(loop.keys)
+        table = _FAMILY_KEYS[loop.keys] = {k: _Field(**spec) for k, spec in mod.KEYS.items()}
+    return table
+
+
+def _keys_of(d: dict[str, Any]) -> dict[str, _Field]:
+    """The key table of a scenario's data (the planar one when its loop is unknown)."""
+    name = d.get("loop") if isinstance(d, dict) else None
+    return loop_keys(LOOPS[name]) if isinstance(name, str) and name in LOOPS else SCENARIO_KEYS
+
 
 _REF_FIELD = {
     "float+": _Field("float", **POS),
@@ -351,7 +373,8 @@ class Scenario:
         d = self.data
         if not isinstance(d, dict):
             raise ConfigError(f"a scenario is a TOML table, got {shorten(d)}")
-        _check_structure(d)
+        if _keys_of(d) is SCENARIO_KEYS:  # a loop family checks its own (_validate_family)
+            _check_structure(d)
         for k in ("name", "description"):
             if not isinstance(d.get(k, ""), str):
                 raise ConfigError(f"{k} = {shorten(d[k])} is not valid: expected a string")
@@ -365,6 +388,9 @@ class Scenario:
             raise ConfigError(f"loop = {shorten(d['loop'])} is not valid: expected one of "
                               + ", ".join(_loop_names()))
         loop = get_loop(d["loop"])
+        if loop.keys:  # a loop family with its own keys (the 3-D loop)
+            self._validate_family(loop)
+            return
         ref = d.setdefault("reference", {})
         ref.setdefault("kind", "circle")  # the paper's, and the first landing's files
         ref["kind"] = _parse("reference.kind", SCENARIO_KEYS["reference.kind"], ref["kind"], 0)
@@ -400,6 +426,26 @@ class Scenario:
             raise ConfigError("vehicle.inertia_top must differ from vehicle.inertia_bottom "
                               "(r = 1 leaves the tilt no effect on the thrust direction)")
         self._validate_realism(loop)
+
+    def _validate_family(self, loop: LoopSpec) -> None:
+        """Each key of the family's table as strictly as the planar ones, then the family's
+        checks across keys (its key module's ``check``)."""
+        d = self.data
+        keys = loop_keys(loop)
+        _check_structure(d, keys, importlib.import_module(loop.keys).SECTION_LISTS)
+        for key, f in keys.items():
+            sec, _, k = key.partition(".")
+            table = d.setdefault(sec, {})
+            if not isinstance(table, dict):
+                raise ConfigError(f"[{sec}] must be a table of keys")
+            if k not in table:
+                if f.default is _REQUIRED:
+                    raise ConfigError(f"scenario {d['name']!r} lacks the key {key} (start from "
+                                      f"a built-in with base = \"{_family_base(loop)}\" to "
+                                      "give only what differs)")
+                table[k] = copy.deepcopy(f.default)
+            table[k] = _parse(key, f, table[k], loop.n_gains)
+        importlib.import_module(loop.keys).check(d)
 
     def _validate_realism(self, loop: LoopSpec) -> None:
         """The realism keys' constraints that involve more than one key."""
@@ -442,16 +488,18 @@ class Scenario:
         items = list(items)
         # a new reference kind starts its section afresh, whatever order the keys came in
         for key, value in items:
-            if key == "reference.kind":
+            if key == "reference.kind" and _keys_of(data) is SCENARIO_KEYS:
                 kind = _parse(key, SCENARIO_KEYS[key], value, 0)
                 if kind != data["reference"].get("kind", "circle"):
                     data["reference"] = {"kind": kind}
+        table = _keys_of(data)
+        planar = table is SCENARIO_KEYS
         for key, value in items:
             sec, _, k = key.partition(".")
-            if key not in SCENARIO_KEYS and not (
-                    sec == "reference" and key in reference_keys(data["reference"]["kind"])):
-                accepted = list(SCENARIO_KEYS) + list(reference_keys(
-                    data["reference"]["kind"]))
+            if key not in table and not (planar and sec == "reference" and key in
+                                         reference_keys(data["reference"]["kind"])):
+                accepted = list(table) + (list(reference_keys(data["reference"]["kind"]))
+                                          if planar else [])
                 close = difflib.get_close_matches(key, accepted, n=1)
                 hint = f" (did you mean {close[0]}?)" if close else ""
                 raise ConfigError(f"unknown key {shorten(key)}{hint}; accepted: "
@@ -476,7 +524,10 @@ class Scenario:
 
     def flat(self) -> dict[str, Any]:
         """Every parameter as ``section.key -> value`` (for reports and JSON)."""
-        out = {k: self.get(k) for k in SCENARIO_KEYS}
+        keys = loop_keys(self.loop)
+        out = {k: self.get(k) for k in keys}
+        if keys is not SCENARIO_KEYS:
+            return out
         out.update({f"reference.{k}": v for k, v in self.data["reference"].items()
                     if k != "kind"})
         return out
@@ -493,20 +544,34 @@ def _loop_names() -> list[str]:
     return list(LOOPS)
 
 
-def _sections() -> dict[str, set[str]]:
+def _family_base(loop: LoopSpec) -> str:
+    """A built-in scenario of the loop, to name as a ``base``."""
+    for name, path in builtin_scenarios().items():
+        if f'loop = "{loop.name}"' in path.read_text(encoding="utf-8"):
+            return name
+    return loop.name
+
+
+def _sections(keys: dict[str, _Field] | None = None,
+              lists: dict[str, tuple[str, ...]] | None = None) -> dict[str, set[str]]:
     out: dict[str, set[str]] = {"reference": set()}
-    for key in SCENARIO_KEYS:
+    for key in keys or SCENARIO_KEYS:
         sec, _, k = key.partition(".")
         out.setdefault(sec, set()).add(k)
+    for sec, names in (lists or {}).items():
+        out.setdefault(sec, set()).update(names)
+    if keys is not None and keys is not SCENARIO_KEYS:
+        return out
     for kind in REFERENCE_KINDS:
         out["reference"] |= {k.partition(".")[2] for k in reference_keys(kind)}
     out["reference"].add("kind")
     return out
 
 
-def _check_structure(d: dict[str, Any]) -> None:
+def _check_structure(d: dict[str, Any], keys: dict[str, _Field] | None = None,
+                     lists: dict[str, tuple[str, ...]] | None = None) -> None:
     """Unknown top-level keys and sections, and sections that are not tables, are errors."""
-    sections = _sections()
+    sections = _sections(keys, lists)
     leaves = {k: f"[{sec}] {k}" for sec, ks in sections.items() for k in ks}
     for top, value in d.items():
         if top in TOP_LEVEL:

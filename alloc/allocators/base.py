@@ -132,6 +132,8 @@ class Allocator(ABC):
         AP[kernel.A_EPS] = float(o.get("epsilon", AP[kernel.A_EPS]))
         wu = o.get("weights", [1.0, 1.0, 1.0])
         wv = o.get("output_weights", [1.0, 1.0])
+        # the planar kernels' vector holds 3 and 2 (a 3-D problem reads its own, any length)
+        wu, wv = list(wu)[:3], list(wv)[:2]
         AP[kernel.A_WU:kernel.A_WU + len(wu)] = wu
         AP[kernel.A_WV:kernel.A_WV + len(wv)] = wv
         AP[kernel.A_PREF] = 1.0 if o.get("use_preference", False) else 0.0
@@ -155,6 +157,7 @@ class CompiledAllocator(Allocator):
     """
 
     any_shape = True
+    loops: ClassVar[tuple[str, ...]] = ("fl3", "gait", "fl4", "fl3d")  # fl3d: 6 x n, 3-D
 
     def __init__(self, **options):
         super().__init__(**options)

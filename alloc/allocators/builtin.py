@@ -41,7 +41,7 @@ class NullSpace(CompiledAllocator):
     description = BUILTINS["nullspace"].description
     kernel_id = kernel.NULLSPACE
     holds_split = True
-    loops = ("fl3", "fl4")
+    loops = ("fl3", "fl4", "fl3d")
 
 
 class GaitSchedule(CompiledAllocator):

@@ -27,21 +27,28 @@ class Entry(NamedTuple):
     library: str = ""
 
 
+#: the planar loops and the 3-D loop (``fl3d``, :mod:`tiltalloc.alloc.tilt3d`), for the
+#: compiled methods that take any m x n problem
+WITH_3D = ("fl3", "gait", "fl4", "fl3d")
+
 BUILTINS: dict[str, Entry] = {
     "pinv": Entry(f"{_PKG}.builtin:Pinv",
-                  "paper's pseudo-inverse B^T (B B^T)^-1 nu, no limits"),
+                  "paper's pseudo-inverse B^T (B B^T)^-1 nu, no limits", WITH_3D),
     "wpinv": Entry(f"{_PKG}.builtin:WeightedPinv",
-                   "weighted pseudo-inverse, min ||W_u u|| s.t. B u = nu (allocator.weights)"),
+                   "weighted pseudo-inverse, min ||W_u u|| s.t. B u = nu (allocator.weights)",
+                   WITH_3D),
     "nullspace": Entry(f"{_PKG}.builtin:NullSpace",
                        "pinv + (I - B+B) u_pref: null-space term holding the thrust split",
-                       ("fl3", "fl4")),
+                       ("fl3", "fl4", "fl3d")),
     "gait": Entry(f"{_PKG}.builtin:GaitSchedule",
                   "gait scheduling: alpha rate prescribed, square system in omega",
                   ("fl3", "fl4")),
     "qp": Entry(f"{_PKG}.builtin:ActiveSetQP",
-                "bounded least squares under the omega limits, native active-set solver"),
+                "bounded least squares under the omega limits, native active-set solver",
+                WITH_3D),
     "rpi": Entry(f"{_PKG}.builtin:RedistributedPinv",
-                 "redistributed pseudo-inverse: saturated inputs fixed, rest re-allocated"),
+                 "redistributed pseudo-inverse: saturated inputs fixed, rest re-allocated",
+                 WITH_3D),
 }
 """The toolkit's own methods (compiled kernels), in listing order."""
 

@@ -61,7 +61,7 @@ from .._jit import hot, inlined
 from .kernel import AT_BOUND, FALLBACK, GAIT, NONFINITE, NULLSPACE, OK, PINV, QP, RPI, SINGULAR
 from .pushthrough import N_GRAM_VEC, NEED_QR, gram_solve, join_bound
 
-__all__ = ["MAX_M", "MAX_N", "RANK_TOL", "MAX_ITER", "workspace", "solve_many",
+__all__ = ["MAX_M", "MAX_N", "RANK_TOL", "MAX_ITER", "workspace", "solve_many", "solve_single",
            "solve_ls_many"]
 
 MAX_M = 8
@@ -475,6 +475,94 @@ def _pinv_solve(m, n, B, r, wu, weighted, tol, G, V, sig, u):
     return rank, sweeps
 
 
+# --- the minimum-norm solution of a full-rank B: pivoted Householder QR --------------------------
+
+@hot
+def _pinv_qr(m, n, B, r, wu, weighted, tol, Q, beta, y, piv, u):
+    """u = W^-1 (B W^-1)^+ r from a column-pivoted Householder QR of C^T = (B W^-1)^T when
+    that factor proves C of full row rank at ``tol``; returns False (u untouched) otherwise.
+
+    With C^T P = Q R (P the row order of C), C u = r is R^T Q^T u = P^T r: u = Q [y; 0] with
+    R^T y = P^T r, the minimum-norm solution, at ~1/6 the flops of the Jacobi SVD and with
+    the accuracy of a QR (it follows cond(C), not its square).  Pivoted QR bounds the
+    singular values (Faddeev, Kublanovskaya and Kublanovskaya 1968):
+    sigma_min >= |r_mm| 3 / sqrt(4^m + 6 m - 1) and sigma_max <= sqrt(m) |r_11|, so
+    ``|r_mm| / |r_11| > tol sqrt(m (4^m + 6 m - 1)) / 3`` guarantees
+    sigma_min / sigma_max > tol, the Jacobi path's own rank test; every other B goes there.
+    """
+    if m > n:
+        return False
+    for i in range(m):
+        piv[i] = i
+        for j in range(n):
+            Q[j, i] = B[i, j] / wu[j] if weighted else B[i, j]
+    r11 = 0.0
+    for k in range(m):
+        # pivot: the remaining column of largest norm (rows k..n-1)
+        best = -1.0
+        bj = k
+        for c in range(k, m):
+            s2 = 0.0
+            for j in range(k, n):
+                s2 += Q[j, c] * Q[j, c]
+            if s2 > best:
+                best = s2
+                bj = c
+        if bj != k:
+            for j in range(n):
+                t = Q[j, k]
+                Q[j, k] = Q[j, bj]
+                Q[j, bj] = t
+            t2 = piv[k]
+            piv[k] = piv[bj]
+            piv[bj] = t2
+        norm = math.sqrt(best)
+        if k == 0:
+            r11 = norm
+            if r11 == 0.0:
+                return False
+        if norm == 0.0:
+            return False
+        # Householder reflector v (stored in Q[k:, k]) with (I - beta v v^T) x = -sign(x_k) |x| e_k
+        x0 = Q[k, k]
+        alpha = -norm if x0 >= 0.0 else norm
+        v0 = x0 - alpha
+        Q[k, k] = v0
+        vtv = v0 * v0 + best - x0 * x0
+        beta[k] = 2.0 / vtv if vtv > 0.0 else 0.0
+        for c in range(k + 1, m):
+            d = 0.0
+            for j in range(k, n):
+                d += Q[j, k] * Q[j, c]
+            d *= beta[k]
+            for j in range(k, n):
+                Q[j, c] -= d * Q[j, k]
+        y[k] = alpha  # R's diagonal, kept until the solve
+    bound = tol * math.sqrt(m * (4.0 ** m + 6.0 * m - 1.0)) / 3.0
+    if abs(y[m - 1]) <= bound * r11:
+        return False
+    # R^T z = P^T r (forward substitution; R above the diagonal of Q, its diagonal in y)
+    for k in range(m):
+        s = r[piv[k]]
+        for i in range(k):
+            s -= Q[i, k] * u[i]
+        u[k] = s / y[k]
+    for j in range(m, n):
+        u[j] = 0.0
+    # u = H_0 ... H_{m-1} [z; 0]
+    for k in range(m - 1, -1, -1):
+        d = 0.0
+        for j in range(k, n):
+            d += Q[j, k] * u[j]
+        d *= beta[k]
+        for j in range(k, n):
+            u[j] -= d * Q[j, k]
+    if weighted:
+        for j in range(n):
+            u[j] /= wu[j]
+    return True
+
+
 # --- one problem of the form, any method -------------------------------------------------------
 
 @inlined
@@ -552,8 +640,12 @@ def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, 
                 for j in range(n):
                     s -= B[i, j] * p[j]
             r[i] = s
-        rank, sweeps = _pinv_solve(m, n, B, r, wu, method != PINV, rank_tol, A, T,
-                                   vec[V_RES], u)
+        if _pinv_qr(m, n, B, r, wu, method != PINV, rank_tol, T, vec[V_RES], vec[V_C], perm,
+                    u):
+            rank, sweeps = m, 0  # full rank, proved by the factor: no SVD needed
+        else:
+            rank, sweeps = _pinv_solve(m, n, B, r, wu, method != PINV, rank_tol, A, T,
+                                       vec[V_RES], u)
         for j in range(n):
             u[j] += p[j]
             wset[j] = 0
@@ -602,6 +694,17 @@ def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, 
         if wset[j] != 0 and lo[j] != hi[j]:  # a pinned input is no active bound
             return AT_BOUND, iters
     return OK, iters
+
+
+@hot
+def solve_single(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, have_u0,
+                 wset, rank_tol, max_iter, A, T, ir, vec, perm, u):
+    """:func:`solve_one` as a compiled function of its own: a caller's kernel (the 3-D loop's
+    stage) calls it instead of inlining the whole solver, which kept its compile to minutes;
+    returns the status."""
+    st, _ = solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, have_u0,
+                      wset, rank_tol, max_iter, A, T, ir, vec, perm, u)
+    return st
 
 
 @inlined

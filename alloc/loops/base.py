@@ -60,6 +60,12 @@ class LoopSpec:
         The module holding the loop's compiled pieces (``build``, ``derivative``,
         ``record``, ``measure``, ``speeds``, ``at_limit``, ``project``); the simulator
         compiles its kernel for the loop against them.  A loop module passes ``__name__``.
+    keys : str
+        A loop family with scenario keys of its own (the 3-D loop): the module holding its
+        key table ``KEYS`` and its cross-key ``check(data)``; empty for the planar table.
+    runner : str
+        A loop family with a simulator of its own: the module whose
+        ``simulate(scenario, allocator, progress)`` runs it; empty for the planar simulator.
     """
 
     name: str
@@ -74,6 +80,8 @@ class LoopSpec:
     description: str
     split_order: int = 0
     module: str = ""
+    keys: str = ""
+    runner: str = ""
     index: dict[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

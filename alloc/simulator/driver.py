@@ -9,6 +9,7 @@ that time and says when and why.
 
 from __future__ import annotations
 
+import importlib
 import math
 import time
 from typing import Any
@@ -303,6 +304,11 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     loop = sc.loop
     alloc = make_allocator(allocator if isinstance(allocator, Allocator) else sc.allocator_name,
                            loop=loop.name, **sc.allocator_options())
+    if loop.runner:  # a loop family with a simulator of its own (the 3-D loop)
+        if compiled is False:
+            raise ConfigError(f"the {loop.name} loop runs compiled only")
+        alloc.reset()
+        return importlib.import_module(loop.runner).simulate(sc, alloc, progress=progress)
     use_kernel = alloc.kernel_id is not None if compiled is None else compiled
     if use_kernel and alloc.kernel_id is None:
         raise ConfigError(f"allocator {alloc.name!r} has no compiled kernel; run it with "

@@ -1,0 +1,118 @@
+"""The scenario keys of the 3-D loop (design section 10), and the checks across keys.
+
+The key table is plain data (field kind, range, unit, help, default) that
+:mod:`tiltalloc.alloc.scenario` turns into its fields, as it does the planar table; the
+``[[vehicle.rotor]]`` tables are checked by :func:`.geometry.geometry_from_section`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from ..errors import ConfigError
+
+__all__ = ["KEYS", "SECTION_LISTS", "check"]
+
+_POS = dict(lo=0.0, lo_open=True)
+_ANY = -1  # a list of any length (checked against the geometry in check())
+
+KEYS: dict[str, dict[str, Any]] = {
+    "vehicle.mass": dict(kind="float", **_POS, unit="kg"),
+    "vehicle.inertia": dict(kind="floats", length=3, **_POS, unit="kg m^2",
+                            help="principal moments, body x y z"),
+    "vehicle.k_f": dict(kind="float", **_POS, unit="N s^2",
+                        help="thrust coefficient of the rotors that give none"),
+    "vehicle.k_m": dict(kind="float", lo=0.0, unit="N m s^2",
+                        help="drag-torque coefficient of the rotors that give none"),
+    "reference.kind": dict(kind="str", choices=("fourier",)),
+    "reference.period": dict(kind="float", **_POS, unit="s", default=2.0 * math.pi),
+    "reference.centre": dict(kind="floats", length=3, unit="m", default=[0.0, 0.0, 0.0]),
+    **{f"reference.{c}": dict(kind="floats", length=_ANY, unit="m", default=[0.0],
+                              help=f"{c.replace('_', '(k Omega t) coefficients of ')}")
+       for c in ("cos_x", "sin_x", "cos_y", "sin_y", "cos_z", "sin_z")},
+    "attitude.kind": dict(kind="str", choices=("level", "fourier"), default="level",
+                          help="level: R_d = I; fourier: rotation by phi(t) about axis"),
+    "attitude.axis": dict(kind="floats", length=3, default=[0.0, 0.0, 1.0],
+                          help="fixed axis of the attitude reference (normalised)"),
+    "attitude.period": dict(kind="float", **_POS, unit="s", default=2.0 * math.pi),
+    "attitude.cos": dict(kind="floats", length=_ANY, unit="rad", default=[0.0],
+                         help="cos(k Omega t) coefficients of phi"),
+    "attitude.sin": dict(kind="floats", length=_ANY, unit="rad", default=[0.0],
+                         help="sin(k Omega t) coefficients of phi"),
+    "controller.gains": dict(kind="floats", length=3, help="k1 k2 k3 of the position"),
+    "controller.attitude_gains": dict(kind="floats", length=3,
+                                      help="c1 c2 c3 of the attitude"),
+    "controller.hold_gain": dict(kind="float", lo=0.0, unit="1/s", default=1.0,
+                                 help="K_h of the preference u_p = -K_h (w - mean w, alpha)"),
+    "controller.feedforward": dict(kind="str", choices=("exact", "shen"), default="exact",
+                                   help="shen: drop the gyroscopic derivative from A's "
+                                        "attitude rows, as Shen's simulator does"),
+    "limits.omega_min": dict(kind="float", lo=0.0, unit="rad/s", default=0.0),
+    "limits.omega_max": dict(kind="float", **_POS, allow_inf=True, unit="rad/s",
+                             default=math.inf),
+    "limits.rate_gain": dict(kind="float", **_POS, unit="1/s", default=10.0,
+                             help="gamma of w' >= -gamma (w - omega_min^2)"),
+    "limits.tilt_max": dict(kind="float", **_POS, allow_inf=True, unit="rad",
+                            default=math.inf, help="bound on |alpha|"),
+    "limits.tilt_rate": dict(kind="float", **_POS, allow_inf=True, unit="rad/s",
+                             default=math.inf, help="bound on |alpha'|"),
+    "initial.position": dict(kind="floats", length=3, unit="m", default=[0.0, 0.0, 0.0]),
+    "initial.velocity": dict(kind="floats", length=3, unit="m/s", default=[0.0, 0.0, 0.0]),
+    "sim.dt": dict(kind="float", lo=0.0, lo_open=True, hi=1.0, unit="s",
+                   help="ode3 step; adaptive: the output interval"),
+    "sim.duration": dict(kind="float", **_POS, unit="s"),
+    "sim.every": dict(kind="int", lo=0, hi=1e18, default=0),
+    "sim.method": dict(kind="str", choices=("ode3", "adaptive"), default="adaptive",
+                       help="fixed-step ode3 or adaptive Dormand-Prince 5(4)"),
+    "sim.rtol": dict(kind="float", lo=1e-14, hi=1e-2, default=1e-9,
+                     help="relative tolerance (adaptive)"),
+    "sim.atol": dict(kind="float", lo=1e-16, hi=1.0, default=1e-9,
+                     help="absolute tolerance, on the state scaled to hover (adaptive)"),
+    "allocator.name": dict(kind="str", what="an allocator name (see allocators above)"),
+    "allocator.epsilon": dict(kind="float", **_POS, default=1e-6),
+    "allocator.weights": dict(kind="floats", length=_ANY, **_POS, default=[1.0],
+                              help="W_u per input (w' then alpha'); one number: all"),
+    "allocator.output_weights": dict(kind="floats", length=_ANY, **_POS, default=[1.0],
+                                     help="W_v per output; one number: all six"),
+    "allocator.use_preference": dict(kind="bool", default=False),
+    "allocator.max_iter": dict(kind="int", lo=1, hi=1e6, default=100),
+    "allocator.rank_tol": dict(kind="float", lo=1e-15, hi=1e-2, default=1e-10,
+                               help="rank: singular values above rank_tol * sigma_max"),
+}
+
+#: keys holding a list of tables rather than a value
+SECTION_LISTS = {"vehicle": ("rotor",)}
+
+
+def check(data: dict[str, Any]) -> None:
+    """The checks that involve more than one key (after each key's own)."""
+    from .geometry import geometry_from_section
+
+    geo = geometry_from_section(data["vehicle"])
+    geo.check_full_rank()
+    geo.hover()
+    n = geo.n_inputs
+    a = data["allocator"]
+    for key, want in (("weights", n), ("output_weights", 6)):
+        v = a[key]
+        if len(v) == 1:
+            a[key] = v * want
+        elif len(v) != want:
+            raise ConfigError(f"allocator.{key} has {len(v)} numbers: expected 1 or {want} "
+                              f"(the {'inputs' if key == 'weights' else 'outputs'} of this "
+                              "vehicle)")
+    r = data["reference"]
+    lens = {len(r[c]) for c in ("cos_x", "sin_x", "cos_y", "sin_y", "cos_z", "sin_z")}
+    if len(lens - {1}) > 1:
+        raise ConfigError("reference coefficient lists must have equal length (or one "
+                          "number, 0 for none)")
+    at = data["attitude"]
+    if len({len(at["cos"]), len(at["sin"])} - {1}) > 1:
+        raise ConfigError("attitude.cos and attitude.sin must have equal length")
+    if not any(at["axis"]):
+        raise ConfigError("attitude.axis must be a nonzero direction")
+    lim = data["limits"]
+    if lim["omega_max"] <= lim["omega_min"]:
+        raise ConfigError(f"limits.omega_max={lim['omega_max']:g} must exceed "
+                          f"limits.omega_min={lim['omega_min']:g}")

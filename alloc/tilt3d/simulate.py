@@ -1,0 +1,199 @@
+"""Running a 3-D scenario: the compiled run in chunks, its stiffness check, its result.
+
+:func:`tiltalloc.alloc.simulator.simulate` hands a scenario of the ``fl3d`` loop here (the
+loop spec names this module as its ``runner``).  As in the planar simulator, a run that
+stops keeps every row computed up to then and says when and why; Ctrl-C keeps them too.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from ..allocators import kernel as AK
+from ..allocators.base import Allocator
+from ..errors import ConfigError
+from ..simulator import integrator as I
+from ..simulator.driver import _check_size, _progress
+from ..status import Status
+from . import integrate as IN
+from . import loop as LP
+from . import model as M
+from .geometry import Geometry, geometry_from_section
+from .paths import pack_attitude, pack_path
+from .result import Result3D
+
+__all__ = ["simulate", "setup", "ode3_stable", "closed_loop_field", "Run3D"]
+
+CHUNK = 20_000
+_WHY = {Status.SINGULAR: "the effectiveness J lost rank (sigma_min / sigma_max below "
+                         "allocator.rank_tol)",
+        Status.NONFINITE: "the state or the virtual command became non-finite (or the "
+                          "adaptive step fell below 1e-14 s)",
+        Status.INTERRUPTED: "interrupted by the user"}
+
+
+class Run3D:
+    """Everything the compiled run reads, from a scenario and an allocator."""
+
+    def __init__(self, sc, alloc: Allocator):
+        if alloc.kernel_id is None:
+            raise ConfigError(f"allocator {alloc.name!r} has no compiled kernel; the 3-D loop "
+                              "runs the built-in methods (pinv, wpinv, nullspace, qp, rpi)")
+        d = sc.data
+        self.scenario = sc
+        self.geometry: Geometry = geometry_from_section(d["vehicle"])
+        geo = self.geometry
+        self.P = M.pack(geo, d["controller"], d["limits"])
+        self.RP = pack_path(d["reference"])
+        self.AT = pack_attitude(d["attitude"])
+        self.n = geo.n_inputs
+        self.method = int(alloc.kernel_id)
+        opts = {**d["allocator"], **{k: v for k, v in alloc.options.items()
+                                     if k in d["allocator"]}}
+        self.AW, self.wu, self.wv = IN.allocator_vector(opts, self.n)
+        self.need_pref = bool(self.method == AK.NULLSPACE or self.AW[IN.AW_PREF] != 0.0)
+        self.s0 = M.hover_state(geo, d["initial"]["position"], d["initial"]["velocity"])
+        self.columns = LP.columns(geo.n_rotors, geo.n_tilts)
+        self.ctl = np.zeros(IN.N_CTL)
+        self.ctl[IN.C_ADAPTIVE] = 1.0 if d["sim"]["method"] == "adaptive" else 0.0
+        self.ctl[IN.C_RTOL], self.ctl[IN.C_ATOL] = d["sim"]["rtol"], d["sim"]["atol"]
+        self.ctl[IN.C_H] = min(1e-6, d["sim"]["dt"])
+        self.work = IN.workspace(len(self.s0), self.n)
+        scale = self.work[-5]
+        scale[:] = 1.0
+        scale[M.S_W:M.S_W + geo.n_rotors] = max(self.P[M.Q_WHOVER], 1.0)
+
+    def advance(self, s, dt, step0, n_steps, every, out, row0, info) -> int:
+        return IN.run(self.method, self.need_pref, self.P, self.RP, self.AT, self.AW,
+                      self.wu, self.wv, s, dt, step0, n_steps, every, out, row0, info,
+                      self.ctl, *self.work)
+
+    def field(self, t: float, s: np.ndarray) -> tuple[np.ndarray, int]:
+        """The closed loop's ds/dt at (t, s) and the allocation status."""
+        w = self.work
+        AW = self.AW.copy()
+        AW[IN.AW_WARM] = 0.0
+        ds = np.zeros(len(s))
+        st = IN._stage(self.method, self.need_pref, float(t), np.ascontiguousarray(s, float),
+                       self.P, self.RP, self.AT, AW, self.wu, self.wv, I.new_info(), False,
+                       *w[:5], *w[5:12], np.zeros(self.n, dtype=np.int64), *w[13:18], ds)
+        return ds, int(st)
+
+
+def setup(sc, alloc: Allocator) -> Run3D:
+    return Run3D(sc, alloc)
+
+
+def closed_loop_field(run: Run3D, t: float, s: np.ndarray) -> np.ndarray:
+    return run.field(t, s)[0]
+
+
+def ode3_stable(z: complex) -> bool:
+    """Whether dt lambda = z lies in ode3's (any 3-stage 3rd-order RK's) stability region."""
+    return abs(1 + z + z * z / 2 + z ** 3 / 6) <= 1.0 + 1e-12
+
+
+def _fastest_modes(run: Run3D, s: np.ndarray) -> np.ndarray:
+    """Eigenvalues of the closed loop's Jacobian at (0, s), by central differences scaled
+    to each state's size."""
+    ns = len(s)
+    Jac = np.zeros((ns, ns))
+    for j in range(ns):
+        h = 1e-7 * max(abs(s[j]), 1.0)
+        sp, sm = s.copy(), s.copy()
+        sp[j] += h
+        sm[j] -= h
+        Jac[:, j] = (run.field(0.0, sp)[0] - run.field(0.0, sm)[0]) / (2 * h)
+    return np.linalg.eigvals(Jac)
+
+
+def stiffness_warning(run: Run3D, dt: float) -> str:
+    """One line when fixed-step ode3 at dt is past the stability limit of the fastest mode
+    at the start, else ''."""
+    lam = _fastest_modes(run, run.s0.copy())
+    # a mode the loop damps, which ode3 at this dt amplifies (the neutral null-space modes
+    # and the differencing's rounding, |Re| tiny, are no stability limit)
+    bad = [z for z in lam if z.real < -1e-6 * abs(z) and not ode3_stable(z * dt)]
+    if not bad:
+        return ""
+    z = min(bad, key=lambda v: v.real)
+    lim = 2.51 / abs(z)
+    return (f"sim.dt = {dt:g} s is past ode3's stability limit for the fastest mode at the "
+            f"start (lambda = {z.real:.3g}{z.imag:+.2g}j 1/s, dt lambda = {dt * z.real:.3g}; "
+            f"stable above about -2.5): the run mis-integrates it; use sim.method=adaptive or "
+            f"sim.dt <= {lim:.2g}")
+
+
+def simulate(sc, alloc: Allocator, progress: bool = False) -> Result3D:
+    """Run a 3-D scenario with a built-in allocator (see :func:`tiltalloc.simulate`)."""
+    run = Run3D(sc, alloc)
+    sim = sc.data["sim"]
+    h = sim["dt"]
+    n_steps, ev = _check_size(sim["duration"], h, sim["every"], len(run.columns))
+    notes = []
+    if sim["method"] == "ode3":
+        notes.append(stiffness_warning(run, h))
+    out = np.zeros((n_steps // ev + 3, len(run.columns)))
+    info = I.new_info()
+    s = run.s0.copy()
+    run.advance(s.copy(), h, 0, 0, ev, out, 0, info)  # compile (or load) outside the timing
+    bar = _progress(n_steps, enabled=progress, desc=f"{sc.name}+{alloc.name}")
+    rows = done = 0
+    t0 = time.perf_counter()
+    chunk = CHUNK if sim["method"] == "ode3" else max(1, CHUNK // 20)
+    try:
+        while done < n_steps and info[I.I_STOP] == 0:
+            m = min(chunk, n_steps - done)
+            rows = run.advance(s, h, done, m, ev, out, rows, info)
+            done += m
+            if bar is not None:
+                bar.update(m)
+    except KeyboardInterrupt:
+        info[I.I_STOP] = int(Status.INTERRUPTED)
+        info[I.I_STOP_T] = done * h
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    stop = Status(int(info[I.I_STOP]))
+    if stop == Status.OK:
+        if rows == 0 or out[rows - 1, 0] < n_steps * h - 0.5 * h:
+            rows = run.advance(s, h, n_steps, -1, 1, out, rows, info)
+        steps_done = n_steps
+    else:
+        steps_done = int(math.floor(info[I.I_STOP_T] / h + 1e-9))
+    dropped = 0
+    while rows > 0 and not np.all(np.isfinite(out[rows - 1])):
+        rows -= 1
+        dropped += 1
+    stop_time, message = None, ""
+    if stop != Status.OK:
+        stop_time = float(info[I.I_STOP_T])
+        message = (f"run stopped at t = {stop_time:.4g} s: {_WHY[stop]}; kept {rows} rows up "
+                   "to there" + (f" ({dropped} row(s) with non-finite values left out)"
+                                 if dropped else ""))
+    message = "; ".join(filter(None, [message, *notes]))
+    counters: dict[str, Any] = {
+        "allocations": int(info[I.I_NALLOC]),
+        "fallbacks": int(info[I.I_NFALLBACK]),
+        "first_fallback_time": (None if info[I.I_FIRST_FALLBACK] < 0
+                                else float(info[I.I_FIRST_FALLBACK])),
+        "at_bound": int(info[I.I_NBOUND]),
+        "time_at_limit": float(info[I.I_NLIMITED] * h),
+        "first_limit_time": (None if info[I.I_FIRST_LIMIT] < 0
+                             else float(info[I.I_FIRST_LIMIT])),
+        "min_omega": (float(info[I.I_MIN_OMEGA]) if math.isfinite(info[I.I_MIN_OMEGA])
+                      else None),
+        "method": sim["method"],
+        "accepted_steps": int(run.ctl[IN.C_ACCEPTED]),
+        "rejected_steps": int(run.ctl[IN.C_REJECTED]),
+    }
+    return Result3D(sc, alloc.name or type(alloc).__name__, run.columns, out[:rows].copy(), h,
+                    ev, n_steps, steps_done, wall, stop, stop_time, message, counters, True,
+                    final_state=s.copy(), geometry=run.geometry)
+
+
