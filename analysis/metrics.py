@@ -184,14 +184,14 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         tail = np.zeros_like(t, dtype=bool)
         tail[-1] = True
     q1, q2 = result.q1, result.q2
-    split = result["split"]
+    split = result.drift_series()
     win = t >= t[-1] - DRIFT_WINDOW * max(t[-1], 0.0)
     if np.count_nonzero(win) >= 3 and np.ptp(t[win]) > 0:
         rate = float(np.polyfit(t[win] - t[win][0], split[win], 1)[0])
     else:
         rate = math.nan
     with np.errstate(invalid="ignore", over="ignore"):
-        effort = q1 + q2
+        effort = result.effort_series()
         mean_effort = (float(np.trapezoid(effort, t) / (t[-1] - t[0])) if t[-1] > t[0]
                        else float(effort[-1]))
     tt = t[tail]
@@ -216,6 +216,7 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         min_omega=_num(s["min_omega"]), mean_effort=mean_effort,
         steps_per_second=_num(s["steps_per_second"]), fallbacks=int(s["fallbacks"]),
         compiled=bool(s["compiled"]),
+        extra={"drift_name": result.drift_name},
     )
     if timing is not None:
         m.alloc_median_us, m.alloc_worst_us = timing[0] * 1e6, timing[1] * 1e6
@@ -296,11 +297,12 @@ def verdict(m: RunMetrics) -> tuple[str, str]:
         return "tracks", (f"recovered from the fault at t = {m.fault_time:.4g} s in "
                           f"{m.recovery_time:.3g} s (peak error {m.fault_peak_error:.3g} m), "
                           f"then RMS error {m.recovered_error:.2g} m" + converging)
+    what = m.extra.get("drift_name", "split angle")
     if abs(m.final_split) > DRIFT_ANGLE:
-        return "drifts", (f"split angle {m.final_split:+.3g} rad, |.| > {DRIFT_ANGLE:g} rad"
+        return "drifts", (f"{what} {m.final_split:+.3g} rad, |.| > {DRIFT_ANGLE:g} rad"
                           + converging)
     if math.isfinite(m.split_rate) and abs(m.split_rate) > DRIFT_RATE:
-        return "drifts", (f"split rate {m.split_rate:+.2e} rad/s, |.| > "
+        return "drifts", (f"{what} rate {m.split_rate:+.2e} rad/s, |.| > "
                           f"{DRIFT_RATE:g} rad/s" + converging)
     return "tracks", (f"final error {m.final_error:.2g} m, split {m.final_split:+.2g} rad, "
                       f"at a limit {m.time_at_limit:.3g} s" + converging)
@@ -328,6 +330,8 @@ def time_allocation(result, n_samples: int = TIMING_SAMPLES, seed: int = 0,
     """
     sc = result.scenario
     loop = sc.loop
+    if loop.runner:  # a 3-D run's rows do not hold its whole state (no body rate)
+        return math.nan, math.nan
     if allocator is None:
         allocator = make_allocator(result.allocator, loop=loop.name, **sc.allocator_options())
     allocator.reset()

@@ -186,24 +186,11 @@ def _cmd_simulate(args) -> int:
     say(f"{s['scenario']} + {s['allocator']}: {s['status']}, t_end = {_f(s['t_end'], '.6g')} s, "
         f"{s['steps']} steps{_speed(s['steps_per_second'], s['steps'])}"
         f"{'' if s['compiled'] else ' (Python allocator loop)'}")
-    say(f"  final error     {_f(s['final_error'], '.3e')} m   (max {_f(s['max_error'], '.3g')} m)")
-    say(f"  omega^2 final   {_f(s['final_q1'], '.6g')}, {_f(s['final_q2'], '.6g')}   "
-        f"|q1-q2|/(q1+q2) = {_f(s['final_split_ratio'], '.4f')}")
-    say(f"  split angle     {_f(s['final_split_angle'], '+.4f')} rad   min omega "
-        f"{_f(s['min_omega'], '.4g')}")
-    say(f"  at a limit      {lim}")
-    say(f"  allocations     {s['allocations']} ({s['fallbacks']} fallbacks, "
-        f"{s['at_bound']} at a bound)")
-    if s.get("fault_time") is not None:
-        if s["fault_recovered"]:
-            say(f"  fault           at t = {s['fault_time']:.4g} s, recovered after "
-                f"{_f(s['recovery_time'], '.4g')} s (peak error "
-                f"{_f(s['fault_peak_error'], '.3g')} m, then RMS "
-                f"{_f(s['recovered_error'], '.3g')} m)")
-        else:
-            say(f"  fault           at t = {s['fault_time']:.4g} s, NOT recovered "
-                f"(peak error {_f(s['fault_peak_error'], '.3g')} m, final "
-                f"{_f(s['final_error'], '.3g')} m)")
+    if hasattr(res, "summary_lines"):  # a result that says its own lines (the 3-D loop's)
+        for line in res.summary_lines():
+            say(line)
+    else:
+        _say_planar(say, s, lim)
     failed = []
     # each output on its own: a CSV that cannot be written does not cost the JSON
     for path, write, what in ((args.csv, res.to_csv, f"({len(res.data)} rows)"),
@@ -228,6 +215,28 @@ def _cmd_simulate(args) -> int:
     if res.message:  # e.g. a user allocator's bad results, taken as fallbacks
         print(f"tiltalloc: warning: {res.message}", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _say_planar(say, s, lim) -> None:
+    """The summary lines of a planar run."""
+    say(f"  final error     {_f(s['final_error'], '.3e')} m   (max {_f(s['max_error'], '.3g')} m)")
+    say(f"  omega^2 final   {_f(s['final_q1'], '.6g')}, {_f(s['final_q2'], '.6g')}   "
+        f"|q1-q2|/(q1+q2) = {_f(s['final_split_ratio'], '.4f')}")
+    say(f"  split angle     {_f(s['final_split_angle'], '+.4f')} rad   min omega "
+        f"{_f(s['min_omega'], '.4g')}")
+    say(f"  at a limit      {lim}")
+    say(f"  allocations     {s['allocations']} ({s['fallbacks']} fallbacks, "
+        f"{s['at_bound']} at a bound)")
+    if s.get("fault_time") is not None:
+        if s["fault_recovered"]:
+            say(f"  fault           at t = {s['fault_time']:.4g} s, recovered after "
+                f"{_f(s['recovery_time'], '.4g')} s (peak error "
+                f"{_f(s['fault_peak_error'], '.3g')} m, then RMS "
+                f"{_f(s['recovered_error'], '.3g')} m)")
+        else:
+            say(f"  fault           at t = {s['fault_time']:.4g} s, NOT recovered "
+                f"(peak error {_f(s['fault_peak_error'], '.3g')} m, final "
+                f"{_f(s['final_error'], '.3g')} m)")
 
 
 def _cmd_allocate(args) -> int:

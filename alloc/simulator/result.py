@@ -107,6 +107,17 @@ class SimulationResult:
     def q2(self) -> np.ndarray:
         return self["omega2"] ** 2
 
+    #: what :meth:`drift_series` measures (the verdicts name it)
+    drift_name = "split angle"
+
+    def drift_series(self) -> np.ndarray:
+        """The coordinate whose slow motion is the state drift: the split angle [rad]."""
+        return self["split"]
+
+    def effort_series(self) -> np.ndarray:
+        """The thrust effort: the sum of the squared propeller speeds [rad^2/s^2]."""
+        return self.q1 + self.q2
+
     def raise_for_status(self) -> SimulationResult:
         if not self.ok:
             raise SimulationError(self.message, self)

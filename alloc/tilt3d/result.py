@@ -46,6 +46,19 @@ class Result3D(SimulationResult):
         return np.column_stack([self[f"alpha{i + 1}"] for i in range(self.n_tilts)]) \
             if self.n_tilts else np.zeros((len(self.data), 0))
 
+    drift_name = "alternating tilt"
+
+    def drift_series(self) -> np.ndarray:
+        """The alternating tilt (a1 - a2 + a3 - a4)/4 [rad] of a 4-tilt vehicle (its
+        null-space coordinate at hover that pinv leaves free); zeros for other geometries."""
+        if self.n_tilts != 4:
+            return np.zeros(len(self.data))
+        return null_space_coordinates(np.zeros((len(self.data), 4)),
+                                      self.tilts())["alternating_tilt"]
+
+    def effort_series(self) -> np.ndarray:
+        return np.sum(self.omegas() ** 2, axis=1)
+
     def _summary(self) -> dict[str, Any]:
         c = self.counters
         empty = len(self.data) == 0
