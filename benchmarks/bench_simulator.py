@@ -14,7 +14,9 @@
 5. ``fl3-real`` (every realism feature on: 100 Hz control with a sample of delay, motor lag and
    rate cap, mass error, noise, wind) with FL3 + qp, against the same loop with everything
    off.  The target is >= 0.8 M steps/s.
-6. Everything off against the main this branch started from, side by side: set
+6. The tilt-rotor loop (fl3d) + pinv against planar FL3 + pinv, and the adaptive run's
+   cost per simulated second (``--tilt3d`` runs this part alone; see :func:`tilt3d`).
+7. Everything off against the main this branch started from, side by side: set
    ``TILTALLOC_BASELINE`` to a checkout of that commit (e.g.
    ``git archive d3b2997 | tar -x -C /tmp/base``).  Both trees run the same workloads in
    child processes, one workload per process, alternating A, B, A, B, ... so that the
@@ -263,7 +265,49 @@ def realism() -> None:
     print(f"realism on / off: {on / off:.2f}")
 
 
+def tilt3d(repeats: int = 5) -> None:
+    """The tilt-rotor loop (fl3d) + pinv with fixed-step ode3 at dt = 5e-5 s (inside the
+    stability limit of its fastest mode at hover, ~ -4e4 1/s: dt lambda ~ -2), side by side
+    with planar FL3 + pinv, alternating the two so the machine's load hits both alike.
+    Target: >= 0.15x the planar loop's steps/s.  Then the adaptive run's cost per simulated
+    second (the 3-D scenarios' default).
+
+    Flop count per stage of the 3-D loop (tilt-rotor: 4 rotors, 4 tilts, J 6 x 8): rotor
+    directions ~130 and 8 sin/cos, wrench ~100, J's 8 columns ~480, A ~80, references and
+    the virtual command ~150 and 6 transcendental, the pivoted-QR minimum-norm solve of
+    6 x 8 ~830, plant ~80: ~1850 flops (x3 per ode3 step).  Planar FL3's stage is ~150 flops
+    and 4 transcendental, so arithmetic alone bounds the ratio near 0.1; the planar stage is
+    dominated by its fixed costs (calls, trigonometry, the recorder's bookkeeping), which
+    the 3-D stage shares.
+    """
+    ode3 = {"sim.method": "ode3", "sim.dt": 5e-5}
+    simulate("fl3", "pinv", duration=1.0)
+    simulate("tiltrotor", "pinv", duration=0.01, overrides=ode3)
+    planar, three = math.inf, math.inf
+    n_planar = n_three = 0
+    for _ in range(repeats):
+        t, r = best(lambda: simulate("fl3", "pinv", duration=2000.0, every=1000), repeats=1)
+        planar, n_planar = min(planar, t), r.n_steps
+        t, r = best(lambda: simulate("tiltrotor", "pinv", duration=10.0, every=1000,
+                                     overrides=ode3), repeats=1)
+        three, n_three = min(three, t), r.n_steps
+    sp, s3 = n_planar / planar, n_three / three
+    print(f"{'planar FL3 + pinv, ode3 dt = 0.01, 2000 s':52s} {sp:12.4g} {1.0:9.2f}")
+    print(f"{'tilt-rotor fl3d + pinv, ode3 dt = 5e-5, 10 s':52s} {s3:12.4g} {s3 / sp:9.3f}"
+          "   (target >= 0.15)")
+    for name in ("tiltrotor", "tiltrotor-wobble"):
+        t, r = best(lambda n=name: simulate(n, "pinv", duration=100.0), repeats=3)
+        c = r.counters
+        print(f"adaptive {name} + pinv (rtol = atol = 1e-9): {t / 100.0 * 1e3:.3g} ms CPU per "
+              f"simulated second ({c['accepted_steps']} steps, {c['rejected_steps']} "
+              f"rejected, {c['allocations']} allocations over 100 s)")
+
+
 if __name__ == "__main__":
+    if "--tilt3d" in sys.argv:
+        tilt3d()
+        sys.exit(0)
     main()
     realism()
+    tilt3d()
     against_baseline()

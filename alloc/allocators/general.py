@@ -477,7 +477,7 @@ def _pinv_solve(m, n, B, r, wu, weighted, tol, G, V, sig, u):
 
 # --- the minimum-norm solution of a full-rank B: pivoted Householder QR --------------------------
 
-@hot
+@inlined
 def _pinv_qr(m, n, B, r, wu, weighted, tol, Q, beta, y, piv, u):
     """u = W^-1 (B W^-1)^+ r from a column-pivoted Householder QR of C^T = (B W^-1)^T when
     that factor proves C of full row rank at ``tol``; returns False (u untouched) otherwise.
@@ -606,6 +606,33 @@ def _lsq_form(m, n, B, nu, wu, wv, eps, p, A, b):
 
 
 @inlined
+def min_norm_full_rank(method, m, n, B, nu, wu, up, pref, rank_tol, T, vec, perm, u):
+    """``pinv``, ``wpinv``, ``nullspace`` (``pref``: u_p = up) of a B the pivoted QR proves of
+    full row rank: u = u_p + W^-1 (B W^-1)^+ (nu - B u_p) in u[:n], True; False (u not set)
+    when B is not proved of full rank or an input is not finite -- then :func:`solve_one`
+    decides.  Small enough for a loop's stage to inline (the 3-D loop does)."""
+    r = vec[V_B]
+    for i in range(m):
+        s = nu[i]
+        for j in range(n):
+            b = B[i, j]
+            if pref:
+                s -= b * up[j]
+            if not math.isfinite(b):
+                return False
+        if not math.isfinite(s):
+            return False
+        r[i] = s
+    if not _pinv_qr(m, n, B, r, wu, method != PINV, rank_tol, T, vec[V_RES], vec[V_C], perm,
+                    u):
+        return False
+    if pref:
+        for j in range(n):
+            u[j] += up[j]
+    return True
+
+
+@inlined
 def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, have_u0,
               wset, rank_tol, max_iter, A, T, ir, vec, perm, u):
     """Solve one m x n problem with ``method`` (a :mod:`.kernel` id); fill u[:n] and the
@@ -633,6 +660,10 @@ def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, 
     for j in range(n):
         p[j] = up[j] if pref else 0.0
     if method == PINV or method == 1 or method == NULLSPACE:  # 1: WPINV
+        if min_norm_full_rank(method, m, n, B, nu, wu, up, pref, rank_tol, T, vec, perm, u):
+            for j in range(n):
+                wset[j] = 0
+            return OK, 0  # full rank, proved by the factor: no SVD needed
         r = vec[V_B]
         for i in range(m):
             s = nu[i]
@@ -640,12 +671,8 @@ def solve_one(method, m, n, B, nu, lo_in, hi_in, wu, wv, eps, up, use_pref, u0, 
                 for j in range(n):
                     s -= B[i, j] * p[j]
             r[i] = s
-        if _pinv_qr(m, n, B, r, wu, method != PINV, rank_tol, T, vec[V_RES], vec[V_C], perm,
-                    u):
-            rank, sweeps = m, 0  # full rank, proved by the factor: no SVD needed
-        else:
-            rank, sweeps = _pinv_solve(m, n, B, r, wu, method != PINV, rank_tol, A, T,
-                                       vec[V_RES], u)
+        rank, sweeps = _pinv_solve(m, n, B, r, wu, method != PINV, rank_tol, A, T,
+                                   vec[V_RES], u)
         for j in range(n):
             u[j] += p[j]
             wset[j] = 0

@@ -73,7 +73,7 @@ def allocator_vector(options: dict, n: int) -> tuple[np.ndarray, np.ndarray, np.
 
 def workspace(n_state: int, n_in: int) -> tuple[np.ndarray, ...]:
     """The run's work arrays, in :func:`run`'s order after ``ctl``."""
-    return (np.zeros((4, 3)), np.zeros((3, 3)), np.zeros((3, 3)),
+    return (np.zeros((4, 3)), np.zeros((3, 3)), np.eye(3),
             np.zeros((M.MAX_ROTORS, 6)), np.zeros(6),                 # ref, R, Rd, D, FT
             np.zeros((6, n_in)), np.zeros(6), np.zeros(n_in), np.zeros(n_in),  # B nu lo hi
             np.zeros(n_in), np.zeros(n_in), np.zeros(n_in),           # up, u, u0 (warm start)
@@ -88,9 +88,16 @@ def _stage(method, need_pref, t, y, P, RP, AT, AW, wu, wv, info, count,
            ref, R, Rd, D, FT, B, nu, lo, hi, up, u, u0, wset, GA, GT, GI, GV, GP, kout):
     """Controller then plant at (t, y): the allocated u and kout = f(t, y); the status."""
     n = LP.build(t, y, P, RP, AT, ref, R, Rd, D, FT, B, nu, lo, hi, up, need_pref)
-    st = G.solve_single(method, 6, n, B, nu, lo, hi, wu, wv, AW[AW_EPS], up,
-                        AW[AW_PREF] != 0.0, u0, AW[AW_WARM] != 0.0, wset, AW[AW_RANK_TOL],
-                        int(AW[AW_MAX_ITER]), GA, GT, GI, GV, GP, u)
+    pref = method == AK.NULLSPACE or AW[AW_PREF] != 0.0
+    # the pinv family's full-rank case inline (the stage's hot path), the rest by the solver
+    if (method == AK.PINV or method == AK.WPINV or method == AK.NULLSPACE) and \
+            G.min_norm_full_rank(method, 6, n, B, nu, wu, up, pref, AW[AW_RANK_TOL], GT, GV,
+                                 GP, u):
+        st = AK.OK
+    else:
+        st = G.solve_single(method, 6, n, B, nu, lo, hi, wu, wv, AW[AW_EPS], up,
+                            AW[AW_PREF] != 0.0, u0, AW[AW_WARM] != 0.0, wset,
+                            AW[AW_RANK_TOL], int(AW[AW_MAX_ITER]), GA, GT, GI, GV, GP, u)
     if method == AK.QP or method == AK.RPI:  # warm start of the next solve
         for j in range(n):
             u0[j] = u[j]

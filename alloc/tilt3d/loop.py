@@ -79,32 +79,36 @@ def _axis_rotation(AT, phi, Rd):
 
 @inlined
 def attitude_error(R, Rd):
-    """e_R = vee(R^T R_d - R_d^T R) / 2, and the angle of R_d^T R."""
+    """e_R = vee(R^T R_d - R_d^T R) / 2."""
     m01 = R[0, 0] * Rd[0, 1] + R[1, 0] * Rd[1, 1] + R[2, 0] * Rd[2, 1]
     m10 = R[0, 1] * Rd[0, 0] + R[1, 1] * Rd[1, 0] + R[2, 1] * Rd[2, 0]
     m02 = R[0, 0] * Rd[0, 2] + R[1, 0] * Rd[1, 2] + R[2, 0] * Rd[2, 2]
     m20 = R[0, 2] * Rd[0, 0] + R[1, 2] * Rd[1, 0] + R[2, 2] * Rd[2, 0]
     m12 = R[0, 1] * Rd[0, 2] + R[1, 1] * Rd[1, 2] + R[2, 1] * Rd[2, 2]
     m21 = R[0, 2] * Rd[0, 1] + R[1, 2] * Rd[1, 1] + R[2, 2] * Rd[2, 1]
+    return 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
+
+
+@inlined
+def attitude_angle(R, Rd):
+    """The angle of R_d^T R (rad), from its trace and its skew part."""
+    ex, ey, ez = attitude_error(R, Rd)
     tr = 0.0
     for i in range(3):
         for k in range(3):
             tr += R[k, i] * Rd[k, i]
-    ex = 0.5 * (m21 - m12)
-    ey = 0.5 * (m02 - m20)
-    ez = 0.5 * (m10 - m01)
-    angle = math.atan2(math.sqrt(ex * ex + ey * ey + ez * ez), 0.5 * (tr - 1.0))
-    return ex, ey, ez, angle
+    return math.atan2(math.sqrt(ex * ex + ey * ey + ez * ez), 0.5 * (tr - 1.0))
 
 
-@hot
+@inlined
 def build(t, s, P, RP, AT, ref, R, Rd, D, FT, B, nu, lo, hi, up, need_pref):
     """Fill the allocation problem at (t, s); return the number of inputs n."""
     n, dp, dq, dr = M.affine(P, s, R, D, FT, B, nu)  # nu holds A for now
     PA.path_at(RP, t, ref)
     f0, f1, f2, f3 = PA.phi_at(AT, t)
-    _axis_rotation(AT, f0, Rd)
-    ex, ey, ez, _ = attitude_error(R, Rd)
+    if AT[0] != 0.0:  # else R_d = I (written once, by the workspace)
+        _axis_rotation(AT, f0, Rd)
+    ex, ey, ez = attitude_error(R, Rd)
     im = 1.0 / P[M.Q_MASS]
     k1 = P[M.Q_K]
     k2 = P[M.Q_K + 1]
@@ -167,7 +171,7 @@ def record(t, s, u, status, P, RP, AT, ref, R, Rd, row):
     PA.path_at(RP, t, ref)
     f0, f1, f2, f3 = PA.phi_at(AT, t)
     _axis_rotation(AT, f0, Rd)
-    _, _, _, angle = attitude_error(R, Rd)
+    angle = attitude_angle(R, Rd)
     row[0] = t
     for j in range(6):
         row[1 + j] = s[j]

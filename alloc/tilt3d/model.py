@@ -94,7 +94,7 @@ def hover_state(geo: Geometry, position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0
 
 # --- compiled pieces -----------------------------------------------------------------------
 
-@hot
+@inlined
 def rotation_of(s, R):
     """R (3 x 3, body to world) of the state's quaternion, normalised on the way."""
     w = s[S_Q]
@@ -117,7 +117,7 @@ def rotation_of(s, R):
     R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
-@hot
+@inlined
 def rotor_directions(P, s, D):
     """D[i, 0:3] = u_i(alpha_i), D[i, 3:6] = a_i x u_i (zero for a fixed rotor)."""
     N = int(P[Q_NROT])
@@ -153,7 +153,7 @@ def rotor_directions(P, s, D):
         D[i, 2] = uz
 
 
-@hot
+@inlined
 def body_wrench(P, s, D, FT):
     """FT[0:3] = F, FT[3:6] = tau in the body frame (directions D from rotor_directions)."""
     N = int(P[Q_NROT])
@@ -210,7 +210,7 @@ def _column(P, R, B, j, bx, by, bz, tx, ty, tz):
     B[5, j] = c
 
 
-@hot
+@inlined
 def affine(P, s, R, D, FT, B, A):
     """J into B[:, :n] and A (6) at state s; also R, D and FT (the wrench).  Returns
     (n, w_B' components) for the caller's virtual command."""
@@ -268,7 +268,7 @@ def affine(P, s, R, D, FT, B, A):
     return N + int(P[Q_NTILT]), dp, dq, dr
 
 
-@hot
+@inlined
 def derivative(s, u, P, R, D, FT, fresh, ds):
     """ds of the plant under inputs u; ``fresh``: R, D, FT already hold this state's."""
     N = int(P[Q_NROT])

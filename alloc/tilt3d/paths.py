@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .._jit import hot
+from .._jit import inlined
 
 __all__ = ["pack_path", "pack_attitude", "evaluate_path", "evaluate_phi"]
 
@@ -87,7 +87,7 @@ def evaluate_phi(AT: np.ndarray, t: float) -> np.ndarray:
     return out
 
 
-@hot
+@inlined
 def path_at(RP, t, ref):
     """ref[0..3, 0..2] = p_d, p_d', p_d'', p_d''' (one cos and sin per call: the harmonics by
     the angle-addition recurrence)."""
@@ -120,7 +120,7 @@ def path_at(RP, t, ref):
         ck = cn
 
 
-@hot
+@inlined
 def phi_at(AT, t):
     """(phi, phi', phi'', phi''') at t."""
     if AT[0] == 0.0:
