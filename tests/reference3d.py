@@ -33,7 +33,8 @@ from scipy.integrate import solve_ivp
 __all__ = [
     "G", "Rotor", "Geometry", "LoopConfig", "Path", "tiltrotor", "rotate", "wrench",
     "accelerations", "affine", "hover_w", "hover_state", "path", "PATHS", "allocate", "rhs",
-    "closed_loop_jacobian", "quat_to_R", "R_to_rpy", "simulate", "run_reference", "unpack",
+    "closed_loop_jacobian", "control", "quat_to_R", "R_to_rpy", "attitude_angle", "simulate",
+    "run_reference", "unpack",
 ]
 
 G = 9.8
@@ -158,34 +159,40 @@ def accelerations(geom: Geometry, R, wB, w, alpha):
     return vdot, wdot
 
 
-def affine(geom: Geometry, R, wB, w, alpha, feedforward: str = "full", wBdot=None):
+def affine(geom: Geometry, R, wB, w, alpha, feedforward: str = "full"):
     """(A (6,), J (6, n + K)) with (p''', w_B'') = A + J (w', alpha'), by the complex step.
 
     A is the derivative of (v', w_B') along (R' = R [w_B]x, w_B' from the dynamics, w' = 0,
     alpha' = 0); column j of J along the j-th rotor state. ``feedforward="shen"`` drops A's
-    attitude rows (the gyroscopic derivative), as the simulator's ``ToBeMinused`` does.
-    ``wBdot``: w_B' at this state if the caller has it already."""
+    attitude rows (the gyroscopic derivative), as the simulator's ``ToBeMinused`` does."""
+    return _affine(geom, R, wB, w, alpha, feedforward)[2:]
+
+
+def _affine(geom: Geometry, R, wB, w, alpha, feedforward: str = "full"):
+    """(v', w_B', A, J) from one batched wrench: row 0 at the state itself (real, so its real
+    part is the wrench), rows 1.. with one rotor state stepped by i h."""
     if feedforward not in ("full", "shen"):
         raise ValueError(f"feedforward {feedforward!r}: accepted 'full' or 'shen'")
     R, wB, w, alpha = (np.asarray(x, float) for x in (R, wB, w, alpha))
     n, K = geom.n_rotors, geom.n_tilt
-    if wBdot is None:
-        wBdot = accelerations(geom, R, wB, w, alpha)[1]
-    D = 1 + n + K
-    Rc = np.repeat(R[None].astype(complex), D, axis=0)
-    wBc = np.repeat(wB[None].astype(complex), D, axis=0)
-    wc = np.repeat(w[None].astype(complex), D, axis=0)
-    ac = np.repeat(alpha[None].astype(complex), D, axis=0)
-    Rc[0] += 1j * _H * (R @ _hat(wB))
-    wBc[0] += 1j * _H * wBdot
+    I, Iinv, m = geom.inertia, geom.inertia_inv, geom.mass
+    wc = np.repeat(w[None].astype(complex), 1 + n + K, axis=0)
+    ac = np.repeat(alpha[None].astype(complex), 1 + n + K, axis=0)
     wc[1:1 + n] += 1j * _H * np.eye(n)
     ac[1 + n:] += 1j * _H * np.eye(K)
-    vd, wd = accelerations(geom, Rc, wBc, wc, ac)
-    d = np.hstack([vd.imag, wd.imag]) / _H                          # (D, 6)
-    A, J = d[0].copy(), d[1:].T.copy()
-    if feedforward == "shen":
-        A[3:] = 0.0
-    return A, J
+    Fc, tauc = wrench(geom, wc, ac)
+    F0, tau0 = Fc[0].real, tauc[0].real
+    vdot = R @ F0 / m - G * E3
+    wBdot = Iinv @ (-_cross(wB, I @ wB) + tau0)
+    J = np.vstack([(R @ Fc[1:].imag.T) / m, Iinv @ tauc[1:].imag.T]) / _H
+    A = np.zeros(6)
+    # v' = R F / m - g e3 moves only through R here (w' = alpha' = 0): along R' = R [w_B]x
+    A[:3] = ((R + 1j * _H * (R @ _hat(wB))) @ F0).imag / (m * _H)
+    if feedforward == "full":
+        # w_B' moves through w_B only (tau is fixed with the rotor state): along w_B'
+        wBc = wB + 1j * _H * wBdot
+        A[3:] = (Iinv @ -_cross(wBc, I @ wBc)).imag / _H
+    return vdot, wBdot, A, J
 
 
 def hover_w(geom: Geometry) -> np.ndarray:
@@ -230,6 +237,12 @@ def R_to_rpy(R) -> np.ndarray:
                      np.arctan2(R[1, 0], R[0, 0])])
 
 
+def attitude_angle(Rd, R) -> float:
+    """The angle of Rd^T R, by atan2 (arccos of the trace loses everything below ~1e-8)."""
+    M = np.asarray(Rd).T @ R
+    return float(np.arctan2(np.linalg.norm(_vee_skew(M - M.T)) / 2, (np.trace(M) - 1) / 2))
+
+
 def _axis_angle(axis, phi) -> np.ndarray:
     k = _hat(np.asarray(axis, float) / np.linalg.norm(axis))
     return np.eye(3) + np.sin(phi) * k + (1 - np.cos(phi)) * (k @ k)
@@ -248,9 +261,10 @@ class Path:
 
     def position(self, t: float) -> np.ndarray:
         """Rows p_d, p_d', p_d'', p_d''' at t."""
-        out = np.empty((4, 3))
-        for k in range(4):  # d^k/dt^k cos t = cos(t + k pi/2), likewise sin
-            out[k] = self.Ac * np.cos(t + k * np.pi / 2) + self.As * np.sin(t + k * np.pi / 2)
+        c, s = np.cos(t), np.sin(t)
+        # d^k/dt^k (cos t, sin t): (c, s), (-s, c), (-c, -s), (s, -c)
+        cs = np.array([[c, s], [-s, c], [-c, -s], [s, -c]])
+        out = cs[:, :1] * self.Ac + cs[:, 1:] * self.As
         out[0] += self.centre
         return out
 
@@ -329,8 +343,7 @@ def control(cfg: LoopConfig, t: float, y):
     geom = cfg.geom
     p, v, q, wB, w, alpha = unpack(geom, y)
     R = quat_to_R(q)
-    vdot, wBdot = accelerations(geom, R, wB, w, alpha)
-    A, J = affine(geom, R, wB, w, alpha, cfg.feedforward, wBdot)
+    vdot, wBdot, A, J = _affine(geom, R, wB, w, alpha, cfg.feedforward)
     pd = cfg.path.position(t)
     Rd, wd, dwd, ddwd = cfg.path.attitude(t)
     k1, k2, k3 = cfg.gains
@@ -347,7 +360,7 @@ def rhs(cfg: LoopConfig, t: float, y) -> np.ndarray:
     _, v, q, wB, _, _ = unpack(cfg.geom, y)
     u, _, _, _, vdot, wBdot = control(cfg, t, y)
     qw, qv = q[0], q[1:]
-    qdot = 0.5 * np.concatenate([[-qv @ wB], qw * wB + np.cross(qv, wB)])  # q (x) (0, w_B)
+    qdot = 0.5 * np.concatenate([[-qv @ wB], qw * wB + _cross(qv, wB)])  # q (x) (0, w_B)
     return np.concatenate([v, vdot, qdot, wBdot, u])
 
 
@@ -441,9 +454,8 @@ def run_reference(path_: str | Path, allocator: str, t_end: float, times, *,
         out["v" + k] = r["v"][:, i]
     for i, k in enumerate(("roll", "pitch", "yaw")):
         out[k] = r["rpy"][:, i]
-    Rd = [p.attitude(t)[0] for t in r["t"]]
-    cosang = [(np.trace(a.T @ b) - 1) / 2 for a, b in zip(Rd, r["R"], strict=True)]
-    out["att_err"] = np.arccos(np.clip(cosang, -1, 1))
+    out["att_err"] = np.array([attitude_angle(p.attitude(t)[0], R)
+                               for t, R in zip(r["t"], r["R"], strict=True)])
     for i in range(geom.n_rotors):
         out[f"omega{i + 1}"] = np.sqrt(np.maximum(r["w"][:, i], 0))
     for i in range(geom.n_tilt):

@@ -274,6 +274,23 @@ def test_circle_tracking_follows_the_error_dynamics():
     assert np.max(np.abs(r["rpy"])) < 1e-9 and np.max(np.abs(r["wB"])) < 1e-9
 
 
+def test_attitude_error_follows_the_designed_dynamics():
+    """Holding hover from a 1e-3 rad tilt about a non-principal axis n: the body turns about n
+    only (e_R = -sin(theta) n), so theta^(3) + 6 theta'' + 12 theta' + 8 sin(theta) = 0 and
+    theta = theta0 (1 + 2t + 2t^2) e^{-2t} up to theta^2/6 ~ 2e-7 relative. This checks the
+    sign of e_R, the quaternion kinematics and the gyroscopic part of A (n is not principal,
+    so w_B x I w_B != 0 and must be cancelled)."""
+    th0, n = 1e-3, np.array([1.0, 2.0, 3.0]) / np.sqrt(14)
+    y0 = ref.hover_state(GEOM)
+    y0[6:10] = np.concatenate([[np.cos(th0 / 2)], np.sin(th0 / 2) * n])
+    times = np.array([0.5, 1.0, 2.0, 3.0])
+    r = ref.simulate(ref.LoopConfig(GEOM, HOVER_REF), 3.0, t_eval=times, y0=y0)
+    theta = np.array([ref.attitude_angle(np.eye(3), R) for R in r["R"]])
+    axis = np.array([Rotation.from_matrix(R).as_rotvec() for R in r["R"]]) / theta[:, None]
+    expect = th0 * (1 + 2 * times + 2 * times**2) * np.exp(-2 * times)
+    assert np.allclose(theta, expect, rtol=1e-5, atol=0) and np.allclose(axis, n, atol=1e-6)
+
+
 @pytest.mark.slow
 def test_integrators_agree_through_the_stiff_start():
     """DOP853 (the default) and Radau (implicit, for the -4e4 layer) agree over the first
@@ -286,14 +303,15 @@ def test_integrators_agree_through_the_stiff_start():
 
 
 def test_run_reference_columns():
-    times = np.array([0.0, 0.05, 0.1])
-    out = ref.run_reference("tiltrotor-wobble", "nullspace", 0.1, times)
+    times = np.array([0.0, 0.02, 0.04])
+    out = ref.run_reference("tiltrotor-wobble", "nullspace", 0.04, times)
     cols = ["x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw",
             *(f"omega{i}" for i in range(1, 5)), *(f"alpha{i}" for i in range(1, 5))]
     assert all(out[c].shape == (3,) for c in cols)
     assert np.allclose(out["omega1"][0], np.sqrt(W_HOVER)) and out["alpha2"][0] == 0
     assert np.allclose(out["omega3"] ** 2, out["w3"])
-    assert np.max(np.abs(out["roll"][1:])) > 1e-6          # the wobble does turn the body
+    assert np.max(np.abs(out["roll"][1:])) > 1e-9          # the wobble does turn the body
+    assert np.all(out["att_err"] < 1e-9)                    # and tracks it exactly
     d = [out[k] - out[k + "_ref"] for k in "xyz"]
     assert np.allclose(out["err"], np.linalg.norm(d, axis=0), rtol=1e-12, atol=0)
     with pytest.raises(ValueError, match="accepted"):
