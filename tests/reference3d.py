@@ -34,7 +34,7 @@ __all__ = [
     "G", "Rotor", "Geometry", "LoopConfig", "Path", "tiltrotor", "rotate", "wrench",
     "accelerations", "affine", "hover_w", "hover_state", "path", "PATHS", "allocate", "rhs",
     "closed_loop_jacobian", "control", "quat_to_R", "R_to_rpy", "attitude_angle", "simulate",
-    "run_reference", "unpack",
+    "run_reference", "unpack", "null_coordinates",
 ]
 
 G = 9.8
@@ -470,3 +470,32 @@ def run_reference(path_: str | Path, allocator: str, t_end: float, times, *,
     for i in range(geom.n_tilt):
         out[f"dalpha{i + 1}"] = r["u"][:, geom.n_rotors + i]
     return out
+
+
+def null_coordinates(out: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The tilt-rotor's null-space coordinates at hover from :func:`run_reference` columns:
+    alternating tilt (alpha1 - alpha2 + alpha3 - alpha4)/4 and alternating thrust
+    (w1 - w2 + w3 - w4)/4."""
+    s = np.array([1, -1, 1, -1]) / 4
+    return (np.array([out[f"alpha{i}"] for i in range(1, 5)]).T @ s,
+            np.array([out[f"w{i}"] for i in range(1, 5)]).T @ s)
+
+
+def _main(argv=None) -> None:
+    """``python tests/reference3d.py [PATH] [ALLOCATOR] [PERIODS]``: the null-space coordinates
+    once per 2 pi s period (the measurement of issue 21's drift, by this reference)."""
+    import sys
+    args = list(sys.argv[1:] if argv is None else argv)
+    name = args[0] if args else "tiltrotor"
+    alloc = args[1] if len(args) > 1 else "pinv"
+    periods = int(args[2]) if len(args) > 2 else 6
+    times = 2 * np.pi * np.arange(periods + 1)
+    out = run_reference(name, alloc, times[-1], times)
+    tilt, thrust = null_coordinates(out)
+    print(f"{name} {alloc}: k, t, alternating tilt (rad), alternating thrust (rad^2/s^2), err")
+    for k in range(periods + 1):
+        print(f"{k:3d} {times[k]:8.3f} {tilt[k]:+.10e} {thrust[k]:+.10e} {out['err'][k]:.2e}")
+
+
+if __name__ == "__main__":
+    _main()
