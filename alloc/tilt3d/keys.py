@@ -101,7 +101,8 @@ def check(data: dict[str, Any]) -> None:
         elif len(v) != want:
             raise ConfigError(f"allocator.{key} has {len(v)} numbers: expected 1 or {want} "
                               f"(the {'inputs' if key == 'weights' else 'outputs'} of this "
-                              "vehicle)")
+                              "vehicle; rotor tables of your own keep the base's weights, so "
+                              "give allocator.weights for them)")
     r = data["reference"]
     lens = {len(r[c]) for c in ("cos_x", "sin_x", "cos_y", "sin_y", "cos_z", "sin_z")}
     if len(lens - {1}) > 1:

@@ -123,7 +123,8 @@ def stiffness_warning(run: Run3D, dt: float) -> str:
     z = min(bad, key=lambda v: v.real)
     lim = 2.51 / abs(z)
     return (f"sim.dt = {dt:g} s is past ode3's stability limit for the fastest mode at the "
-            f"start (lambda = {z.real:.3g}{z.imag:+.2g}j 1/s, dt lambda = {dt * z.real:.3g}; "
+            f"start (lambda = {z.real:.3g} 1/s" + (f" +- {abs(z.imag):.2g}j" if z.imag else "")
+            + f", dt lambda = {dt * z.real:.3g}; "
             f"stable above about -2.5): the run mis-integrates it; use sim.method=adaptive or "
             f"sim.dt <= {lim:.2g}")
 
