@@ -10,6 +10,7 @@ objective.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -25,7 +26,12 @@ from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.status import Status
 
 ROOT = Path(__file__).resolve().parents[1]
-SETTINGS = settings(max_examples=40, deadline=None,
+#: the same examples on every run, CI's included: CI starts from a fresh clone without an
+#: example database, so each run drew new ones, and a rare failing example (the corner pins
+#: below) failed one run in several.  TILTALLOC_HYPOTHESIS_EXPLORE=1 draws new examples (and
+#: keeps the failing ones in .hypothesis/) to hunt for more.
+DERANDOMIZE = not os.environ.get("TILTALLOC_HYPOTHESIS_EXPLORE")
+SETTINGS = settings(max_examples=40, deadline=None, derandomize=DERANDOMIZE,
                     suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -164,7 +170,7 @@ def test_gait_pins_by_index_and_solves_the_rest_exactly(p, data):
     assert_kkt(q, res.u)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=DERANDOMIZE)
 @given(problems(bounded=False))
 def test_gait_matrix_pins_are_the_exact_equality_constrained_optimum(p):
     n = p["B"].shape[1]
@@ -192,20 +198,14 @@ def test_gait_matrix_pins_are_the_exact_equality_constrained_optimum(p):
     assert np.abs(N.T @ g).max() <= 1e-8 * (1 + np.abs(A.T @ b).max())
 
 
-@settings(max_examples=30, deadline=None)
-@given(problems(), st.data())
-def test_gait_matrix_pins_with_bounds_meet_the_kkt_conditions(p, data):
-    n = p["B"].shape[1]
-    if n < 3:
-        return
-    k = data.draw(st.integers(1, 2))
-    rng = np.random.default_rng(data.draw(st.integers(0, 2**31)))
-    C = rng.normal(size=(k, n))
-    lo, hi = p["lo"], p["hi"]
-    d = C @ np.clip(rng.normal(size=n), lo, hi)      # feasible pins
+def check_matrix_pins_with_bounds(p, C, d):
+    """gait with the pins C u = d (feasible) and the bounds of p: feasible, the pins met, the
+    free inputs numpy's equality-constrained least squares, the box multipliers' signs."""
+    k = C.shape[0]
     res = tiltalloc.allocate(**p, method="gait", pin=C, pin_values=d)
     assert res.status in (Status.OK, Status.AT_BOUND), res.message
     u = res.u
+    lo, hi = p["lo"], p["hi"]
     assert np.all(lo <= u) and np.all(u <= hi)
     assert np.abs(C @ u - d).max() <= 1e-10 * (1 + np.abs(d).max() + np.abs(C).max()
                                                 * np.abs(u).max())
@@ -217,7 +217,7 @@ def test_gait_matrix_pins_with_bounds_meet_the_kkt_conditions(p, data):
     F = ~fixed
     nf = int(F.sum())
     if nf == 0 or np.linalg.matrix_rank(C[:, F]) < k:
-        return  # the pins alone fix the free inputs: nothing left to optimise
+        return res  # the pins alone fix the free inputs: nothing left to optimise
     # the equality-constrained least squares on the free inputs, by numpy (KKT system)
     AF, CF = A[:, F], C[:, F]
     r = b - A[:, fixed] @ u[fixed]
@@ -229,13 +229,87 @@ def test_gait_matrix_pins_with_bounds_meet_the_kkt_conditions(p, data):
     grad = 2 * A.T @ (A @ u - b) + C.T @ mu
     gs = 1e-7 * (1 + np.abs(2 * A.T @ b).max() + np.abs(C.T @ mu).max())
     assert np.all(grad[at_lo] >= -gs) and np.all(grad[at_hi] <= gs)
+    return res
+
+
+@settings(max_examples=30, deadline=None, derandomize=DERANDOMIZE)
+@given(problems(), st.data())
+def test_gait_matrix_pins_with_bounds_meet_the_kkt_conditions(p, data):
+    n = p["B"].shape[1]
+    if n < 3:
+        return
+    k = data.draw(st.integers(1, 2))
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**31)))
+    C = rng.normal(size=(k, n))
+    d = C @ np.clip(rng.normal(size=n), p["lo"], p["hi"])      # feasible pins
+    check_matrix_pins_with_bounds(p, C, d)
+
+
+#: hypothesis's falsifying example of the test above (draws k = 1, seed 2277): u1, u3, u4
+#: have lo = hi, and the clipped draw put u0 and u2 at hi, where C u is least over the box
+CORNER = dict(
+    B=np.array([[-21.928450327271776, 7.429315568421246, 34.95513715820727,
+                 -22.93721700187418, -11.32618972787633],
+                [0.6185339931517652, -11.295420228831214, -2.7187610535705784,
+                 12.451774809681899, 2.7937856485899455],
+                [-1.487003633653788, -21.4913327688291, -1.0676012186639305,
+                 21.86611343306543, 4.141154575339738],
+                [-34.23299100672653, -20.70204173505265, 49.520547003013746,
+                 -1.4130071028235034, -10.472343812627711],
+                [20.31301927902942, -11.527737533792385, -33.10620657115629,
+                 26.1944766956583, 11.52871178875362]]),
+    nu=np.array([-76.74141309445302, -97.9812017318732, 93.47140225549668,
+                 -87.32598102061691, 20.891568948683986]),
+    lo=np.array([-1.4331805427401818, 1.5532780597150457, -1.0121255508952307,
+                 0.31726131244978695, 1.5400669016501067]),
+    hi=np.array([0.25670428889032637, 1.5532780597150457, 0.20559206861331014,
+                 0.31726131244978695, 1.5400669016501067]),
+    weights=np.ones(5), output_weights=np.ones(5), epsilon=1e-6,
+    u_pref=np.array([0.16351615658108434, 0.4234924635885109, 1.7830413370474982,
+                     -0.08658351563066026, -0.013639100827518043]))
+
+
+def corner_pins():
+    rng = np.random.default_rng(2277)
+    C = rng.normal(size=(1, 5))
+    return C, C @ np.clip(rng.normal(size=5), CORNER["lo"], CORNER["hi"])
+
+
+def test_gait_matrix_pins_met_only_at_a_corner_of_the_box():
+    """The pins of CORNER are feasible at one point only, the corner u = hi; the method of
+    multipliers with a fixed penalty cut |C u - d| by only 0.72 a step there (u2, the free
+    input, moves C u by 0.09 where |C| = 2.2) and fell back after its 60 steps."""
+    from scipy.optimize import linprog
+
+    C, d = corner_pins()
+    bounds = list(zip(CORNER["lo"], CORNER["hi"], strict=True))
+    # the cause, by scipy's LP: u0 and u2 (the others have lo = hi) range over one point
+    for j in (0, 2):
+        e = np.eye(5)[j]
+        lows = linprog(e, A_eq=C, b_eq=d, bounds=bounds, method="highs")
+        highs = linprog(-e, A_eq=C, b_eq=d, bounds=bounds, method="highs")
+        assert lows.status == highs.status == 0                    # feasible
+        assert highs.x[j] - lows.x[j] <= 1e-12 and abs(highs.x[j] - CORNER["hi"][j]) <= 1e-12
+    res = check_matrix_pins_with_bounds(CORNER, C, d)
+    assert np.abs(res.u - CORNER["hi"]).max() <= 1e-9
 
 
 def test_infeasible_matrix_pins_fall_back_with_a_message():
     res = tiltalloc.allocate(np.eye(2, 3), [1, 2], -np.ones(3), np.ones(3), method="gait",
                              pin=np.ones((1, 3)), pin_values=[5.0])  # sum u = 5 > 3
-    assert res.status == Status.FALLBACK and "not met inside the bounds" in res.message
+    assert res.status == Status.FALLBACK, res.message
+    # the largest sum u inside the box is 3: the pin misses by 2
+    assert "cannot be met inside the bounds" in res.message
+    assert "misses pin_values by 2 (max norm)" in res.message
     assert np.all(np.abs(res.u) <= 1)
+
+
+def test_feasible_matrix_pins_that_did_not_converge_say_so():
+    C, d = corner_pins()
+    res = tiltalloc.allocate(**CORNER, method="gait", pin=C, pin_values=d, max_iter=1)
+    assert res.status == Status.FALLBACK
+    assert "not met in 60 steps of the method of multipliers" in res.message
+    assert "at most 1 iterations each), though inside the bounds" in res.message
 
 
 # --- unbounded methods against numpy -------------------------------------------------------

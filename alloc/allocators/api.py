@@ -339,6 +339,11 @@ def _ls_many(A, b, lo, hi, x0, max_iter):
 #: outer iterations of the augmented Lagrangian of bounded matrix pins, and its stop test
 _ALM_ITER = 60
 _ALM_TOL = 1e-13
+#: its penalty: rho grows by _ALM_GROW where |C u - d| fell by less than _ALM_SLOW in a
+#: step, up to _ALM_RHO_MAX times its start
+_ALM_GROW = 10.0
+_ALM_SLOW = 0.25
+_ALM_RHO_MAX = 1e6
 
 
 def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
@@ -352,8 +357,14 @@ def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
     exactly (the compiled active set on ``[A; sqrt(rho) C]``), then
     ``mu += 2 rho (C u - d)``; it stops when ``|C u - d|`` is at rounding level
     (``1e-13 (|d| + |C| |u|)``), where u with the box multipliers meets the KKT conditions of
-    the pinned problem.  ``rho = 100 |A|^2 / |C|^2``.  Pins that the box cannot meet, or no
-    convergence in 60 steps: status ``fallback`` with the last iterate.
+    the pinned problem.  ``rho`` starts at ``100 |A|^2 / |C|^2`` and grows tenfold (up to
+    1e6 times its start) after a step that cut ``|C u - d|`` by less than 4: the steps
+    shrink the violation by about ``h / (h + rho c^2)``, with h the curvature of the
+    objective and c the size of C along the inputs the box leaves free, and c can be far
+    below ``|C|`` (pins met only at, or next to, a corner of the box, where the free inputs
+    are the ones C barely moves: a fixed rho then needed hundreds of steps).  Pins that the
+    box cannot meet, or no convergence in 60 steps: status ``fallback`` with the last
+    iterate.
     """
     C, d = P.pin_matrix, P.pin_values
     k, n, N = C.shape[0], P.n, P.N
@@ -378,28 +389,34 @@ def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
         wout[:] = 0
     else:
         rho = 100.0 * np.sum(A * A, axis=(1, 2)) / np.sum(C * C)     # (N,)
-        sr = np.sqrt(rho)
-        Aaug = np.concatenate([A, sr[:, None, None] * C[None]], axis=1)
+        rho_max = _ALM_RHO_MAX * rho
         mu = np.zeros((N, k))
         x = np.where(np.isfinite(P.u0), P.u0, 0.0) if P.have_u0 else np.zeros((N, n))
         x = np.clip(np.broadcast_to(x, (N, n)), lo, hi)
         done = np.zeros(N, dtype=bool)
+        last = np.full(N, np.inf)                      # |C u - d| of the step before
         st = np.full(N, int(Status.FALLBACK), dtype=np.int64)
         for _ in range(_ALM_ITER):
             todo = ~done
-            baug = np.concatenate([b[todo], sr[todo, None] * (d[todo] - mu[todo]
-                                                              / (2 * rho[todo, None]))], axis=1)
-            Z, s_, it, ws = _ls_many(Aaug[todo], baug, lo[todo], hi[todo], x[todo], max_iter)
+            sr = np.sqrt(rho[todo])
+            Aaug = np.concatenate([A[todo], sr[:, None, None] * C[None]], axis=1)
+            baug = np.concatenate([b[todo], sr[:, None] * (d[todo] - mu[todo]
+                                                           / (2 * rho[todo, None]))], axis=1)
+            Z, s_, it, ws = _ls_many(Aaug, baug, lo[todo], hi[todo], x[todo], max_iter)
             x[todo] = Z
             iters[todo] += it
             wout[todo] = ws
             viol = Z @ C.T - d[todo]
             mu[todo] += 2 * rho[todo, None] * viol
+            vmax = np.abs(viol).max(axis=1)
             scale = np.abs(d[todo]).max(axis=1) + np.abs(C).max() * np.abs(Z).max(axis=1)
-            ok = (np.abs(viol).max(axis=1) <= _ALM_TOL * (1.0 + scale)) & (s_ <= Status.AT_BOUND)
+            ok = (vmax <= _ALM_TOL * (1.0 + scale)) & (s_ <= Status.AT_BOUND)
             idx = np.flatnonzero(todo)[ok]
             st[idx] = s_[ok]
             done[idx] = True
+            slow = np.flatnonzero(todo)[vmax > _ALM_SLOW * last[todo]]
+            rho[slow] = np.minimum(_ALM_GROW * rho[slow], rho_max[slow])
+            last[todo] = vmax
             if done.all():
                 break
         U[:] = x
@@ -409,6 +426,47 @@ def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
         status[bad] = int(Status.NONFINITE)
         iters[bad] = 0
         wout[bad] = 0
+
+
+def _pin_gap(C: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float | None:
+    """The least ``max |C u - d|`` over ``lo <= u <= hi``, by HiGHS (a linear program in
+    (u, t): min t, -t <= C u - d <= t), independent of the multipliers; None if HiGHS fails.
+    It tells a ``fallback`` of matrix pins that the box cannot meet from a non-convergence."""
+    # scipy.optimize is heavy to import and needed only on this failure path
+    from scipy.optimize import linprog
+
+    k, n = C.shape
+    ones = np.ones((k, 1))
+    G = np.block([[C, -ones], [-C, -ones]])
+    h = np.concatenate([d, -d])
+    bounds = [(a if np.isfinite(a) else None, z if np.isfinite(z) else None)
+              for a, z in zip(lo, hi, strict=True)] + [(0.0, None)]
+    cost = np.zeros(n + 1)
+    cost[-1] = 1.0
+    res = linprog(cost, A_ub=G, b_ub=h, bounds=bounds, method="highs")
+    return float(res.x[-1]) if res.status == 0 else None
+
+
+def _pin_message(P: _Problems, max_iter: int) -> str:
+    """Why the matrix pins of problem 0 fell back: the box cannot meet them (by how much),
+    or the method of multipliers did not converge."""
+    C, d = P.pin_matrix, P.pin_values[0]
+    gap = _pin_gap(C, d, P.lo[0], P.hi[0])
+    box = np.concatenate([P.lo[0], P.hi[0]])
+    box = box[np.isfinite(box)]
+    # HiGHS meets its constraints to 1e-7 (absolute, on C u - d and the bounds)
+    tol = 1e-7 * (1.0 + np.abs(d).max() + np.abs(C).sum(axis=1).max()
+                  * max(1.0, np.abs(box).max(initial=0.0)))
+    if gap is None:
+        return ("the pins C u = pin_values were not met inside the bounds (infeasible, or no "
+                "convergence); u is the last iterate")
+    if gap > tol:
+        return (f"the pins C u = pin_values cannot be met inside the bounds: the closest C u "
+                f"there misses pin_values by {gap:.3g} (max norm); u is the last iterate")
+    return (f"the pins C u = pin_values were not met in {_ALM_ITER} steps of the method of "
+            f"multipliers (active-set solves of at most {max_iter} iterations each), though "
+            f"inside the bounds C u comes within {gap:.1g} of them (a linear program); u is "
+            "the last iterate")
 
 
 def _solve_library(P: _Problems, method: str) -> AllocationBatch:
@@ -486,8 +544,9 @@ def allocate(B, nu, lo=None, hi=None, *, method: str = "qp", weights=None, outpu
     pin, pin_values : optional
         ``gait`` (and ``qp``, ``qp-<backend>``): ``pin`` input indices held at
         ``pin_values`` (overriding their bounds), the rest solved exactly with its bounds;
-        or ``pin`` a k x n matrix C of full row rank with ``C u = pin_values`` (``gait``,
-        unbounded problems only).
+        or ``pin`` a k x n matrix C of full row rank with ``C u = pin_values`` (``gait``;
+        with finite bounds by the method of multipliers, which falls back, saying why, on
+        pins the bounds cannot meet).
     working_set : array_like of int, shape (n,), optional
         Warm start of ``qp``/``gait``: -1 at lo, 0 free, +1 at hi (default all free: a cold
         start from ``u0``).
@@ -515,8 +574,7 @@ def allocate(B, nu, lo=None, hi=None, *, method: str = "qp", weights=None, outpu
         msg = (f"B has rank < {P.m} (relative tolerance {rank_tol:g}); u is the minimum-norm "
                "least-squares solution")
     elif st == Status.FALLBACK and P.pin_matrix is not None:
-        msg = ("the pins C u = pin_values were not met inside the bounds (infeasible, or no "
-               "convergence); u is the last iterate")
+        msg = _pin_message(P, max_iter)
     elif st == Status.FALLBACK and method in _BOUNDED:
         msg = f"the active-set iteration cap ({max_iter}) was reached; u is the last iterate"
     return AllocationResult(out.u[0].copy(), st, int(out.iterations[0]),
