@@ -294,6 +294,27 @@ def test_gait_matrix_pins_met_only_at_a_corner_of_the_box():
     assert np.abs(res.u - CORNER["hi"]).max() <= 1e-9
 
 
+@SETTINGS
+@given(problems(), st.integers(0, 2**32 - 1))
+def test_gait_matrix_pin_at_the_least_c_u_of_the_box_returns_that_corner(p, seed):
+    """d = min of C u over the box: the only feasible point is the corner v that minimises
+    each C_j u_j, with C's entries spread over six decades (the inputs that barely move the
+    pin are the ones the penalised steps leave free: the steps are slow, and with rho capped
+    at 1e6 times its start, pins that hang on an entry of 1e-6 went unmet in 60 steps)."""
+    n = p["B"].shape[1]
+    q = dict(p)
+    q["lo"] = np.where(np.isfinite(p["lo"]), p["lo"], -1.5)
+    q["hi"] = np.where(np.isfinite(p["hi"]), p["hi"], 1.5)
+    rng = np.random.default_rng(seed)
+    C = rng.choice([-1.0, 1.0], size=(1, n)) * 10.0 ** rng.uniform(-6, 0, n)
+    v = np.where(C[0] > 0, q["lo"], q["hi"])
+    d = C @ v
+    res = check_matrix_pins_with_bounds(q, C, d)
+    # every C_j (u_j - v_j) >= 0 inside the box, and they sum to C u - d
+    gap = np.abs(C[0] * (res.u - v))
+    assert gap.max() <= 1e-10 * (1 + np.abs(d).max() + np.abs(C).max() * np.abs(v).max())
+
+
 def test_infeasible_matrix_pins_fall_back_with_a_message():
     res = tiltalloc.allocate(np.eye(2, 3), [1, 2], -np.ones(3), np.ones(3), method="gait",
                              pin=np.ones((1, 3)), pin_values=[5.0])  # sum u = 5 > 3
@@ -304,12 +325,15 @@ def test_infeasible_matrix_pins_fall_back_with_a_message():
     assert np.all(np.abs(res.u) <= 1)
 
 
-def test_feasible_matrix_pins_that_did_not_converge_say_so():
+def test_feasible_matrix_pins_that_did_not_converge_say_so(monkeypatch):
+    from tiltalloc.alloc.allocators import api
+
+    monkeypatch.setattr(api, "_ALM_ITER", 1)  # one step cannot meet CORNER's pins (0.06 off)
     C, d = corner_pins()
-    res = tiltalloc.allocate(**CORNER, method="gait", pin=C, pin_values=d, max_iter=1)
+    res = tiltalloc.allocate(**CORNER, method="gait", pin=C, pin_values=d)
     assert res.status == Status.FALLBACK
-    assert "not met in 60 steps of the method of multipliers" in res.message
-    assert "at most 1 iterations each), though inside the bounds" in res.message
+    assert "not met in 1 steps of the method of multipliers" in res.message
+    assert "iterations each), though inside the bounds C u comes within" in res.message
 
 
 # --- unbounded methods against numpy -------------------------------------------------------

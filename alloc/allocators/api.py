@@ -340,10 +340,63 @@ def _ls_many(A, b, lo, hi, x0, max_iter):
 _ALM_ITER = 60
 _ALM_TOL = 1e-13
 #: its penalty: rho grows by _ALM_GROW where |C u - d| fell by less than _ALM_SLOW in a
-#: step, up to _ALM_RHO_MAX times its start
+#: step, up to _ALM_RHO_MAX times its start (1e6 left pins that hang on inputs moving C u by
+#: 1e-6 of |C| unmet after 60 steps; what 1e12 costs the penalised steps in rounding, the
+#: exact solve on their working set takes back wherever it checks out)
 _ALM_GROW = 10.0
 _ALM_SLOW = 0.25
-_ALM_RHO_MAX = 1e6
+_ALM_RHO_MAX = 1e12
+
+
+def _pins_met(C: np.ndarray, d: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """Rows of U (N, n) with ``|C u - d|`` at rounding level, ``1e-13 (1 + |d| + |C| |u|)``."""
+    scale = np.abs(d).max(axis=1) + np.abs(C).max() * np.abs(U).max(axis=1)
+    return np.abs(U @ C.T - d).max(axis=1) <= _ALM_TOL * (1.0 + scale)
+
+
+def _pinned_optimum(A, b, C, d, lo, hi, ws):
+    """The exact minimiser of ``||A u - b||`` with ``C u = d`` and the inputs of the working
+    set ``ws`` held at their bounds, if it is the bounded problem's: (u, working set), else
+    None.
+
+    The free inputs are ``z_p + N w`` (``z_p`` the least-norm solution of the pins on them,
+    N an orthonormal basis of their null space, both from the SVD of C on the free inputs)
+    and w the least squares on ``A N``.  It is the optimum where it meets the pins inside
+    the box (clipped to it, and ``|C u - d|`` then at the level of the stop test) and the
+    held inputs' multipliers, with the pins' multipliers from the free inputs' gradient,
+    have the signs of a minimum (to 1e-9 of the terms that make them).  None where the pins
+    leave no freedom to solve for (C on the free inputs of rank < k) or a test fails.
+    """
+    k = C.shape[0]
+    free = ws == 0
+    u = np.where(ws > 0, hi, lo)
+    u[free] = 0.0
+    CF = C[:, free]
+    if CF.shape[1] < k:
+        return None
+    Uc, sc, Vt = np.linalg.svd(CF)
+    if sc[-1] <= 1e-12 * np.abs(C).max():
+        return None
+    e = d - C[:, ~free] @ u[~free]
+    z = Vt[:k].T @ ((Uc.T @ e) / sc)
+    if CF.shape[1] > k:
+        AN = A[:, free] @ Vt[k:].T
+        z += Vt[k:].T @ np.linalg.lstsq(AN, b - A @ u - A[:, free] @ z, rcond=None)[0]
+    u[free] = np.clip(z, lo[free], hi[free])
+    if not _pins_met(C, d[None], u[None])[0]:
+        return None
+    out = ws.copy()
+    out[free & (u <= lo)] = -1
+    out[free & (u >= hi)] = 1
+    res = A @ u - b
+    g = 2.0 * A.T @ res
+    mu = -Uc @ ((Vt[:k] @ g[free]) / sc)
+    g += C.T @ mu
+    tol = 1e-9 * (2.0 * np.abs(A).T @ (np.abs(A @ u) + np.abs(b)) + np.abs(C).T @ np.abs(mu))
+    held = (ws != 0) & (lo != hi)
+    if np.any(held & (ws < 0) & (g < -tol)) or np.any(held & (ws > 0) & (g > tol)):
+        return None
+    return u, out
 
 
 def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
@@ -355,16 +408,18 @@ def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
     With bounds: the method of multipliers around the exact bounded solver.  Each outer
     step solves ``min ||A u - b||^2 + mu^T (C u - d) + rho ||C u - d||^2`` over the box
     exactly (the compiled active set on ``[A; sqrt(rho) C]``), then
-    ``mu += 2 rho (C u - d)``; it stops when ``|C u - d|`` is at rounding level
-    (``1e-13 (|d| + |C| |u|)``), where u with the box multipliers meets the KKT conditions of
-    the pinned problem.  ``rho`` starts at ``100 |A|^2 / |C|^2`` and grows tenfold (up to
-    1e6 times its start) after a step that cut ``|C u - d|`` by less than 4: the steps
-    shrink the violation by about ``h / (h + rho c^2)``, with h the curvature of the
+    ``mu += 2 rho (C u - d)``.  ``rho`` starts at ``100 |A|^2 / |C|^2`` and grows tenfold
+    (up to 1e12 times its start) after a step that cut ``|C u - d|`` by less than 4: the
+    steps shrink the violation by about ``h / (h + rho c^2)``, with h the curvature of the
     objective and c the size of C along the inputs the box leaves free, and c can be far
     below ``|C|`` (pins met only at, or next to, a corner of the box, where the free inputs
-    are the ones C barely moves: a fixed rho then needed hundreds of steps).  Pins that the
-    box cannot meet, or no convergence in 60 steps: status ``fallback`` with the last
-    iterate.
+    are the ones C barely moves: a fixed rho then needed hundreds of steps).
+
+    A step's working set that held for two steps, or one whose step met the pins, is tried
+    exactly (:func:`_pinned_optimum`: the pinned least squares on its free inputs, checked
+    for the box and the multipliers' signs); that, or a step with ``|C u - d|`` at rounding
+    level (``1e-13 (1 + |d| + |C| |u|)``), ends the iteration.  Pins that the box cannot
+    meet, or no end in 60 steps: status ``fallback`` with the last iterate.
     """
     C, d = P.pin_matrix, P.pin_values
     k, n, N = C.shape[0], P.n, P.N
@@ -396,6 +451,7 @@ def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
         done = np.zeros(N, dtype=bool)
         last = np.full(N, np.inf)                      # |C u - d| of the step before
         st = np.full(N, int(Status.FALLBACK), dtype=np.int64)
+        prev = np.full((N, n), 2, dtype=np.int64)      # the working set of the step before
         for _ in range(_ALM_ITER):
             todo = ~done
             sr = np.sqrt(rho[todo])
@@ -409,11 +465,22 @@ def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
             viol = Z @ C.T - d[todo]
             mu[todo] += 2 * rho[todo, None] * viol
             vmax = np.abs(viol).max(axis=1)
-            scale = np.abs(d[todo]).max(axis=1) + np.abs(C).max() * np.abs(Z).max(axis=1)
-            ok = (vmax <= _ALM_TOL * (1.0 + scale)) & (s_ <= Status.AT_BOUND)
-            idx = np.flatnonzero(todo)[ok]
-            st[idx] = s_[ok]
-            done[idx] = True
+            ok = _pins_met(C, d[todo], Z) & (s_ <= Status.AT_BOUND)
+            met = np.zeros(N, dtype=bool)
+            met[np.flatnonzero(todo)[ok]] = True
+            st[met] = s_[ok]
+            # the exact solve on the working set: where the pins are met (to the rounding of
+            # the solve, not of a penalised step with rho up to 1e12 |A|^2/|C|^2), and where
+            # a working set held for two steps (likely the optimum's: it ends the iteration)
+            for i in np.flatnonzero(met | (todo & np.all(wout == prev, axis=1))):
+                got = _pinned_optimum(A[i], b[i], C, d[i], lo[i], hi[i], wout[i])
+                if got is not None:
+                    x[i], wout[i] = got
+                    at = (wout[i] != 0) & (lo[i] != hi[i])
+                    st[i] = int(Status.AT_BOUND if at.any() else Status.OK)
+                    met[i] = True
+            done |= met
+            prev[todo] = wout[todo]
             slow = np.flatnonzero(todo)[vmax > _ALM_SLOW * last[todo]]
             rho[slow] = np.minimum(_ALM_GROW * rho[slow], rho_max[slow])
             last[todo] = vmax
