@@ -248,8 +248,22 @@ def test_bad_references_exit_2_with_one_line(run_cli, sets, words):
 
 
 def test_every_loop_is_a_spec_with_named_state():
+    """Every planar loop has its built-in scenario, state layout and columns; a loop family
+    with its own simulator (the 3-D loop) names modules that hold its keys and its run, and
+    a built-in scenario flies it."""
+    import importlib
+
+    from tiltalloc.alloc.scenario import builtin_scenarios
+
     for spec in LOOPS.values():
         assert spec.n_state == len(set(spec.state_names))
+        if spec.runner:
+            assert callable(importlib.import_module(spec.runner).simulate)
+            keys = importlib.import_module(spec.keys)
+            assert keys.KEYS and callable(keys.check)
+            flying = [n for n in builtin_scenarios() if load_scenario(n).loop is spec]
+            assert flying, f"no built-in scenario flies {spec.name}"
+            continue
         assert spec.initial_state(load_scenario(spec.name).data["initial"]).shape == (
             spec.n_state,)
         assert spec.columns(("t",))[-2:] == ("split", "status")

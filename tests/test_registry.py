@@ -223,8 +223,9 @@ def test_factory_must_return_an_allocator(scratch):
 
 def test_defaults_of_a_registration():
     e = registrations()["qp"]
-    assert e.loops == ALL_LOOPS and e.available and not e.library
-    assert registrations()["nullspace"].loops == ("fl3", "fl4")
+    assert e.loops == ALL_LOOPS + ("fl3d",) and e.available and not e.library
+    assert registrations()["nullspace"].loops == ("fl3", "fl4", "fl3d")
+    assert registrations()["gait"].loops == ("fl3", "fl4")  # no 3-D gait yet (part 2)
 
 
 # --- wrong argument types -----------------------------------------------------------------------

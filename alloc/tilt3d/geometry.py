@@ -100,15 +100,19 @@ class Geometry:
     def hover(self) -> np.ndarray:
         """The w >= 0 of the hover actuator state at zero tilt, level: F w = m g e_z and
         T w = 0 (a ConfigError when no w >= 0 does it)."""
-        from scipy.optimize import nnls  # deferred: scipy is not needed to build a geometry
-
         zero = np.zeros(self.n_tilts)
         M = self.wrench_map(np.zeros(self.n_rotors), zero)[:, :self.n_rotors]
         target = np.array([0.0, 0.0, self.mass * GRAVITY, 0.0, 0.0, 0.0])
         scale = np.abs(M).max(axis=1)
         scale[scale == 0.0] = 1.0
-        w, res = nnls(M / scale[:, None], target / scale)
-        if res > 1e-9 * self.mass * GRAVITY / scale[2]:
+        Ms, ts = M / scale[:, None], target / scale
+        w = np.linalg.lstsq(Ms, ts, rcond=None)[0]  # the minimum-norm hover: w >= 0 mostly
+        if np.any(w < 0.0):
+            from scipy.optimize import nnls  # deferred: only an unusual geometry needs it
+
+            w = nnls(Ms, ts)[0]
+        res = float(np.linalg.norm(Ms @ w - ts))
+        if res > 1e-9 * self.mass * GRAVITY / scale[2] or np.any(w < 0.0):
             raise ConfigError("the rotor geometry cannot hover at zero tilt: no omega^2 >= 0 "
                               "gives thrust m g along body z with zero torque")
         return w

@@ -11,6 +11,7 @@ import math
 from typing import Any
 
 from ..errors import ConfigError
+from .geometry import geometry_from_section
 
 __all__ = ["KEYS", "SECTION_LISTS", "check"]
 
@@ -87,8 +88,6 @@ SECTION_LISTS = {"vehicle": ("rotor",)}
 
 def check(data: dict[str, Any]) -> None:
     """The checks that involve more than one key (after each key's own)."""
-    from .geometry import geometry_from_section
-
     geo = geometry_from_section(data["vehicle"])
     geo.check_full_rank()
     geo.hover()

@@ -22,6 +22,7 @@ from .._jit import hot, inlined
 from ..loops.base import LoopSpec, register_loop
 from . import model as M
 from . import paths as PA
+from .geometry import geometry_from_section
 
 __all__ = ["FL3D_SPEC", "pack", "build", "record", "n_columns", "columns"]
 
@@ -37,8 +38,6 @@ FL3D_SPEC = register_loop(LoopSpec(
 
 def pack(scenario) -> np.ndarray:
     """The kernels' parameter vector of a 3-D scenario (:func:`.model.pack`)."""
-    from .geometry import geometry_from_section
-
     d = scenario.data
     return M.pack(geometry_from_section(d["vehicle"]), d["controller"], d["limits"])
 
