@@ -38,7 +38,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 pytest_plugins = ["pytester"]
 
 #: one built-in scenario per loop: what the session warm-up compiles
-WARM_SCENARIOS = ("fl3", "gait", "fl4")
+WARM_SCENARIOS = ("fl3", "gait", "fl4", "tiltrotor")
 
 
 def _blocked_by_the_user(config) -> bool:

@@ -16,6 +16,7 @@ reports its own error.
 
 from __future__ import annotations
 
+import importlib
 import os
 import time
 from collections.abc import Iterable, Sequence
@@ -30,8 +31,13 @@ from .driver import ClosedLoop, simulate
 
 __all__ = ["warm_kernels", "warm_runs", "WarmUp"]
 
-# rough compile seconds of a unit, to share them out (longest first)
-_COST = {"run": 6.0, "closed": 2.0}
+# rough compile seconds of a unit, to share them out (longest first); the 3-D loop's run
+# (its stage and the general solver) takes the longest
+_COST = {"run": 6.0, "closed": 2.0, "own": 40.0}
+
+
+def _cost(unit: tuple[str, Any]) -> float:
+    return _COST["own" if unit[1].loop.runner else unit[0]]
 
 
 @dataclass
@@ -45,6 +51,9 @@ class WarmUp:
 
 
 def _dispatchers(kind: str, scenario: Any) -> list[Any]:
+    runner = scenario.loop.runner
+    if runner:  # a loop family with a simulator of its own names its compiled functions
+        return importlib.import_module(runner).dispatchers() if kind == "run" else []
     if kind == "run":
         return [I.kernels(scenario.loop).run]
     L = D.loop_module(scenario.loop)
@@ -89,7 +98,9 @@ def warm_kernels(scenarios: Iterable[Any], *, closed_loop: bool = True,
     for sc in scenarios:
         seen.setdefault(sc.loop.name, sc)
     kinds = ("run", "closed") if closed_loop else ("run",)
-    units = [(k, sc) for k in kinds for sc in seen.values()]
+    # a loop with its own simulator has no Python-stepped closed loop to warm
+    units = [(k, sc) for k in kinds for sc in seen.values()
+             if k == "run" or not sc.loop.runner]
     cold = [u for u in units if not all(_cached(d) for d in _dispatchers(*u))]
     info = WarmUp([f"{k} {sc.loop.name}" for k, sc in cold])
     limit = processes or E.default_workers()
@@ -103,10 +114,10 @@ def warm_kernels(scenarios: Iterable[Any], *, closed_loop: bool = True,
         # longest first, each to the least loaded process (process 0 is this one)
         share: list[list[tuple[str, Any]]] = [[] for _ in range(n)]
         load = [0.0] * n
-        for u in sorted(cold, key=lambda u: -_COST[u[0]]):
+        for u in sorted(cold, key=lambda u: -_cost(u)):
             i = load.index(min(load))
             share[i].append(u)
-            load[i] += _COST[u[0]]
+            load[i] += _cost(u)
         rest = [s for s in share[1:] if s]
         with E.Engine(E.PROCESSES, workers=len(rest)) as eng:
             futures = [eng.submit(_child, s) for s in rest]

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..allocators import general as G
 from ..allocators import kernel as AK
 from ..allocators.base import Allocator
 from ..errors import ConfigError
@@ -26,7 +27,7 @@ from .geometry import Geometry, geometry_from_section
 from .paths import pack_attitude, pack_path
 from .result import Result3D
 
-__all__ = ["simulate", "setup", "ode3_stable", "closed_loop_field", "Run3D"]
+__all__ = ["simulate", "setup", "dispatchers", "ode3_stable", "closed_loop_field", "Run3D"]
 
 CHUNK = 20_000
 _WHY = {Status.SINGULAR: "the effectiveness J lost rank (sigma_min / sigma_max below "
@@ -82,6 +83,11 @@ class Run3D:
                        self.P, self.RP, self.AT, AW, self.wu, self.wv, I.new_info(), False,
                        *w[:5], *w[5:12], np.zeros(self.n, dtype=np.int64), *w[13:18], ds)
         return ds, int(st)
+
+
+def dispatchers() -> list:
+    """The compiled functions a run needs (for :mod:`tiltalloc.alloc.simulator.warm`)."""
+    return [IN.run, IN._stage, G.solve_single]
 
 
 def setup(sc, alloc: Allocator) -> Run3D:
