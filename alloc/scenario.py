@@ -651,10 +651,19 @@ def to_toml(data: dict[str, Any]) -> str:
     for k, v in data.items():
         if isinstance(v, dict):
             lines.append(f"\n[{_toml_key(k)}]")
+            tables = []
             for kk, vv in v.items():
+                if isinstance(vv, list) and vv and all(isinstance(x, dict) for x in vv):
+                    tables.append((kk, vv))  # [[vehicle.rotor]]: after the section's keys
+                    continue
                 if isinstance(vv, dict) or vv is None:
                     continue  # no sub-tables; None = left out (the key's default)
                 lines.append(f"{_toml_key(kk)} = {_toml_value(vv)}")
+            for kk, items in tables:
+                for item in items:
+                    lines.append(f"\n[[{_toml_key(k)}.{_toml_key(kk)}]]")
+                    lines.extend(f"{_toml_key(a)} = {_toml_value(b)}" for a, b in item.items()
+                                 if b is not None)
     return "\n".join(lines) + "\n"
 
 

@@ -141,8 +141,15 @@ def build_parser() -> argparse.ArgumentParser:
 def _cmd_scenarios(args) -> int:
     # deferred (numba, numpy): each command loads only what it runs, so --help stays quick
     from .alloc.allocators import describe_allocators
+    from .alloc.loops import LOOPS
     from .alloc.references import REFERENCE_KINDS
-    from .alloc.scenario import SCENARIO_KEYS, builtin_scenarios, load_scenario, to_toml
+    from .alloc.scenario import (
+        SCENARIO_KEYS,
+        builtin_scenarios,
+        load_scenario,
+        loop_keys,
+        to_toml,
+    )
 
     if args.show:
         sc = load_scenario(args.show)
@@ -164,6 +171,12 @@ def _cmd_scenarios(args) -> int:
         print(f"reference keys of kind {kind}:")
         for k, (_, _, text) in cls.keys.items():
             print(f"  {'reference.' + k:27s} {text}")
+    for spec in LOOPS.values():
+        if spec.keys:  # a loop family with keys of its own (the 3-D loop)
+            print(f"--set keys of the {spec.name} loop ({spec.description}); rotors as "
+                  "[[vehicle.rotor]] tables (position, axis, spin, tilt_axis, k_f, k_m):")
+            for key, f in loop_keys(spec).items():
+                print(f"  {key:27s} {f.explain()}")
     return 0
 
 
