@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from tiltalloc.alloc.errors import SimulationError
+from tiltalloc.alloc.errors import ConfigError, SimulationError
 from tiltalloc.alloc.io import check_output_path, json_safe, write_text
 from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
 
@@ -35,6 +35,10 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
     :class:`~tiltalloc.alloc.errors.SimulationError` under ``"drift"`` instead of a result.
     """
     sc = resolve_scenario(scenario, allocator)
+    if sc.loop.runner:  # the 3-D loop: its Floquet analysis is the analysis issue's part 1
+        raise ConfigError(f"analyze covers the planar loops (fl3, fl4, gait), not the "
+                          f"{sc.loop.name} loop of scenario {sc.name!r}; simulate and compare "
+                          "run it")
     check_gains(sc)
     out: dict[str, Any] = {}
     if is_relative_equilibrium(sc.reference):

@@ -248,6 +248,9 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
             and not Path(scen).is_absolute() and (spec_dir / scen).is_file()):
         scen = str(spec_dir / scen)  # a path in the spec is relative to the spec's folder
     sc = load_scenario(scen)
+    if sc.loop.runner:  # its keys are not the planar table the sweep plans over (yet)
+        raise _err(f"sweeps cover the planar loops (fl3, fl4, gait), not the {sc.loop.name} "
+                   f"loop of scenario {sc.name!r}")
     sets = raw.get("set", {})
     for name in ("set", "grid", "random"):
         if not isinstance(raw.get(name, {}), dict):
