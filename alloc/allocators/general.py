@@ -29,9 +29,11 @@ Workspaces are sized from (m, n) by :func:`workspace`; the kernels allocate noth
   - fast path (:mod:`.pushthrough`): a tiny SPD system, never larger than m x m -- the
     push-through form ``(B_F W_F^-2 B_F^T + eps W_v^-2) y = r`` when more inputs are free
     than there are objectives, else the ``n_F x n_F`` normal equations -- formed afresh
-    for the working set, inverted through a hand-written ``L D L^T``, then one step of
+    for the working set, factorised by a hand-written ``L D L^T``; where the condition
+    bound from the factor exceeds :data:`.pushthrough.KAPPA_REFINE` = 1e3, one step of
     iterative refinement whose residual comes from B, the weights and eps (not from the
-    formed matrix), so the result is that of a QR solve while ``kappa u`` is small.
+    formed matrix), so the result is that of a QR solve while ``kappa u`` is small (below
+    1e3 a single solve is already within ~1e-12 and the working sets are the same).
     ``(m, n)`` are compile-time constants for 4 x 6, 6 x 8 and 6 x 12.
   - QR path (here), taken over from the same feasible point and working set when the
     fast path's condition bound from its factor, ``m sum_i G_ii (G^-1)_ii``, exceeds
@@ -80,12 +82,13 @@ _SWEEPS = 60
 
 
 def workspace(m: int, n: int) -> tuple[np.ndarray, ...]:
-    """The work arrays of one (m, n) problem: ``A`` ((m+n) x n), ``T`` ((m+n) x (n+1), at
+    """The work arrays of one (m, n) problem: ``A`` ((m+n) x n, at least 3m rows: the
+    scaled copies of B of :func:`.pushthrough.gram_core`), ``T`` ((m+n) x (n+1), at
     least square: the Jacobi rotations of the pinv family), the row bookkeeping of the
-    factorisation ((2, m+n) int), the vectors ((7 + 8, m+n): this module's, then those of
+    factorisation ((2, m+n) int), the vectors ((7 + 10, m+n): this module's, then those of
     :func:`.pushthrough.gram_core`) and the column order (n)."""
     M = m + n
-    return (np.zeros((max(M, 2 * m), n)), np.zeros((M, max(M, n + 1, 2 * m))),
+    return (np.zeros((max(M, 3 * m), n)), np.zeros((M, max(M, n + 1, 2 * m))),
             np.zeros((2, M), dtype=np.int64),
             np.zeros((N_VEC + N_GRAM_VEC, M)), np.zeros(n, dtype=np.int64))
 

@@ -17,14 +17,20 @@ is, for ``d = u_F - p_F`` and ``r = nu - B_W x_W - B_F p_F``, with ``V = W_v^2``
 Both are symmetric positive definite for any B since eps > 0, and at most m x m (8 x 8).
 The matrix is formed afresh for each working set (``n_F m^2 / 2`` products, so the result is
 a function of the working set alone: a warm start reproduces the cold solve bit for bit) and
-factorised by a hand-written Cholesky.  One step of iterative refinement follows, its
+factorised by a hand-written ``L D L^T``; each solve is then two products with
+``X = L^-1`` (kept: the condition bound below needs it) and one with ``D^-1``.  Where the
+bound exceeds :data:`KAPPA_REFINE` = 1e3, one step of iterative refinement follows, its
 residual computed from B, the weights and eps, never from the formed matrix (for the
 push-through form, the residual of the augmented system ``eps V^-1 y + B_F d = r``,
 ``d = D B_F^T y``; for the normal form, ``B_F^T V (r - B_F d) - eps W_F^2 d``).  The
 Cholesky solve has a relative error of about ``c kappa u`` (``kappa`` the condition number
 of the Jacobi-scaled matrix, u = 1.1e-16); a refinement step multiplies it by the same
 factor, so one step leaves ``(c kappa u)^2`` plus the rounding of the residual, the level of
-a QR solve, while ``c kappa u`` is well below 1.
+a QR solve, while ``c kappa u`` is well below 1.  Below the 1e3 bound the step is left out:
+the single solve is then within ``k kappa u`` <= 1e-12 (relative) of the subproblem's
+solution, and the multipliers, which see that error only through ``A_F (d - d*)`` (about
+``sqrt(kappa) u`` relative, <= 3e-14 with k <= 8), stay below their 1e-13 sign tolerance,
+so the working sets visited are those of the refined solve.
 
 The condition is bounded from the Cholesky factor: with ``S = diag(G)^-1/2``,
 ``kappa_2(S G S) <= tr(S G S) tr((S G S)^-1) = m sum_i G_ii (G^-1)_ii`` (at most m^2
@@ -42,7 +48,8 @@ import math
 
 from .._jit import hot, inlined
 
-__all__ = ["KAPPA_MAX", "REL", "gram_core", "gram_solve", "join_bound", "N_GRAM_VEC"]
+__all__ = ["KAPPA_MAX", "KAPPA_REFINE", "REL", "gram_core", "gram_solve", "join_bound",
+           "N_GRAM_VEC"]
 
 
 @inlined
@@ -59,25 +66,28 @@ def join_bound(block, ub, lo, hi, wset, x):
 
 KAPPA_MAX = 1e8
 """Bound on the scaled condition estimate above which the QR path takes over."""
+KAPPA_REFINE = 1e3
+"""Bound on the scaled condition estimate above which a solve is refined (module docstring)."""
 REL = 1e-13
 """Multiplier sign tolerance, relative (the QR path's, see :mod:`.general`)."""
 
 # rows of the vector work array ``gv`` (each of length >= max(m, n))
-G_R, G_Y, G_T, G_S, G_EV, G_R0, G_UB, G_DW = range(8)
-N_GRAM_VEC = 8
+G_R, G_Y, G_T, G_S, G_EV, G_R0, G_UB, G_DW, G_EW, G_W = range(10)
+N_GRAM_VEC = 10
 
 STOPPED, CONVERGED, NEED_QR = 0, 1, -1
 
 
 @inlined
-def _spd_inverse(k, T, c0, gd):
-    """T[:k, c0:c0 + k] <- the inverse of the SPD matrix in the lower triangle of T[:k, :k]
-    (by T = L D L^T, then L^-T D^-1 L^-1); ``gd`` the matrix's diagonal.  Returns the
-    bound ``k sum_i G_ii (G^-1)_ii`` on the scaled condition number, -1 on a pivot <= 0.
+def _spd_factor(k, T, c0, gd):
+    """``L D L^T`` of the SPD matrix in the lower triangle of T[:k, :k], and ``X = L^-1``
+    (unit lower) strictly below the diagonal of T[:k, c0:c0 + k]; ``gd`` the matrix's
+    diagonal.  Returns the bound ``k sum_i G_ii (G^-1)_ii`` on the scaled condition number
+    (``(G^-1)_ii = sum_q X_qi^2 / D_q``), -1 on a pivot <= 0.
 
-    T[:k, :k] ends with L strictly below the diagonal, L D strictly above (transposed),
-    D^-1 on it; an explicit inverse, so that each solve is one product with short
-    dependency chains (the solves are refined, see the module docstring)."""
+    T[:k, :k] ends with L strictly below the diagonal, L D strictly above (transposed) and
+    D^-1 on it.  Solves go through X (:func:`_spd_solve`): two products with short
+    dependency chains instead of two substitutions, and X is needed for the bound anyway."""
     for j in range(k):
         dj = T[j, j]
         for q in range(j):
@@ -92,43 +102,74 @@ def _spd_inverse(k, T, c0, gd):
                 t -= T[i, q] * T[q, j]
             T[j, i] = t
             T[i, j] = t * inv
-    # X = L^-1 (unit lower) strictly below the diagonal of the inverse's block
     for i in range(k):
         for r in range(i + 1, k):
             t = -T[r, i]
             for q in range(i + 1, r):
                 t -= T[r, q] * T[q, c0 + i]
             T[r, c0 + i] = t
-    # G^-1 = X^T D^-1 X on and above the diagonal, then mirrored
     kap = 0.0
     for a in range(k):
-        for b in range(a, k):
-            acc = T[b, b] if b == a else T[b, c0 + a] * T[b, b]
-            for q in range(b + 1, k):
-                acc += T[q, c0 + a] * T[q, q] * T[q, c0 + b]
-            T[a, c0 + b] = acc
-        kap += gd[a] * T[a, c0 + a]
-    for a in range(k):
-        for b in range(a + 1, k):
-            T[b, c0 + a] = T[a, c0 + b]
+        acc = T[a, a]
+        for q in range(a + 1, k):
+            acc += T[q, c0 + a] * T[q, q] * T[q, c0 + a]
+        kap += gd[a] * acc
     return k * kap
 
 
 @inlined
-def _matvec(k, T, c0, v, out):
-    """out <- T[:k, c0:c0 + k] v."""
+def _spd_solve(k, T, c0, v, w, out):
+    """out <- G^-1 v = X^T D^-1 X v from :func:`_spd_factor` (``w``: k scratch entries)."""
+    for q in range(k):
+        acc = v[q]
+        for i in range(q):
+            acc += T[q, c0 + i] * v[i]
+        w[q] = acc * T[q, q]
     for a in range(k):
-        acc = 0.0
-        for b in range(k):
-            acc += T[a, c0 + b] * v[b]
+        acc = w[a]
+        for q in range(a + 1, k):
+            acc += T[q, c0 + a] * w[q]
         out[a] = acc
+
+
+# The normal system's size n_F changes with the working set; for n_F <= 4 these pass it as a
+# compile-time constant, so LLVM unrolls the factorisation and the solves (measured 1.1-1.3x
+# on the wls-alloc cases, where most working sets end with 1 to 4 free inputs).
+
+@inlined
+def _factor_small(k, T, gd):
+    """:func:`_spd_factor` with ``c0 = k``."""
+    if k == 1:
+        return _spd_factor(1, T, 1, gd)
+    if k == 2:
+        return _spd_factor(2, T, 2, gd)
+    if k == 3:
+        return _spd_factor(3, T, 3, gd)
+    if k == 4:
+        return _spd_factor(4, T, 4, gd)
+    return _spd_factor(k, T, k, gd)
+
+
+@inlined
+def _solve_small(k, T, v, w, out):
+    """:func:`_spd_solve` with ``c0 = k``."""
+    if k == 1:
+        _spd_solve(1, T, 1, v, w, out)
+    elif k == 2:
+        _spd_solve(2, T, 2, v, w, out)
+    elif k == 3:
+        _spd_solve(3, T, 3, v, w, out)
+    elif k == 4:
+        _spd_solve(4, T, 4, v, w, out)
+    else:
+        _spd_solve(k, T, k, v, w, out)
 
 
 @hot
 def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv, idx):
     """Härkegård's active set from the feasible ``x`` and working set ``wset`` (-1 at lo,
     0 free, +1 at hi; ``lo == hi`` is pinned, never released), each working set solved as in
-    the module docstring.  Work arrays: ``Bs`` (>= 2m x n), ``T`` (>= m x 2m), ``gv`` the
+    the module docstring.  Work arrays: ``Bs`` (>= 3m x n), ``T`` (>= m x 2m), ``gv`` the
     ``N_GRAM_VEC`` vectors (length >= max(m, n)), ``idx`` (n ints).
 
     Returns ``(code, iterations)``: ``CONVERGED`` (1), ``STOPPED`` (0, the cap reached) or
@@ -142,9 +183,16 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
     r0 = gv[G_R0]
     ub = gv[G_UB]
     dw = gv[G_DW]
-    # per problem: D = W_u^-2, B D and V B (rows m..2m-1 of Bs), eps V^-1, r0 = nu - B p
+    ew = gv[G_EW]
+    w = gv[G_W]
+    # per problem: D = W_u^-2, eps W_u^2, B D, V B (rows m..2m-1 of Bs), eps V^-1,
+    # r0 = nu - B p, and F = B D with the fixed columns zeroed (rows 2m..3m-1): the sums over
+    # the free inputs run over all n columns of F, in the same order and to the same value
+    # as over the free ones (a zero term adds nothing), with no index look-ups, unrolled
+    # where n is a compile-time constant
     for j in range(n):
         dw[j] = 1.0 / (wu[j] * wu[j])
+        ew[j] = eps * (wu[j] * wu[j])
     for a in range(m):
         v = wv[a] * wv[a]
         ev[a] = eps / v
@@ -152,8 +200,10 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
         for j in range(n):
             Bs[a, j] = B[a, j] * dw[j]
             Bs[m + a, j] = B[a, j] * v
+            Bs[2 * m + a, j] = Bs[a, j] if wset[j] == 0 else 0.0
             acc -= B[a, j] * p[j]
         r0[a] = acc
+    F = Bs[2 * m:]
     # the free inputs in increasing order (so that each matrix depends on the set alone)
     nf = 0
     for j in range(n):
@@ -174,29 +224,30 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
             for a in range(m):
                 for b in range(a + 1):
                     acc = ev[a] if a == b else 0.0
-                    for q in range(nf):
-                        acc += Bs[a, idx[q]] * B[b, idx[q]]
+                    for j in range(n):
+                        acc += F[a, j] * B[b, j]
                     T[a, b] = acc
                 t[a] = T[a, a]
-            if not 0.0 < _spd_inverse(m, T, m, t) <= KAPPA_MAX:
+            kap = _spd_factor(m, T, m, t)
+            if not 0.0 < kap <= KAPPA_MAX:
                 return NEED_QR, it
-            _matvec(m, T, m, r, y)
-            # one refinement step on the augmented system: t = r - eps V^-1 y - B_F d
-            for a in range(m):
-                t[a] = r[a] - ev[a] * y[a]
-            for q in range(nf):
-                j = idx[q]
-                acc = 0.0
+            _spd_solve(m, T, m, r, w, y)
+            if kap > KAPPA_REFINE:
+                # one refinement step on the augmented system: t = r - eps V^-1 y - B_F d
                 for a in range(m):
-                    acc += Bs[a, j] * y[a]
+                    t[a] = r[a] - ev[a] * y[a]
+                for j in range(n):
+                    acc = 0.0
+                    for a in range(m):
+                        acc += F[a, j] * y[a]
+                    for a in range(m):
+                        t[a] -= B[a, j] * acc
+                _spd_solve(m, T, m, t, w, s)
                 for a in range(m):
-                    t[a] -= B[a, j] * acc
-            _matvec(m, T, m, t, s)
+                    y[a] += s[a]
             for a in range(m):
-                y[a] += s[a]
                 s[a] = -eps * y[a]
-            for q in range(nf):
-                j = idx[q]
+            for j in range(n):  # the fixed inputs' entries are not read
                 acc = p[j]
                 for a in range(m):
                     acc += Bs[a, j] * y[a]
@@ -206,7 +257,7 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
                 ja = idx[a]
                 for b in range(a + 1):
                     jb = idx[b]
-                    acc = eps / dw[ja] if a == b else 0.0
+                    acc = ew[ja] if a == b else 0.0
                     for i in range(m):
                         acc += Bs[m + i, ja] * B[i, jb]
                     T[a, b] = acc
@@ -215,30 +266,35 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
                 for i in range(m):
                     acc += Bs[m + i, ja] * r[i]
                 s[a] = acc
-            if not 0.0 < _spd_inverse(nf, T, nf, t) <= KAPPA_MAX:
+            kap = _factor_small(nf, T, t)
+            if not 0.0 < kap <= KAPPA_MAX:
                 return NEED_QR, it
-            _matvec(nf, T, nf, s, y)
-            # one refinement step: t = B_F^T V (r - B_F d) - eps W_F^2 d
-            for i in range(m):
+            _solve_small(nf, T, s, w, y)
+            for i in range(m):  # s = r - B_F d
                 acc = r[i]
                 for a in range(nf):
                     acc -= B[i, idx[a]] * y[a]
                 s[i] = acc
-            for a in range(nf):
-                ja = idx[a]
-                acc = -eps * y[a] / dw[ja]
+            if kap > KAPPA_REFINE:
+                # one refinement step: t = B_F^T V (r - B_F d) - eps W_F^2 d
+                for a in range(nf):
+                    ja = idx[a]
+                    acc = -ew[ja] * y[a]
+                    for i in range(m):
+                        acc += Bs[m + i, ja] * s[i]
+                    t[a] = acc
+                _solve_small(nf, T, t, w, s)
+                for a in range(nf):
+                    y[a] += s[a]
                 for i in range(m):
-                    acc += Bs[m + i, ja] * s[i]
-                t[a] = acc
-            _matvec(nf, T, nf, t, s)
+                    acc = r[i]
+                    for a in range(nf):
+                        acc -= B[i, idx[a]] * y[a]
+                    s[i] = acc
             for a in range(nf):
-                y[a] += s[a]
                 ub[idx[a]] = p[idx[a]] + y[a]
             for i in range(m):
-                acc = r[i]
-                for a in range(nf):
-                    acc -= B[i, idx[a]] * y[a]
-                s[i] = -acc * (wv[i] * wv[i])
+                s[i] = -s[i] * (wv[i] * wv[i])
         else:
             for i in range(m):
                 s[i] = -r[i] * (wv[i] * wv[i])
@@ -266,6 +322,8 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
                 j = idx[q]
                 x[j] += alpha * (ub[j] - x[j])
             join_bound(block, ub, lo, hi, wset, x)
+            for a in range(m):
+                F[a, block] = 0.0
             nf -= 1
             for q in range(qb, nf):
                 idx[q] = idx[q + 1]
@@ -281,7 +339,7 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
         for j in range(n):
             if wset[j] == 0 or lo[j] == hi[j]:
                 continue
-            g = eps * (x[j] - p[j]) / dw[j]
+            g = ew[j] * (x[j] - p[j])
             for i in range(m):
                 g += B[i, j] * s[i]
             lam = g if wset[j] == -1 else -g  # >= 0 at the optimum
@@ -294,12 +352,11 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
                         nax += v * bx * bx
                         nb += v * nu[i] * nu[i]
                     for k in range(n):
-                        v = eps / dw[k]
-                        nax += v * x[k] * x[k]
-                        nb += v * p[k] * p[k]
+                        nax += ew[k] * x[k] * x[k]
+                        nb += ew[k] * p[k] * p[k]
                     nax = math.sqrt(nax)
                     nb = math.sqrt(nb)
-                cn = eps / dw[j]
+                cn = ew[j]
                 for i in range(m):
                     cn += Bs[m + i, j] * B[i, j]
                 if lam < -REL * math.sqrt(cn) * (nax + nb):
@@ -308,6 +365,8 @@ def gram_core(m, n, B, nu, wv, wu, eps, p, lo, hi, x, wset, max_iter, Bs, T, gv,
         if jw < 0:
             return CONVERGED, it + 1
         wset[jw] = 0
+        for a in range(m):
+            F[a, jw] = Bs[a, jw]
         q = nf
         while q > 0 and idx[q - 1] > jw:
             idx[q] = idx[q - 1]
