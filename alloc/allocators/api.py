@@ -178,6 +178,37 @@ def _prepare(B, nu, lo, hi, method, weights, output_weights, epsilon, u_pref, u0
                           f"to {G.MAX_N} inputs (columns)")
     lo = _per_problem("lo", lo, N, n, -np.inf, "one bound per input")
     hi = _per_problem("hi", hi, N, n, np.inf, "one bound per input")
+    wu = _per_problem("weights", weights, N, n, 1.0, "W_u, one per input")
+    wv = _per_problem("output_weights", output_weights, N, m, 1.0, "W_v, one per objective")
+    eps = _array("epsilon", 1e-6 if epsilon is None else epsilon).reshape(-1)
+    if eps.shape[0] not in (1, N):
+        raise ConfigError(f"epsilon must be a number or have shape ({N},), not {eps.shape}")
+    if not G.inputs_ok(lo, hi, wu, wv, eps):  # one compiled pass; numpy names the problem
+        _check_values(lo, hi, wu, wv, eps, many)
+    up = _per_problem("u_pref", u_pref, N, n, 0.0, "one per input")
+    x0 = _per_problem("u0", u0, N, n, 0.0, "one per input")
+    if working_set is None:
+        wset = np.zeros((1, n), dtype=np.int64)
+    else:
+        w = np.asarray(working_set)
+        if w.dtype.kind in "iu":  # integers (as results return it): no round trip via float
+            w = _per_problem("working_set", w, N, n, 0, "-1, 0 or +1 per input", np.int64)
+            ok = w.size == 0 or (w.min() >= -1 and w.max() <= 1)
+        else:
+            w = _per_problem("working_set", working_set, N, n, 0.0, "-1, 0 or +1 per input")
+            ok = np.all(np.abs(w) <= 1.0) and np.all(w == np.rint(w))
+        if not ok:
+            raise ConfigError("working_set entries must be -1 (at lo), 0 (free) or +1 (at hi)")
+        wset = w.astype(np.int64, copy=False)
+    P = _Problems(m, n, N, B, nu, lo, hi, wu, wv, eps, up, u_pref is not None, x0,
+                  u0 is not None, wset, None, None)
+    _prepare_pins(P, method, pin, pin_values)
+    return P
+
+
+def _check_values(lo, hi, wu, wv, eps, many: bool) -> None:
+    """Raise the ConfigError that names the first bad value (after :func:`.general.inputs_ok`
+    found one)."""
     for name, a in (("lo", lo), ("hi", hi)):
         if np.isnan(a).any():
             idx = [int(i) for i in np.argwhere(np.isnan(a))[0]]
@@ -189,27 +220,9 @@ def _prepare(B, nu, lo, hi, method, weights, output_weights, epsilon, u_pref, u0
         at = f"problem {i}, input {j}" if many else f"input {j}"
         raise ConfigError(f"lo > hi at {at} ({float(lo_b[i, j])!r} > "
                           f"{float(hi_b[i, j])!r}); every lower bound must be <= its upper bound")
-    wu = _per_problem("weights", weights, N, n, 1.0, "W_u, one per input")
-    wv = _per_problem("output_weights", output_weights, N, m, 1.0, "W_v, one per objective")
     _positive("weights", wu)
     _positive("output_weights", wv)
-    eps = _array("epsilon", 1e-6 if epsilon is None else epsilon).reshape(-1)
-    if eps.shape[0] not in (1, N):
-        raise ConfigError(f"epsilon must be a number or have shape ({N},), not {eps.shape}")
     _positive("epsilon", eps)
-    up = _per_problem("u_pref", u_pref, N, n, 0.0, "one per input")
-    x0 = _per_problem("u0", u0, N, n, 0.0, "one per input")
-    if working_set is None:
-        wset = np.zeros((1, n), dtype=np.int64)
-    else:
-        w = _per_problem("working_set", working_set, N, n, 0.0, "-1, 0 or +1 per input")
-        if not (np.all(np.abs(w) <= 1.0) and np.all(w == np.rint(w))):
-            raise ConfigError("working_set entries must be -1 (at lo), 0 (free) or +1 (at hi)")
-        wset = w.astype(np.int64)
-    P = _Problems(m, n, N, B, nu, lo, hi, wu, wv, eps, up, u_pref is not None, x0,
-                  u0 is not None, wset, None, None)
-    _prepare_pins(P, method, pin, pin_values)
-    return P
 
 
 def _where(idx: list[int], many: bool) -> str:

@@ -64,7 +64,7 @@ from .kernel import AT_BOUND, FALLBACK, GAIT, NONFINITE, NULLSPACE, OK, PINV, QP
 from .pushthrough import N_GRAM_VEC, NEED_QR, gram_solve, join_bound
 
 __all__ = ["MAX_M", "MAX_N", "RANK_TOL", "MAX_ITER", "workspace", "solve_many",
-           "solve_ls_many"]
+           "solve_ls_many", "inputs_ok"]
 
 MAX_M = 8
 MAX_N = 16
@@ -658,3 +658,34 @@ def solve_ls_many(Ast, bst, lo, hi, x0, max_iter, T, ir, vec, perm, U, status, i
                 at = True
         status[i] = FALLBACK if not done else (AT_BOUND if at else OK)
         iters[i] = it
+
+
+@inlined
+def _all_positive(x):
+    ok = True
+    for k in range(x.size):  # no early exit, so that LLVM vectorises it
+        ok &= 0.0 < x[k] < np.inf
+    return ok
+
+
+@hot
+def inputs_ok(lo, hi, wu, wv, eps):
+    """True when no bound is NaN, ``lo <= hi`` and every weight and eps is finite and > 0,
+    over stacked or shared (leading axis 1) C-contiguous rows: the value checks of the
+    standalone API in one compiled pass (numpy's cost a fixed ~30 us more); the caller finds
+    and names the problem only when this is False."""
+    ok = True
+    if lo.shape[0] == hi.shape[0]:
+        lf = lo.reshape(lo.size)
+        hf = hi.reshape(hi.size)
+        for k in range(lf.size):
+            ok &= lf[k] <= hf[k]  # False for NaN too
+    else:
+        n = lo.shape[1]
+        for i in range(max(lo.shape[0], hi.shape[0])):
+            li = _row(lo, i)
+            hi_ = _row(hi, i)
+            for j in range(n):
+                ok &= li[j] <= hi_[j]
+    return (ok and _all_positive(wu.reshape(wu.size)) and _all_positive(wv.reshape(wv.size))
+            and _all_positive(eps))
