@@ -201,8 +201,29 @@ def test_gait_matrix_pins_with_bounds_meet_the_kkt_conditions(p, data):
     k = data.draw(st.integers(1, 2))
     rng = np.random.default_rng(data.draw(st.integers(0, 2**31)))
     C = rng.normal(size=(k, n))
+    d = C @ np.clip(rng.normal(size=n), p["lo"], p["hi"])      # feasible pins
+    check_matrix_pins(p, C, d)
+
+
+def test_matrix_pins_on_a_heavily_weighted_input_converge():
+    """Found by the test above: the pin's only free input has a large column of B and a small
+    coefficient in C, so at the first penalty each step of the multipliers removed only a
+    third of the violation (60 steps left it at 2e-12, above the stop test)."""
+    p = {"B": np.array([[32.65875768, 6.03675921, 44.0464609]]),
+         "nu": np.array([-17.91789854]),
+         "lo": np.array([0.68968612, -1.68002168, -0.53820589]),
+         "hi": np.array([0.68968612, 0.4379401, np.inf]),
+         "weights": np.ones(3), "output_weights": np.ones(1), "epsilon": 1e-06,
+         "u_pref": np.array([-1.39392842, -1.54813209, -1.21405804])}
+    rng = np.random.default_rng(34659)
+    C = rng.normal(size=(1, 3))
+    check_matrix_pins(p, C, C @ np.clip(rng.normal(size=3), p["lo"], p["hi"]))
+
+
+def check_matrix_pins(p, C, d):
+    """gait with the pins C u = d: feasible, the pins met, and KKT of the pinned problem."""
+    k = C.shape[0]
     lo, hi = p["lo"], p["hi"]
-    d = C @ np.clip(rng.normal(size=n), lo, hi)      # feasible pins
     res = tiltalloc.allocate(**p, method="gait", pin=C, pin_values=d)
     assert res.status in (Status.OK, Status.AT_BOUND), res.message
     u = res.u

@@ -349,9 +349,11 @@ def _ls_many(A, b, lo, hi, x0, max_iter):
     return Z, st, it, ws
 
 
-#: outer iterations of the augmented Lagrangian of bounded matrix pins, and its stop test
+#: outer iterations of the augmented Lagrangian of bounded matrix pins, its stop test, and
+#: how far its penalty may grow (a factor over the first)
 _ALM_ITER = 60
 _ALM_TOL = 1e-13
+_ALM_RHO_GROWTH_MAX = 1e6
 
 
 def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
@@ -365,7 +367,9 @@ def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
     exactly (the compiled active set on ``[A; sqrt(rho) C]``), then
     ``mu += 2 rho (C u - d)``; it stops when ``|C u - d|`` is at rounding level
     (``1e-13 (|d| + |C| |u|)``), where u with the box multipliers meets the KKT conditions of
-    the pinned problem.  ``rho = 100 |A|^2 / |C|^2``.  Pins that the box cannot meet, or no
+    the pinned problem.  ``rho = 100 |A|^2 / |C|^2`` at first, ten times more after each
+    step that leaves more than a quarter of the previous violation (up to 1e6 times the
+    first).  Pins that the box cannot meet, or no
     convergence in 60 steps: status ``fallback`` with the last iterate.
     """
     C, d = P.pin_matrix, P.pin_values
@@ -391,8 +395,10 @@ def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
         wout[:] = 0
     else:
         rho = 100.0 * np.sum(A * A, axis=(1, 2)) / np.sum(C * C)     # (N,)
+        rho_max = rho * _ALM_RHO_GROWTH_MAX
         sr = np.sqrt(rho)
         Aaug = np.concatenate([A, sr[:, None, None] * C[None]], axis=1)
+        last = np.full(N, np.inf)                      # the previous step's |C u - d|
         mu = np.zeros((N, k))
         x = np.where(np.isfinite(P.u0), P.u0, 0.0) if P.have_u0 else np.zeros((N, n))
         x = np.clip(np.broadcast_to(x, (N, n)), lo, hi)
@@ -409,12 +415,22 @@ def _solve_matrix_pins(P: _Problems, U, status, iters, wout, max_iter) -> None:
             viol = Z @ C.T - d[todo]
             mu[todo] += 2 * rho[todo, None] * viol
             scale = np.abs(d[todo]).max(axis=1) + np.abs(C).max() * np.abs(Z).max(axis=1)
-            ok = (np.abs(viol).max(axis=1) <= _ALM_TOL * (1.0 + scale)) & (s_ <= Status.AT_BOUND)
+            vmax = np.abs(viol).max(axis=1)
+            ok = (vmax <= _ALM_TOL * (1.0 + scale)) & (s_ <= Status.AT_BOUND)
             idx = np.flatnonzero(todo)[ok]
             st[idx] = s_[ok]
             done[idx] = True
             if done.all():
                 break
+            # the usual rule: a step that does not cut the violation to a quarter raises rho
+            # tenfold (a pin whose inputs B weighs heavily moves only slowly at the first rho)
+            slow = np.flatnonzero(todo)[~ok & (vmax > 0.25 * last[todo])]
+            slow = slow[rho[slow] < rho_max[slow]]
+            last[todo] = vmax
+            if slow.size:
+                rho[slow] *= 10.0
+                sr[slow] = np.sqrt(rho[slow])
+                Aaug[slow, A.shape[1]:] = sr[slow, None, None] * C[None]
         U[:] = x
         status[:] = st
     if bad.any():
