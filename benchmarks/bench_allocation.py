@@ -1,6 +1,6 @@
 """ns per solve on the wls-alloc regression set (1000 cases, 4 x 6), every solver side by side.
 
-    nice python benchmarks/bench_allocation.py [--cases K] [--reps R]
+    nice python benchmarks/bench_allocation.py [--cases K] [--reps R] [--passes P]
 
 Run by hand, not by CI (about 30-60 s on a shared 2-core machine). The cases are
 ``tests/data/wls_alloc/cases.npz`` mapped onto tiltalloc's form exactly as
@@ -11,7 +11,10 @@ run, on the same cases:
    of one case (every input stacked, B too, so no problem shares anything): ns per solve is
    the slope ``(t(2R) - t(R)) / R`` (each ``t`` the best of 3), so the fixed cost of the
    Python call cancels and what is left is what a solve costs inside the loop (plus
-   ``allocate_many``'s per-problem input handling). Median and p95 over the cases.
+   ``allocate_many``'s per-problem input handling: its checks, one compiled pass). Median
+   and p95 over the cases. Also, for comparison with 2. on the same footing, the kernel
+   loop alone: ``general.solve_many`` called directly on the same stacks (no input
+   handling), as ``baseline_many`` is.
    - cold: from the case's ``u0`` with an empty working set (as the C harness does);
    - warm: from the case's own optimal solution and working set (the optimum found by the
      cold solve), i.e. the steady state of a loop whose problem did not change.
@@ -19,6 +22,11 @@ run, on the same cases:
    ``H = B^T W_v^2 B + eps W_u^2`` formed per problem, and on each working set the free block
    re-factorised by ``np.linalg.cholesky`` (then two hand-written triangular solves), as a
    plain port would write it; timed by the same slope over the same stacks, cold and warm.
+
+The runners of 1. and 2. take turns case by case, and the whole measurement is repeated P
+times (``--passes``, default 3): each case's time is its median over the passes, and each
+pass's own medians and ratio are printed too, so that a ratio that holds only in a quiet
+moment of the (shared, noisy) machine shows up as such.
 3. daqp, quadprog and OSQP through ``qpsolvers.solve_qp``: per call, Python overhead
    included (best of 3 calls per case; 1 for OSQP; ``P = A^T A`` and ``q`` formed outside
    the timed call), library default tolerances, and OSQP
@@ -236,6 +244,35 @@ def qp_runner(p: dict, warm: tuple | None):
     return (run, stack), full
 
 
+def kernel_runner(p: dict, warm: tuple | None):
+    """tiltalloc qp's compiled loop (``general.solve_many``) called directly on the stacks
+    that :func:`qp_runner` passes to ``allocate_many`` (checked there; not here)."""
+    from tiltalloc.alloc.allocators import api
+    from tiltalloc.alloc.allocators import general as G
+
+    (_, stack), _ = qp_runner(p, warm)
+
+    def prepared(k, r):
+        a = stack(k, r)
+        P = api._prepare(a["B"], a["nu"], a["lo"], a["hi"], "qp", a["weights"],
+                         a["output_weights"], a["epsilon"], a["u_pref"], a["u0"], None, None,
+                         a.get("working_set"), True)
+        return P, G.workspace(P.m, P.n)
+
+    def run(Pw):
+        P, (A, T, ir, vec, perm) = Pw
+        U = np.zeros((P.N, P.n))
+        st = np.zeros(P.N, np.int64)
+        it = np.zeros(P.N, np.int64)
+        wo = np.zeros((P.N, P.n), np.int64)
+        G.solve_many(api.COMPILED_METHODS["qp"], P.m, P.n, P.B, P.nu, P.lo, P.hi, P.wu, P.wv,
+                     P.eps, P.up, P.use_pref, P.u0, P.have_u0, P.wset, G.RANK_TOL, G.MAX_ITER,
+                     A, T, ir, vec, perm, U, st, it, wo)
+        return U
+
+    return run, prepared
+
+
 def baseline_runner(p: dict, warm: tuple | None):
     """The numba baseline: (run, stack) and one solve of the whole set (u, ws, iterations)."""
     n = p["B"].shape[2]
@@ -301,6 +338,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=None, help="first K cases only (default all)")
     ap.add_argument("--reps", type=int, default=64, help="copies R per case (default 64)")
+    ap.add_argument("--passes", type=int, default=3,
+                    help="repetitions P of the compiled-loop timing (default 3)")
     a = ap.parse_args(argv)
     t_start = time.perf_counter()
     p = load_cases(a.cases)
@@ -315,7 +354,10 @@ def main(argv: list[str] | None = None) -> int:
     qp_w, full_w = qp_runner(p, warm)
     bl_c, (Ub, _, ib) = baseline_runner(p, None)
     bl_w, (Ubw, _, ibw) = baseline_runner(p, warm)
-    t = per_case_ns({"qp_c": qp_c, "bl_c": bl_c, "qp_w": qp_w, "bl_w": bl_w}, N, a.reps)
+    runners = {"qp_c": qp_c, "bl_c": bl_c, "qp_w": qp_w, "bl_w": bl_w,
+               "k_c": kernel_runner(p, None), "k_w": kernel_runner(p, warm)}
+    passes = [per_case_ns(runners, N, a.reps) for _ in range(max(1, a.passes))]
+    t = {name: np.median([q[name] for q in passes], axis=0) for name in runners}
     t_qp_c, t_bl_c, t_qp_w, t_bl_w = t["qp_c"], t["bl_c"], t["qp_w"], t["bl_w"]
     libs = {}
     with warnings.catch_warnings():
@@ -341,6 +383,9 @@ def main(argv: list[str] | None = None) -> int:
                f"iters mean {full_c.iterations.mean():.2f}" + ("" if ok_c else " STATUS!")))
     print(_row("tiltalloc qp, warm (own optimum + set)", t_qp_w, err(full_w.u), ref,
                f"iters mean {full_w.iterations.mean():.2f}"))
+    print(_row("qp kernel loop alone, cold", t["k_c"], None, ref, "general.solve_many, "
+               "no input handling"))
+    print(_row("qp kernel loop alone, warm", t["k_w"], None, ref))
     print(_row("baseline: active set + Cholesky, cold", t_bl_c, err(Ub), ref,
                f"iters mean {ib.mean():.2f}"))
     print(_row("baseline: active set + Cholesky, warm", t_bl_w, err(Ubw), ref,
@@ -354,6 +399,14 @@ def main(argv: list[str] | None = None) -> int:
     print("  -- reported by wls-alloc on its own machine (cold, f32; not measured here)")
     for name, (med, p95) in UPSTREAM.items():
         print(f"  {name:<38} {med:9.0f} {p95:9.0f}")
+    print(f"each of the {len(passes)} passes (median / p95 ns over the cases; ratio of medians):")
+    for i, q in enumerate(passes):
+        line = "  ".join(f"{lab} {np.median(q[k]):.0f}/{np.percentile(q[k], 95):.0f}"
+                         for lab, k in (("qp cold", "qp_c"), ("base cold", "bl_c"),
+                                        ("qp warm", "qp_w"), ("base warm", "bl_w")))
+        base = np.median(q["bl_c"])
+        print(f"  pass {i + 1}: {line}  qp/base cold {np.median(q['qp_c']) / base:.2f} "
+              f"(kernel loop {np.median(q['k_c']) / base:.2f})")
     ratio = np.median(t_qp_c) / ref
     print(f"qp cold / baseline cold (medians): {ratio:.2f} (target <= 0.5); "
           f"per case, median of ratios {np.median(t_qp_c / t_bl_c):.2f}")
