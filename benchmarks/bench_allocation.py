@@ -2,7 +2,7 @@
 
     nice python benchmarks/bench_allocation.py [--cases K] [--reps R] [--passes P]
 
-Run by hand, not by CI (about 30-60 s on a shared 2-core machine). The cases are
+Run by hand, not by CI (about 1-4 min on a shared 2-core machine). The cases are
 ``tests/data/wls_alloc/cases.npz`` mapped onto tiltalloc's form exactly as
 ``tests/test_wls_conformance.py`` maps them (its functions are imported, not copied). In one
 run, on the same cases:
