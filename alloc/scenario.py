@@ -394,18 +394,7 @@ class Scenario:
         ref = d.setdefault("reference", {})
         ref.setdefault("kind", "circle")  # the paper's, and the first landing's files
         ref["kind"] = _parse("reference.kind", SCENARIO_KEYS["reference.kind"], ref["kind"], 0)
-        for key, f in SCENARIO_KEYS.items():
-            sec, _, k = key.partition(".")
-            table = d.setdefault(sec, {})
-            if not isinstance(table, dict):
-                raise ConfigError(f"[{sec}] must be a table of keys")
-            if k not in table:
-                if f.default is _REQUIRED:
-                    raise ConfigError(f"scenario {d['name']!r} lacks the key {key} (start from "
-                                      "a built-in with base = \"fl3\" to give only what "
-                                      "differs)")
-                table[k] = copy.deepcopy(f.default)
-            table[k] = _parse(key, f, table[k], loop.n_gains)
+        _fill_keys(d, SCENARIO_KEYS, loop.n_gains, "fl3")
         rkeys = reference_keys(ref["kind"])
         for k in list(ref):
             key = f"reference.{k}"
@@ -433,18 +422,7 @@ class Scenario:
         d = self.data
         keys = loop_keys(loop)
         _check_structure(d, keys, importlib.import_module(loop.keys).SECTION_LISTS)
-        for key, f in keys.items():
-            sec, _, k = key.partition(".")
-            table = d.setdefault(sec, {})
-            if not isinstance(table, dict):
-                raise ConfigError(f"[{sec}] must be a table of keys")
-            if k not in table:
-                if f.default is _REQUIRED:
-                    raise ConfigError(f"scenario {d['name']!r} lacks the key {key} (start from "
-                                      f"a built-in with base = \"{_family_base(loop)}\" to "
-                                      "give only what differs)")
-                table[k] = copy.deepcopy(f.default)
-            table[k] = _parse(key, f, table[k], loop.n_gains)
+        _fill_keys(d, keys, loop.n_gains, _family_base(loop))
         importlib.import_module(loop.keys).check(d)
 
     def _validate_realism(self, loop: LoopSpec) -> None:
@@ -542,6 +520,23 @@ def _split_assignment(text: str) -> tuple[str, str]:
 
 def _loop_names() -> list[str]:
     return list(LOOPS)
+
+
+def _fill_keys(d: dict[str, Any], keys: dict[str, _Field], n_gains: int, base: str) -> None:
+    """Every key of the table parsed in place, its default where a file leaves it out (a
+    ConfigError for a required key, naming a built-in ``base`` to start from)."""
+    for key, f in keys.items():
+        sec, _, k = key.partition(".")
+        table = d.setdefault(sec, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"[{sec}] must be a table of keys")
+        if k not in table:
+            if f.default is _REQUIRED:
+                raise ConfigError(f"scenario {d['name']!r} lacks the key {key} (start from a "
+                                  f"built-in with base = \"{base}\" to give only what "
+                                  "differs)")
+            table[k] = copy.deepcopy(f.default)
+        table[k] = _parse(key, f, table[k], n_gains)
 
 
 def _family_base(loop: LoopSpec) -> str:

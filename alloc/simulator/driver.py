@@ -337,29 +337,15 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
                        out, 0, info, ws, iws, *work)
     else:
         stepper = ClosedLoop(sc, alloc)
-    bar = _progress(n_steps, enabled=progress, desc=f"{sc.name}+{alloc.name}")
-    rows = 0
-    done = 0
-    t0 = time.perf_counter()
-    chunk = CHUNK_STEPS if use_kernel else 2_000
-    try:
-        while done < n_steps and info[I.I_STOP] == 0:
-            m = min(chunk, n_steps - done)
-            if use_kernel:
-                rows = I.run_compiled(loop.code, method, need_pref, P, X, RP, AP, s, 0.0, h,
-                                      done, m, ev, out, rows, info, ws, iws, *work)
-            else:
-                rows = stepper.run(s, 0.0, h, done, m, ev, out, rows, info)
-            done += m
-            if bar is not None:
-                bar.update(m)
-    except KeyboardInterrupt:
-        info[I.I_STOP] = int(Status.INTERRUPTED)
-        info[I.I_STOP_T] = done * h
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - t0
+    def advance(done: int, m: int, rows: int) -> int:
+        if use_kernel:
+            return I.run_compiled(loop.code, method, need_pref, P, X, RP, AP, s, 0.0, h, done,
+                                  m, ev, out, rows, info, ws, iws, *work)
+        return stepper.run(s, 0.0, h, done, m, ev, out, rows, info)
+
+    rows, wall = advance_in_chunks(advance, n_steps, CHUNK_STEPS if use_kernel else 2_000, h,
+                                   info, _progress(n_steps, enabled=progress,
+                                                   desc=f"{sc.name}+{alloc.name}"))
     stop = Status(int(info[I.I_STOP]))
     if stop == Status.OK:
         t_end = n_steps * h
@@ -431,6 +417,29 @@ def _check_size(duration: float, dt: float, every: int, n_cols: int) -> tuple[in
                           f"rows or {MAX_BYTES // 2**30} GiB; raise sim.every (--every) to at "
                           f"least {least}, or give 0 for automatic")
     return n_steps, ev
+
+
+def advance_in_chunks(advance, n_steps: int, chunk: int, h: float, info: np.ndarray, bar
+                      ) -> tuple[int, float]:
+    """Run ``advance(done, m, rows) -> rows`` over ``n_steps`` in chunks of ``chunk`` until
+    the run ends or stops (``info[I_STOP]``), updating the progress ``bar`` (or None); a
+    Ctrl-C stops it as ``INTERRUPTED`` with every row kept.  Returns (rows, wall time)."""
+    rows = done = 0
+    t0 = time.perf_counter()
+    try:
+        while done < n_steps and info[I.I_STOP] == 0:
+            m = min(chunk, n_steps - done)
+            rows = advance(done, m, rows)
+            done += m
+            if bar is not None:
+                bar.update(m)
+    except KeyboardInterrupt:
+        info[I.I_STOP] = int(Status.INTERRUPTED)
+        info[I.I_STOP_T] = done * h
+    finally:
+        if bar is not None:
+            bar.close()
+    return rows, time.perf_counter() - t0
 
 
 def _progress(total: int, enabled: bool, desc: str):

@@ -8,7 +8,6 @@ stops keeps every row computed up to then and says when and why; Ctrl-C keeps th
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import numpy as np
@@ -18,7 +17,7 @@ from ..allocators import kernel as AK
 from ..allocators.base import Allocator
 from ..errors import ConfigError
 from ..simulator import integrator as I
-from ..simulator.driver import _check_size, _progress
+from ..simulator.driver import _check_size, _progress, advance_in_chunks
 from ..status import Status
 from . import integrate as IN
 from . import loop as LP
@@ -148,24 +147,10 @@ def simulate(sc, alloc: Allocator, progress: bool = False) -> Result3D:
     info = I.new_info()
     s = run.s0.copy()
     run.advance(s.copy(), h, 0, 0, ev, out, 0, info)  # compile (or load) outside the timing
-    bar = _progress(n_steps, enabled=progress, desc=f"{sc.name}+{alloc.name}")
-    rows = done = 0
-    t0 = time.perf_counter()
-    chunk = CHUNK if sim["method"] == "ode3" else max(1, CHUNK // 20)
-    try:
-        while done < n_steps and info[I.I_STOP] == 0:
-            m = min(chunk, n_steps - done)
-            rows = run.advance(s, h, done, m, ev, out, rows, info)
-            done += m
-            if bar is not None:
-                bar.update(m)
-    except KeyboardInterrupt:
-        info[I.I_STOP] = int(Status.INTERRUPTED)
-        info[I.I_STOP_T] = done * h
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - t0
+    rows, wall = advance_in_chunks(
+        lambda done, m, rows: run.advance(s, h, done, m, ev, out, rows, info), n_steps,
+        CHUNK if sim["method"] == "ode3" else max(1, CHUNK // 20), h, info,
+        _progress(n_steps, enabled=progress, desc=f"{sc.name}+{alloc.name}"))
     stop = Status(int(info[I.I_STOP]))
     if stop == Status.OK:
         if rows == 0 or out[rows - 1, 0] < n_steps * h - 0.5 * h:
