@@ -321,3 +321,13 @@ def test_analyze_and_sweep_refuse_the_3d_loop_in_one_line(tmp_path, run_cli):
                     '"sim.duration" = [1.0]\n')
     rc, out, err = run_cli("sweep", spec, "--out", tmp_path / "o")
     assert rc == 2 and "planar loops" in err and err.count("\n") == 1
+
+
+def test_an_adaptive_step_that_gives_out_stops_the_run_saying_so():
+    """Gains far too high: the error control drives the step below 1e-14 s; the run stops
+    there, keeps its rows, and says it was the step, not a non-finite state (issue 21)."""
+    res = tiltalloc.simulate("tiltrotor", "pinv", duration=1.0,
+                             overrides={"controller.gains": "1e9,1e9,1e9"})
+    assert res.status == "nonfinite" and len(res.data) >= 1
+    assert "adaptive step fell below" in res.message
+    assert np.all(np.isfinite(res.data))

@@ -31,8 +31,7 @@ __all__ = ["simulate", "setup", "dispatchers", "ode3_stable", "closed_loop_field
 CHUNK = 20_000
 _WHY = {Status.SINGULAR: "the effectiveness J lost rank (sigma_min / sigma_max below "
                          "allocator.rank_tol)",
-        Status.NONFINITE: "the state or the virtual command became non-finite (or the "
-                          "adaptive step fell below 1e-14 s)",
+        Status.NONFINITE: "the state or the virtual command became non-finite",
         Status.INTERRUPTED: "interrupted by the user"}
 
 
@@ -165,7 +164,11 @@ def simulate(sc, alloc: Allocator, progress: bool = False) -> Result3D:
     stop_time, message = None, ""
     if stop != Status.OK:
         stop_time = float(info[I.I_STOP_T])
-        message = (f"run stopped at t = {stop_time:.4g} s: {_WHY[stop]}; kept {rows} rows up "
+        why = _WHY[stop]
+        if run.ctl[IN.C_TINY]:
+            why = ("the adaptive step fell below 1e-14 s (too stiff to integrate explicitly "
+                   "here: lower the gains, or check the geometry and its limits)")
+        message = (f"run stopped at t = {stop_time:.4g} s: {why}; kept {rows} rows up "
                    "to there" + (f" ({dropped} row(s) with non-finite values left out)"
                                  if dropped else ""))
     message = "; ".join(filter(None, [message, *notes]))
