@@ -211,12 +211,13 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         min_tail_error=float(np.min(err[tail])), tail_start=t_tr,
         tail_start_error=float(err[np.argmax(tail)]),
         final_split=float(split[-1]), split_rate=rate,
-        final_dq=float(abs(q1[-1] - q2[-1])), final_q1=float(q1[-1]), final_q2=float(q2[-1]),
+        final_dq=float(result.imbalance_series()[-1]),
+        final_q1=float(q1[-1]), final_q2=float(q2[-1]),
         first_limit_time=s["first_limit_time"], time_at_limit=float(s["time_at_limit"]),
         min_omega=_num(s["min_omega"]), mean_effort=mean_effort,
         steps_per_second=_num(s["steps_per_second"]), fallbacks=int(s["fallbacks"]),
         compiled=bool(s["compiled"]),
-        extra={"drift_name": result.drift_name},
+        extra={"drift_name": result.drift_name, "drift_labels": result.drift_labels},
     )
     if timing is not None:
         m.alloc_median_us, m.alloc_worst_us = timing[0] * 1e6, timing[1] * 1e6
@@ -408,7 +409,12 @@ def table_cells(rows: list[RunMetrics], timings: bool = True
     if any(r.fault_time is not None for r in rows):
         cols = cols[:-1] + list(FAULT_COLUMNS) + cols[-1:]
     groups = [c[0] for c in cols]
-    heads = [c[1] + (f" [{c[2]}]" if c[2] else "") for c in cols]
+    labels = {r.extra.get("drift_labels") for r in rows if r.extra.get("drift_labels")}
+    drift, imbalance, effort = (labels.pop() if len(labels) == 1
+                                else ("split", "|ω1²-ω2²|", "mean ω1²+ω2²"))
+    names = {"final_split": f"{drift} end", "split_rate": f"{drift} rate",
+             "final_dq": imbalance, "mean_effort": effort}  # the 3-D loop's own coordinates
+    heads = [names.get(c[3], c[1]) + (f" [{c[2]}]" if c[2] else "") for c in cols]
     cells = []
     for r in rows:
         d = asdict(r)

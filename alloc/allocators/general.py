@@ -17,7 +17,8 @@ Workspaces are sized from (m, n) by :func:`workspace`; the kernels allocate noth
   ``u = u_p + W_u^-1 (B W_u^-1)^+ (nu - B u_p)`` (:mod:`.minnorm`): by a column-pivoted
   Householder QR of ``(B W_u^-1)^T`` where its R proves full row rank at ``rank_tol`` (the
   Faddeev-Kublanovskaya bound), else from a one-sided Jacobi SVD of ``B W_u^-1`` (rows
-  orthogonalised by plane rotations until every pair is orthogonal to 1e-15 relative).  Rank: singular values ``sigma_i <= rank_tol * sigma_max`` are dropped
+  orthogonalised by plane rotations until every pair is orthogonal to 1e-15 relative).  Rank:
+  singular values ``sigma_i <= rank_tol * sigma_max`` are dropped
   (``rank_tol`` = :data:`RANK_TOL` = 1e-10 by default, relative to ``sigma_max``, never an
   absolute or determinant test); the status is ``SINGULAR`` when the rank is below m
   (``u`` is still the truncated minimum-norm least-squares solution) or B is zero.  1e-10

@@ -114,6 +114,14 @@ class SimulationResult:
         """The coordinate whose slow motion is the state drift: the split angle [rad]."""
         return self["split"]
 
+    #: the comparison table's names of :meth:`drift_series`, :meth:`imbalance_series` and
+    #: :meth:`effort_series`
+    drift_labels = ("split", "|ω1²-ω2²|", "mean ω1²+ω2²")
+
+    def imbalance_series(self) -> np.ndarray:
+        """The thrust imbalance |omega1^2 - omega2^2| [rad^2/s^2]."""
+        return np.abs(self.q1 - self.q2)
+
     def effort_series(self) -> np.ndarray:
         """The thrust effort: the sum of the squared propeller speeds [rad^2/s^2]."""
         return self.q1 + self.q2

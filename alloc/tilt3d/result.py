@@ -56,6 +56,15 @@ class Result3D(SimulationResult):
         return null_space_coordinates(np.zeros((len(self.data), 4)),
                                       self.tilts())["alternating_tilt"]
 
+    drift_labels = ("alt. tilt", "|alt. thrust|", "mean Σω²")
+
+    def imbalance_series(self) -> np.ndarray:
+        """|alternating thrust| (w1 - w2 + w3 - w4)/4 [rad^2/s^2] of a 4-rotor vehicle."""
+        if self.n_rotors != 4:
+            return np.zeros(len(self.data))
+        w = self.omegas() ** 2
+        return np.abs(null_space_coordinates(w, np.zeros_like(w))["alternating_thrust"])
+
     def effort_series(self) -> np.ndarray:
         return np.sum(self.omegas() ** 2, axis=1)
 
