@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scaled_actuator import ScaledActuator  # tests/ is on sys.path (pytest's rootdir import)
 from scipy.integrate import solve_ivp
+from shared_results import FL4_GAIT_SATURATION, fl4_gait_saturation
 
 from tiltalloc.alloc import simulate
 from tiltalloc.alloc.errors import ConfigError
@@ -45,11 +46,18 @@ _PREF = {"allocator.use_preference": True}
 
 @pytest.mark.parametrize("scenario,allocator,ov", [
     ("fl3", "nullspace", None), ("fl3", "gait", None), ("fl3", "qp", _PREF),
-    ("fl4", "nullspace", None), ("fl4", "gait", None), ("fl4", "qp", _PREF)])
-@pytest.mark.slow  # 500 sampled starts per region: 7-95 s each under load
+    ("fl4", "nullspace", None),
+    # the analysis the split-held test of test_analysis_saturation.py reads too (its 60
+    # samples, 2 directions): computed once, on one worker
+    pytest.param("fl4", "gait", None, marks=pytest.mark.xdist_group(FL4_GAIT_SATURATION)),
+    ("fl4", "qp", _PREF)])
+@pytest.mark.slow  # 500 sampled starts per region: 5-55 s of CPU each
 def test_each_verified_region_holds_on_500_samples_after_its_shrink(scenario, allocator, ov):
     sc = resolve_scenario(scenario, allocator, ov)
-    sa = saturation_analysis(sc, None, n_samples=10, seed=0, n_directions=1)
+    if (scenario, allocator) == ("fl4", "gait"):
+        sa = fl4_gait_saturation()
+    else:
+        sa = saturation_analysis(sc, None, n_samples=10, seed=0, n_directions=1)
     c = sa.certificate
     assert c["status"] == "verified", c["reason"]
     assert c["n_samples"] >= 500 and c["n_converged"] == c["n_samples"]

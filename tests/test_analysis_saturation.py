@@ -7,6 +7,7 @@ import control
 import numpy as np
 import pytest
 from scipy.optimize import brentq
+from shared_results import FL4_GAIT_SATURATION, fl4_gait_saturation
 
 from tiltalloc.alloc.scenario import resolve_scenario
 from tiltalloc.alloc.simulator import ClosedLoop
@@ -159,7 +160,8 @@ def test_fl3_qp_saturation():
     assert sa.verified_fraction == 1.0
 
 
-@pytest.mark.slow  # a sampled certificate: about 200 s under load
+@pytest.mark.slow  # 180 sampled starts, and the certificate of fl4 + gait (shared)
+@pytest.mark.xdist_group(FL4_GAIT_SATURATION)
 def test_fl4_certificate_needs_the_split_held():
     """The FL4 model assumes the split holds during the transient.
 
@@ -168,8 +170,10 @@ def test_fl4_certificate_needs_the_split_held():
     gives it (a double zero eigenvalue, see the linear analysis), so a propeller soon
     crosses zero under the clip and the loop is lost: most starts diverge.
     """
-    for allocator in ("gait", "qp"):
-        sa = saturation_analysis("fl4", allocator, n_samples=60, seed=0, n_directions=2)
-        assert sa.verified_fraction == 1.0
+    # gait's is the analysis whose certificate test_analysis_certificates.py checks
+    sa = fl4_gait_saturation()
+    assert sa.n_samples == 60 and sa.verified_fraction == 1.0
+    sa = saturation_analysis("fl4", "qp", n_samples=60, seed=0, n_directions=2)
+    assert sa.verified_fraction == 1.0
     sa = saturation_analysis("fl4", "pinv", n_samples=60, seed=0, n_directions=2)
     assert sa.verified_fraction < 0.5

@@ -2,8 +2,8 @@
 
 The cold path runs in child processes with a cache directory of their own
 (``NUMBA_CACHE_DIR``), so that it compiles from nothing without touching this checkout's
-cache: the first child compiles every loop's kernel in two processes, the second finds
-them all cached, loads each one for its own loop (no collision between the copies of the
+cache: the first child compiles two loops' kernels in two processes, the second finds
+them cached, loads each one for its own loop (no collision between the copies of the
 one loop body) and gives the same runs as this process.
 """
 
@@ -23,6 +23,10 @@ from tiltalloc.alloc.simulator import warm_kernels
 
 REPO = Path(__file__).resolve().parents[1]
 LOOP_SCENARIOS = ("fl3", "gait", "fl4")  # one built-in scenario per loop
+# the cold path compiles two loops' kernels (each ~20 s of CPU), one per process: two copies
+# of the one loop body, enough to see them compiled side by side and each loaded for its own
+# loop; the third would only add another 20 s of the same
+COLD_SCENARIOS = ("gait", "fl4")
 
 CHILD = r"""
 import json, sys
@@ -42,7 +46,7 @@ print("OUT" + json.dumps(out))
 
 def _child(cache: Path) -> dict:
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
-    p = subprocess.run([sys.executable, "-c", CHILD, ",".join(LOOP_SCENARIOS)], env=env,
+    p = subprocess.run([sys.executable, "-c", CHILD, ",".join(COLD_SCENARIOS)], env=env,
                        cwd=REPO, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     line = next(ln for ln in p.stdout.splitlines() if ln.startswith("OUT"))
@@ -69,12 +73,12 @@ def test_warm_kernels_only_loads_what_is_cached():
 def test_cold_kernels_compile_in_parallel_and_load_for_their_own_loop(tmp_path):
     first = _child(tmp_path / "cache")
     assert sorted(first["cold"]) == sorted(f"run {load_scenario(n).loop.name}"
-                                           for n in LOOP_SCENARIOS)
+                                           for n in COLD_SCENARIOS)
     assert first["processes"] == 2
     second = _child(tmp_path / "cache")
     assert second["cold"] == []
-    assert second["misses"] == {n: 0 for n in LOOP_SCENARIOS}  # loaded, none compiled
-    for n in LOOP_SCENARIOS:
+    assert second["misses"] == {n: 0 for n in COLD_SCENARIOS}  # loaded, none compiled
+    for n in COLD_SCENARIOS:
         here = np.asarray(simulate(n, "qp", duration=5.0).data)[-1]
         np.testing.assert_array_equal(np.asarray(second["runs"][n]), here)
         np.testing.assert_array_equal(np.asarray(first["runs"][n]), here)

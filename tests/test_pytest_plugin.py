@@ -33,13 +33,29 @@ def _finite(p):
     return bool(np.all(np.isfinite(p.B)) and np.all(np.isfinite(p.nu)))
 
 
+def _det(G):
+    return G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
+
+
+def _min_norm(B, nu):
+    """The least-norm least-squares solution of B x = nu (B has two rows): B^T (B B^T)^-1 nu
+    written out at full row rank (the battery steps it in the Python loop, ~10^4 calls a
+    run, where lstsq took most of the time), lstsq below it."""
+    G = B @ B.T
+    det = _det(G)
+    if det > 1e-12 * (G[0, 0] + G[1, 1]) ** 2:
+        return B.T @ (np.array([G[1, 1] * nu[0] - G[0, 1] * nu[1],
+                                G[0, 0] * nu[1] - G[1, 0] * nu[0]]) / det)
+    return np.linalg.lstsq(B, nu, rcond=None)[0]
+
+
 class Pinv(Allocator):
     """The minimum-norm inverse in numpy; claims nothing, and is right to."""
 
     def allocate(self, p):
         if not _finite(p):
             return AllocationResult(np.zeros(p.n), Status.NONFINITE)
-        return AllocationResult(np.linalg.lstsq(p.B, p.nu, rcond=None)[0], Status.OK)
+        return AllocationResult(_min_norm(p.B, p.nu), Status.OK)
 
 
 class IgnoresTilt(Pinv):
@@ -49,7 +65,7 @@ class IgnoresTilt(Pinv):
         if not _finite(p) or p.n == 2:
             return super().allocate(p)
         u = np.zeros(3)
-        u[:2] = np.linalg.lstsq(p.B[:, :2], p.nu, rcond=None)[0]
+        u[:2] = _min_norm(p.B[:, :2], p.nu)
         return AllocationResult(u, Status.OK)
 
 
@@ -58,7 +74,7 @@ class NanOnSingular(Pinv):
 
     def allocate(self, p):
         G = p.B @ p.B.T
-        if _finite(p) and np.linalg.det(G) <= 1e-12 * np.trace(G) ** 2:
+        if _finite(p) and _det(G) <= 1e-12 * np.trace(G) ** 2:
             return AllocationResult(np.full(p.n, np.nan), Status.OK)
         return super().allocate(p)
 
