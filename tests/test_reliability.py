@@ -214,8 +214,24 @@ def test_the_same_path_for_csv_and_json_is_bad_input(tmp_path, run_cli):
 
 # -- 3, 4, 9: signals and atomic writes ---------------------------------------------------
 
-def _descendants(pid: int) -> list[int]:
-    kids = []
+# /proc/PID/task/TID/children (Linux >= 3.5 with CONFIG_PROC_CHILDREN) names each thread's
+# children; without it every process's stat is read, once per level of the tree, and
+# _signal_during polls 5 times a second (that scan took ~9 s of CPU in one report test)
+_CHILDREN_FILES = Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").exists()
+
+
+def _children(pid: int) -> list[int]:
+    kids: list[int] = []
+    if _CHILDREN_FILES:
+        try:
+            tasks = os.listdir(f"/proc/{pid}/task")
+        except OSError:
+            return kids
+        for t in tasks:
+            with contextlib.suppress(OSError):
+                kids += [int(k) for k in
+                         Path(f"/proc/{pid}/task/{t}/children").read_text().split()]
+        return kids
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
@@ -225,6 +241,11 @@ def _descendants(pid: int) -> list[int]:
             continue
         if int(fields[1]) == pid:
             kids.append(int(d.name))
+    return kids
+
+
+def _descendants(pid: int) -> list[int]:
+    kids = _children(pid)
     return kids + [g for k in kids for g in _descendants(k)]
 
 

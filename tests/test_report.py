@@ -41,6 +41,13 @@ def quick_pair(tmp_path_factory):
     return info, a, b, rc
 
 
+@pytest.fixture(scope="module")
+def page_texts(quick_pair):
+    """The text of each page of the API-built PDF, extracted once (pypdf takes ~5 s of CPU
+    over the 22 pages; four tests read it)."""
+    return [p.extract_text() for p in pypdf.PdfReader(quick_pair[1]).pages]
+
+
 def _outline(reader):
     """Top-level outline titles and, per entry, the titles under it."""
     top, children = [], {}
@@ -81,9 +88,8 @@ def test_every_page_is_a4_and_the_outline_has_one_entry_per_section(quick_pair):
 
 
 @pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
-def test_paper_figures_are_named_in_the_captions(quick_pair):
-    _, a, _, _ = quick_pair
-    text = " ".join(p.extract_text() for p in pypdf.PdfReader(a).pages)
+def test_paper_figures_are_named_in_the_captions(page_texts):
+    text = " ".join(page_texts)
     text = re.sub(r"\s+", " ", text)
     for fig in ("Fig. 7–10", "Fig. 12–15", "Fig. 20–23", "Fig. 24–25"):
         assert f"Reproduces the paper’s {fig}" in text or f"Reproduces the paper's {fig}" in text
@@ -103,14 +109,13 @@ def _ulp(cell: str) -> float:
 
 @pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
 @pytest.mark.parametrize("key", ["fl3-10", "fl4-long"])
-def test_table_text_holds_the_numbers_of_its_json(quick_pair, key):
+def test_table_text_holds_the_numbers_of_its_json(quick_pair, page_texts, key):
     """The table's rows, read back from the PDF's text, are the run's metrics (to_dict, the
     JSON of ``compare --json``) to the printed precision."""
-    info, a, _, _ = quick_pair
+    info = quick_pair[0]
     tab = info.tables[key]
     metrics = {o.metrics.allocator: o.metrics.to_dict() for o in info.outcomes[key]}
-    reader = pypdf.PdfReader(a)
-    pages = [p.extract_text() for p in reader.pages]
+    pages = page_texts
     title = next(e.title for e in R.plan(quick=True) if e.key == key)
     text = next(t for t in pages if f"{title}: scenario" in t)
     lines = text.splitlines()
@@ -137,11 +142,11 @@ def test_table_text_holds_the_numbers_of_its_json(quick_pair, key):
 
 
 @pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
-def test_analysis_pages_print_what_analyze_prints(quick_pair):
+def test_analysis_pages_print_what_analyze_prints(quick_pair, page_texts):
     """The real loop's margins, the sampled-data and motor-lag predictions and the
     certificate are on the analysis pages, as numbers of the analysis's own JSON."""
-    info, a, _, _ = quick_pair
-    text = re.sub(r"\s+", " ", " ".join(p.extract_text() for p in pypdf.PdfReader(a).pages))
+    info = quick_pair[0]
+    text = re.sub(r"\s+", " ", " ".join(page_texts))
     lin = next(v for k, v in info.analyses.items() if "FL3" in k and "Linear" in k)["data"]
     rp = lin["real_loop"]["realism_predictions"]
     assert f"{rp['largest_stable_delay_samples']} samples" in text
