@@ -38,9 +38,15 @@ completed batch (written to a hidden temporary name, then renamed, so a file is 
 absent), beside ``_spec.toml`` (the spec as given), ``_sweep.json`` (the expanded spec,
 run count and columns) and ``_versions.json``; ``pyarrow.parquet.read_table(DIR)`` reads
 them all (files starting with ``_`` or ``.`` are not data).  ``resume=True`` reads the
-``index`` column of the files present and runs only the missing indices, so no row is
-written twice.  The driver holds only the batches in flight: memory is flat in the number
-of runs.
+``index`` column of the files present (each checked: a whole Parquet file with this
+sweep's columns and indices, or the one line naming it) and runs only the missing indices,
+so no row is written twice.  One process writes a directory at a time: the sweep holds
+``_lock`` (an exclusive ``flock``, with its pid, host and start) from before the first check
+to the end, and a second sweep on the same ``--out`` exits 2 naming the owner; a lock left
+by a process that died is taken over with a warning (:mod:`.owner`).  An ``--out`` that
+holds files which are not a sweep's, a symbolic link or a file is refused before any run.
+The driver holds only the batches in flight: memory is flat in
+the number of runs.
 
 Engine (:mod:`tiltalloc.alloc.engine`, shared with ``compare``, the report and the
 testing battery): by default an embedded Dask ``LocalCluster`` with one single-threaded
@@ -58,7 +64,8 @@ cancels what is in flight, ends the workers and keeps every file written.
 
 One job per module: :mod:`.spec` (the spec), :mod:`.plan` (index -> row, in the workers),
 :mod:`.store` (the Parquet directory), :mod:`.result` (:class:`Sweep` and its plot),
-:mod:`.runner` (:func:`sweep`), :mod:`.cli` (``tiltalloc sweep``).
+:mod:`.owner` (the lock, whose files), :mod:`.runner` (:func:`sweep`), :mod:`.cli`
+(``tiltalloc sweep``).
 """
 
 from tiltalloc.alloc.engine import CONNECT_TIMEOUT, LOCAL_CLUSTER_CONFIG, default_workers, execute

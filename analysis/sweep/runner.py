@@ -6,16 +6,17 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from tiltalloc.alloc import engine as E
-from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.errors import ConfigError, shorten
 from tiltalloc.alloc.io import check_output_path
 
-from . import store
+from . import owner, store
 from .plan import _plan, run_batch, warm
 from .result import Sweep
 from .spec import SweepSpec, load_spec
@@ -100,9 +101,15 @@ def sweep(spec: str | os.PathLike | dict | SweepSpec, out: str | os.PathLike | N
         stem = Path(os.fspath(spec)).stem if isinstance(spec, (str, os.PathLike)) and \
             "\n" not in os.fspath(spec) else "sweep"
         out = f"{stem}-sweep"
+    if not isinstance(out, (str, os.PathLike)):
+        raise TypeError(f"out = {shorten(out)}: expected a path (str or os.PathLike)")
+    owner.check_out_dir(out)  # before Path(): Path('') would be the working directory
     out = Path(out)
     if plot is not None:
-        check_output_path(plot)
+        check_plot_path(plot)
+    for name, v in (("workers", workers), ("batch_size", batch_size)):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer))):
+            raise TypeError(f"{name} = {shorten(v)}: expected an integer >= 1 or None")
     if workers is not None and workers < 1:
         raise ConfigError(f"workers = {workers} must be >= 1")
     if batch_size is not None and batch_size < 1:
@@ -111,6 +118,22 @@ def sweep(spec: str | os.PathLike | dict | SweepSpec, out: str | os.PathLike | N
         raise ConfigError(f"--scheduler {scheduler!r}: expected tcp://HOST:PORT, local or "
                           "inprocess")
     E.check_scheduler(scheduler)
+    try:
+        out.mkdir(parents=True, exist_ok=True)  # the lock file lives inside
+    except OSError as exc:
+        raise ConfigError(f"cannot write the sweep output --out {out}: "
+                          f"{exc.strerror or type(exc).__name__}") from None
+    with owner.SweepLock(out) as lock:
+        if lock.stale is not None:
+            rec = lock.stale
+            print(f"tiltalloc: warning: --out {out}: took over the lock of a sweep that is no "
+                  f"longer running (pid {rec.get('pid', '?')} on {rec.get('host', '?')}, "
+                  f"since {rec.get('started', '?')})", file=sys.stderr)
+        return _run(sp, out, scheduler, workers, resume, batch_size, progress, plot, t_start)
+
+
+def _run(sp, out, scheduler, workers, resume, batch_size, progress, plot, t_start) -> Sweep:
+    """The body of :func:`sweep`, run while this process owns ``out``."""
     done = store.prepare_out(out, sp, resume)
     missing = np.flatnonzero(~done)
     schema = store.schema(sp)
@@ -160,6 +183,21 @@ def sweep(spec: str | os.PathLike | dict | SweepSpec, out: str | os.PathLike | N
     if interrupted:
         raise Interrupted(res)
     return res
+
+
+#: the figure formats ``--plot`` writes (matplotlib's, by the file's suffix)
+PLOT_FORMATS = ("png", "pdf", "svg")
+
+
+def check_plot_path(plot) -> None:
+    """``--plot``'s path and format, checked before any run (matplotlib would find an unknown
+    suffix only once the sweep is done)."""
+    check_output_path(plot)
+    suffix = Path(os.fspath(plot)).suffix.lower().lstrip(".")
+    if suffix not in PLOT_FORMATS:
+        raise ConfigError(f"--plot {os.fspath(plot)}: unknown figure format "
+                          f"{('.' + suffix) if suffix else '(no suffix)'}; accepted: "
+                          + ", ".join("." + f for f in PLOT_FORMATS))
 
 
 class Interrupted(KeyboardInterrupt):

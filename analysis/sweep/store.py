@@ -60,7 +60,13 @@ def _versions() -> dict[str, str]:
 
 
 def prepare_out(out: Path, spec: SweepSpec, resume: bool) -> np.ndarray:
-    """Check/create ``out``; the boolean mask of run indices already written."""
+    """Check/create ``out``; the boolean mask of run indices already written.
+
+    The caller holds ``out``'s lock (:class:`.owner.SweepLock`) around this and the writes.
+    Every part file present is read and checked before any run (a whole Parquet file, this
+    sweep's columns, indices in range and written once), so a bad one is named here rather
+    than found by a traceback midway.
+    """
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / f".probe-{uuid.uuid4().hex}"
@@ -79,18 +85,18 @@ def prepare_out(out: Path, spec: SweepSpec, resume: bool) -> np.ndarray:
                        "choose another directory")
         try:
             have = json.loads(meta.read_text())["spec"]
-        except (OSError, ValueError, KeyError):
+            if not isinstance(have, dict):
+                raise TypeError(have)
+        except (OSError, ValueError, KeyError, TypeError):
             raise ConfigError(f"--out {out} has sweep rows but no readable _sweep.json; cannot "
                        "resume") from None
         if have != want:
             diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
             raise ConfigError(f"--resume: the spec differs from the one in {out} (in "
                        f"{', '.join(diff)}); use the same spec or another --out")
-        import pyarrow.parquet as pq  # deferred: pyarrow, only where rows are written or read
-
+        names = schema(spec).names
         for p in parts:
-            idx = pq.read_table(p, columns=["index"]).column(0).to_numpy()
-            done[idx] = True
+            done |= _part_indices(p, names, spec.n_runs, done)
     for tmp in out.glob(".part-*.tmp"):  # a write cut short by a kill
         tmp.unlink()
     (out / "_spec.toml").write_text(spec.text or _as_toml(spec))
@@ -98,6 +104,32 @@ def prepare_out(out: Path, spec: SweepSpec, resume: bool) -> np.ndarray:
         {"spec": want, "columns": [f.name for f in schema(spec)]}, indent=1))
     (out / "_versions.json").write_text(json.dumps(_versions(), indent=1))
     return done
+
+
+def _part_indices(p: Path, names: list[str], n_runs: int, done: np.ndarray) -> np.ndarray:
+    """The mask of the indices in part ``p``, or a ConfigError naming what is wrong with it."""
+    import pyarrow.parquet as pq  # deferred: pyarrow, only where rows are written or read
+
+    def bad(why: str) -> ConfigError:
+        return ConfigError(f"--resume: {p} is not a part of this sweep ({why}); remove it "
+                           "and resume again to rerun its rows")
+
+    try:
+        have = pq.read_schema(p).names
+        idx = pq.read_table(p, columns=["index"]).column(0).to_numpy()
+    except Exception as exc:  # pyarrow raises several types for a file that is not Parquet
+        raise bad(f"{type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''}"
+                  ) from None
+    if have != names:
+        extra = sorted(set(have) ^ set(names))
+        raise bad(f"its columns differ{': ' + ', '.join(extra[:3]) if extra else ' in order'}")
+    if idx.size == 0 or idx.min() < 0 or idx.max() >= n_runs:
+        raise bad(f"indices outside 0..{n_runs - 1}")
+    mask = np.zeros(n_runs, dtype=bool)
+    mask[idx] = True
+    if int(mask.sum()) != idx.size or (mask & done).any():
+        raise bad("a row is written twice")
+    return mask
 
 
 
