@@ -262,6 +262,17 @@ def _parse(key: str, f: _Field, raw: Any, n_gains: int) -> Any:
     return v
 
 
+def _check_hurwitz(gains: list[float]) -> None:
+    """The error dynamics s^n + k1 s^(n-1) + ... + kn must be stable: other gains make the
+    tracking error grow whatever the allocator, so they are bad input, not a run."""
+    roots = np.roots([1.0, *gains])
+    if not np.all(roots.real < 0):
+        raise ConfigError(f"controller.gains={','.join(f'{g:g}' for g in gains)} is not valid: "
+                          "s^n + k1 s^(n-1) + ... + kn has a root with real part "
+                          f"{max(r.real for r in roots):.3g} >= 0; expected gains that make it "
+                          "Hurwitz (all positive and, for 3 gains, k1 k2 > k3), e.g. 3,3,1")
+
+
 def builtin_scenarios() -> dict[str, Path]:
     """Names and files of the scenarios shipped with the package."""
     root = resources.files("tiltalloc.alloc.scenarios")
@@ -391,6 +402,7 @@ class Scenario:
             ref[k] = _parse(key, rkeys[key], ref[k], loop.n_gains)
         self.__dict__.pop("_reference", None)
         self.reference.check_flyable()
+        _check_hurwitz(self.data["controller"]["gains"])
         lim = self.data["limits"]
         if lim["omega_max"] <= lim["omega_min"]:
             raise ConfigError(f"limits.omega_max={lim['omega_max']:g} must exceed "

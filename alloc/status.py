@@ -25,6 +25,9 @@ class Status(IntEnum):
     SINGULAR   3    the effectiveness is singular: the run stops
     NONFINITE  4    a non-finite input, state or result: the run stops
     INTERRUPTED 5   the run was interrupted by the user (a run status only)
+    DIVERGED   6    the position error grew past the divergence bound
+                    (:data:`tiltalloc.alloc.simulator.result.DIVERGED_FACTOR`; a run
+                    status only)
     ========== ==== ==============================================================
     """
 
@@ -34,6 +37,7 @@ class Status(IntEnum):
     SINGULAR = 3
     NONFINITE = 4
     INTERRUPTED = 5
+    DIVERGED = 6
 
     @property
     def label(self) -> str:

@@ -10,7 +10,9 @@ The verdict is the first rule that matches, in this order:
 =============  ============================================================================
 verdict        rule (T = simulated time, t_tr = start of the tail, e = position error)
 =============  ============================================================================
-``diverges``   the run stopped (singular / non-finite), or e(T) > ``DIVERGE_ERROR``
+``diverges``   the run's status is ``diverged`` (its error passed 100 times the path's
+               size: :data:`tiltalloc.alloc.simulator.result.DIVERGED_FACTOR`), the
+               run stopped (singular / non-finite), or e(T) > ``DIVERGE_ERROR``
                (1 m) and e grows: its mean over the second half of the tail exceeds
                (1 + ``OFFSET_TOLERANCE``) (10 %) times its mean over the first half, or
                e grows in the tail: e(T) > ``GROWTH_FACTOR`` (100) times the smallest e
@@ -261,6 +263,9 @@ def verdict(m: RunMetrics) -> tuple[str, str]:
     """
     if m.error:
         return "failed", m.error
+    if m.status == "diverged":
+        return "diverges", (f"status diverged: the error passed the divergence bound at "
+                            f"t = {m.stop_time:.4g} s")
     if m.status != "ok":
         return "diverges", f"run stopped ({m.status}) at t = {m.stop_time:.4g} s"
     if not math.isfinite(m.final_error):

@@ -26,7 +26,7 @@ from ..references import kernel as RK
 from ..scenario import Scenario, load_scenario
 from ..status import Status
 from . import integrator as I
-from .result import SimulationResult
+from .result import SimulationResult, run_outcome
 
 __all__ = ["simulate", "ClosedLoop", "MAX_AUTO_ROWS", "MAX_STEPS", "MAX_ROWS", "MAX_BYTES"]
 
@@ -37,13 +37,6 @@ CHUNK_STEPS = 200_000
 MAX_STEPS = 10**9
 MAX_ROWS = 5 * 10**7
 MAX_BYTES = 4 * 2**30
-
-_WHY = {
-    Status.SINGULAR: "the effectiveness B became singular (B B^T not invertible: both "
-                     "propellers near zero speed?)",
-    Status.NONFINITE: "the state or the virtual command became non-finite",
-    Status.INTERRUPTED: "interrupted by the user",
-}
 
 
 class ClosedLoop:
@@ -137,10 +130,15 @@ class ClosedLoop:
                 why = f"returned {shorten(res, 40)}, not an AllocationResult"
             else:
                 try:
-                    u = np.asarray(u, dtype=float)
+                    # real numbers only: float() of a complex u drops its imaginary part
+                    # and of strings parses them, either way not what the method returned
+                    raw = np.asarray(u)
+                    u = np.asarray(u, dtype=float) if raw.dtype.kind in "fiu" else None
                 except (TypeError, ValueError):
-                    u = None
-                if u is None or u.shape != (n,):
+                    u = raw = None
+                if u is None and raw is not None and raw.dtype.kind not in "fiu":
+                    why = f"returned u of dtype {raw.dtype}, expected real numbers"
+                elif u is None or u.shape != (n,):
                     why = (f"returned u of shape {getattr(u, 'shape', '?')}, expected "
                            f"({n},)")
                 elif not np.all(np.isfinite(u)):
@@ -377,12 +375,8 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     if dropped and stop == Status.OK:
         stop = Status.NONFINITE
         info[I.I_STOP_T] = out[rows, 0]
-    stop_time, message = None, ""
-    if stop != Status.OK:
-        stop_time = float(info[I.I_STOP_T])
-        message = (f"run stopped at t = {stop_time:.4g} s: {_WHY[stop]}; kept {rows} rows up "
-                   "to there" + (f" ({dropped} row(s) with non-finite values left out)" if dropped
-                                  else ""))
+    stop, stop_time, message = run_outcome(stop, float(info[I.I_STOP_T]), cols, out[:rows],
+                                           dropped)
     if not use_kernel and stepper.problems:
         message = "; ".join(filter(None, [message, *stepper.problems]))
     counters = {

@@ -17,11 +17,86 @@ from ..plotting import plot_result
 from ..scenario import Scenario
 from ..status import Status
 
-__all__ = ["SimulationResult", "RECOVERY_ERROR", "fault_summary"]
+__all__ = ["SimulationResult", "RECOVERY_ERROR", "fault_summary", "DIVERGED_FACTOR",
+           "DIVERGED_FLOOR", "NEAR_ZERO_SPEED", "divergence", "run_outcome"]
 
 #: m: a fault counts as recovered once the position error is back below this (or below twice
 #: the error at the fault, if that is larger) and stays there to the end of the run
 RECOVERY_ERROR = 0.1
+
+# A run *diverged* (status DIVERGED, not ok) once its position error passes
+#   bound = max(DIVERGED_FLOOR, DIVERGED_FACTOR * size),
+# size = the larger of the reference's largest distance from its start over the run and the
+# position error at the start: the scale of the problem the loop was given.  The built-in
+# scenarios' worst transients stay below 2 size (18 m on the 10-m circle, bound 2000 m); an
+# error of a hundred times the path is no tracking at all, whatever happens after.
+DIVERGED_FACTOR = 100.0
+#: m: the bound's least value (a path of a few millimetres still allows 100 m)
+DIVERGED_FLOOR = 100.0
+#: rad/s: a propeller slower than this is "near zero speed" in a singular stop's message
+NEAR_ZERO_SPEED = 1.0
+
+_WHY = {
+    Status.NONFINITE: "the state or the virtual command became non-finite",
+    Status.INTERRUPTED: "interrupted by the user",
+}
+
+
+def divergence(columns: tuple[str, ...], data: np.ndarray) -> tuple[float, float] | None:
+    """``(time, bound)`` of the first recorded row whose error passes the divergence bound
+    (see :data:`DIVERGED_FACTOR`), or None."""
+    if len(data) == 0 or "err" not in columns:
+        return None
+    err = data[:, columns.index("err")]
+    refs = [columns.index(c) for c in columns if c.endswith("_ref")]
+    size = float(err[0])
+    if refs:
+        r = data[:, refs]
+        size = max(size, float(np.max(np.linalg.norm(r - r[0], axis=1))))
+    bound = max(DIVERGED_FLOOR, DIVERGED_FACTOR * size)
+    over = np.flatnonzero(~(err <= bound))
+    if not over.size:
+        return None
+    return float(data[over[0], columns.index("t")]), bound
+
+
+def _singular_why(columns: tuple[str, ...], data: np.ndarray) -> str:
+    """Why B is singular, from the speeds of the last row: "near zero speed" only where
+    they are."""
+    text = "the effectiveness B became singular (B B^T not invertible"
+    if len(data) == 0 or "omega1" not in columns or "omega2" not in columns:
+        return text + ")"
+    w = [float(data[-1, columns.index(c)]) for c in ("omega1", "omega2")]
+    near = [i + 1 for i, v in enumerate(w) if abs(v) < NEAR_ZERO_SPEED]
+    at = f"omega = ({w[0]:.4g}, {w[1]:.4g}) rad/s"
+    if len(near) == 2:
+        return f"{text}: both propellers near zero speed, {at})"
+    if near:
+        return f"{text}: propeller {near[0]} near zero speed, {at})"
+    return f"{text} at {at}: ill-conditioned, not a stopped propeller)"
+
+
+def run_outcome(stop: Status, stop_time: float, columns: tuple[str, ...], data: np.ndarray,
+                dropped: int) -> tuple[Status, float | None, str]:
+    """How a run ended: ``(status, stop_time, message)`` from the simulator's stop code and
+    the rows kept.  A run whose error passed the divergence bound is DIVERGED (at the time
+    it passed it), whatever stopped it later; the message says both."""
+    message = ""
+    if stop != Status.OK:
+        why = _singular_why(columns, data) if stop == Status.SINGULAR else _WHY[stop]
+        message = (f"run stopped at t = {stop_time:.4g} s: {why}; kept {len(data)} rows up "
+                   "to there" + (f" ({dropped} row(s) with non-finite values left out)"
+                                  if dropped else ""))
+    else:
+        stop_time = None
+    hit = divergence(columns, data) if stop != Status.INTERRUPTED else None
+    if hit is not None:
+        t_div, bound = hit
+        message = "; ".join(filter(None, [
+            f"the loop diverged: the position error passed {bound:.3g} m ({DIVERGED_FACTOR:g} "
+            f"x the path's size, at least {DIVERGED_FLOOR:g} m) at t = {t_div:.4g} s", message]))
+        return Status.DIVERGED, t_div, message
+    return stop, stop_time, message
 
 
 def fault_summary(t: np.ndarray, err: np.ndarray, fault_time: float, stopped: bool
@@ -61,8 +136,9 @@ class SimulationResult:
     ``data`` holds one row per recorded step with the columns ``columns`` (design section 9
     order, then the loop's inputs and extras, ``split`` -- the angle of the net thrust from
     the mid line -- and the allocation ``status`` code).  ``status`` is how the run ended, a
-    :class:`~tiltalloc.alloc.status.Status`: ``OK``, ``SINGULAR``, ``NONFINITE`` or
-    ``INTERRUPTED`` (it compares equal to its label, ``res.status == "ok"``); on a stop,
+    :class:`~tiltalloc.alloc.status.Status`: ``OK``, ``SINGULAR``, ``NONFINITE``,
+    ``INTERRUPTED`` or ``DIVERGED`` (:func:`run_outcome`; it compares equal to its label,
+    ``res.status == "ok"``); on a stop,
     ``stop_time`` and ``message`` say when and why, and ``data`` keeps every row up to then.
     """
 
