@@ -169,7 +169,9 @@ def check_scheduler(scheduler: str | None) -> None:
     while True:
         try:
             with socket.create_connection((u.hostname, port),
-                                          timeout=max(0.1, deadline - time.monotonic())):
+                                          timeout=max(0.1, deadline - time.monotonic())) as c:
+                if u.scheme == "tcp":
+                    _check_speaks_dask(c, scheduler)
                 return
         except OSError as exc:
             why = exc.strerror or type(exc).__name__
@@ -179,6 +181,34 @@ def check_scheduler(scheduler: str | None) -> None:
                               "scheduler` and `dask worker ADDRESS`, or omit --scheduler "
                               "for a local cluster")
         time.sleep(0.2)
+
+
+#: s: how long a tcp:// scheduler has to send its handshake's first bytes
+HANDSHAKE_TIMEOUT = 3.0
+
+
+def _check_speaks_dask(conn: socket.socket, scheduler: str) -> None:
+    """A Dask scheduler writes its handshake as soon as a connection opens, a message whose
+    first 8 bytes are its length (little-endian, a few hundred bytes).  Anything else there
+    (an HTTP server waits for a request; another service sends its own banner) would make
+    the Dask client hang, or read a banner as a length and allocate gigabytes."""
+    conn.settimeout(HANDSHAKE_TIMEOUT)
+    head = b""
+    try:
+        while len(head) < 8:
+            chunk = conn.recv(8 - len(head))
+            if not chunk:
+                break
+            head += chunk
+    except TimeoutError:
+        pass
+    size = int.from_bytes(head, "little") if len(head) == 8 else -1
+    if not 0 < size < 2**20:
+        what = ("sent nothing" if not head else "sent something else")
+        raise ConfigError(f"--scheduler {scheduler}: the service there {what} within "
+                          f"{HANDSHAKE_TIMEOUT:g} s where a Dask scheduler sends its handshake; "
+                          "give the address of a `dask scheduler`, or omit --scheduler for a "
+                          "local cluster")
 
 
 def forks() -> bool:

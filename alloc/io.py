@@ -31,9 +31,12 @@ import numpy as np
 from .errors import ConfigError, OutputError
 
 __all__ = ["check_output_path", "check_output_paths", "atomic_writer", "write_text",
-           "json_safe", "STDOUT"]
+           "json_safe", "STDOUT", "read_input", "parse_toml", "MAX_INPUT_BYTES"]
 
 STDOUT = "-"
+#: bytes: the largest scenario file or sweep spec read (inputs are small TOML texts; a
+#: device or a runaway file is refused instead of read into memory)
+MAX_INPUT_BYTES = 2**20
 
 
 def _kind(mode: int) -> str:
@@ -58,6 +61,8 @@ def check_output_path(path: str | os.PathLike, allow_stdout: bool = False) -> No
     """
     path = os.fspath(path)
     if path == STDOUT and allow_stdout:
+        if sys.stdout is None:  # started with ``>&-``
+            raise ConfigError("cannot write -: standard output is closed; give a file name")
         return
     if not path:
         raise ConfigError("cannot write '': give a file name")
@@ -92,6 +97,70 @@ def check_output_path(path: str | os.PathLike, allow_stdout: bool = False) -> No
         raise ConfigError(f"cannot write {path}: {exc.strerror or exc} (in {d})") from None
     os.close(fd)
     os.unlink(probe)
+
+
+def read_input(path: str | os.PathLike, what: str, limit: int | None = MAX_INPUT_BYTES
+               ) -> bytes:
+    """The bytes of an input file, which must be a regular file of at most ``limit`` bytes.
+
+    Inputs are checked as outputs are: a directory, a FIFO (whose read would block until a
+    writer comes), a device (``/dev/zero`` never ends) or a socket is bad input, refused
+    before it is opened for reading; ``what`` names the input in the one-line error.
+    """
+    path = os.fspath(path)
+    shown = path if len(path) <= 200 else path[:200] + "..."
+    try:
+        st = os.stat(path)  # a symbolic link to a regular file is read through
+    except FileNotFoundError:
+        raise ConfigError(f"cannot read {what} {shown}: no such file") from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"cannot read {what} {shown}: "
+                          f"{getattr(exc, 'strerror', None) or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ConfigError(f"cannot read {what} {shown}: it is {_kind(st.st_mode)}, not a "
+                          "regular file; give a regular file")
+    cap = math.inf if limit is None else limit
+
+    def too_big(size: str) -> ConfigError:
+        return ConfigError(f"cannot read {what} {shown}: {size} bytes, more than the "
+                           f"{limit} accepted ({limit / 2**20:g} MiB)")
+
+    if st.st_size > cap:
+        raise too_big(str(st.st_size))
+    try:
+        # O_NONBLOCK: should the path have become a FIFO since the stat, open does not wait
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise ConfigError(f"cannot read {what} {shown}: {exc.strerror or exc}") from None
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise ConfigError(f"cannot read {what} {shown}: not a regular file")
+        data = fh.read() if limit is None else fh.read(limit + 1)
+    if len(data) > cap:
+        raise too_big(f"over {limit}")
+    return data
+
+
+def parse_toml(raw: bytes, what: str) -> dict[str, Any]:
+    """TOML from the bytes of an input (``what`` names it): UTF-8 and valid TOML, or one
+    line saying where it is not; a value nested so deeply that the parser would recurse
+    past Python's limit is refused too."""
+    import tomllib  # deferred: only the commands that read TOML
+
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{what} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
+                          f"{exc.start}); TOML files are UTF-8") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what} is not valid TOML: "
+                          + str(exc).replace("\n", " ")) from None
+    except RecursionError:
+        raise ConfigError(f"{what} is nested too deeply (arrays or tables inside each other "
+                          "hundreds of levels down); no scenario or spec needs more than a "
+                          "few levels") from None
 
 
 def check_output_paths(paths: dict[str, str | os.PathLike | None],

@@ -12,7 +12,6 @@ import json
 import math
 import os
 import re
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 
 from .allocators.base import make_allocator
 from .errors import ConfigError, shorten
+from .io import parse_toml, read_input
 from .loops import LOOPS, SATURATION_MODELS, LoopSpec, get_loop
 from .references import REFERENCE_KINDS, Reference, get_reference_kind
 from .vehicle import Vehicle
@@ -446,6 +446,17 @@ class Scenario:
                        ) -> Scenario:
         """A copy with the assignments applied and validated: ``"KEY=VALUE"`` strings,
         ``(key, value)`` pairs, or a dict; a later one of a key wins."""
+        if isinstance(assignments, (str, bytes)) or not isinstance(
+                assignments, (dict, list, tuple)):
+            raise TypeError(f"overrides = {shorten(assignments)}: expected a dict, or a list "
+                            "of \"KEY=VALUE\" strings or (key, value) pairs")
+        bad = [a for a in ([] if isinstance(assignments, dict) else assignments)
+               if not (isinstance(a, str) or (isinstance(a, tuple) and len(a) == 2
+                                              and isinstance(a[0], str)))]
+        if bad or (isinstance(assignments, dict)
+                   and not all(isinstance(k, str) for k in assignments)):
+            raise TypeError(f"overrides: {shorten(bad[0] if bad else list(assignments))} is not "
+                            "valid: expected a \"KEY=VALUE\" string or a (key, value) pair")
         data = copy.deepcopy(self.data)
         items = (assignments.items() if isinstance(assignments, dict)
                  else [a if isinstance(a, tuple) else _split_assignment(a)
@@ -538,7 +549,8 @@ def _check_structure(d: dict[str, Any]) -> None:
         if isinstance(value, dict):
             close = difflib.get_close_matches(top, list(sections), n=1)
             hint = f" (did you mean [{close[0]}]?)" if close else ""
-            raise ConfigError(f"unknown section [{shorten(top, 40)}]{hint}; accepted: "
+            shown = top if len(top) <= 40 and top.isprintable() else shorten(top, 40)
+            raise ConfigError(f"unknown section [{shown}]{hint}; accepted: "
                               + ", ".join(f"[{x}]" for x in sections))
         close = difflib.get_close_matches(top, list(TOP_LEVEL) + ["base"], n=1)
         if not close:
@@ -550,21 +562,33 @@ def _check_structure(d: dict[str, Any]) -> None:
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"cannot read scenario file {path}: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"scenario file {path} is not UTF-8 text (byte "
-                          f"0x{raw[exc.start]:02x} at offset {exc.start}); TOML files are "
-                          "UTF-8") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"scenario file {path} is not valid TOML: "
-                          + str(exc).replace("\n", " ")) from None
+    return parse_toml(read_input(path, "scenario file"), f"scenario file {path}")
+
+
+def _check_toml_types(data: dict[str, Any], path: Path) -> None:
+    """A TOML string is not a number: ``mass = "2.0"`` in a file is bad input (only
+    ``--set``, whose values are all text, parses numbers from strings)."""
+    for sec, table in data.items():
+        if not isinstance(table, dict):
+            continue
+        for k, v in table.items():
+            key = f"{sec}.{k}"
+            f = SCENARIO_KEYS.get(key)
+            numeric = (k != "kind") if sec == "reference" else (
+                f is not None and f.kind in ("float", "int", "floats", "bool"))
+            if numeric and (isinstance(v, str) or (isinstance(v, list) and any(
+                    isinstance(x, str) for x in v))):
+                what = "true or false" if f is not None and f.kind == "bool" else "numbers"
+                raise ConfigError(f"{key} = {shorten(v)} in {path} is a TOML string; "
+                                  f"expected {what} without quotes (e.g. {k} = "
+                                  f"{_unquoted(v)})")
+
+
+def _unquoted(v: Any) -> str:
+    """``v`` as the TOML value the user meant (``"3,3,1"`` -> ``[3, 3, 1]``)."""
+    items = v if isinstance(v, list) else str(v).split(",")
+    text = ", ".join(str(x).strip() for x in items)
+    return f"[{text}]" if isinstance(v, list) or len(items) > 1 else text
 
 
 def _toml_value(v: Any) -> str:
@@ -669,6 +693,7 @@ def load_scenario(name_or_path: str | Path | Scenario, overrides: list[str] | No
                                   f"{', '.join(files)} or a path to a .toml file")
         data = _read_toml(path)
         if not builtin:
+            _check_toml_types(data, path)
             data.setdefault("name", path.stem)  # the file's own name, not its base's
             if "base" in data:
                 data.setdefault("description", f"{path.name}: {data['base']} with changes")

@@ -21,11 +21,12 @@ import numpy as np
 
 from tiltalloc.alloc import engine as E
 from tiltalloc.alloc.allocators import available_allocators, make_allocator
-from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.errors import ConfigError, shorten
 from tiltalloc.alloc.io import check_output_path as _check_writable
 from tiltalloc.alloc.io import json_safe, write_text
 from tiltalloc.alloc.scenario import load_scenario
 from tiltalloc.alloc.simulator import simulate, warm_runs
+from tiltalloc.alloc.simulator.driver import check_size
 
 from . import metrics as M
 
@@ -226,8 +227,13 @@ def check_allocators(scenario, names: Sequence[str]) -> list[str]:
         For an empty list or a method that does not apply to the loop.
     """
     sc = load_scenario(scenario)
+    if isinstance(names, (str, bytes)) or not isinstance(names, Sequence):
+        raise TypeError(f"allocators = {shorten(names)}: expected a sequence of names, e.g. "
+                        "['pinv', 'qp'] (a string is not split)")
     clean: list[str] = []
     for n in names:
+        if not isinstance(n, str):
+            raise TypeError(f"allocator {shorten(n)} in allocators: expected a name (str)")
         n = n.strip()
         if n and n not in clean:
             clean.append(n)
@@ -305,7 +311,15 @@ def compare(scenario, allocators: Sequence[str], duration: float | None = None,
     if overrides:
         sc = sc.with_overrides(overrides)
     names = check_allocators(sc, allocators)
+    if duration is not None and (isinstance(duration, bool)
+                                 or not isinstance(duration, (int, float, np.integer,
+                                                              np.floating))):
+        raise TypeError(f"duration = {shorten(duration)}: expected a number of seconds")
     dur = float(duration if duration is not None else sc.get("sim.duration"))
+    if not (math.isfinite(dur) and dur > 0):
+        raise ConfigError(f"duration = {dur:g} is not valid: expected a finite number > 0")
+    # every run's size against the simulator's ceilings, before any of them starts
+    check_size(sc.with_overrides({"sim.duration": dur}))
     specs = [RunSpec(sc, n, dur, keep=keep, timing_samples=timing_samples) for n in names]
     w = default_workers(len(specs)) if workers is None else workers
     outs = run_many(specs, workers=w, progress=progress, desc=f"compare {sc.name}")

@@ -19,6 +19,7 @@ hold of this LTI plant.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import control
@@ -36,7 +37,8 @@ def sampled_closed_loop(rl: RealLoop, rate: float, delay: int = 0) -> np.ndarray
     n, m = rl.B_p.shape
     Phi, Gam = _zoh(rl, rate)
     if delay == 0:
-        return Phi + Gam @ rl.K
+        with np.errstate(all="ignore"):  # inf where the ZOH overflowed (see _radius)
+            return Phi + Gam @ rl.K
     N = n + delay * m
     M = np.zeros((N, N))
     M[:n, :n] = Phi
@@ -54,12 +56,20 @@ def _zoh(rl: RealLoop, rate: float) -> tuple[np.ndarray, np.ndarray]:
     if rate not in cache:
         n, m = rl.B_p.shape
         plant = control.ss(rl.A_p, rl.B_p, np.eye(n), np.zeros((n, m)))
-        d = control.sample_system(plant, 1.0 / rate, method="zoh")
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            # a long sample period overflows exp(A T): the loop is judged unstable there
+            # (_radius), not a RuntimeWarning on the user's terminal
+            warnings.simplefilter("ignore", RuntimeWarning)
+            d = control.sample_system(plant, 1.0 / rate, method="zoh")
         cache[rate] = (np.asarray(d.A), np.asarray(d.B))
     return cache[rate]
 
 
 def _radius(M: np.ndarray) -> float:
+    """Spectral radius; infinite where the discretisation overflowed (a sample period so
+    long that exp(A T) is past the float range: not a loop that rate can stabilise)."""
+    if not np.all(np.isfinite(M)):
+        return math.inf
     return float(np.max(np.abs(np.linalg.eigvals(M))))
 
 

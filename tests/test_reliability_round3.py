@@ -111,3 +111,300 @@ def test_a_user_allocator_returning_complex_u_is_a_fallback(make, what):
     assert s["fallbacks"] == s["allocations"] > 0
     assert "complex-u" in res.message and what in res.message
     assert math.isfinite(s["final_error"])
+
+
+# -- tracebacks where one line is promised --------------------------------------------------
+
+@pytest.mark.parametrize("scenario, key", [("fl3", "reference.speed=1e308"),
+                                           ("fl3", "reference.radius=1e-300"),
+                                           ("ellipse", "reference.period=1e-300")])
+def test_a_reference_whose_derivatives_overflow_is_one_line(run_cli, scenario, key):
+    """Issue 25, D1: OverflowError."""
+    rc, _, err = run_cli("simulate", scenario, "--set", key, "--no-progress")
+    assert rc == 2 and "not finite up to its 4th derivative" in _one_line(err)
+
+
+def test_a_deeply_nested_scenario_file_is_one_line(tmp_path, run_cli):
+    """Issue 25, D4: 5000 nested [ gave RecursionError."""
+    f = tmp_path / "deep.toml"
+    f.write_text('base = "fl3"\n[vehicle]\nmass = ' + "[" * 5000 + "]" * 5000 + "\n")
+    rc, _, err = run_cli("simulate", f, "--no-progress")
+    assert rc == 2 and "nested too deeply" in _one_line(err)
+
+
+def _closed_fd_1():
+    import os
+
+    os.close(1)
+
+
+def test_csv_to_a_closed_stdout_is_one_line():
+    """Issue 25, D15: `simulate fl3 --csv - >&-` raised TypeError."""
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "tiltalloc", "simulate", "fl3", "--duration",
+                        "0.1", "--csv", "-"], preexec_fn=_closed_fd_1, stderr=subprocess.PIPE,
+                       text=True, timeout=300)
+    assert p.returncode == 2
+    assert "standard output is closed" in _one_line(p.stderr)
+
+
+def test_a_broken_pipe_ends_quietly_with_exit_0():
+    """Issue 25, D14: `simulate --csv - --quiet | head -1` said "cannot write -: Broken pipe"
+    and exited 1."""
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-m", "tiltalloc", "simulate", "fl3", "--duration",
+                          "100", "--csv", "-", "--quiet"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    assert p.stdout.readline().startswith(b"t,x,y")
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=300) == 0, err
+    assert err == ""
+
+
+def test_an_ascii_terminal_gets_no_unicode_error():
+    """Issue 25, D22: `PYTHONIOENCODING=ascii compare` raised UnicodeEncodeError on the
+    omega of the header."""
+    import os
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "tiltalloc", "compare", "fl3", "--allocators",
+                        "pinv", "--duration", "1", "--no-progress"], capture_output=True,
+                       text=True, env={**os.environ, "PYTHONIOENCODING": "ascii"},
+                       timeout=300)
+    assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr
+    assert "pinv" in p.stdout
+
+
+def test_the_sampled_rate_scan_survives_an_overflowing_discretisation():
+    """Issue 25, newcomer run: `analyze fl3 --allocator nullspace --set
+    motor.time_constant=0.05` raised LinAlgError in lowest_stable_rate (the ZOH of a
+    0.01-Hz sample overflows)."""
+    from tiltalloc.analysis.realloop import real_loop
+    from tiltalloc.analysis.sampled import lowest_stable_rate, sampled_stable
+
+    rl = real_loop(load_scenario("fl3", ["motor.time_constant=0.05"]), "nullspace")
+    assert not sampled_stable(rl, 0.01)  # exp(A T) past the float range: not stable
+    rate = lowest_stable_rate(rl)
+    assert rate > 0.01 and sampled_stable(rl, rate)
+
+
+# -- inputs like outputs ----------------------------------------------------------------------
+
+def test_a_fifo_or_a_device_as_scenario_file_is_refused(tmp_path):
+    """Issue 25, D5: a FIFO blocked forever; /dev/zero grew to 11.8 GB."""
+    import os
+    import subprocess
+    import sys
+
+    fifo = tmp_path / "f.toml"
+    os.mkfifo(fifo)
+    for path, what in ((fifo, "a FIFO"), ("/dev/zero", "a device")):
+        p = subprocess.run([sys.executable, "-m", "tiltalloc", "simulate", str(path)],
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 2 and what in _one_line(p.stderr), p.stderr
+
+
+def test_a_scenario_file_past_the_size_cap_is_refused(tmp_path, run_cli):
+    """Issue 25, D5: inputs are read under a 1 MiB cap."""
+    from tiltalloc.alloc.io import MAX_INPUT_BYTES
+
+    f = tmp_path / "big.toml"
+    f.write_text('base = "fl3"\n' + "#" * (MAX_INPUT_BYTES + 10) + "\n")
+    rc, _, err = run_cli("simulate", f, "--no-progress")
+    assert rc == 2 and "MiB" in _one_line(err)
+
+
+@pytest.mark.parametrize("line, key", [('[vehicle]\nmass = "2.0"', "vehicle.mass"),
+                                       ('[controller]\ngains = "3,3,1"', "controller.gains"),
+                                       ('[initial]\nomega = ["200", 200.0]', "initial.omega"),
+                                       ('[reference]\nradius = "10"', "reference.radius"),
+                                       ('[controller]\nsampled = "true"',
+                                        "controller.sampled")])
+def test_a_toml_string_is_not_a_number(tmp_path, run_cli, line, key):
+    """Issue 25, D6: `mass = "2.0"` in a scenario file was accepted."""
+    f = tmp_path / "s.toml"
+    f.write_text(f'base = "fl3"\n{line}\n')
+    rc, _, err = run_cli("simulate", f, "--no-progress")
+    assert rc == 2 and key in _one_line(err) and "TOML string" in err
+    # --set, whose values are all text, still parses them
+    assert load_scenario("fl3", ["vehicle.mass=2.0"]).get("vehicle.mass") == 2.0
+
+
+def test_scenarios_show_prints_toml_that_loads_and_refuses_what_simulate_refuses(
+        tmp_path, run_cli):
+    """Issue 25, D7: a name with a line break printed TOML that did not load; an unknown
+    allocator showed without error."""
+    f = tmp_path / "n.toml"
+    f.write_text('base = "fl3"\nname = "a\\nb"\n')
+    rc, out, err = run_cli("scenarios", "--show", f)
+    assert rc == 0, err
+    shown = tmp_path / "shown.toml"
+    shown.write_text(out)
+    assert load_scenario(shown).data == load_scenario(f).data
+    bad = tmp_path / "al.toml"
+    bad.write_text('base = "fl3"\n[allocator]\nname = "nope"\n')
+    rc, _, err = run_cli("scenarios", "--show", bad)
+    assert rc == 2 and "nope" in _one_line(err)
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "fl3", "--csv", ""], ["simulate", "fl3", "--json", ""],
+    ["compare", "fl3", "--allocators", "pinv", "--json", ""],
+    ["analyze", "fl3", "--json", ""], ["scenarios", "--show", ""]])
+def test_an_empty_path_is_bad_input(run_cli, args):
+    """Issue 25, D2: `--csv ''` was silently no output; `scenarios --show ''` listed."""
+    rc, out, err = run_cli(*args)
+    assert rc == 2 and out == "" and "empty" in _one_line(err)
+
+
+# -- sweep specs --------------------------------------------------------------------------------
+
+SPEC = 'scenario = "fl3"\nallocators = ["pinv"]\nduration = 1.0\n'
+
+
+@pytest.mark.parametrize("text, words", [
+    (SPEC.encode() + b"# \xff\xfe\n", ["not UTF-8"]),
+    (b'scenario = 3\nallocators = ["pinv"]\n', ["scenario = 3", "string"]),
+    (SPEC.encode() + b'[grid]\n"vehicle.mass" = { start = 0.5, stop = 2.0, '
+                     b'num = 2000000000 }\n', ["num", "ceiling"]),
+    (SPEC.encode() + b'[grid]\n"vehicle.mass" = { start = 0.5, stop = 2.0, '
+                     b'num = 3000000 }\n', ["num", "ceiling"]),
+    (SPEC.encode() + b'samples = 1000000000000\n[random]\n'
+                     b'"vehicle.mass" = { uniform = [0.9, 1.1] }\n', ["samples", "ceiling"]),
+    (SPEC.replace("1.0", "1e12").encode(), ["ceiling", "steps"]),
+    (SPEC.encode() + b'[grid]\n"sim.dt" = [0.01, 1e-10]\n', ["ceiling", "steps"]),
+])
+def test_a_bad_sweep_spec_is_one_line_before_any_run(tmp_path, run_cli, text, words):
+    """Issue 25, D8 and D3: UnicodeDecodeError, TypeError, ArrayMemoryError, 200 s of
+    validation, failed rows with exit 0."""
+    spec = tmp_path / "s.toml"
+    spec.write_bytes(text)
+    rc, _, err = run_cli("sweep", spec, "--out", tmp_path / "o", "--no-progress")
+    line = _one_line(err)
+    assert rc == 2
+    for w in words:
+        assert w in line, (w, line)
+    assert not list((tmp_path / "o").glob("part-*"))
+
+
+def test_a_spec_file_name_with_an_equals_sign_is_a_file(tmp_path, run_cli):
+    """Issue 25, D8 (cosmetic): `we=ird.toml` was parsed as TOML text; a directory was
+    "no such file"."""
+    from tiltalloc.analysis.sweep import load_spec
+
+    spec = tmp_path / "we=ird.toml"
+    spec.write_text(SPEC)
+    assert load_spec(spec).allocators == ("pinv",)
+    assert load_spec(str(spec)).allocators == ("pinv",)
+    rc, _, err = run_cli("sweep", tmp_path, "--out", tmp_path / "o", "--no-progress")
+    assert rc == 2 and "directory" in _one_line(err)
+
+
+@pytest.mark.parametrize("banner", [b"", b"SSH-2.0-OpenSSH_9.6\r\n" * 4])
+def test_a_scheduler_address_that_is_not_dask_is_one_line(tmp_path, run_cli, banner):
+    """Issue 25, D8: `--scheduler` at a service that is not a Dask scheduler gave
+    ArrayMemoryError (or hung)."""
+    import socket
+    import threading
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    conns = []
+
+    def serve():
+        while True:
+            try:
+                c, _ = srv.accept()
+            except OSError:
+                return
+            conns.append(c)
+            if banner:
+                c.sendall(banner)
+
+    threading.Thread(target=serve, daemon=True).start()
+    spec = tmp_path / "s.toml"
+    spec.write_text(SPEC)
+    addr = f"tcp://127.0.0.1:{srv.getsockname()[1]}"
+    try:
+        rc, _, err = run_cli("sweep", spec, "--out", tmp_path / "o", "--scheduler", addr,
+                             "--no-progress")
+    finally:
+        srv.close()
+        for c in conns:
+            c.close()
+    assert rc == 2 and addr in _one_line(err) and "Dask scheduler" in err
+
+
+# -- ceilings before any run -------------------------------------------------------------------
+
+def test_compare_over_the_ceiling_is_bad_input_before_any_run(run_cli):
+    """Issue 25, D3: `compare --duration 1e12` exited 1 after starting; the API returned."""
+    from tiltalloc.analysis.compare import compare
+
+    rc, out, err = run_cli("compare", "fl3", "--allocators", "pinv,qp", "--duration", "1e12",
+                           "--no-progress")
+    assert rc == 2 and out == "" and "ceiling" in _one_line(err)
+    with pytest.raises(ConfigError, match="ceiling"):
+        compare("fl3", ["pinv"], duration=1e12)
+
+
+# -- the API: a wrong type is a TypeError naming what is accepted --------------------------------
+
+@pytest.mark.parametrize("kw", [{"overrides": [1]}, {"overrides": "vehicle.mass=2"},
+                                {"overrides": {1: 2}}, {"duration": "10"}, {"dt": "0.01"},
+                                {"every": 1.5}])
+def test_simulate_wrong_argument_types_are_type_errors(kw):
+    """Issue 25, D18."""
+    with pytest.raises(TypeError, match="expected"):
+        simulate("fl3", **kw)
+
+
+@pytest.mark.parametrize("allocators", ["pinv", [1], "pinv,qp"])
+def test_compare_wrong_allocators_are_type_errors(allocators):
+    """Issue 25, D18: `compare("fl3", "pinv")` looked up allocator 'p'."""
+    from tiltalloc.analysis.compare import compare
+
+    with pytest.raises(TypeError, match="expected"):
+        compare("fl3", allocators, duration=0.1)
+
+
+@pytest.mark.parametrize("obj", [lambda p: 0, type("Plain", (), {}), dict])
+def test_register_refuses_what_is_not_an_allocator(obj):
+    """Issue 25, D18: register("x") accepted a lambda, a plain class and dict."""
+    from tiltalloc.alloc.allocators import available_allocators, register
+
+    with pytest.raises(TypeError, match="Allocator"):
+        register("round3-not-an-allocator")(obj)
+    assert "round3-not-an-allocator" not in available_allocators()
+
+
+# -- a newcomer's run -----------------------------------------------------------------------------
+
+def test_an_unknown_section_is_named_plainly(tmp_path, run_cli):
+    """Issue 25, newcomer run: `unknown section ['vehicel']` (a Python list repr)."""
+    f = tmp_path / "typo.toml"
+    f.write_text('base = "fl3"\n[vehicel]\nmass = 1.0\n')
+    rc, _, err = run_cli("simulate", f, "--no-progress")
+    line = _one_line(err)
+    assert rc == 2 and "unknown section [vehicel]" in line and "['" not in line
+
+
+def test_a_sweep_summary_reads_right_and_draws_no_bar_into_a_file(tmp_path, run_cli):
+    """Issue 25, newcomer run: the progress bar went to a stderr that is a file; the header
+    ran two columns together (`offsetunrecovered`); "batches of 433" for 160 runs."""
+    spec = tmp_path / "s.toml"
+    spec.write_text(SPEC.replace('["pinv"]', '["pinv", "nullspace"]'))
+    rc, out, err = run_cli("sweep", spec, "--out", tmp_path / "o", "--scheduler",
+                           "inprocess")  # no --no-progress: stderr is not a terminal here
+    assert rc == 0 and err == ""
+    header = next(ln for ln in out.splitlines() if ln.startswith("verdicts:"))
+    assert header.split()[1:] == ["tracks", "drifts", "saturates", "offset", "unrecovered",
+                                  "diverges", "failed"]
+    assert "2 of 2 runs written" in out and "batches of 2," in out

@@ -53,6 +53,13 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _path(text: str) -> str:
+    """A file or directory argument: never empty (``''`` was silently no output at all)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is empty: give a file name")
+    return text
+
+
 def _every(text: str) -> int:
     try:
         v = int(text)
@@ -71,11 +78,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sc = sub.add_parser("scenarios", help="list the built-in scenarios, allocators and --set "
                         "keys")
-    sc.add_argument("--show", metavar="NAME", help="print a scenario (built-in or file), fully "
-                    "resolved, as TOML that loads back unchanged")
+    sc.add_argument("--show", metavar="NAME", type=_path,
+                    help="print a scenario (built-in or file), fully resolved, as TOML that "
+                    "loads back unchanged")
 
     def common(sp, allocator=True):
-        sp.add_argument("scenario", help="fl3, gait, fl4 or a path to a scenario .toml")
+        sp.add_argument("scenario", type=_path, help="fl3, gait, fl4 or a path to a scenario .toml")
         if allocator:
             sp.add_argument("--allocator", help="allocation method (see `tiltalloc scenarios`)")
         sp.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
@@ -86,9 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=_positive_float, help="simulated time [s]")
     s.add_argument("--dt", type=_positive_float, help="ode3 step [s]")
     s.add_argument("--every", type=_every, help="record every N-th step (0: automatic)")
-    s.add_argument("--csv", metavar="FILE", help="write the time series as CSV (- for stdout)")
-    s.add_argument("--json", metavar="FILE", help="write summary, parameters and series as JSON "
-                   "(- for stdout)")
+    s.add_argument("--csv", metavar="FILE", type=_path,
+                   help="write the time series as CSV (- for stdout)")
+    s.add_argument("--json", metavar="FILE", type=_path,
+                   help="write summary, parameters and series as JSON (- for stdout)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--quiet", action="store_true", help="print only errors")
 
@@ -96,18 +105,18 @@ def build_parser() -> argparse.ArgumentParser:
     common(c, allocator=False)
     c.add_argument("--allocators", required=True, help="comma list, e.g. pinv,nullspace,qp")
     c.add_argument("--duration", type=_positive_float, help="simulated time [s]")
-    c.add_argument("--json", metavar="FILE", help="write the table as JSON")
+    c.add_argument("--json", metavar="FILE", type=_path, help="write the table as JSON")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.add_argument("--quiet", action="store_true", help="print only errors")
 
     a = sub.add_parser("analyze", help="linear, saturation and drift analysis of a scenario")
     common(a)
-    a.add_argument("--json", metavar="FILE", help="write the analysis as JSON")
+    a.add_argument("--json", metavar="FILE", type=_path, help="write the analysis as JSON")
     a.add_argument("--quiet", action="store_true", help="print only errors")
 
     w = sub.add_parser("sweep", help="a grid / Monte Carlo sweep on Dask, rows to Parquet")
-    w.add_argument("spec", metavar="SPEC.toml", help="the sweep spec (see the README)")
-    w.add_argument("--out", metavar="DIR", help="output directory (default SPEC-sweep)")
+    w.add_argument("spec", metavar="SPEC.toml", type=_path, help="the sweep spec (see the README)")
+    w.add_argument("--out", metavar="DIR", type=_path, help="output directory (default SPEC-sweep)")
     w.add_argument("--scheduler", metavar="ADDRESS",
                    help="tcp://HOST:PORT of a running Dask scheduler (default: a local "
                         "cluster, or this process for small sweeps; 'local' or "
@@ -115,23 +124,25 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--workers", type=_positive_int, help="local worker processes "
                    "(default one per core)")
     w.add_argument("--resume", action="store_true", help="run only the rows missing in --out")
-    w.add_argument("--plot", metavar="FILE", help="write a figure of the sweep (PNG/PDF)")
+    w.add_argument("--plot", metavar="FILE", type=_path,
+                   help="write a figure of the sweep (PNG/PDF/SVG)")
     w.add_argument("--batch-size", type=_positive_int, metavar="N",
                    help="runs per task (default: about 0.5 s of work)")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     al = sub.add_parser("allocate", help="solve the allocation problems in a .json/.toml/.npz "
                         "file (any m x n), outside any loop")
-    al.add_argument("file", metavar="FILE", help="keys B, nu (one problem, or N stacked), "
-                    "optional lo, hi, weights, output_weights, epsilon, u_pref, u0, pin, "
-                    "pin_values")
+    al.add_argument("file", metavar="FILE", type=_path,
+                    help="keys B, nu (one problem, or N stacked), optional lo, hi, weights, "
+                    "output_weights, epsilon, u_pref, u0, pin, pin_values")
     al.add_argument("--method", metavar="NAME", help="qp (default), gait, rpi, pinv, wpinv, "
                     "nullspace or a qp-<backend>")
-    al.add_argument("--out", metavar="FILE", help="write the results as JSON (- for stdout, "
-                    "the default)")
+    al.add_argument("--out", metavar="FILE", type=_path,
+                    help="write the results as JSON (- for stdout, the default)")
 
     r = sub.add_parser("report", help="write the PDF report on the built-in scenarios")
-    r.add_argument("--out", default="tiltalloc-report.pdf", metavar="FILE", help="PDF path")
+    r.add_argument("--out", default="tiltalloc-report.pdf", metavar="FILE", type=_path,
+                   help="PDF path")
     r.add_argument("--quick", action="store_true", help="shorter runs (for CI)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--quiet", action="store_true", help="print only errors")
@@ -142,11 +153,21 @@ def _cmd_scenarios(args) -> int:
     # deferred (numba, numpy): each command loads only what it runs, so --help stays quick
     from .alloc.allocators import describe_allocators
     from .alloc.references import REFERENCE_KINDS
-    from .alloc.scenario import SCENARIO_KEYS, builtin_scenarios, load_scenario, to_toml
+    from .alloc.scenario import (
+        SCENARIO_KEYS,
+        builtin_scenarios,
+        load_scenario,
+        resolve_scenario,
+        to_toml,
+    )
 
-    if args.show:
-        sc = load_scenario(args.show)
-        print(f"# {sc.name}, fully resolved (tiltalloc scenarios --show {args.show})")
+    if args.show is not None:
+        # what simulate would refuse (an allocator unknown or not for this loop) is refused
+        sc = resolve_scenario(args.show)
+        # a comment line holds no line break: a name "a\nb" stays one line (escaped)
+        esc = json.dumps(f"{sc.name}, fully resolved (tiltalloc scenarios --show "
+                         f"{args.show})", ensure_ascii=False)[1:-1]
+        print(f"# {esc}")
         print(to_toml(sc.data), end="")
         return 0
     print("scenarios:")
@@ -212,6 +233,8 @@ def _cmd_simulate(args) -> int:
             continue
         try:
             write(path)
+        except BrokenPipeError:
+            raise  # a reader that closed the pipe: the command ends quietly (main)
         except (TiltallocError, OSError) as exc:
             failed.append(str(exc) if isinstance(exc, TiltallocError)
                           else f"cannot write {path}: {exc.strerror or exc}")
@@ -356,16 +379,43 @@ def _quiet_stdout() -> None:
         os.dup2(devnull, sys.stdout.fileno())
 
 
+def _stdout_closed() -> bool:
+    """Whether standard output is a pipe whose reader has gone (POLLERR on Linux)."""
+    import select
+
+    try:
+        fd = sys.stdout.fileno()
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0))
+    except (AttributeError, OSError, ValueError):
+        return True  # no usable standard output at all
+
+
+def _tolerant_streams() -> None:
+    """Text a terminal's encoding cannot show (the omega of a table header under
+    ``PYTHONIOENCODING=ascii``) is escaped, not a UnicodeEncodeError."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            if stream is not None and stream.errors == "strict":
+                stream.reconfigure(errors="backslashreplace")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _tolerant_streams()
     args = build_parser().parse_args(argv)
     with _Signals() as sigs:
         try:
             rc = _dispatch(args)
         except KeyboardInterrupt:
             rc = -1
-        except BrokenPipeError:
+        except BrokenPipeError as exc:
+            if not _stdout_closed():  # another pipe (a worker's, a subprocess's): an error
+                print(f"tiltalloc: {exc.strerror or exc}", file=sys.stderr)
+                return 1
+            # the reader took what it wanted (``| head``): a quiet, successful end
             _quiet_stdout()
-            return 141
+            return 0
         except ConfigError as exc:
             if sigs.received is None:
                 print(f"tiltalloc: error: {exc}", file=sys.stderr)

@@ -415,6 +415,12 @@ def register(name: str, description: str | None = None, *,
         if not (isinstance(obj, str) or callable(obj)):
             raise TypeError(f"register({name!r}) takes an Allocator subclass, a factory or "
                             f"an import string 'module:attribute', not {reprlib.repr(obj)}")
+        if isinstance(obj, type) and not issubclass(obj, Allocator):
+            raise TypeError(f"register({name!r}) takes an Allocator subclass, a factory or an "
+                            f"import string 'module:attribute', not the class "
+                            f"{obj.__name__} (not a subclass of Allocator)")
+        if callable(obj) and not isinstance(obj, type):
+            _check_factory(name, obj)
         if isinstance(obj, str) and not _IMPORT_STRING.fullmatch(obj):
             raise ValueError(f"register({name!r}): {obj!r} is not an import string "
                              "'package.module:attribute'")
@@ -439,6 +445,27 @@ def register(name: str, description: str | None = None, *,
         return obj
 
     return deco
+
+
+def _check_factory(name: str, obj: Callable) -> None:
+    """A factory is called with the scenario's ``[allocator]`` options as keywords, none at
+    all by default: one that needs a positional argument (``lambda p: ...``, an allocate
+    function given in place of a class) is not one."""
+    import inspect  # deferred: only where a factory is registered
+
+    try:
+        sig = inspect.signature(obj)
+    except (TypeError, ValueError):
+        return  # a builtin without a signature: judged when called
+    try:
+        sig.bind()
+    except TypeError:
+        need = [p.name for p in sig.parameters.values() if p.default is p.empty
+                and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+        raise TypeError(f"register({name!r}): {reprlib.repr(obj)} is not an Allocator "
+                        f"factory: it needs the argument(s) {', '.join(need)}, while a factory "
+                        "is called with the [allocator] options as keywords only; give an "
+                        "Allocator subclass, or a callable returning one") from None
 
 
 def unregister(name: str) -> None:

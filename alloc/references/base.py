@@ -140,8 +140,24 @@ class Reference(ABC):
         if getattr(self, "_flyable", False):
             return
         n = 16384
-        t = np.linspace(0.0, self.period, n, endpoint=False)
-        a = self.evaluate(t)[2]
+        try:
+            # the loops use the derivatives up to the snap (R Omega^4 for a circle): a path
+            # so fast or so small that they overflow is bad input, not an OverflowError
+            with np.errstate(all="ignore"):
+                period = float(self.period)
+                if not (math.isfinite(period) and period > 0.0):
+                    raise OverflowError
+                t = np.linspace(0.0, period, n, endpoint=False)
+                d = np.asarray(self.evaluate(t), dtype=float)
+            if not np.all(np.isfinite(d)):
+                raise OverflowError
+        except (OverflowError, FloatingPointError, ZeroDivisionError):
+            keys = ", ".join(f"{k}={v:g}" for k, v in self.to_dict().items()
+                             if isinstance(v, (int, float)) and not isinstance(v, bool))
+            raise ConfigError(f"the reference ({keys}) is not finite up to its 4th derivative "
+                              "(the loops need its snap): give a slower, larger or longer "
+                              "path") from None
+        a = d[2]
         mag = np.hypot(a[0], a[1])
         peak = float(mag.max())
         i = int(np.argmin(mag))

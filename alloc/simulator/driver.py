@@ -28,7 +28,8 @@ from ..status import Status
 from . import integrator as I
 from .result import SimulationResult, run_outcome
 
-__all__ = ["simulate", "ClosedLoop", "MAX_AUTO_ROWS", "MAX_STEPS", "MAX_ROWS", "MAX_BYTES"]
+__all__ = ["simulate", "ClosedLoop", "MAX_AUTO_ROWS", "MAX_STEPS", "MAX_ROWS", "MAX_BYTES",
+           "check_size"]
 
 MAX_AUTO_ROWS = 200_000
 CHUNK_STEPS = 200_000
@@ -286,6 +287,16 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     SimulationResult
     """
     check_allocator_arg(allocator, optional=True)  # TypeError, not a silent default
+    for name, val in (("duration", duration), ("dt", dt), ("every", every)):
+        # numbers, not text ("10" is --set's business); every a whole number
+        if val is not None and (isinstance(val, bool) or not isinstance(
+                val, (int, np.integer) if name == "every" else (int, float, np.number))):
+            raise TypeError(f"{name} = {shorten(val)}: expected "
+                            + ("an integer" if name == "every" else "a number") + " or None")
+    if overrides is not None and (isinstance(overrides, (str, bytes))
+                                  or not isinstance(overrides, (dict, list, tuple))):
+        raise TypeError(f"overrides = {shorten(overrides)}: expected a dict or a list of "
+                        "\"KEY=VALUE\" strings (a string is not split)")
     sc = load_scenario(scenario, None)
     # the caller's overrides, then the arguments': applied (and validated) once
     sets: list[Any] = list(overrides.items() if isinstance(overrides, dict)
@@ -397,6 +408,15 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
 
 _RESULT_CODES = (Status.OK, Status.AT_BOUND, Status.FALLBACK, Status.SINGULAR,
                  Status.NONFINITE)
+
+
+def check_size(sc: Scenario) -> None:
+    """Refuse a run of ``sc`` past :data:`MAX_STEPS`, :data:`MAX_ROWS` or :data:`MAX_BYTES`
+    (:class:`ConfigError`): what :func:`simulate` checks, for the commands that plan several
+    runs (compare, sweep) to check before any of them starts."""
+    P = sc.parameter_vector()
+    cols = sc.loop.columns(I.COMMON_COLUMNS, I.REALISM_COLUMNS if P[P_RECX] != 0.0 else ())
+    _check_size(sc.get("sim.duration"), sc.get("sim.dt"), sc.get("sim.every"), len(cols))
 
 
 def _check_size(duration: float, dt: float, every: int, n_cols: int) -> tuple[int, int]:

@@ -92,9 +92,13 @@ class Sweep:
         counts = self.verdict_counts()
         vs = list(M.VERDICTS) + ["failed"]
         wn = max(9, *(len(n) for n in counts))
-        lines.append("verdicts:".ljust(wn + 2) + "".join(f"{v:>10}" for v in vs))
+        # one space at least between two columns: "unrecovered" is 11 characters
+        cw = [max(10, len(v) + 1) for v in vs]
+        lines.append("verdicts:".ljust(wn + 2) + "".join(f"{v:>{w}}" for v, w in zip(
+            vs, cw, strict=True)))
         for n, c in counts.items():
-            lines.append(f"  {n:<{wn}}" + "".join(f"{c.get(v, 0):>10}" for v in vs))
+            lines.append(f"  {n:<{wn}}" + "".join(f"{c.get(v, 0):>{w}}" for v, w in zip(
+                vs, cw, strict=True)))
         qs = self.quantiles()
         lines.append("quantiles (5 %, 25 %, 50 %, 75 %, 95 %) of the finite values:")
         for n, per in qs.items():

@@ -147,6 +147,8 @@ def _run(sp, out, scheduler, workers, resume, batch_size, progress, plot, t_star
         batch_size = max(1, round(BATCH_SECONDS / max(per_run, 1e-6)))
         if not in_process:  # at least three tasks per worker, so that they end together
             batch_size = min(batch_size, max(1, math.ceil(missing.size / (3 * n_workers))))
+        # never more than there is to run ("batches of 433" for 160 runs said nothing true)
+        batch_size = min(batch_size, max(1, int(missing.size)))
     written = int(done.sum())
     failed: list[str] = []
     interrupted = False

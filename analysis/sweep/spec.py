@@ -10,19 +10,28 @@ import difflib
 import json
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.errors import ConfigError, shorten
+from tiltalloc.alloc.io import parse_toml, read_input
 from tiltalloc.alloc.scenario import SCENARIO_KEYS, load_scenario
+from tiltalloc.alloc.simulator.driver import check_size
 
 from ..compare import check_allocators
 
-__all__ = ["SweepSpec", "GridAxis", "RandomAxis", "load_spec", "SPEC_KEYS"]
+__all__ = ["SweepSpec", "GridAxis", "RandomAxis", "load_spec", "SPEC_KEYS", "MAX_RUNS",
+           "MAX_AXIS_VALUES"]
+
+#: ceilings of a spec, checked before anything is expanded: runs in one sweep (its index
+#: mask and row count; 1e7 runs of 0.1 s are 12 core-days) ...
+MAX_RUNS = 10**7
+#: ... and values of one grid axis (each is validated as a scenario value, ~70 us apiece:
+#: 3e6 values took 200 s before the first run)
+MAX_AXIS_VALUES = 10**4
 
 #: the spec's top-level keys
 SPEC_KEYS = ("scenario", "allocators", "duration", "seed", "samples", "set", "grid", "random")
@@ -127,11 +136,18 @@ def _grid_axis(base, key: str, raw: Any) -> GridAxis:
         num = raw["num"]
         if isinstance(num, bool) or not isinstance(num, int) or num < 1:
             raise _err(f"grid axis {key!r}: num = {num!r} must be an integer >= 1")
+        if num > MAX_AXIS_VALUES:
+            raise _err(f"grid axis {key!r}: num = {num} exceeds the ceiling of "
+                       f"{MAX_AXIS_VALUES} values per axis; use fewer values or samples "
+                       "of a random axis")
         values = [float(v) for v in np.linspace(a, b, num)]
         if f.kind == "int":
             values = [int(round(v)) for v in values]
     elif isinstance(raw, list):
         values = list(raw)
+        if len(values) > MAX_AXIS_VALUES:
+            raise _err(f"grid axis {key!r}: {len(values)} values exceed the ceiling of "
+                       f"{MAX_AXIS_VALUES} per axis")
     else:
         raise _err(f"grid axis {key!r}: expected a list of values or {{ start, stop, num }}, "
                    f"got {raw!r}")
@@ -217,24 +233,29 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
     """
     if isinstance(spec, SweepSpec):
         return spec
+    if not isinstance(spec, (str, os.PathLike, dict)):
+        raise TypeError(f"spec = {shorten(spec)}: expected a path, TOML text, a dict or a "
+                        "SweepSpec")
     text = ""
     spec_dir = None
     if isinstance(spec, dict):
         raw = spec
     else:
         s = os.fspath(spec)
+        if isinstance(s, bytes):
+            s = os.fsdecode(s)
         p = Path(s)
-        if "\n" not in s and "=" not in s:
-            if not p.is_file():
-                raise _err(f"cannot read the sweep spec {s}: no such file")
-            text = p.read_text()
+        # a path: one line naming an existing entry or a .toml file; TOML text otherwise
+        # (``we=ird.toml`` is a file name, not the assignment it looks like)
+        if "\n" not in s and (s.endswith(".toml") or os.path.lexists(s)
+                               or "=" not in s or isinstance(spec, os.PathLike)):
+            raw_bytes = read_input(p, "the sweep spec")
             spec_dir = p.resolve().parent
+            raw = parse_toml(raw_bytes, f"the sweep spec {s}")
+            text = raw_bytes.decode("utf-8")
         else:
             text = s
-        try:
-            raw = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise _err(f"the sweep spec is not valid TOML: {exc}") from None
+            raw = parse_toml(s.encode("utf-8", "surrogateescape"), "the sweep spec")
     unknown = [k for k in raw if k not in SPEC_KEYS]
     if unknown:
         raise _err(f"unknown key {unknown[0]!r} in the sweep spec; accepted: "
@@ -244,6 +265,9 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
     if "allocators" not in raw:
         raise _err("the sweep spec needs allocators = [NAME, ...]")
     scen = raw["scenario"]
+    if not isinstance(scen, str):
+        raise _err(f"scenario = {shorten(scen)} is not valid: expected a built-in name or the "
+                   "path of a scenario file, as a string")
     if (isinstance(scen, str) and scen.endswith(".toml") and spec_dir is not None
             and not Path(scen).is_absolute() and (spec_dir / scen).is_file()):
         scen = str(spec_dir / scen)  # a path in the spec is relative to the spec's folder
@@ -271,7 +295,10 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
         raise _err(f"seed = {seed!r} must be an integer >= 0")
     samples = raw.get("samples", 0)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 0:
-        raise _err(f"samples = {samples!r} must be an integer >= 0")
+        raise _err(f"samples = {shorten(samples)} must be an integer >= 0")
+    if samples * len(names) > MAX_RUNS:
+        raise _err(f"samples = {samples} gives more than the ceiling of {MAX_RUNS:.0e} runs; "
+                   "use fewer samples")
     for k in list(raw.get("grid", {})) + list(raw.get("random", {})):
         if k == "allocator.name":
             raise _err("allocator.name cannot be an axis; list the methods in allocators = "
@@ -287,8 +314,28 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
     if samples and not rnd:
         raise _err(f"samples = {samples} without [random] axes would repeat identical runs; "
                    "add random axes or set samples = 0")
+    n_runs = math.prod(len(a.values) for a in grid) * max(1, samples) * len(names)
+    if n_runs > MAX_RUNS:
+        raise _err(f"the sweep has {n_runs:.3g} runs, beyond the ceiling of {MAX_RUNS:.0e}; "
+                   "use fewer grid values, samples or allocators")
+    _check_longest_run(sc, dur, grid)
     return SweepSpec(scen, names, dur, seed, samples, dict(sets), grid, rnd,
                      base=json.loads(json.dumps(sc.data)), text=text)
+
+
+def _check_longest_run(sc, duration: float, grid: tuple[GridAxis, ...]) -> None:
+    """A run past the simulator's ceilings is bad input before the sweep starts, not a
+    failed row: checked for the longest one the grid gives (longest duration, smallest
+    step and recording interval)."""
+    worst: dict[str, Any] = {"sim.duration": duration}
+    for a in grid:
+        if a.key == "sim.duration":
+            worst[a.key] = max(a.values)
+        elif a.key == "sim.dt":
+            worst[a.key] = min(a.values)
+        elif a.key == "sim.every":
+            worst[a.key] = min((v for v in a.values if v), default=0)
+    check_size(sc.with_overrides(worst))
 
 
 
