@@ -21,7 +21,7 @@ import tempfile
 from numba import njit
 from numba.core import config as _numba_config
 
-__all__ = ["hot", "inlined"]
+__all__ = ["hot", "inlined", "pending_warnings", "DEFER_ENV"]
 
 _OPTIONS = dict(error_model="numpy", _nrt=False)
 _state = {"fallback": None, "warned": False}
@@ -45,10 +45,27 @@ def _private_cache_dir() -> str | None:
         return None
 
 
+#: set by the command line: warnings wait in :func:`pending_warnings` until the command has
+#: done its work, so that a bad-input error stays the one line it promises
+DEFER_ENV = "TILTALLOC_DEFER_WARNINGS"
+_pending: list[str] = []
+
+
 def _warn(text: str) -> None:
     if not _state["warned"]:
         _state["warned"] = True
-        print(f"tiltalloc: warning: {text}", file=sys.stderr)
+        line = f"tiltalloc: warning: {text}"
+        if os.environ.get(DEFER_ENV):
+            _pending.append(line)
+        else:
+            print(line, file=sys.stderr)
+
+
+def pending_warnings() -> list[str]:
+    """The warning lines held back (see :data:`DEFER_ENV`), emptied."""
+    out = list(_pending)
+    _pending.clear()
+    return out
 
 
 def hot(fn):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import sys
 
-from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.errors import ConfigError, OutputError, TiltallocError
 from tiltalloc.alloc.io import check_output_path as _check_writable
 
 from .dates import source_date
@@ -39,7 +39,14 @@ def run_cli(args) -> int:
                           "such as report.pdf")
     _check_writable(out)
     quiet = getattr(args, "quiet", False)
-    build_report(out, quick=bool(args.quick),
-                 progress=not getattr(args, "no_progress", False) and not quiet
-                 and sys.stderr.isatty(), log=(lambda *a, **k: None) if quiet else print)
+    try:
+        build_report(out, quick=bool(args.quick),
+                     progress=not getattr(args, "no_progress", False) and not quiet
+                     and sys.stderr.isatty(), log=(lambda *a, **k: None) if quiet else print)
+    except TiltallocError:
+        raise
+    except OSError as exc:  # a full disk, a quota: one line naming the file, not a traceback
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        raise OutputError(f"cannot write the report {out}: {exc.strerror or exc}{where}; the "
+                          "old file, if any, is kept") from None
     return 0

@@ -408,3 +408,172 @@ def test_a_sweep_summary_reads_right_and_draws_no_bar_into_a_file(tmp_path, run_
     assert header.split()[1:] == ["tracks", "drifts", "saturates", "offset", "unrecovered",
                                   "diverges", "failed"]
     assert "2 of 2 runs written" in out and "batches of 2," in out
+
+
+# -- hypothesis: the sweep spec and the analyze options ---------------------------------------
+# every outcome is exit 0, exit 1 with a reason, or exit 2 with one line; never a traceback
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+def _allowed(rc: int, err: str) -> None:
+    assert "Traceback" not in err, err
+    if rc == 0:
+        return
+    assert rc in (1, 2), (rc, err)
+    lines = err.strip().splitlines()
+    assert lines, "exit without a reason"
+    if rc == 2:
+        assert len(lines) == 1, err
+
+
+# keys whose values keep a valid run short (no sim.duration / sim.dt: a drawn 1e6 s run would
+# be a valid, long sweep), plus misspelt and foreign ones
+_AXIS_KEYS = ["vehicle.mass", "controller.gains", "plant.saturation", "initial.position",
+              "limits.omega_min", "reference.speed", "noise.seed", "allocator.name",
+              "vehicle.mas", "", "sim.every"]
+_junk = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12),
+                  st.floats(allow_nan=False), st.text(max_size=6),
+                  st.lists(st.floats(-3, 3), max_size=3))
+_axis_value = st.one_of(
+    st.lists(st.one_of(st.floats(0.5, 2.0), st.sampled_from(["clip", "clamp", "x"]),
+                       st.lists(st.floats(-1, 1), min_size=2, max_size=2), _junk),
+             max_size=3),
+    st.fixed_dictionaries({"start": st.floats(0.5, 2.0), "stop": st.floats(0.5, 2.0),
+                           "num": st.one_of(st.integers(-1, 3),
+                                            st.sampled_from([2 * 10**9, 10**5]))}),
+    st.dictionaries(st.sampled_from(["uniform", "normal", "choice", "offset", "gauss"]),
+                    st.one_of(st.lists(st.floats(0.5, 2.0), max_size=3), st.booleans(),
+                              _junk), max_size=2),
+    _junk)
+
+
+@st.composite
+def _sweep_specs(draw):
+    from tiltalloc.alloc.scenario import _toml_key, _toml_value
+
+    top = {}
+    if draw(st.integers(0, 9)):
+        top["scenario"] = draw(st.one_of(st.sampled_from(["fl3", "gait", "fl4", "nope",
+                                                          "x.toml"]), _junk))
+    if draw(st.integers(0, 9)):
+        top["allocators"] = draw(st.one_of(
+            st.lists(st.sampled_from(["pinv", "nullspace", "qp", "gait", "nope"]),
+                     min_size=0, max_size=2), _junk))
+    top["duration"] = draw(st.one_of(st.floats(0.01, 0.05), st.sampled_from([0, -1, 1e12]),
+                                     _junk))
+    for k in draw(st.lists(st.sampled_from(["seed", "samples", "sampels"]), max_size=2)):
+        top[k] = draw(st.one_of(st.integers(-1, 3), st.sampled_from([10**12]), _junk))
+    lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in top.items() if v is not None]
+    for table in draw(st.lists(st.sampled_from(["set", "grid", "random"]), max_size=3,
+                               unique=True)):
+        lines.append(f"[{table}]")
+        for key in draw(st.lists(st.sampled_from(_AXIS_KEYS), max_size=2, unique=True)):
+            v = draw(_axis_value)
+            if isinstance(v, dict):
+                inner = ", ".join(f"{_toml_key(a)} = {_toml_value(b)}" for a, b in v.items()
+                                  if b is not None)
+                lines.append(f"{_toml_key(key)} = {{ {inner} }}")
+            elif v is not None and not (isinstance(v, list) and None in v):
+                try:
+                    lines.append(f"{_toml_key(key)} = {_toml_value(v)}")
+                except TypeError:
+                    pass
+    text = "\n".join(lines) + "\n"
+    if draw(st.integers(0, 5)) == 0:  # damage it
+        cut = draw(st.integers(0, len(text)))
+        text = text[:cut] + draw(st.text(max_size=4)) + text[cut:]
+    return text
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+@given(_sweep_specs())
+def test_hypothesis_sweep_specs(tmp_path_factory, run_cli, text):
+    """Issue 25 (Deliver): the random-TOML test extended to the sweep spec."""
+    d = tmp_path_factory.mktemp("hyp-spec")
+    spec = d / "s.toml"
+    spec.write_text(text, encoding="utf-8", errors="surrogatepass")
+    rc, out, err = run_cli("sweep", spec, "--out", d / "o", "--scheduler", "inprocess",
+                           "--no-progress")
+    _allowed(rc, err)
+
+
+_ANALYZE_SETS = st.one_of(
+    st.sampled_from(["motor.time_constant=0.05", "controller.gains=-1,3,1",
+                     "controller.gains=3,3,1", "reference.speed=1e308", "vehicle.mass=x",
+                     "reference.kind=fourier", "controller.rate=50", "vehicle.mass=0.9",
+                     "limits.omega_min=10", "=", "vehicel.mass=1"]),
+    st.text(max_size=10))
+
+
+@pytest.mark.slow  # a valid draw runs the whole analysis (10-60 s)
+@settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.sampled_from(["fl3", "gait", "fl4", "ellipse", "nope", ""]),
+       st.one_of(st.none(), st.sampled_from(["pinv", "nullspace", "qp", "gait", "wpinv",
+                                             "nope", ""])),
+       st.lists(_ANALYZE_SETS, max_size=2))
+def test_hypothesis_analyze_options(run_cli, scenario, allocator, sets):
+    """Issue 25 (Deliver): the --set grammar test extended to the analyze options."""
+    args = ["analyze", scenario, "--quiet"]
+    if allocator is not None:
+        args += ["--allocator", allocator]
+    for s in sets:
+        args += ["--set", s]
+    rc, out, err = run_cli(*args)
+    _allowed(rc, err)
+
+
+# -- set-up messages and a full disk ------------------------------------------------------------
+
+_NO_LOCATOR = """
+import sys
+import numba.core.caching as c
+# numba with no cache locator but NUMBA_CACHE_DIR's, itself unset: a read-only install used
+# by an account whose cache directory cannot be written (the toolkit falls back, warning)
+c.CacheImpl._locator_classes = [c.UserProvidedCacheLocator]
+from tiltalloc.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_read_only_install_keeps_a_bad_input_error_to_one_line(tmp_path):
+    """Issue 25, D21: the cache warning came before each one-line error (two lines), and
+    analyze added two matplotlib lines about its config directory."""
+    import os
+    import subprocess
+    import sys
+
+    home = tmp_path / "home"
+    home.mkdir()
+    home.chmod(0o500)  # no .config, .cache may be made there (root ignores it: see below)
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("NUMBA", "MPL", "XDG"))}
+    env.update(TMPDIR=str(tmp_path), HOME=str(home))
+    try:
+        for args in (["simulate", "fl3", "--set", "vehicle.mass=x"],
+                     ["analyze", "fl3", "--set", "vehicle.mass=x"]):
+            p = subprocess.run([sys.executable, "-c", _NO_LOCATOR, *args], env=env,
+                               capture_output=True, text=True, cwd=tmp_path, timeout=600)
+            assert p.returncode == 2
+            assert "vehicle.mass" in _one_line(p.stderr)
+    finally:
+        home.chmod(0o700)
+
+
+def test_a_full_disk_during_report_is_one_line(run_cli, monkeypatch, tmp_path):
+    """Issue 25, D16: a full disk during `report` gave an OSError traceback.  Here the
+    report's build raises ENOSPC, as any of its writes does on a full disk (a real full
+    file system needs a mount this suite does not make)."""
+    import errno
+    import os
+
+    import tiltalloc.reports.report as R
+
+    def full(out, **kw):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(out))
+
+    monkeypatch.setattr(R, "build_report", full)
+    rc, _, err = run_cli("report", "--quick", "--out", tmp_path / "r.pdf")
+    assert rc == 1 and "No space left on device" in _one_line(err)
+    assert not (tmp_path / "r.pdf").exists()

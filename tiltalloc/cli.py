@@ -401,8 +401,43 @@ def _tolerant_streams() -> None:
                 stream.reconfigure(errors="backslashreplace")
 
 
+def _quiet_setup() -> None:
+    """Set-up messages of the libraries do not come before a one-line error: the numba cache
+    warning waits for the end of the command (``tiltalloc.alloc._jit``), and matplotlib,
+    whose config directory cannot be written (a read-only home), gets a private one instead
+    of logging two lines about the temporary directory it would make."""
+    os.environ.setdefault("TILTALLOC_DEFER_WARNINGS", "1")
+    if "MPLCONFIGDIR" not in os.environ:
+        home = os.path.expanduser("~")
+        conf = os.environ.get("XDG_CONFIG_HOME") or os.path.join(home, ".config")
+        target = os.path.join(conf, "matplotlib")
+        probe = target if os.path.isdir(target) else conf
+        if not (os.path.isdir(probe) and os.access(probe, os.W_OK)):
+            import tempfile
+
+            with contextlib.suppress(OSError):
+                os.environ["MPLCONFIGDIR"] = tempfile.mkdtemp(prefix="tiltalloc-mpl-")
+
+
+def _flush_warnings(rc: int) -> None:
+    """Print the held-back warnings, unless the command ended on bad input (one line)."""
+    jit = sys.modules.get("tiltalloc.alloc._jit")
+    lines = jit.pending_warnings() if jit is not None else []
+    if rc != 2:
+        for line in lines:
+            with contextlib.suppress(Exception):
+                print(line, file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     _tolerant_streams()
+    _quiet_setup()
+    rc = _main(argv)
+    _flush_warnings(rc)
+    return rc
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     with _Signals() as sigs:
         try:
