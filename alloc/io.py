@@ -22,6 +22,7 @@ import os
 import stat
 import sys
 import tempfile
+import tomllib
 from collections.abc import Iterator
 from enum import Enum
 from typing import IO, Any
@@ -145,8 +146,6 @@ def parse_toml(raw: bytes, what: str) -> dict[str, Any]:
     """TOML from the bytes of an input (``what`` names it): UTF-8 and valid TOML, or one
     line saying where it is not; a value nested so deeply that the parser would recurse
     past Python's limit is refused too."""
-    import tomllib  # deferred: only the commands that read TOML
-
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -17,8 +17,10 @@ import atexit
 import contextlib
 import json
 import os
+import select
 import signal
 import sys
+import tempfile
 from collections.abc import Sequence
 
 from ._version import __version__
@@ -381,8 +383,6 @@ def _quiet_stdout() -> None:
 
 def _stdout_closed() -> bool:
     """Whether standard output is a pipe whose reader has gone (POLLERR on Linux)."""
-    import select
-
     try:
         fd = sys.stdout.fileno()
         poller = select.poll()
@@ -413,8 +413,6 @@ def _quiet_setup() -> None:
         target = os.path.join(conf, "matplotlib")
         probe = target if os.path.isdir(target) else conf
         if not (os.path.isdir(probe) and os.access(probe, os.W_OK)):
-            import tempfile
-
             with contextlib.suppress(OSError):
                 os.environ["MPLCONFIGDIR"] = tempfile.mkdtemp(prefix="tiltalloc-mpl-")
 

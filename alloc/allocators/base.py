@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import inspect
 import re
 import reprlib
 import sys
@@ -451,8 +452,6 @@ def _check_factory(name: str, obj: Callable) -> None:
     """A factory is called with the scenario's ``[allocator]`` options as keywords, none at
     all by default: one that needs a positional argument (``lambda p: ...``, an allocate
     function given in place of a class) is not one."""
-    import inspect  # deferred: only where a factory is registered
-
     try:
         sig = inspect.signature(obj)
     except (TypeError, ValueError):
