@@ -12,6 +12,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.analysis import sweep as S
 from tiltalloc.analysis.sweep import owner
 
@@ -153,7 +154,9 @@ def test_empty_out_is_refused_not_the_working_directory(tmp_path, run_cli, monke
     cwd.mkdir()
     monkeypatch.chdir(cwd)
     rc, _, err = run_cli("sweep", spec, "--out", "", "--no-progress")
-    assert rc == 2 and "--out ''" in _one_line(err)
+    assert rc == 2 and "--out" in _one_line(err) and "empty" in err
+    with pytest.raises(ConfigError, match="--out ''"):
+        S.sweep(SHORT, "", scheduler="inprocess")
     assert os.listdir(cwd) == []
 
 

@@ -58,7 +58,7 @@ def _positive_int(text: str) -> int:
 def _path(text: str) -> str:
     """A file or directory argument: never empty (``''`` was silently no output at all)."""
     if not text.strip():
-        raise argparse.ArgumentTypeError(f"{text!r} is empty: give a file name")
+        raise argparse.ArgumentTypeError(f"{text!r} is empty: give a path")
     return text
 
 
