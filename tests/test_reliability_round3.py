@@ -577,3 +577,32 @@ def test_a_full_disk_during_report_is_one_line(run_cli, monkeypatch, tmp_path):
     rc, _, err = run_cli("report", "--quick", "--out", tmp_path / "r.pdf")
     assert rc == 1 and "No space left on device" in _one_line(err)
     assert not (tmp_path / "r.pdf").exists()
+
+
+_LATE = """
+import os, signal, sys
+import tiltalloc.cli as c
+
+def main():
+    print("the output, written")
+    sys.stdout.flush()
+    os.kill(os.getpid(), signal.{sig})  # after main's own handlers are gone
+    return 0
+
+c.main = main
+c.run()
+"""
+
+
+@pytest.mark.parametrize("sig, code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_signal_just_after_the_output_still_says_interrupted(sig, code):
+    """Issue 25, D17: a signal that arrived just after the output was written ended the
+    process with no message."""
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-c", _LATE.format(sig=sig)], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == code, (p.returncode, p.stderr)
+    assert p.stdout == "the output, written\n"
+    assert _one_line(p.stderr) == "tiltalloc: interrupted"

@@ -350,7 +350,16 @@ def run() -> None:
     and Dask loaded, finalising their modules took about 1 s (measured), the larger part of
     the 2 s an interrupted command has to end in.  Nothing is lost: by then the engine has
     ended its workers, every output is complete or removed, and the atexit handlers and
-    the buffered output are run and flushed first."""
+    the buffered output are run and flushed first.
+
+    A signal that comes after :func:`main` has put its own handlers back (the output is
+    written; the process is on its way out) still ends the command as every interrupt does:
+    the output flushed, the line ``tiltalloc: interrupted``, status 130 or 143 -- not a
+    silent death by SIGTERM's default action."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError, OSError):
+            if not (sig == signal.SIGINT and signal.getsignal(sig) is signal.SIG_IGN):
+                signal.signal(sig, _late_signal)
     rc = main()
     if rc in (128 + signal.SIGINT, 128 + signal.SIGTERM):
         with contextlib.suppress(BaseException):
@@ -361,6 +370,16 @@ def run() -> None:
                 stream.flush()
         os._exit(rc)
     sys.exit(rc)
+
+
+def _late_signal(signum, frame) -> None:
+    """SIGINT/SIGTERM outside :func:`main`'s handlers (see :func:`run`)."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(BaseException):
+            stream.flush()
+    with contextlib.suppress(BaseException):
+        os.write(2, b"tiltalloc: interrupted\n")
+    os._exit(128 + int(signum))
 
 
 def _stop_resource_tracker() -> None:
