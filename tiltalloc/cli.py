@@ -448,9 +448,15 @@ def _flush_warnings(rc: int) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     _tolerant_streams()
+    ours = "TILTALLOC_DEFER_WARNINGS" not in os.environ
     _quiet_setup()
-    rc = _main(argv)
-    _flush_warnings(rc)
+    rc = 1
+    try:
+        rc = _main(argv)
+    finally:
+        _flush_warnings(rc)
+        if ours:  # an API caller in this process (a test, a notebook) sees warnings at once
+            os.environ.pop("TILTALLOC_DEFER_WARNINGS", None)
     return rc
 
 
