@@ -27,9 +27,10 @@ from ..references import kernel as RK
 from ..scenario import Scenario, load_scenario
 from ..status import Status
 from . import integrator as I
-from .result import SimulationResult
+from .result import SimulationResult, run_outcome
 
-__all__ = ["simulate", "ClosedLoop", "MAX_AUTO_ROWS", "MAX_STEPS", "MAX_ROWS", "MAX_BYTES"]
+__all__ = ["simulate", "ClosedLoop", "MAX_AUTO_ROWS", "MAX_STEPS", "MAX_ROWS", "MAX_BYTES",
+           "check_size"]
 
 MAX_AUTO_ROWS = 200_000
 CHUNK_STEPS = 200_000
@@ -38,13 +39,6 @@ CHUNK_STEPS = 200_000
 MAX_STEPS = 10**9
 MAX_ROWS = 5 * 10**7
 MAX_BYTES = 4 * 2**30
-
-_WHY = {
-    Status.SINGULAR: "the effectiveness B became singular (B B^T not invertible: both "
-                     "propellers near zero speed?)",
-    Status.NONFINITE: "the state or the virtual command became non-finite",
-    Status.INTERRUPTED: "interrupted by the user",
-}
 
 
 class ClosedLoop:
@@ -138,10 +132,15 @@ class ClosedLoop:
                 why = f"returned {shorten(res, 40)}, not an AllocationResult"
             else:
                 try:
-                    u = np.asarray(u, dtype=float)
+                    # real numbers only: float() of a complex u drops its imaginary part
+                    # and of strings parses them, either way not what the method returned
+                    raw = np.asarray(u)
+                    u = np.asarray(u, dtype=float) if raw.dtype.kind in "fiu" else None
                 except (TypeError, ValueError):
-                    u = None
-                if u is None or u.shape != (n,):
+                    u = raw = None
+                if u is None and raw is not None and raw.dtype.kind not in "fiu":
+                    why = f"returned u of dtype {raw.dtype}, expected real numbers"
+                elif u is None or u.shape != (n,):
                     why = (f"returned u of shape {getattr(u, 'shape', '?')}, expected "
                            f"({n},)")
                 elif not np.all(np.isfinite(u)):
@@ -289,6 +288,16 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     SimulationResult
     """
     check_allocator_arg(allocator, optional=True)  # TypeError, not a silent default
+    for name, val in (("duration", duration), ("dt", dt), ("every", every)):
+        # numbers, not text ("10" is --set's business); every a whole number
+        if val is not None and (isinstance(val, bool) or not isinstance(
+                val, (int, np.integer) if name == "every" else (int, float, np.number))):
+            raise TypeError(f"{name} = {shorten(val)}: expected "
+                            + ("an integer" if name == "every" else "a number") + " or None")
+    if overrides is not None and (isinstance(overrides, (str, bytes))
+                                  or not isinstance(overrides, (dict, list, tuple))):
+        raise TypeError(f"overrides = {shorten(overrides)}: expected a dict or a list of "
+                        "\"KEY=VALUE\" strings (a string is not split)")
     sc = load_scenario(scenario, None)
     # the caller's overrides, then the arguments': applied (and validated) once
     sets: list[Any] = list(overrides.items() if isinstance(overrides, dict)
@@ -369,12 +378,8 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
     if dropped and stop == Status.OK:
         stop = Status.NONFINITE
         info[I.I_STOP_T] = out[rows, 0]
-    stop_time, message = None, ""
-    if stop != Status.OK:
-        stop_time = float(info[I.I_STOP_T])
-        message = (f"run stopped at t = {stop_time:.4g} s: {_WHY[stop]}; kept {rows} rows up "
-                   "to there" + (f" ({dropped} row(s) with non-finite values left out)" if dropped
-                                  else ""))
+    stop, stop_time, message = run_outcome(stop, float(info[I.I_STOP_T]), cols, out[:rows],
+                                           dropped)
     if not use_kernel and stepper.problems:
         message = "; ".join(filter(None, [message, *stepper.problems]))
     counters = {
@@ -395,6 +400,15 @@ def simulate(scenario: str | Scenario = "fl3", allocator: str | Allocator | None
 
 _RESULT_CODES = (Status.OK, Status.AT_BOUND, Status.FALLBACK, Status.SINGULAR,
                  Status.NONFINITE)
+
+
+def check_size(sc: Scenario) -> None:
+    """Refuse a run of ``sc`` past :data:`MAX_STEPS`, :data:`MAX_ROWS` or :data:`MAX_BYTES`
+    (:class:`ConfigError`): what :func:`simulate` checks, for the commands that plan several
+    runs (compare, sweep) to check before any of them starts."""
+    P = sc.parameter_vector()
+    cols = sc.loop.columns(I.COMMON_COLUMNS, I.REALISM_COLUMNS if P[P_RECX] != 0.0 else ())
+    _check_size(sc.get("sim.duration"), sc.get("sim.dt"), sc.get("sim.every"), len(cols))
 
 
 def _check_size(duration: float, dt: float, every: int, n_cols: int) -> tuple[int, int]:
