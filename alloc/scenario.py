@@ -284,12 +284,12 @@ def _parse(key: str, f: _Field, raw: Any, n_gains: int) -> Any:
     return v
 
 
-def _check_hurwitz(gains: list[float]) -> None:
+def _check_hurwitz(gains: list[float], key: str = "controller.gains") -> None:
     """The error dynamics s^n + k1 s^(n-1) + ... + kn must be stable: other gains make the
     tracking error grow whatever the allocator, so they are bad input, not a run."""
     roots = np.roots([1.0, *gains])
     if not np.all(roots.real < 0):
-        raise ConfigError(f"controller.gains={','.join(f'{g:g}' for g in gains)} is not valid: "
+        raise ConfigError(f"{key}={','.join(f'{g:g}' for g in gains)} is not valid: "
                           "s^n + k1 s^(n-1) + ... + kn has a root with real part "
                           f"{max(r.real for r in roots):.3g} >= 0; expected gains that make it "
                           "Hurwitz (all positive and, for 3 gains, k1 k2 > k3), e.g. 3,3,1")
@@ -435,6 +435,9 @@ class Scenario:
         keys = loop_keys(loop)
         _check_structure(d, keys, importlib.import_module(loop.keys).SECTION_LISTS)
         _fill_keys(d, keys, loop.n_gains, _family_base(loop))
+        for key in ("controller.gains", "controller.attitude_gains"):
+            if key in keys:
+                _check_hurwitz(self.get(key), key)
         importlib.import_module(loop.keys).check(d)
 
     def _validate_realism(self, loop: LoopSpec) -> None:

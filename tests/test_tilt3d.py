@@ -327,7 +327,15 @@ def test_an_adaptive_step_that_gives_out_stops_the_run_saying_so():
     """Gains far too high: the error control drives the step below 1e-14 s; the run stops
     there, keeps its rows, and says it was the step, not a non-finite state (issue 21)."""
     res = tiltalloc.simulate("tiltrotor", "pinv", duration=1.0,
-                             overrides={"controller.gains": "1e9,1e9,1e9"})
+                             overrides={"controller.gains": "1e9,1e9,1e8"})
     assert res.status == "nonfinite" and len(res.data) >= 1
     assert "adaptive step fell below" in res.message
     assert np.all(np.isfinite(res.data))
+
+
+@pytest.mark.parametrize("key", ["controller.gains", "controller.attitude_gains"])
+def test_gains_that_are_not_hurwitz_are_refused_in_3d(key, run_cli):
+    """(s^3 + 1 s^2 + 1 s + 8: k1 k2 < k3) makes the error grow whatever the allocator:
+    exit 2, one line naming the key (issue 21)."""
+    rc, out, err = run_cli("simulate", "tiltrotor", "--set", f"{key}=1,1,8")
+    assert rc == 2 and key in err and err.count("\n") == 1
