@@ -339,3 +339,16 @@ def test_gains_that_are_not_hurwitz_are_refused_in_3d(key, run_cli):
     exit 2, one line naming the key (issue 21)."""
     rc, out, err = run_cli("simulate", "tiltrotor", "--set", f"{key}=1,1,8")
     assert rc == 2 and key in err and err.count("\n") == 1
+
+
+def test_a_geometry_with_more_inputs_than_the_allocators_take_is_refused(tmp_path):
+    """12 tilting rotors are 24 inputs, past the 16 the allocators take: one line saying so
+    (issue 21)."""
+    f = tmp_path / "twelve.toml"
+    f.write_text('base = "tiltrotor"\nname = "x"\n' + "".join(
+        f"\n[[vehicle.rotor]]\nposition = [{math.cos(a):.6f}, {math.sin(a):.6f}, 0.0]\n"
+        f"axis = [0.0, 0.0, 1.0]\nspin = {1 if i % 2 else -1}\n"
+        f"tilt_axis = [{math.cos(a):.6f}, {math.sin(a):.6f}, 0.0]\n"
+        for i, a in enumerate(np.arange(12) * math.pi / 6)))
+    with pytest.raises(ConfigError, match="24 inputs"):
+        load_scenario(str(f))

@@ -10,10 +10,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from ..allocators.general import MAX_N as MAX_INPUTS  # the inputs the allocators take
 from ..errors import ConfigError
 from .geometry import geometry_from_section
 
-__all__ = ["KEYS", "SECTION_LISTS", "check"]
+__all__ = ["KEYS", "SECTION_LISTS", "check", "MAX_INPUTS"]
 
 _POS = dict(lo=0.0, lo_open=True)
 _ANY = -1  # a list of any length (checked against the geometry in check())
@@ -89,6 +90,10 @@ SECTION_LISTS = {"vehicle": ("rotor",)}
 def check(data: dict[str, Any]) -> None:
     """The checks that involve more than one key (after each key's own)."""
     geo = geometry_from_section(data["vehicle"])
+    if geo.n_inputs > MAX_INPUTS:
+        raise ConfigError(f"the rotor geometry has {geo.n_inputs} inputs ({geo.n_rotors} "
+                          f"rotors, {geo.n_tilts} tilting): the allocators take at most "
+                          f"{MAX_INPUTS} (a rotor's w', and alpha' for each one that tilts)")
     geo.check_full_rank()
     geo.hover()
     n = geo.n_inputs
