@@ -198,8 +198,9 @@ def test_builtin_can_be_replaced_and_restored():
         assert type(make_allocator("pinv")) is Mine
     finally:
         unregister("pinv")
-        register("pinv", entry.description)(entry.target)
+        register("pinv", entry.description, loops=entry.loops)(entry.target)
     assert type(make_allocator("pinv")) is Pinv
+    assert registrations()["pinv"] == entry  # restored whole (its loops include fl3d)
 
 
 def test_register_rejects_bad_names_and_targets():
