@@ -273,14 +273,20 @@ def test_a_plain_quadrotor_is_refused_naming_the_rank(tmp_path, run_cli):
     assert "\n" not in line and "rank 4" in line and "force x" in line and "force y" in line
 
 
-def test_rotor_tables_replace_the_base_rotors(tmp_path):
-    """A file's [[vehicle.rotor]] tables replace the base's, not append (issue 21)."""
-    f = tmp_path / "six.toml"
-    f.write_text('base = "tiltrotor"\nname = "x"\n[allocator]\nweights = [1.0]\n' + "".join(
+def _ring_of_tilting_rotors(n: int) -> str:
+    """A scenario file: n rotors on a unit ring, each tilting about its arm, alternating
+    spin, on the tilt-rotor base (unit input weights: the base's are for 8 inputs)."""
+    return 'base = "tiltrotor"\nname = "x"\n[allocator]\nweights = [1.0]\n' + "".join(
         f"\n[[vehicle.rotor]]\nposition = [{math.cos(a):.6f}, {math.sin(a):.6f}, 0.0]\n"
         f"axis = [0.0, 0.0, 1.0]\nspin = {1 if i % 2 else -1}\n"
         f"tilt_axis = [{math.cos(a):.6f}, {math.sin(a):.6f}, 0.0]\n"
-        for i, a in enumerate(np.arange(6) * math.pi / 3)))
+        for i, a in enumerate(np.arange(n) * 2 * math.pi / n))
+
+
+def test_rotor_tables_replace_the_base_rotors(tmp_path):
+    """A file's [[vehicle.rotor]] tables replace the base's, not append (issue 21)."""
+    f = tmp_path / "six.toml"
+    f.write_text(_ring_of_tilting_rotors(6))
     sc = load_scenario(str(f))
     geo = geometry_from_section(sc.data["vehicle"])
     assert geo.n_rotors == 6 and geo.n_inputs == 12
@@ -345,10 +351,6 @@ def test_a_geometry_with_more_inputs_than_the_allocators_take_is_refused(tmp_pat
     """12 tilting rotors are 24 inputs, past the 16 the allocators take: one line saying so
     (issue 21)."""
     f = tmp_path / "twelve.toml"
-    f.write_text('base = "tiltrotor"\nname = "x"\n' + "".join(
-        f"\n[[vehicle.rotor]]\nposition = [{math.cos(a):.6f}, {math.sin(a):.6f}, 0.0]\n"
-        f"axis = [0.0, 0.0, 1.0]\nspin = {1 if i % 2 else -1}\n"
-        f"tilt_axis = [{math.cos(a):.6f}, {math.sin(a):.6f}, 0.0]\n"
-        for i, a in enumerate(np.arange(12) * math.pi / 6)))
+    f.write_text(_ring_of_tilting_rotors(12))
     with pytest.raises(ConfigError, match="24 inputs"):
         load_scenario(str(f))
