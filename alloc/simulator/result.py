@@ -17,8 +17,8 @@ from ..plotting import plot_result
 from ..scenario import Scenario
 from ..status import Status
 
-__all__ = ["SimulationResult", "RECOVERY_ERROR", "fault_summary", "DIVERGED_FACTOR",
-           "DIVERGED_FLOOR", "NEAR_ZERO_SPEED", "divergence", "run_outcome"]
+__all__ = ["SimulationResult", "RECOVERY_ERROR", "fault_summary", "none_for_missing",
+           "DIVERGED_FACTOR", "DIVERGED_FLOOR", "NEAR_ZERO_SPEED", "divergence", "run_outcome"]
 
 #: m: a fault counts as recovered once the position error is back below this (or below twice
 #: the error at the fault, if that is larger) and stays there to the end of the run
@@ -97,6 +97,13 @@ def run_outcome(stop: Status, stop_time: float, columns: tuple[str, ...], data: 
             f"x the path's size, at least {DIVERGED_FLOOR:g} m) at t = {t_div:.4g} s", message]))
         return Status.DIVERGED, t_div, message
     return stop, stop_time, message
+
+
+def none_for_missing(summary: dict[str, Any]) -> dict[str, Any]:
+    """A summary with every non-finite float as None (a value that does not exist is None in
+    the files, never nan or inf)."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in summary.items()}
 
 
 def fault_summary(t: np.ndarray, err: np.ndarray, fault_time: float, stopped: bool
@@ -255,8 +262,7 @@ class SimulationResult:
             **fault_summary(self["t"], self["err"], self.scenario.get("fault.time"),
                             self.status != Status.OK),
         }
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in out.items()}
+        return none_for_missing(out)
 
     def to_csv(self, path: str | Path) -> Path:
         """Write the time series as CSV (atomically; ``-`` writes to standard output)."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -99,7 +100,25 @@ class Geometry:
 
     def hover(self) -> np.ndarray:
         """The w >= 0 of the hover actuator state at zero tilt, level: F w = m g e_z and
-        T w = 0 (a ConfigError when no w >= 0 does it)."""
+        T w = 0 (a ConfigError when no w >= 0 does it).  Solved once per geometry."""
+        w, err = self._hover
+        if err is not None:
+            raise err
+        return w.copy()
+
+    def hover_or_ones(self) -> np.ndarray:
+        """:meth:`hover`, or ones where the geometry cannot hover (a scale, not a state)."""
+        w, err = self._hover
+        return np.ones(self.n_rotors) if err is not None else w.copy()
+
+    @cached_property
+    def _hover(self) -> tuple[np.ndarray | None, ConfigError | None]:
+        try:
+            return self._solve_hover(), None
+        except ConfigError as exc:
+            return None, exc
+
+    def _solve_hover(self) -> np.ndarray:
         zero = np.zeros(self.n_tilts)
         M = self.wrench_map(np.zeros(self.n_rotors), zero)[:, :self.n_rotors]
         target = np.array([0.0, 0.0, self.mass * GRAVITY, 0.0, 0.0, 0.0])
@@ -148,11 +167,6 @@ class Geometry:
                           f"tracks 6 outputs (position and attitude): it cannot produce "
                           + "; ".join(dirs))
 
-    def hover_or_ones(self) -> np.ndarray:
-        try:
-            return self.hover()
-        except ConfigError:
-            return np.ones(self.n_rotors)
 
 
 def _vec3(v: Any, what: str, unit: bool = False) -> tuple[float, float, float]:

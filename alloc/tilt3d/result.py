@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ..simulator.result import SimulationResult
+from ..simulator.result import SimulationResult, none_for_missing
 from ..status import Status
 from .geometry import Geometry
 
@@ -110,8 +110,7 @@ class Result3D(SimulationResult):
         if fin_w and len(fin_w) == 4 and len(fin_a) == 4:
             ns = null_space_coordinates(np.array(out["final_actuator"]["w"]), np.array(fin_a))
             out["final_null_space"] = {k: float(v) for k, v in ns.items()}
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in out.items()}
+        return none_for_missing(out)
 
     def summary_lines(self) -> list[str]:
         """What ``tiltalloc simulate`` prints for a 3-D run."""

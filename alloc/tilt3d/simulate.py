@@ -26,7 +26,7 @@ from .geometry import Geometry, geometry_from_section
 from .paths import pack_attitude, pack_path
 from .result import Result3D
 
-__all__ = ["simulate", "setup", "dispatchers", "ode3_stable", "closed_loop_field", "Run3D"]
+__all__ = ["simulate", "dispatchers", "ode3_stable", "stiffness_warning", "Run3D"]
 
 CHUNK = 20_000
 _WHY = {Status.SINGULAR: "the effectiveness J lost rank (sigma_min / sigma_max below "
@@ -88,12 +88,6 @@ def dispatchers() -> list:
     return [IN.run, IN._stage, G.solve_single]
 
 
-def setup(sc, alloc: Allocator) -> Run3D:
-    return Run3D(sc, alloc)
-
-
-def closed_loop_field(run: Run3D, t: float, s: np.ndarray) -> np.ndarray:
-    return run.field(t, s)[0]
 
 
 def ode3_stable(z: complex) -> bool:
