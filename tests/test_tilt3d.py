@@ -304,6 +304,8 @@ def test_simulate_writes_the_3d_columns_and_the_final_actuator_state(tmp_path, r
     summ = json.loads(js.read_text())["summary"]
     act = summ["final_actuator"]
     assert len(act["omega"]) == 4 and len(act["alpha"]) == 4
+    assert summ["final_q1"] == pytest.approx(act["omega"][0] ** 2)  # design section 9's keys
+    assert summ["final_q2"] == pytest.approx(act["omega"][1] ** 2)
     assert "attitude error" in out
 
 

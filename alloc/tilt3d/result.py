@@ -89,6 +89,9 @@ class Result3D(SimulationResult):
             "max_attitude_error": float(np.max(self["att_err"])) if not empty else None,
             "final_actuator": {"omega": fin_w, "alpha": fin_a,
                                "w": [math.copysign(v * v, v) for v in fin_w]},
+            # design section 9's summary keys: omega1^2, omega2^2 (the first two rotors')
+            "final_q1": fin_w[0] ** 2 if fin_w else None,
+            "final_q2": fin_w[1] ** 2 if len(fin_w) > 1 else None,
             "min_omega": c.get("min_omega"),
             "max_omega": float(np.max(om)) if om.size else None,
             "max_tilt": float(np.max(np.abs(self.tilts()))) if self.n_tilts and not empty
