@@ -52,14 +52,16 @@ class GaitSchedule(CompiledAllocator):
     bounded problem with the tilt input pinned (``qp`` with lo = hi = u_pref on the tilt), so
     that where the schedule would push a propeller past its bound -- the transient from the
     paper's initial state -- the propellers stay inside and the status says ``at_bound``.
-    In the gait loop itself (already scheduled) it is the square inverse.
+    In the gait loop itself (already scheduled) it is the square inverse.  In the 3-D loop
+    (``fl3d``) it pins the rates of the null-space coordinates of the actuator state
+    (:mod:`tiltalloc.alloc.tilt3d.gait`).
     """
 
     description = BUILTINS["gait"].description
     kernel_id = kernel.GAIT
     honours_limits = True
     holds_split = True
-    loops = ("fl3", "fl4")
+    loops = ("fl3", "fl4", "fl3d")
 
 
 class ActiveSetQP(CompiledAllocator):

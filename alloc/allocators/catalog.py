@@ -42,7 +42,7 @@ BUILTINS: dict[str, Entry] = {
                        ("fl3", "fl4", "fl3d")),
     "gait": Entry(f"{_PKG}.builtin:GaitSchedule",
                   "gait scheduling: alpha rate prescribed, square system in omega",
-                  ("fl3", "fl4")),
+                  ("fl3", "fl4", "fl3d")),
     "qp": Entry(f"{_PKG}.builtin:ActiveSetQP",
                 "bounded least squares under the omega limits, native active-set solver",
                 WITH_3D),

@@ -31,6 +31,7 @@ from ..simulator.integrator import (
     count_allocation,
 )
 from ..status import Status
+from . import gait as GS
 from . import loop as LP
 from . import model as M
 
@@ -67,18 +68,24 @@ def allocator_vector(options: dict, n: int) -> tuple[np.ndarray, np.ndarray, np.
     AW[AW_MAX_ITER] = options["max_iter"]
     wu = np.asarray(options["weights"], dtype=float)
     wv = np.asarray(options["output_weights"], dtype=float)
-    return AW, (wu if wu.size == n else np.full(n, wu[0])), (wv if wv.size == 6
-                                                             else np.full(6, wv[0]))
+    wv = wv if wv.size == 6 else np.full(6, wv[0])
+    # the gait's pinned rows (6 .. n) weigh 1: their scale is set where they are written
+    return AW, (wu if wu.size == n else np.full(n, wu[0])), np.concatenate(
+        [wv, np.ones(max(0, n - 6))])
 
 
 def workspace(n_state: int, n_in: int) -> tuple[np.ndarray, ...]:
     """The run's work arrays, in :func:`run`'s order after ``ctl``."""
+    # B and nu have room for the gait's k = n - 6 pinned rows (nu: their right side and
+    # multipliers too, :func:`.gait.solve`); the 6-row methods read only the first 6
+    m = max(6, n_in)
     return (np.zeros((4, 3)), np.zeros((3, 3)), np.eye(3),
             np.zeros((M.MAX_ROTORS, 6)), np.zeros(6),                 # ref, R, Rd, D, FT
-            np.zeros((6, n_in)), np.zeros(6), np.zeros(n_in), np.zeros(n_in),  # B nu lo hi
+            np.zeros((m, n_in)), np.zeros(6 + 3 * (m - 6)), np.zeros(n_in),  # B nu lo
+            np.zeros(n_in),                                            # hi
             np.zeros(n_in), np.zeros(n_in), np.zeros(n_in),           # up, u, u0 (warm start)
             np.zeros(n_in, dtype=np.int64),                            # wset
-            *G.workspace(6, n_in),                                     # A, T, ir, vec, perm
+            *G.workspace(m, n_in),                                     # A, T, ir, vec, perm
             np.zeros((7, n_state)), np.zeros(n_state), np.zeros(n_state),  # K, y, scale
             np.zeros(n_in), _C, _A, _E)                                # u of the FSAL stage
 
@@ -90,7 +97,10 @@ def _stage(method, need_pref, t, y, P, RP, AT, AW, wu, wv, info, count,
     n = LP.build(t, y, P, RP, AT, ref, R, Rd, D, FT, B, nu, lo, hi, up, need_pref)
     pref = method == AK.NULLSPACE or AW[AW_PREF] != 0.0
     # the pinv family's full-rank case inline (the stage's hot path), the rest by the solver
-    if (method == AK.PINV or method == AK.WPINV or method == AK.NULLSPACE) and \
+    if method == AK.GAIT:  # the null-space coordinates pinned by k more rows (.gait)
+        st = GS.solve(t, y, P, B, nu, lo, hi, wu, wv, AW, up, AW[AW_PREF] != 0.0, u0, wset,
+                      GA, GT, GI, GV, GP, u)
+    elif (method == AK.PINV or method == AK.WPINV or method == AK.NULLSPACE) and \
             G.min_norm_full_rank(method, 6, n, B, nu, wu, up, pref, AW[AW_RANK_TOL], GT, GV,
                                  GP, u):
         st = AK.OK

@@ -81,6 +81,21 @@ KEYS: dict[str, dict[str, Any]] = {
     "allocator.max_iter": dict(kind="int", lo=1, hi=1e6, default=100),
     "allocator.rank_tol": dict(kind="float", lo=1e-15, hi=1e-2, default=1e-10,
                                help="rank: singular values above rank_tol * sigma_max"),
+    # the 3-D gait (issue 22; :mod:`.gait`): each null-space coordinate held at its start
+    # value, or c(0) + sum_h cos[h] (cos(h W t) - 1) + sin[h] sin(h W t)
+    "gait.period": dict(kind="float", **_POS, unit="s", default=2.0 * math.pi,
+                        help="period of the gait's Fourier schedules"),
+    "gait.gain": dict(kind="float", lo=0.0, unit="1/s", default=1.0,
+                      help="K_g of the gait rows d = c_d' + K_g (c_d - C x)"),
+    **{f"gait.{nm}_{c}": dict(kind="floats", length=_ANY, unit=u, default=[0.0],
+                              help=f"{c}(k W t) coefficients of the {what} schedule "
+                                   "(all 0: held at its start value)")
+       for nm, u, what in (("alternating_tilt", "rad", "alternating tilt (a1-a2+a3-a4)/4"),
+                           ("alternating_thrust", "rad^2/s^2",
+                            "alternating thrust (w1-w2+w3-w4)/4"),
+                           *((f"null{i}", "", f"null-space coordinate {i} (geometries "
+                              "other than 4 tilting rotors)") for i in range(1, 11)))
+       for c in ("cos", "sin")},
 }
 
 #: keys holding a list of tables rather than a value
@@ -117,6 +132,9 @@ def check(data: dict[str, Any]) -> None:
         raise ConfigError("attitude.cos and attitude.sin must have equal length")
     if not any(at["axis"]):
         raise ConfigError("attitude.axis must be a nonzero direction")
+    from .gait import check_section  # deferred: the gait's module is compiled code
+
+    check_section(geo, data["gait"])
     lim = data["limits"]
     if lim["omega_max"] <= lim["omega_min"]:
         raise ConfigError(f"limits.omega_max={lim['omega_max']:g} must exceed "

@@ -19,6 +19,7 @@ from ..errors import ConfigError
 from ..simulator import integrator as I
 from ..simulator.driver import _check_size, _progress, advance_in_chunks
 from ..status import Status
+from . import gait as GS
 from . import integrate as IN
 from . import loop as LP
 from . import model as M
@@ -41,7 +42,8 @@ class Run3D:
     def __init__(self, sc, alloc: Allocator):
         if alloc.kernel_id is None:
             raise ConfigError(f"allocator {alloc.name!r} has no compiled kernel; the 3-D loop "
-                              "runs the built-in methods (pinv, wpinv, nullspace, qp, rpi)")
+                              "runs the built-in methods (pinv, wpinv, nullspace, qp, rpi, "
+                              "gait)")
         d = sc.data
         self.scenario = sc
         self.geometry: Geometry = geometry_from_section(d["vehicle"])
@@ -56,6 +58,8 @@ class Run3D:
         self.AW, self.wu, self.wv = IN.allocator_vector(opts, self.n)
         self.need_pref = bool(self.method == AK.NULLSPACE or self.AW[IN.AW_PREF] != 0.0)
         self.s0 = M.hover_state(geo, d["initial"]["position"], d["initial"]["velocity"])
+        if self.method == AK.GAIT:  # the gait's rows and schedules, after the loop's vector
+            self.P = np.concatenate([self.P, GS.pack_gait(geo, d["gait"], self.s0)])
         self.columns = LP.columns(geo.n_rotors, geo.n_tilts)
         self.ctl = np.zeros(IN.N_CTL)
         self.ctl[IN.C_ADAPTIVE] = 1.0 if d["sim"]["method"] == "adaptive" else 0.0
@@ -159,6 +163,15 @@ def simulate(sc, alloc: Allocator, progress: bool = False) -> Result3D:
     if stop != Status.OK:
         stop_time = float(info[I.I_STOP_T])
         why = _WHY[stop]
+        if stop == Status.SINGULAR and run.method == AK.GAIT:
+            C, names = GS.gait_rows(run.geometry)
+            c = C @ s[M.S_W:M.S_W + run.n]
+            why = ("the pinned system [J; C] of the gait lost rank (sigma_min / sigma_max "
+                   "below allocator.rank_tol) at the state "
+                   + ", ".join(f"{nm} = {v:.6g}" for nm, v in zip(names, c, strict=True))
+                   + ", omega = " + ", ".join(f"{math.copysign(math.sqrt(abs(v)), v):.6g}"
+                                              for v in s[M.S_W:M.S_W + run.geometry.n_rotors])
+                   + " rad/s (the whole state: result.final_state)")
         if run.ctl[IN.C_TINY]:
             why = ("the adaptive step fell below 1e-14 s (too stiff to integrate explicitly "
                    "here: lower the gains, or check the geometry and its limits)")
