@@ -29,6 +29,10 @@ verdict        rule (T = simulated time, t_tr = start of the tail, e = position 
                ``DRIFT_ANGLE`` (0.1 rad, about a fifth of theta = pi/6), or still moving,
                |d delta/dt| > ``DRIFT_RATE`` (1e-3 rad/s) over the last
                ``DRIFT_WINDOW`` (10 %) of the run
+               or, in the 3-D loop, a null-space coordinate moved by more than
+               ``DRIFT_PER_PERIOD`` (1e-5; rad, the alternating thrust relative to the
+               hover w) over the last reference period of the tail (not back on a
+               periodic orbit: pinv's drift on the ellipse and under the wobble)
 ``tracks``     none of the above: bounded error, inputs inside their limits, split held
                (after a recovered fault the split is the fault's: no drift verdict)
 =============  ============================================================================
@@ -71,7 +75,7 @@ __all__ = ["RunMetrics", "compute_metrics", "integral_squared_error", "verdict",
            "VERDICTS", "TRANSIENT_TIME",
            "TRANSIENT_FRACTION", "DIVERGE_ERROR", "GROWTH_FACTOR", "GROWTH_FLOOR",
            "SATURATE_FRACTION", "DRIFT_ANGLE", "DRIFT_RATE", "DRIFT_WINDOW",
-           "OFFSET_TOLERANCE", "RECOVERY_ERROR",
+           "DRIFT_PER_PERIOD", "OFFSET_TOLERANCE", "RECOVERY_ERROR",
            "TIMING_SAMPLES", "TIMING_REPEATS", "thresholds"]
 
 # --- verdict thresholds (see the module docstring's table) ---------------------------------
@@ -85,6 +89,7 @@ SATURATE_FRACTION = 0.01    # fraction of the run at a limit above which a run s
 DRIFT_ANGLE = 0.1           # rad: |split angle| at the end above which the split drifted
 DRIFT_RATE = 1e-3           # rad/s: |split rate| at the end above which it still drifts
 DRIFT_WINDOW = 0.1          # fraction of the run over which the split rate is fitted
+DRIFT_PER_PERIOD = 1e-5     # 3-D: normalised change of a null-space coordinate per period
 TIMING_SAMPLES = 200        # problems timed per run for the allocation time per call
 TIMING_REPEATS = 3          # calls per problem; the fastest counts
 
@@ -127,6 +132,10 @@ class RunMetrics:
     final_dq: float = math.nan
     final_q1: float = math.nan
     final_q2: float = math.nan
+    #: the 3-D loop: the largest change of a null-space coordinate over the last reference
+    #: period inside the tail, normalised (rad; the alternating thrust relative to the hover
+    #: w): :meth:`tiltalloc.alloc.tilt3d.result.Result3D.drift_per_period`; NaN planar
+    null_drift: float = math.nan
     # limits
     first_limit_time: float | None = None
     time_at_limit: float = math.nan
@@ -221,6 +230,13 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         compiled=bool(s["compiled"]),
         extra={"drift_name": result.drift_name, "drift_labels": result.drift_labels},
     )
+    per_period = getattr(result, "drift_per_period", None)
+    if per_period is not None:  # the 3-D loop: the null-space coordinates once a period
+        per = per_period(t_tr)
+        m.extra["drift_per_period"] = per
+        m.extra["drift_per_period_raw"] = per_period(t_tr, normalised=False)
+        vals = [abs(v) for v in per.values() if math.isfinite(v)]
+        m.null_drift = max(vals) if vals else math.nan
     if timing is not None:
         m.alloc_median_us, m.alloc_worst_us = timing[0] * 1e6, timing[1] * 1e6
     m.verdict, m.reason = verdict(m)
@@ -310,6 +326,14 @@ def verdict(m: RunMetrics) -> tuple[str, str]:
     if math.isfinite(m.split_rate) and abs(m.split_rate) > DRIFT_RATE:
         return "drifts", (f"{what} rate {m.split_rate:+.2e} rad/s, |.| > "
                           f"{DRIFT_RATE:g} rad/s" + converging)
+    if math.isfinite(m.null_drift) and m.null_drift > DRIFT_PER_PERIOD:
+        per = m.extra.get("drift_per_period", {})
+        name = max(per, key=lambda k: abs(per[k]) if math.isfinite(per[k]) else -1.0) \
+            if per else "a null-space coordinate"
+        unit = " (relative to the hover w)" if name == "alternating_thrust" else ""
+        return "drifts", (f"{name.replace('_', ' ')} moved {per.get(name, m.null_drift):+.2e}"
+                          f"{unit} over the last period, |.| > {DRIFT_PER_PERIOD:g}"
+                          + converging)
     return "tracks", (f"final error {m.final_error:.2g} m, split {m.final_split:+.2g} rad, "
                       f"at a limit {m.time_at_limit:.3g} s" + converging)
 
@@ -407,12 +431,21 @@ FAULT_COLUMNS: tuple[tuple[str, str, str, str, Any, bool], ...] = (
 )
 
 
+#: the 3-D loop's column: the null-space coordinates' largest change over the last period
+NULL_COLUMNS: tuple[tuple[str, str, str, str, Any, bool], ...] = (
+    ("drift", "null/period", "", "null_drift", lambda v: _g(v, 2), False),
+)
+
+
 def table_cells(rows: list[RunMetrics], timings: bool = True
                 ) -> tuple[list[str], list[str], list[list[str]]]:
     """Group header, column headers (with units) and formatted cells of a table."""
     cols = [c for c in TABLE_COLUMNS if timings or not c[5]]
     if any(r.fault_time is not None for r in rows):
         cols = cols[:-1] + list(FAULT_COLUMNS) + cols[-1:]
+    if any("drift_per_period" in r.extra for r in rows):  # the 3-D loop
+        at = next(i for i, c in enumerate(cols) if c[3] == "final_dq") + 1
+        cols = cols[:at] + list(NULL_COLUMNS) + cols[at:]
     groups = [c[0] for c in cols]
     labels = {r.extra.get("drift_labels") for r in rows if r.extra.get("drift_labels")}
     drift, imbalance, effort = (labels.pop() if len(labels) == 1

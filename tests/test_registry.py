@@ -226,7 +226,7 @@ def test_defaults_of_a_registration():
     e = registrations()["qp"]
     assert e.loops == ALL_LOOPS + ("fl3d",) and e.available and not e.library
     assert registrations()["nullspace"].loops == ("fl3", "fl4", "fl3d")
-    assert registrations()["gait"].loops == ("fl3", "fl4")  # no 3-D gait yet (part 2)
+    assert registrations()["gait"].loops == ("fl3", "fl4", "fl3d")  # the 3-D gait (issue 22)
 
 
 # --- wrong argument types -----------------------------------------------------------------------

@@ -12,6 +12,7 @@ from typing import Any
 
 from ..allocators.general import MAX_N as MAX_INPUTS  # the inputs the allocators take
 from ..errors import ConfigError
+from .gait import check_section
 from .geometry import geometry_from_section
 
 __all__ = ["KEYS", "SECTION_LISTS", "check", "MAX_INPUTS"]
@@ -132,8 +133,6 @@ def check(data: dict[str, Any]) -> None:
         raise ConfigError("attitude.cos and attitude.sin must have equal length")
     if not any(at["axis"]):
         raise ConfigError("attitude.axis must be a nonzero direction")
-    from .gait import check_section  # deferred: the gait's module is compiled code
-
     check_section(geo, data["gait"])
     lim = data["limits"]
     if lim["omega_max"] <= lim["omega_min"]:

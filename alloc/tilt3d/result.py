@@ -10,6 +10,7 @@ import numpy as np
 
 from ..simulator.result import SimulationResult, none_for_missing
 from ..status import Status
+from .gait import gait_rows
 from .geometry import Geometry
 
 __all__ = ["Result3D", "null_space_coordinates"]
@@ -67,6 +68,35 @@ class Result3D(SimulationResult):
 
     def effort_series(self) -> np.ndarray:
         return np.sum(self.omegas() ** 2, axis=1)
+
+    def null_space_series(self) -> dict[str, np.ndarray]:
+        """The gait's null-space coordinates of the actuator state along the run
+        (:func:`tiltalloc.alloc.tilt3d.gait.gait_rows`: the alternating tilt and thrust of a
+        vehicle with 4 tilting rotors, else its scaled null-space basis at hover)."""
+        C, names = gait_rows(self.geometry)
+        om = self.omegas()
+        x = np.concatenate([om * np.abs(om), self.tilts()], axis=1)
+        c = x @ C.T
+        return {nm: c[:, i] for i, nm in enumerate(names)}
+
+    def drift_per_period(self, t_from: float = 0.0, normalised: bool = True
+                         ) -> dict[str, float]:
+        """Each null-space coordinate's change over the run's last reference period;
+        ``normalised``: the alternating thrust divided by the mean hover w (a relative
+        change), the others as they are (rad; the scaled basis coordinates are in hover
+        units already).  NaN when that period starts before ``t_from`` (the transient) or
+        the run is shorter than a period."""
+        period = float(self.scenario.data["reference"]["period"])
+        t = self.t
+        ser = self.null_space_series()
+        if len(t) < 2 or t[-1] - period < max(t_from, t[0]):
+            return {nm: math.nan for nm in ser}
+        wh = float(np.mean(np.abs(self.geometry.hover_or_ones())))
+        out = {}
+        for nm, c in ser.items():
+            d = float(c[-1] - np.interp(t[-1] - period, t, c))
+            out[nm] = d / wh if normalised and nm == "alternating_thrust" else d
+        return out
 
     def _summary(self) -> dict[str, Any]:
         c = self.counters

@@ -18,8 +18,10 @@ import numpy as np
 
 from tiltalloc.alloc.errors import ConfigError, shorten
 from tiltalloc.alloc.io import parse_toml, read_input
-from tiltalloc.alloc.scenario import SCENARIO_KEYS, load_scenario
-from tiltalloc.alloc.simulator.driver import check_size
+from tiltalloc.alloc.scenario import SCENARIO_KEYS, load_scenario, loop_keys
+from tiltalloc.alloc.simulator.driver import _check_size, check_size
+from tiltalloc.alloc.tilt3d.geometry import geometry_from_section
+from tiltalloc.alloc.tilt3d.loop import n_columns
 
 from ..compare import check_allocators
 
@@ -101,18 +103,20 @@ class SweepSpec:
                 "n_runs": self.n_runs, "base": self.base}
 
 
-def _field(key: str):
-    f = SCENARIO_KEYS.get(key)
+def _field(key: str, base=None):
+    """The key's field in the scenario's table (the planar one, or its loop family's)."""
+    keys = SCENARIO_KEYS if base is None else loop_keys(base.loop)
+    f = keys.get(key)
     if f is None:
-        close = difflib.get_close_matches(key, SCENARIO_KEYS, n=1)
+        close = difflib.get_close_matches(key, keys, n=1)
         raise _err(f"unknown key {key!r}{' (did you mean ' + close[0] + '?)' if close else ''}"
-                   f"; accepted: {', '.join(SCENARIO_KEYS)}")
+                   f"; accepted: {', '.join(keys)}")
     return f
 
 
 def _components(base, key: str) -> int:
     """Number of components of ``key`` (0 for a scalar)."""
-    f = _field(key)
+    f = _field(key, base)
     return len(base.get(key)) if f.kind == "floats" else 0
 
 
@@ -123,7 +127,7 @@ def _number(where: str, x: Any) -> float:
 
 
 def _grid_axis(base, key: str, raw: Any) -> GridAxis:
-    f = _field(key)
+    f = _field(key, base)
     if isinstance(raw, dict):
         extra = set(raw) - {"start", "stop", "num"}
         if extra or set(raw) != {"start", "stop", "num"}:
@@ -162,7 +166,7 @@ def _grid_axis(base, key: str, raw: Any) -> GridAxis:
 
 
 def _random_axis(base, key: str, raw: Any) -> RandomAxis:
-    f = _field(key)
+    f = _field(key, base)
     if not isinstance(raw, dict):
         raise _err(f"random axis {key!r}: expected {{ uniform = [lo, hi] }}, "
                    f"{{ normal = [mean, std] }} or {{ choice = [...] }}, got {raw!r}")
@@ -271,16 +275,13 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
     if (isinstance(scen, str) and scen.endswith(".toml") and spec_dir is not None
             and not Path(scen).is_absolute() and (spec_dir / scen).is_file()):
         scen = str(spec_dir / scen)  # a path in the spec is relative to the spec's folder
-    sc = load_scenario(scen)
-    if sc.loop.runner:  # its keys are not the planar table the sweep plans over (yet)
-        raise _err(f"sweeps cover the planar loops (fl3, fl4, gait), not the {sc.loop.name} "
-                   f"loop of scenario {sc.name!r}")
+    sc = load_scenario(scen)  # any loop: the keys are checked against its own table
     sets = raw.get("set", {})
     for name in ("set", "grid", "random"):
         if not isinstance(raw.get(name, {}), dict):
             raise _err(f"[{name}] must be a table of \"KEY\" = value")
     for k in sets:
-        _field(k)
+        _field(k, sc)
     if sets:
         sc = sc.with_overrides(dict(sets))
     allocs = raw["allocators"]
@@ -338,7 +339,13 @@ def _check_longest_run(sc, duration: float, grid: tuple[GridAxis, ...]) -> None:
             worst[a.key] = min(a.values)
         elif a.key == "sim.every":
             worst[a.key] = min((v for v in a.values if v), default=0)
-    check_size(sc.with_overrides(worst))
+    big = sc.with_overrides(worst)
+    if sc.loop.runner:  # a loop family: its own columns (the 3-D loop's per rotor)
+        geo = geometry_from_section(big.data["vehicle"])
+        _check_size(big.get("sim.duration"), big.get("sim.dt"), big.get("sim.every"),
+                    n_columns(geo.n_rotors, geo.n_tilts))
+        return
+    check_size(big)
 
 
 

@@ -34,7 +34,7 @@ def schema(spec: SweepSpec):
              "string": pa.string()}
     cols = [("index", pa.int64()), ("point", pa.int64()), ("allocator", pa.string())]
     for key in [a.key for a in spec.grid] + [a.key for a in spec.random]:
-        f = _field(key)
+        f = _field(key, base)
         t = {"float": pa.float64(), "int": pa.int64(), "bool": pa.bool_(),
              "str": pa.string(), "floats": pa.float64()}[f.kind]
         for name, _ in _columns_of(key, base.get(key)):
