@@ -60,6 +60,7 @@ from .pages import (
     sweep_plan,
 )
 from .tasks import Task, execute, execute_run, page_data, run_key, tasks_of
+from .vehicle3d import vehicle3d_pages  # noqa: F401 - registers the 3-D vehicle's pages
 
 __all__ = ["Experiment", "ReportInfo", "build_report", "report", "plan", "analysis_plan",
            "sweep_plan",

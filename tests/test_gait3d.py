@@ -229,3 +229,54 @@ def test_sweep_refuses_a_key_of_the_planar_table_on_a_3d_scenario(tmp_path, run_
                     '"vehicle.theta" = [0.5]\n')
     rc, out, err = run_cli("sweep", spec, "--out", tmp_path / "o")
     assert rc == 2 and "vehicle.theta" in err and err.count("\n") == 1
+
+
+# --- item 5: the report's 3-D section ------------------------------------------------------
+
+_BUILD = """
+import json, sys
+from tiltalloc.reports import report as R
+from tiltalloc.reports import pages as P
+from tiltalloc.reports.vehicle3d import vehicle3d_pages
+P.PAGE_FACTORIES[:] = [vehicle3d_pages]
+info = R.build_report(sys.argv[1], quick=True)
+json.dump({"pages": info.pages, "sections": [s.key for s in P.SECTIONS],
+           "table": info.tables["vehicle3d-drift"]}, open(sys.argv[2], "w"))
+"""
+
+
+@pytest.mark.slow  # the quick 3-D section: 24 runs (12 of 300 s) and 6 figures, ~1 min
+def test_the_report_has_the_3d_section_with_its_drift_table(tmp_path):
+    """The report's 3-D section, built (quick) in a process of its own: a page per path and
+    length, the drift table with every number it shows, and drift numbers that say what the
+    runs do -- gait's coordinates still, pinv's alternating thrust falling on the ellipse
+    (issue 22, item 5)."""
+    import subprocess
+    import sys
+
+    import pypdf
+
+    pdf, js = tmp_path / "r.pdf", tmp_path / "r.json"
+    subprocess.run([sys.executable, "-c", _BUILD, str(pdf), str(js)], check=True,
+                   timeout=1200)
+    info = json.loads(js.read_text())
+    sections = info["sections"]
+    assert sections.index("vehicle3d") == sections.index("speed") - 1
+    for sc in ("tiltrotor", "tiltrotor-ellipse", "tiltrotor-wobble"):
+        for dur in (10, 300):
+            assert f"{sc} over {dur} s" in info["pages"]
+    text = " ".join(p.extract_text() for p in pypdf.PdfReader(pdf).pages)
+    flat = " ".join(text.split())
+    assert "The 3-D vehicle" in flat and "Drift per period over 300 s" in flat
+    tab = info["table"]
+    rows = {r["name"]: r for r in tab["rows"]}
+    assert len(rows) == 12
+    for cells in tab["cells"]:
+        for cell in cells:
+            assert " ".join(cell.split()) in flat, cell
+    for sc in ("tiltrotor", "tiltrotor-ellipse", "tiltrotor-wobble"):
+        g = rows[f"{sc} + gait"]
+        assert abs(g["tilt_last"]) < 1e-12 and abs(g["thrust_last"]) < 1e-6
+        assert g["verdict"] == "tracks"
+    e = rows["tiltrotor-ellipse + pinv"]
+    assert e["thrust_last"] < -5.0 and e["verdict"] == "drifts"
