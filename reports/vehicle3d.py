@@ -35,7 +35,7 @@ from .pages import (
 )
 
 __all__ = ["SCENARIOS_3D", "ALLOCATORS_3D", "ROWS_3D", "long_duration", "vehicle3d_figure",
-           "drift_rows"]
+           "drift_rows", "vehicle3d_plan", "vehicle3d_pages"]
 
 SCENARIOS_3D = ("tiltrotor", "tiltrotor-ellipse", "tiltrotor-wobble")
 ALLOCATORS_3D = ("pinv", "nullspace", "qp", "gait")
@@ -210,17 +210,25 @@ def _drift_body(long: float) -> Callable[[PageData], str]:
     return body
 
 
+def vehicle3d_plan(quick: bool = False) -> list[tuple[str, tuple[float, ...]]]:
+    """(scenario, durations) of the section's figure pages (a test may shorten it)."""
+    long = 300.0 if quick else 2000.0
+    return [(sc, (10.0, long)) for sc in SCENARIOS_3D]
+
+
 @register_pages
 def vehicle3d_pages(cfg: ReportConfig) -> list[Page]:
     long = long_duration(cfg)
     out = []
-    for sc in SCENARIOS_3D:
-        for dur in (10.0, long):
+    plan = vehicle3d_plan(cfg.quick)
+    if not plan:
+        return out
+    for sc, durations in plan:
+        for dur in durations:
             out.append(Page(f"{sc}-{dur:g}", "vehicle3d", f"{sc} over {dur:g} s",
                             runs=_runs(sc, dur, cfg), figure=vehicle3d_figure,
                             caption=_caption(sc, dur), landscape=True))
-    runs = [(f"{sc}/{label}", spec) for sc in SCENARIOS_3D
-            for label, spec in _runs(sc, long, cfg)]
+    runs = [(f"{sc}/{label}", spec) for sc, _ in plan for label, spec in _runs(sc, long, cfg)]
     out.append(Page("vehicle3d-drift", "vehicle3d", f"Drift per period over {long:g} s",
                     runs=runs, body=_drift_body(long)))
     return out

@@ -17,6 +17,7 @@ from tiltalloc.reports import pages as PG
 from tiltalloc.reports import report as R
 from tiltalloc.reports import tasks as RT
 from tiltalloc.reports import typeset as TS
+from tiltalloc.reports import vehicle3d as V3
 
 # the module-scoped fixture `quick_pair` is computed once per xdist worker: the module's tests
 # run on one worker (conftest turns -n's scheduling into --dist loadgroup)
@@ -289,6 +290,7 @@ def _small_plan(monkeypatch, analyses):
     monkeypatch.setattr(PG, "plan", lambda quick=False: full(True)[:1])
     monkeypatch.setattr(PG, "analysis_plan", lambda quick=False: analyses)
     monkeypatch.setattr(PG, "sweep_plan", lambda quick=False: [])
+    monkeypatch.setattr(V3, "vehicle3d_plan", lambda quick=False: [])  # no 3-D section
     monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)  # no speed measurement
 
 
