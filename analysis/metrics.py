@@ -134,8 +134,9 @@ class RunMetrics:
     final_q2: float = math.nan
     #: the 3-D loop: the largest change of a null-space coordinate over the last reference
     #: period inside the tail, normalised (rad; the alternating thrust relative to the hover
-    #: w): :meth:`tiltalloc.alloc.tilt3d.result.Result3D.drift_per_period`; NaN planar
-    null_drift: float = math.nan
+    #: w): :meth:`tiltalloc.alloc.tilt3d.result.Result3D.drift_per_period`; None in the
+    #: planar loops (a null in sweep rows, equal to itself, where NaN would not be)
+    null_drift: float | None = None
     # limits
     first_limit_time: float | None = None
     time_at_limit: float = math.nan
@@ -326,7 +327,7 @@ def verdict(m: RunMetrics) -> tuple[str, str]:
     if math.isfinite(m.split_rate) and abs(m.split_rate) > DRIFT_RATE:
         return "drifts", (f"{what} rate {m.split_rate:+.2e} rad/s, |.| > "
                           f"{DRIFT_RATE:g} rad/s" + converging)
-    if math.isfinite(m.null_drift) and m.null_drift > DRIFT_PER_PERIOD:
+    if m.null_drift is not None and m.null_drift > DRIFT_PER_PERIOD:  # NaN: not measured
         per = m.extra.get("drift_per_period", {})
         name = max(per, key=lambda k: abs(per[k]) if math.isfinite(per[k]) else -1.0) \
             if per else "a null-space coordinate"
