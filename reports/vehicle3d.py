@@ -130,7 +130,7 @@ def vehicle3d_figure(data: PageData):
         nr, nc = len(ROWS_3D), len(cols)
         gs = fig.add_gridspec(nr, nc, left=0.7 / size[0], right=1.0 - 0.55 / size[0],
                               top=1.0 - 0.42 / size[1], bottom=0.42 / size[1],
-                              hspace=1.05, wspace=0.4)
+                              hspace=1.3, wspace=0.4)
         for j, (head, res) in enumerate(cols):
             for i, row in enumerate(ROWS_3D):
                 ax = fig.add_subplot(gs[i, j], projection="3d" if row == "path" else None)

@@ -84,8 +84,9 @@ def _gait_reference(name: str, sched: dict[str, tuple[float, float]], gain: floa
 @pytest.mark.parametrize("name", ["tiltrotor", "tiltrotor-wobble"])
 def test_gait_with_a_schedule_agrees_with_scipy(name):
     """Both coordinates on a Fourier schedule: the compiled adaptive run agrees with the
-    independent solve_ivp run of the same loop over 8 s to 1e-7 relative in position,
-    speeds and tilts, and its coordinates follow the schedule to 1e-8 of its amplitude
+    independent solve_ivp run of the same loop over 8 s to 1e-9 relative in position,
+    squared speeds and tilts (measured ~1e-12), and its coordinates follow the schedule to
+    1e-10 of its amplitude
     (issue 22, item 2)."""
     sched = {"alternating_tilt": (0.0, 0.04), "alternating_thrust": (300.0, 0.0)}
     times = np.linspace(0.0, 8.0, 17)
@@ -98,17 +99,17 @@ def test_gait_with_a_schedule_agrees_with_scipy(name):
     p = np.column_stack([res[c] for c in "xyz"])
     rel = np.linalg.norm(p - ref["p"], axis=1) / np.maximum(np.linalg.norm(ref["p"], axis=1),
                                                             1e-3)
-    assert rel.max() < 1e-7, rel
+    assert rel.max() < 1e-9, rel
     om = res.omegas()
     x = np.concatenate([om * np.abs(om), res.tilts()], axis=1)
     for sl in (slice(0, 4), slice(4, 8)):
         rel = np.linalg.norm(x[:, sl] - ref["x"][:, sl], axis=1) / np.maximum(
             np.linalg.norm(ref["x"][:, sl], axis=1), 1e-3)
-        assert rel.max() < 1e-7, rel
+        assert rel.max() < 1e-9, rel
     c = _coords(res)
     t = res.t
-    assert np.abs(c[:, 0] - 0.04 * np.sin(t)).max() < 1e-8 * 0.04
-    assert np.abs(c[:, 1] - 300.0 * (np.cos(t) - 1.0)).max() < 1e-8 * 300.0
+    assert np.abs(c[:, 0] - 0.04 * np.sin(t)).max() < 1e-10 * 0.04
+    assert np.abs(c[:, 1] - 300.0 * (np.cos(t) - 1.0)).max() < 1e-10 * 300.0
 
 
 def _schedule_error(dt: float, t_end: float) -> float:
