@@ -12,7 +12,7 @@ from typing import Any
 
 from ..allocators.general import MAX_N as MAX_INPUTS  # the inputs the allocators take
 from ..errors import ConfigError
-from .geometry import geometry_from_section
+from .geometry import MAX_ROTORS, geometry_from_section
 
 __all__ = ["KEYS", "SECTION_LISTS", "check", "MAX_INPUTS"]
 
@@ -83,6 +83,55 @@ KEYS: dict[str, dict[str, Any]] = {
                                help="rank: singular values above rank_tol * sigma_max"),
 }
 
+
+# --- realism (alloc/tilt3d/realism.py; the planar keys where they mean the same): all off ----
+_NONNEG = dict(lo=0.0)
+KEYS.update({
+    "plant.mass": dict(kind="float", **_POS, unit="kg", default=None,
+                       help="the plant's mass (left out: vehicle.mass)"),
+    "plant.inertia": dict(kind="floats", length=3, **_POS, unit="kg m^2", default=None,
+                          help="the plant's principal moments (left out: vehicle.inertia)"),
+    "plant.k_f": dict(kind="floats", length=_ANY, **_POS, unit="N s^2", default=None,
+                      help="the plant's thrust coefficient: one number, or one per rotor "
+                           "(left out: the controller's)"),
+    "motor.time_constant": dict(kind="float", **_NONNEG, unit="s", default=0.0,
+                                help="first-order lag from commanded to realised omega "
+                                     "(0 = ideal motors)"),
+    "motor.max_rate": dict(kind="float", **_POS, allow_inf=True, unit="rad/s^2",
+                           default=math.inf, help="cap on |omega'| in the plant (inf = none)"),
+    "fault.time": dict(kind="float", **_NONNEG, allow_inf=True, unit="s", default=math.inf,
+                       help="time of the rotor fault (inf = none)"),
+    "fault.propeller": dict(kind="int", lo=1, hi=MAX_ROTORS, default=1,
+                            help="the failing rotor (1..rotors)"),
+    "fault.kind": dict(kind="str", choices=("loss", "stuck"), default="loss",
+                       help="loss: thrust (and so tilt effect) x effectiveness; stuck: w "
+                            "and tilt held"),
+    "fault.effectiveness": dict(kind="float", lo=0.0, hi=1.0, default=0.0,
+                                help="thrust fraction left after a loss"),
+    "fault.detection_delay": dict(kind="float", **_NONNEG, allow_inf=True, unit="s",
+                                  default=0.0, help="when the controller learns of the "
+                                                    "fault, after it (inf = never)"),
+    "controller.rate": dict(kind="float", **_NONNEG, unit="Hz", default=0.0,
+                            help="sampled controller with zero-order hold (0 = continuous); "
+                                 "1/rate a whole multiple of sim.dt"),
+    "controller.delay": dict(kind="int", **_NONNEG, hi=10_000, unit="samples", default=0,
+                             help="delay of the controller's output (needs a rate)"),
+    "noise.position": dict(kind="float", **_NONNEG, unit="m", default=0.0,
+                           help="std of the measured position's noise (each axis)"),
+    "noise.velocity": dict(kind="float", **_NONNEG, unit="m/s", default=0.0,
+                           help="std of the measured velocity's noise (each axis)"),
+    "noise.omega": dict(kind="float", **_NONNEG, unit="rad/s", default=0.0,
+                        help="std of the measured rotor speeds' noise"),
+    "noise.tilt": dict(kind="float", **_NONNEG, unit="rad", default=0.0,
+                       help="std of the measured tilts' noise"),
+    "noise.seed": dict(kind="int", lo=0, hi=2.0 ** 53, default=0,
+                       help="seed of the noise (same seed, same run bit for bit)"),
+    "disturbance.force": dict(kind="floats", length=3, unit="N", default=[0.0, 0.0, 0.0],
+                              help="constant force on the plant, world frame"),
+    "disturbance.torque": dict(kind="floats", length=3, unit="N m", default=[0.0, 0.0, 0.0],
+                               help="constant torque on the plant, body frame"),
+})
+
 #: keys holding a list of tables rather than a value
 SECTION_LISTS = {"vehicle": ("rotor",)}
 
@@ -121,3 +170,26 @@ def check(data: dict[str, Any]) -> None:
     if lim["omega_max"] <= lim["omega_min"]:
         raise ConfigError(f"limits.omega_max={lim['omega_max']:g} must exceed "
                           f"limits.omega_min={lim['omega_min']:g}")
+    _check_realism(data, geo)
+
+
+def _check_realism(data: dict[str, Any], geo) -> None:
+    """The realism keys' checks that involve the geometry or other keys."""
+    kf = data["plant"]["k_f"]
+    if kf is not None and len(kf) not in (1, geo.n_rotors):
+        raise ConfigError(f"plant.k_f has {len(kf)} numbers: expected 1 or {geo.n_rotors} "
+                          "(one per rotor)")
+    p = data["fault"]["propeller"]
+    if p > geo.n_rotors:
+        raise ConfigError(f"fault.propeller={p} is not valid: expected a rotor 1.."
+                          f"{geo.n_rotors}")
+    c, dt = data["controller"], data["sim"]["dt"]
+    if c["rate"] > 0:
+        n = 1.0 / (c["rate"] * dt)
+        if abs(n - round(n)) > 1e-9 * max(n, 1.0) or round(n) < 1:
+            raise ConfigError(f"controller.rate={c['rate']:g} is not valid: its period "
+                              f"1/rate = {1.0 / c['rate']:g} s must be a whole multiple of "
+                              f"sim.dt = {dt:g} s")
+    if c["delay"] > 0 and not c["rate"] > 0:
+        raise ConfigError(f"controller.delay={c['delay']} needs a sampled controller: set "
+                          "controller.rate (Hz) too")

@@ -22,6 +22,7 @@ from ..status import Status
 from . import integrate as IN
 from . import loop as LP
 from . import model as M
+from . import realism as RE
 from .geometry import Geometry, geometry_from_section
 from .paths import pack_attitude, pack_path
 from .result import Result3D
@@ -65,8 +66,16 @@ class Run3D:
         scale = self.work[-5]
         scale[:] = 1.0
         scale[M.S_W:M.S_W + geo.n_rotors] = max(self.P[M.Q_WHOVER], 1.0)
+        # realism on: its own compiled run (off: the run below, untouched)
+        self.real = RE.Realism(self, d) if RE.is_on(d) else None
+
+    def start_state(self) -> np.ndarray:
+        """The state a run starts from (the motor states appended when a lag is on)."""
+        return (self.s0 if self.real is None else self.real.s0).copy()
 
     def advance(self, s, dt, step0, n_steps, every, out, row0, info) -> int:
+        if self.real is not None:
+            return self.real.advance(self, s, dt, step0, n_steps, every, out, row0, info)
         return IN.run(self.method, self.need_pref, self.P, self.RP, self.AT, self.AW,
                       self.wu, self.wv, s, dt, step0, n_steps, every, out, row0, info,
                       self.ctl, *self.work)
@@ -138,7 +147,7 @@ def simulate(sc, alloc: Allocator, progress: bool = False) -> Result3D:
         notes.append(stiffness_warning(run, h))
     out = np.zeros((n_steps // ev + 3, len(run.columns)))
     info = I.new_info()
-    s = run.s0.copy()
+    s = run.start_state()
     run.advance(s.copy(), h, 0, 0, ev, out, 0, info)  # compile (or load) outside the timing
     rows, wall = advance_in_chunks(
         lambda done, m, rows: run.advance(s, h, done, m, ev, out, rows, info), n_steps,
