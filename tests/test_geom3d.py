@@ -269,12 +269,26 @@ def test_a_heavier_plant_hovers_below_the_reference_by_the_gains_offset(lag):
     assert abs(_final(res, "x")) < 1e-9 and abs(_final(res, "y")) < 1e-9
 
 
-def test_a_constant_force_and_torque_leave_the_gains_offsets():
-    """0.1 N along world x and 1e-4 N m about body z, holding p_d = 0, level: at rest
-    x = (k1 / k3) F / m = 0.1748 m and sin(yaw) = (c1 / c3) tau / I_z (e_R = -sin(yaw) e_z)."""
+def test_a_thrust_coefficient_error_leaves_the_gains_offset():
+    """The plant's K_F 5 % above the model's: at rest the model's acceleration is
+    g (1 / 1.05 - 1), so z = -(k1 / k3) g (1 / 1.05 - 1) = +0.35 m."""
     res = _sim("tiltrotor", "wpinv", **HOLD, **{"sim.duration": 20.0,
-                                                "disturbance.force": "0.1,0,0",
-                                                "disturbance.torque": "0,0,1e-4"})
+                                                "plant.k_f": [1.05 * KF]})
+    assert res.ok, res.message
+    assert math.isclose(_final(res, "z"), -K1_OVER_K3 * GRAVITY * (1 / 1.05 - 1),
+                        rel_tol=1e-5)
+
+
+@pytest.mark.parametrize("method, dt", [("adaptive", 0.01), ("ode3", 0.001)])
+def test_a_constant_force_and_torque_leave_the_gains_offsets(method, dt):
+    """0.1 N along world x and 1e-4 N m about body z, holding p_d = 0, level: at rest
+    x = (k1 / k3) F / m = 0.1748 m and sin(yaw) = (c1 / c3) tau / I_z (e_R = -sin(yaw) e_z),
+    I_z the model's: a plant twice as inertial changes the transient, not the offset.  With
+    the adaptive integrator and with fixed-step ode3."""
+    res = _sim("tiltrotor", "wpinv", **HOLD, **{"sim.duration": 20.0, "sim.method": method,
+                                                "sim.dt": dt, "disturbance.force": "0.1,0,0",
+                                                "disturbance.torque": "0,0,1e-4",
+                                                "plant.inertia": list(2 * np.diag(INERTIA))})
     assert res.ok, res.message
     assert math.isclose(_final(res, "x"), K1_OVER_K3 * 0.1 / MASS, rel_tol=1e-5)
     assert math.isclose(math.sin(_final(res, "yaw")), K1_OVER_K3 * 1e-4 / INERTIA[2, 2],

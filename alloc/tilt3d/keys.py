@@ -92,8 +92,8 @@ KEYS.update({
     "plant.inertia": dict(kind="floats", length=3, **_POS, unit="kg m^2", default=None,
                           help="the plant's principal moments (left out: vehicle.inertia)"),
     "plant.k_f": dict(kind="floats", length=_ANY, **_POS, unit="N s^2", default=None,
-                      help="the plant's thrust coefficient: one number, or one per rotor "
-                           "(left out: the controller's)"),
+                      help="the plant's thrust coefficient: a list of one (every rotor) "
+                           "or one per rotor (left out: the controller's)"),
     "motor.time_constant": dict(kind="float", **_NONNEG, unit="s", default=0.0,
                                 help="first-order lag from commanded to realised omega "
                                      "(0 = ideal motors)"),
