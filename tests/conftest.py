@@ -82,12 +82,28 @@ def pytest_configure(config):
         # tests, modules sharing an expensive module-scoped fixture) run on one worker,
         # the rest are balanced test by test as before
         config.option.dist = "loadgroup"
+    from tiltalloc.alloc import engine as E
     from tiltalloc.alloc import load_scenario
     from tiltalloc.alloc.simulator import warm_kernels
 
     # a kernel that does not compile fails the tests that use it, each saying why
-    with contextlib.suppress(Exception):
+    with contextlib.suppress(Exception), E.Engine(E.PROCESSES, workers=1) as eng:
+        # the m x n allocation API's kernel (142 s of CPU cold, measured) in a process of
+        # its own beside the loops': else the first test of each worker to call it
+        # compiled it, both at once
+        side = [eng.submit(_warm_allocation_api)] if E.forks() else []
         warm_kernels([load_scenario(n) for n in WARM_SCENARIOS], closed_loop=True)
+        eng.gather(side)
+
+
+def _warm_allocation_api() -> None:
+    """Compile (or load) the kernel behind ``tiltalloc.allocate`` and ``allocate_many``."""
+    import numpy as np
+
+    import tiltalloc
+
+    B = np.array([[1.0, 0.5, 0.0, -0.5], [0.0, 1.0, 1.0, 0.2]])
+    tiltalloc.allocate(B, np.ones(2), -np.ones(4), np.ones(4))
 
 
 @pytest.hookimpl(optionalhook=True)
