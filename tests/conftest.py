@@ -88,22 +88,27 @@ def pytest_configure(config):
 
     # a kernel that does not compile fails the tests that use it, each saying why
     with contextlib.suppress(Exception), E.Engine(E.PROCESSES, workers=1) as eng:
-        # the m x n allocation API's kernel (142 s of CPU cold, measured) in a process of
-        # its own beside the loops': else the first test of each worker to call it
-        # compiled it, both at once
+        # the m x n allocation API's kernel (142 s of CPU cold, measured) and the 3-D
+        # realism run in a process of their own beside the loops': else the first test of
+        # each worker to call one compiled it, both at once
         side = [eng.submit(_warm_allocation_api)] if E.forks() else []
         warm_kernels([load_scenario(n) for n in WARM_SCENARIOS], closed_loop=True)
         eng.gather(side)
 
 
 def _warm_allocation_api() -> None:
-    """Compile (or load) the kernel behind ``tiltalloc.allocate`` and ``allocate_many``."""
+    """Compile (or load) the kernel behind ``tiltalloc.allocate`` and ``allocate_many``,
+    then the 3-D loop's realism run (a compiled copy of its own, which the loops' warm-up
+    does not reach: a run with every realism key off never calls it)."""
     import numpy as np
 
     import tiltalloc
+    from tiltalloc.alloc import load_scenario, simulate
 
     B = np.array([[1.0, 0.5, 0.0, -0.5], [0.0, 1.0, 1.0, 0.2]])
     tiltalloc.allocate(B, np.ones(2), -np.ones(4), np.ones(4))
+    sc = load_scenario("tiltrotor", ["motor.time_constant=0.02"])
+    simulate(sc, "pinv", duration=2.0 * float(sc.get("sim.dt")))
 
 
 @pytest.hookimpl(optionalhook=True)
