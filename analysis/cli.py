@@ -1,7 +1,9 @@
 """``tiltalloc analyze``: the linear, saturation and drift analyses of one scenario.
 
 Prints a readable summary and, with ``--json FILE``, writes everything as JSON with the keys
-``linear``, ``saturation`` and ``drift`` (the ``to_dict()`` of each result).
+``floquet``, ``linear``, ``saturation`` and ``drift`` (the ``to_dict()`` of each result); a
+3-D scenario gets the Floquet analysis alone (``floquet.period``, ``floquet.multipliers``,
+``floquet.margins``).
 """
 
 from __future__ import annotations
@@ -13,11 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from tiltalloc.alloc.errors import ConfigError, SimulationError
+from tiltalloc.alloc.errors import SimulationError
 from tiltalloc.alloc.io import check_output_path, json_safe, write_text
 from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
 
 from .drift import DriftAnalysis, drift_analysis
+from .floquet import floquet_analysis
+from .floquet_report import floquet_lines
 from .frames import is_relative_equilibrium
 from .linear import LinearAnalysis, check_gains, linear_analysis
 from .mismatch_drift import mismatch_drift, plant_mismatch
@@ -35,12 +39,10 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
     :class:`~tiltalloc.alloc.errors.SimulationError` under ``"drift"`` instead of a result.
     """
     sc = resolve_scenario(scenario, allocator)
-    if sc.loop.runner:  # the 3-D loop: its Floquet analysis is the analysis issue's part 1
-        raise ConfigError(f"analyze covers the planar loops (fl3, fl4, gait), not the "
-                          f"{sc.loop.name} loop of scenario {sc.name!r}; simulate and compare "
-                          "run it")
+    if sc.loop.runner:  # the 3-D loop: its Floquet analysis (the others are planar)
+        return {"floquet": floquet_analysis(sc, margins=True)}
     check_gains(sc)
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = {"floquet": floquet_analysis(sc, margins=True)}
     if is_relative_equilibrium(sc.reference):
         out["linear"] = linear_analysis(sc)
         out["saturation"] = saturation_analysis(sc, n_samples=n_samples, seed=seed)
@@ -89,6 +91,13 @@ def _g(x, fmt: str = ".4g") -> str:
 
 def format_summary(results: dict[str, Any]) -> str:
     """The human-readable summary ``tiltalloc analyze`` prints."""
+    fl = floquet_lines(results["floquet"]) if "floquet" in results else []
+    if "linear" not in results:  # the 3-D loop: the Floquet analysis alone
+        return "\n".join(fl[1:])
+    return "\n".join([_summary(results)] + fl)
+
+
+def _summary(results: dict[str, Any]) -> str:
     lin, sat, dr = results["linear"], results["saturation"], results["drift"]
     if isinstance(lin, NotApplicable):
         out = [f"{dr.scenario} + {dr.allocator} (loop {dr.loop}, reference "
@@ -320,7 +329,7 @@ def run_cli(args) -> int:
     results = analyze(sc)
     if not quiet:
         print(format_summary(results))
-    failed = isinstance(results["drift"], Exception)
+    failed = isinstance(results.get("drift"), Exception)
     if path:
         mm = results.pop("mismatch", None)
         doc = {"scenario": sc.name, "allocator": sc.allocator_name,

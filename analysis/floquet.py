@@ -45,21 +45,28 @@ __all__ = ["FloquetResult", "floquet_analysis", "propagate", "field_jacobian", "
 
 RTOL = 1e-11          # solve_ivp's relative tolerance on the orbit and its variations
 FD_REL = 1e-6         # central-difference step of the field's Jacobian, relative to |x_j|
+FD_REL4 = 1e-3        # the same for the fourth-order stencil
 NEUTRAL = 1e-6        # |mu| within this of 1: a neutral multiplier (pinv's null space)
 
 
-def field_jacobian(fun, t: float, x: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """``d fun(t, x) / dx`` by central differences, step ``FD_REL * max(scale_j, |x_j|)``."""
-    n = len(x)
-    J = np.empty((n, n))
-    for j in range(n):
-        h = FD_REL * max(scale[j], abs(x[j]))
-        xp = x.copy()
-        xm = x.copy()
-        xp[j] += h
-        xm[j] -= h
-        J[:, j] = (fun(t, xp) - fun(t, xm)) / (2.0 * h)
-    return J
+def field_jacobian(fun, t: float, x: np.ndarray, scale: np.ndarray, order: int = 2
+                   ) -> np.ndarray:
+    """``d fun(t, x) / dx`` by central differences, step ``rel * max(scale_j, |x_j|)``:
+    second order (``rel`` = FD_REL) or fourth order (``rel`` = FD_REL4, the five-point
+    stencil: rounding ~1e-13 instead of ~1e-10, which a defective triple multiplier
+    would turn into a 1e-4 instead of a 1e-3 spread, by the cube root)."""
+    cols = []
+    for j in range(len(x)):
+        h = (FD_REL if order == 2 else FD_REL4) * max(scale[j], abs(x[j]))
+        e = np.zeros(len(x))
+        e[j] = h
+        d1 = fun(t, x + e) - fun(t, x - e)
+        if order == 2:
+            cols.append(d1 / (2.0 * h))
+        else:
+            d2 = fun(t, x + 2.0 * e) - fun(t, x - 2.0 * e)
+            cols.append((8.0 * d1 - d2) / (12.0 * h))
+    return np.array(cols).T
 
 
 def propagate(system, x0: np.ndarray, t0: float, t1: float, *, frozen: bool = False,
@@ -86,7 +93,13 @@ def propagate(system, x0: np.ndarray, t0: float, t1: float, *, frozen: bool = Fa
     if not variational:
         return xT, None
     N = steps or getattr(system, "magnus_steps", MAGNUS_STEPS)
-    return xT, magnus(lambda t: field_jacobian(system.field, t, sol.sol(t), sc), t0, t1, N, n)
+    jac = getattr(system, "variational_jacobian", None)
+    if jac is None:
+        order = getattr(system, "fd_order", 2)
+        return xT, magnus(lambda t: field_jacobian(system.field, t, sol.sol(t), sc, order),
+                          t0, t1, N, n)
+    # the system's own chart (planar: the rotating frame), its transition matrix there
+    return xT, magnus(lambda t: jac(t, sol.sol(t)), t0, t1, N, n)
 
 
 MAGNUS_STEPS = 120
@@ -248,7 +261,8 @@ def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
     T = system.period
     n_tr = system.transient_periods()
     x, _ = propagate(system, system.start(), 0.0, n_tr * T, rtol=1e-9)
-    x = system.wrap(x)
+    x_run = system.wrap(x)
+    x = system.freeze_start(x_run)
     res = math.inf
     for _ in range(max_iter):
         xT, _ = propagate(system, x, 0.0, T, frozen=True)
@@ -257,7 +271,10 @@ def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
         x = system.wrap(system.retract(x, r))
         if res < tol:
             break
-    xT, M = propagate(system, x, 0.0, T, variational=True)
+    # linearised along the frozen orbit (on the circle: the family's point, where today's
+    # rotating-frame Jacobian is taken); the true loop's run from it gives the drift
+    _, M = propagate(system, x, 0.0, T, frozen=True, variational=True)
+    xT, _ = propagate(system, x, 0.0, T)
     mu, lab, coupling, Mt, Mc = _labelled(system, M, x)
     tr = [abs(z) for z, lb in zip(mu, lab, strict=True) if lb == "tracking"]
     if tr and max(tr) >= 1.0:
@@ -289,12 +306,19 @@ def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
     mu = mu[order]
     lab = [lab[i] for i in order]
     c0, c1 = system.null_coordinates(x), system.null_coordinates(system.fold(xT))
-    dc = c1 - c0
-    drifts = bool(np.any(np.abs(dc) > system.drift_tol))
+    # the drift of the run itself: one period of the true loop from where its transient
+    # ended (FL4's psi' is not frozen there: pinv keeps it, so psi drifts at that rate)
+    xr, _ = propagate(system, x_run, 0.0, T)
+    cr = system.null_coordinates(x_run)
+    dr = system.null_coordinates(system.fold(xr)) - cr
+    drifts = bool(np.any(np.abs(dr) > system.drift_tol))
     drift = {"names": system.null_names, "at_orbit_start": c0.tolist(),
-             "per_period": dc.tolist(), "units": system.null_units,
-             "threshold": np.broadcast_to(system.drift_tol, dc.shape).tolist(),
-             "how": "the true loop's change over one period from the orbit's start"}
+             "per_period": dr.tolist(), "per_period_from_orbit": (c1 - c0).tolist(),
+             "units": system.null_units,
+             "threshold": np.broadcast_to(system.drift_tol, dr.shape).tolist(),
+             "how": "the true loop's change over one period from where the run from the "
+                    "scenario's start ended its transient (per_period_from_orbit: from the "
+                    "orbit's start)"}
     notes = list(system.notes)
     if frozen:
         notes.append("the null-space coordinates are neutral or slow here: the orbit is the "
@@ -342,7 +366,9 @@ def floquet_analysis(scenario, allocator: str | None = None, *, margins: bool = 
     system = system_for(scenario, allocator)
     out = shoot(system)
     if margins:
-        from .floquet_margins import orbit_margins
-
+        try:
+            from .floquet_margins import orbit_margins
+        except ImportError:  # the margins module is optional (built after the orbit)
+            return out
         out.margins = orbit_margins(out)
     return out

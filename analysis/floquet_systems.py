@@ -81,7 +81,7 @@ class PlanarSystem(_Base):
     def __init__(self, sc: Scenario):
         from tiltalloc.alloc.simulator import ClosedLoop
 
-        from .frames import Family, from_world
+        from .frames import Family, from_world, rotating_field
         from .linear import check_gains
 
         self.notes = []
@@ -104,6 +104,7 @@ class PlanarSystem(_Base):
         self.cl = ClosedLoop(sc)
         self.fam = Family.of(sc)
         self._from_world = from_world
+        self._rot = rotating_field
         ref = sc.reference
         periods = [ref.period]
         if sc.get("disturbance.gust_amplitude") > 0:
@@ -150,11 +151,23 @@ class PlanarSystem(_Base):
     def start(self) -> np.ndarray:
         return np.asarray(self.sc.initial_state(), dtype=float).copy()
 
+    def freeze_start(self, x: np.ndarray) -> np.ndarray:
+        """The state with the null-space coordinates' rates set to zero (FL4: psi' = 0, the
+        tracking errors kept): frozen, psi must not move."""
+        if self.n_null < 2:
+            return x
+        from .frames import to_world
+
+        y = self._from_world(self.loop, self.fam, x, 0.0)
+        y[len(y) - self.n_null + 1:] = 0.0
+        return to_world(self.loop, self.fam, y, 0.0)
+
     def wrap(self, x: np.ndarray) -> np.ndarray:
         if self._ia is None or self.shift[self._ia] == 0.0:
             return x
         x = x.copy()
-        x[self._ia] -= math.floor(x[self._ia] / self.shift[self._ia]) * self.shift[self._ia]
+        a0 = self.fam.beta(0.0)[0] / (1.0 - self.fam.r)
+        x[self._ia] -= round((x[self._ia] - a0) / self.shift[self._ia]) * self.shift[self._ia]
         return x
 
     def fold(self, xT: np.ndarray) -> np.ndarray:
@@ -167,13 +180,32 @@ class PlanarSystem(_Base):
     def retract(self, x: np.ndarray, d: np.ndarray) -> np.ndarray:
         return x + d
 
+    def variational_jacobian(self, t: float, x: np.ndarray) -> np.ndarray:
+        """The true loop's Jacobian in the rotating-frame coordinates (today's linear
+        analysis's chart, :func:`~.frames.rotating_field`) at the orbit's point x(t).
+
+        Along a frozen orbit (not a trajectory of the true loop) the linearisation depends
+        on the chart by a term of the order of the drift; this chart is the one in which the
+        circle's orbits are relative equilibria, so there it is exactly today's Jacobian."""
+        y = self._from_world(self.loop, self.fam, x, t)
+        return field_jacobian(lambda tt, yy: self._rot(self.cl, self.fam, yy, tt), t, y,
+                              np.ones(len(y)), order=4)
+
     def to_tangent(self, M: np.ndarray, x0: np.ndarray) -> np.ndarray:
-        return M
+        """The monodromy in the loop's own state from the rotating-frame one (the frame at
+        t = T is the frame at t = 0: the period map conjugates by one chart)."""
+        C = self.chart(x0)
+        return np.linalg.solve(C, M @ C)
 
     def chart(self, x0: np.ndarray) -> np.ndarray:
         """d(rotating-frame errors, psi[, psi'])/dx at t = 0 (the tracking rows first)."""
-        return field_jacobian(lambda t, x: self._from_world(self.loop, self.fam, x, 0.0),
-                              0.0, x0, self.scale)
+        key = x0.tobytes()
+        if getattr(self, "_chart_key", None) != key:
+            self._chart = field_jacobian(
+                lambda t, x: self._from_world(self.loop, self.fam, x, 0.0), 0.0, x0,
+                self.scale)
+            self._chart_key = key
+        return self._chart
 
     def null_coordinates(self, x: np.ndarray) -> np.ndarray:
         y = self._from_world(self.loop, self.fam, x, 0.0)
@@ -255,6 +287,9 @@ class System3D(_Base):
 
     def fold(self, xT: np.ndarray) -> np.ndarray:
         return xT
+
+    def freeze_start(self, x: np.ndarray) -> np.ndarray:
+        return x
 
     def wrap(self, x: np.ndarray) -> np.ndarray:
         x = x.copy()
