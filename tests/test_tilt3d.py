@@ -319,11 +319,10 @@ def test_compare_runs_the_3d_loop_with_verdicts(run_cli):
                    for line in out.splitlines()), out
 
 
-def test_analyze_and_sweep_refuse_the_3d_loop_in_one_line(tmp_path, run_cli):
-    """The planar analyses and sweeps do not take the 3-D loop yet: exit 2 and one line
-    saying what does, not a traceback (issue 21)."""
-    rc, out, err = run_cli("analyze", "tiltrotor")
-    assert rc == 2 and "planar loops" in err and err.count("\n") == 1
+def test_sweep_refuses_the_3d_loop_in_one_line(tmp_path, run_cli):
+    """Sweeps do not take the 3-D loop yet: exit 2 and one line saying what does, not a
+    traceback (issue 21).  (analyze takes it since issue 23: its Floquet analysis,
+    tests/test_floquet.py.)"""
     spec = tmp_path / "s.toml"
     spec.write_text('scenario = "tiltrotor"\nallocators = ["pinv"]\n[grid]\n'
                     '"sim.duration" = [1.0]\n')

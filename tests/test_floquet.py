@@ -1,0 +1,258 @@
+"""Issue 23, part 1: the Floquet analysis of the closed loop on its periodic orbit.
+
+References are independent of the code under test: the rotating-frame Jacobian of today's
+linear analysis (a different chart and code path: ``analysis.linear``), the designed poles
+(roots of the gains' polynomial, numpy), finite differences of whole runs (scipy's
+``solve_ivp`` at tight tolerance), and the 3-D design's (s + 2)^3.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from tiltalloc.alloc.errors import ConfigError
+
+T = 2.0 * math.pi
+
+
+@pytest.fixture(scope="module")
+def fl3_pinv():
+    from tiltalloc.analysis.floquet import floquet_analysis
+
+    return floquet_analysis("fl3", "pinv")
+
+
+@pytest.fixture(scope="module")
+def gait():
+    from tiltalloc.analysis.floquet import floquet_analysis
+
+    return floquet_analysis("gait")
+
+
+def _today(name, allocator, delta):
+    from tiltalloc.analysis.linear import rotating_jacobian
+
+    A, _ = rotating_jacobian(name, allocator, delta=delta)
+    return np.linalg.eigvals(A)
+
+
+def _check_circle(res, lam, n_null):
+    """Simple (null-space) multipliers to 1e-6; each tracking cluster's geometric mean to
+    1e-6 (relative) and each tracking multiplier to 1e-3."""
+    lam = lam[np.argsort(lam.real)]
+    null_lam = lam[len(lam) - n_null:]
+    track_lam = lam[:len(lam) - n_null]
+    mu_null = np.sort(res.null.real)
+    if n_null:
+        assert np.allclose(mu_null, np.sort(np.exp(null_lam * T).real), rtol=0, atol=1e-6)
+    # on the circle every tracking pole p +- i Omega maps to exp(p T): one cluster per
+    # designed pole; here the designed pole is repeated, so one cluster
+    tr = res.tracking
+    gm = np.exp(np.mean(np.log(tr.astype(complex))))
+    assert abs(gm / np.exp(np.mean(track_lam) * T) - 1) < 1e-6
+    for z in tr:
+        assert np.min(np.abs(np.exp(track_lam * T) - z)) < 1e-3
+
+
+def test_fl3_pinv_reproduces_the_rotating_frame_eigenvalues(fl3_pinv):
+    res = fl3_pinv
+    assert res.frozen and res.labels.count("null space") == 1
+    psi = res.drift["at_orbit_start"][0]
+    _check_circle(res, _today("fl3", "pinv", psi), 1)
+    # the designed poles, an analytic reference: (s + 1)^3 on both axes -> exp(-T), six times
+    gm = np.exp(np.mean(np.log(res.tracking.astype(complex))))
+    assert abs(gm / math.exp(-T) - 1) < 1e-6
+
+
+def test_fl3_pinv_drifts_at_the_drift_analysis_rate(fl3_pinv):
+    """pinv's split drifts: the change over one period is the drift flow's (today's
+    rate from the family, frames.Family.flow) times the period, to first order."""
+    from tiltalloc.alloc.scenario import resolve_scenario
+    from tiltalloc.alloc.simulator import ClosedLoop
+    from tiltalloc.analysis.frames import Family
+
+    sc = resolve_scenario("fl3", "pinv")
+    psi = fl3_pinv.drift["at_orbit_start"][0]
+    rate = Family.of(sc).flow(ClosedLoop(sc), psi)[0]
+    assert fl3_pinv.drifts
+    assert abs(fl3_pinv.drift["per_period"][0] / (rate * T) - 1) < 0.05
+
+
+def test_gait_has_only_tracking_multipliers_at_the_designed_pole(gait):
+    assert gait.labels == ["tracking"] * 4 and not gait.frozen
+    poles = np.roots([1.0, 2.0, 1.0])  # (s + 1)^2, the gait's gains 2, 1
+    gm = np.exp(np.mean(np.log(gait.multipliers.astype(complex))))
+    assert abs(gm / np.exp(np.mean(poles.real) * T) - 1) < 1e-6
+
+
+def test_monodromy_against_finite_differences_of_whole_runs(gait):
+    """The variational monodromy against central differences of solve_ivp runs (DOP853,
+    rtol 1e-12) of the loop's own field from the orbit's start, one per state."""
+    sysm = gait.system
+    x0 = gait.orbit_start
+    n = len(x0)
+    M_fd = np.zeros((n, n))
+    for j in range(n):
+        h = 1e-4 * sysm.scale[j]
+        cols = []
+        for s in (1.0, -1.0):
+            x = x0.copy()
+            x[j] += s * h
+            sol = solve_ivp(sysm.field, (0.0, gait.period), x, method="DOP853", rtol=1e-12,
+                            atol=1e-12 * sysm.scale)
+            cols.append(sol.y[:, -1])
+        M_fd[:, j] = (cols[0] - cols[1]) / (2 * h)
+    err = np.max(np.abs(gait.monodromy - M_fd))
+    assert err < 1e-6 * max(1.0, np.max(np.abs(M_fd)))
+
+
+@pytest.mark.slow  # two whole Floquet analyses and a reference run per state (~1 min)
+def test_fl3_nullspace_isolated_orbit_monodromy_and_reproduction():
+    from tiltalloc.analysis.floquet import floquet_analysis
+
+    res = floquet_analysis("fl3", "nullspace")
+    assert not res.frozen and np.all(np.abs(res.multipliers) < 1)
+    psi = res.drift["at_orbit_start"][0]
+    _check_circle(res, _today("fl3", "nullspace", psi), 1)
+    sysm = res.system
+    x0 = res.orbit_start
+    n = len(x0)
+    M_fd = np.zeros((n, n))
+    for j in range(n):
+        h = 1e-5 * sysm.scale[j]
+        ends = []
+        for s in (1.0, -1.0):
+            x = x0.copy()
+            x[j] += s * h
+            sol = solve_ivp(sysm.field, (0.0, res.period), x, method="DOP853", rtol=1e-12,
+                            atol=1e-12 * sysm.scale)
+            ends.append(sol.y[:, -1])
+        M_fd[:, j] = (ends[0] - ends[1]) / (2 * h)
+    assert np.max(np.abs(res.monodromy - M_fd)) < 1e-5 * max(1.0, np.max(np.abs(M_fd)))
+
+
+@pytest.mark.slow  # FL4's orbit (~40 s)
+def test_fl4_pinv_reproduces_the_rotating_frame_eigenvalues():
+    from tiltalloc.analysis.floquet import floquet_analysis
+
+    res = floquet_analysis("fl4", "pinv")
+    assert res.labels.count("null space") == 2
+    psi = res.drift["at_orbit_start"][0]
+    lam = _today("fl4", "pinv", psi)
+    tr = res.tracking
+    track_lam = lam[np.argsort(lam.real)][:len(tr)]
+    gm = np.exp(np.mean(np.log(tr.astype(complex))))
+    assert abs(gm / np.exp(np.mean(track_lam) * T) - 1) < 1e-6
+    assert abs(gm / math.exp(-2.0 * T) - 1) < 1e-6   # (s + 2)^4
+
+
+def test_ellipse_gets_a_stability_answer():
+    from tiltalloc.analysis.floquet import floquet_analysis
+
+    res = floquet_analysis("ellipse")
+    assert res.labels.count("tracking") == 6
+    assert np.all(np.abs(res.tracking) < 1)
+    gm = np.exp(np.mean(np.log(res.tracking.astype(complex))))
+    # exact tracking: the designed (s + 1)^3 error dynamics, whatever the path
+    assert abs(gm / math.exp(-T) - 1) < 1e-6
+    assert "tracking stable" in res.verdict() or "asymptotically" in res.verdict()
+
+
+class _Linear:
+    """A periodic linear loop x' = (A + cos t E) x as a Floquet system (duck-typed), its
+    tracking error growing when A's trace is positive."""
+
+    name = scenario_name = loop_name = allocator_name = "linear"
+    period = T
+    n_null = 0
+    null_names: list = []
+    null_units: list = []
+    drift_tol = 1e-9
+    notes: list = []
+    decay = 1.0
+
+    def __init__(self, growth):
+        self.A = np.array([[growth, 1.0], [-1.0, growth]])
+        self.scale = self.tscale = np.ones(2)
+
+    def field(self, t, x):
+        return (self.A + math.cos(t) * np.diag([0.3, -0.3])) @ x
+
+    frozen_field = field
+
+    def start(self):
+        return np.array([1e-3, 0.0])
+
+    def transient_periods(self):
+        return 1
+
+    wrap = fold = freeze_start = staticmethod(lambda x: x)
+
+    def residual(self, xT, x0):
+        return xT - x0
+
+    def retract(self, x, d):
+        return x + d
+
+    def norm(self, r):
+        return float(np.max(np.abs(r)))
+
+    def to_tangent(self, M, x0):
+        return M
+
+    def chart(self, x0):
+        return np.eye(2)
+
+    def null_coordinates(self, x):
+        return np.zeros(0)
+
+
+def test_a_diverging_loop_is_a_one_line_config_error():
+    from tiltalloc.analysis.floquet import shoot
+
+    res = shoot(_Linear(-0.5))  # stable: the orbit is x = 0, multipliers exp(-0.5 T)
+    assert np.max(np.abs(res.orbit_start)) < 1e-9
+    assert np.allclose(np.prod(res.multipliers).real, math.exp(-1.0 * T), rtol=1e-6)
+    with pytest.raises(ConfigError, match="tracking error diverges") as exc:
+        shoot(_Linear(0.2))
+    assert "\n" not in str(exc.value)
+
+
+def test_a_reference_that_is_not_periodic_is_one_line_exit_2(run_cli):
+    rc, out, err = run_cli("analyze", "tiltrotor-wobble", "--set",
+                           f"attitude.period={T * math.sqrt(2)!r}")
+    assert rc == 2
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "periodic" in lines[0]
+
+
+def test_common_period():
+    from tiltalloc.analysis.floquet_systems import common_period
+
+    assert common_period([T, T / 3], "x") == pytest.approx(T)
+    assert common_period([2.0, 3.0], "x") == pytest.approx(6.0)
+    with pytest.raises(ConfigError, match="periodic"):
+        common_period([1.0, math.sqrt(2)], "x")
+
+
+@pytest.mark.slow  # the 3-D loop's compile (cold: minutes) and two analyses
+@pytest.mark.parametrize("allocator", ["pinv", "nullspace"])
+def test_tiltrotor_multipliers(allocator):
+    """(s + 2)^3 on 6 outputs: 18 tracking multipliers at exp(-2 T); pinv's two null-space
+    ones at 1, nullspace's inside the unit circle."""
+    from tiltalloc.analysis.floquet import floquet_analysis
+
+    res = floquet_analysis("tiltrotor", allocator)
+    assert len(res.multipliers) == 20  # the tangent space: 3 attitude numbers, not 4
+    assert res.labels.count("tracking") == 18 and res.labels.count("null space") == 2
+    gm = np.exp(np.mean(np.log(res.tracking.astype(complex))))
+    assert abs(gm / math.exp(-2.0 * T) - 1) < 1e-5
+    assert np.all(np.abs(res.tracking) < 1e-5)
+    if allocator == "pinv":
+        assert np.all(np.abs(res.null - 1) < 1e-4)
+    else:
+        assert np.all(np.abs(res.multipliers) < 1 - 1e-3)
