@@ -41,7 +41,7 @@ from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.io import json_safe
 
 __all__ = ["FloquetResult", "floquet_analysis", "propagate", "field_jacobian", "shoot",
-           "label_multipliers", "RTOL"]
+           "label_multipliers", "magnus", "expm_taylor", "RTOL"]
 
 RTOL = 1e-11          # solve_ivp's relative tolerance on the orbit and its variations
 FD_REL = 1e-6         # central-difference step of the field's Jacobian, relative to |x_j|
@@ -83,40 +83,74 @@ def propagate(system, x0: np.ndarray, t0: float, t1: float, *, frozen: bool = Fa
     the orbit's dense output): an adaptive integrator would chase the differencing's
     rounding in its error estimate and take thousands of steps.
     """
-    f = system.frozen_field if frozen else system.field
-    n = len(x0)
-    sc = system.scale
-    sol = solve_ivp(lambda t, x: f(t, x), (t0, t1), x0, method="DOP853", rtol=rtol,
-                    atol=rtol * sc, dense_output=variational)
-    _check(sol, system)
+    sol = _integrate(system, x0, t0, t1, frozen, rtol, variational)
     xT = sol.y[:, -1].copy()
     if not variational:
         return xT, None
+    return xT, monodromy_along(system, sol, t0, t1, steps)
+
+
+def _integrate(system, x0, t0, t1, frozen, rtol, dense):
+    f = system.frozen_field if frozen else system.field
+    sol = solve_ivp(lambda t, x: f(t, x), (t0, t1), x0, method="DOP853", rtol=rtol,
+                    atol=rtol * system.scale, dense_output=dense)
+    _check(sol, system)
+    return sol
+
+
+def monodromy_along(system, sol, t0: float, t1: float, steps: int | None = None
+                    ) -> np.ndarray:
+    """The true loop's transition matrix along the orbit ``sol`` (a dense solve_ivp
+    solution) from t0 to t1 (:func:`propagate`)."""
+    n = len(sol.y)
+    sc = system.scale
     N = steps or getattr(system, "magnus_steps", MAGNUS_STEPS)
     jac = getattr(system, "variational_jacobian", None)
     if jac is None:
         order = getattr(system, "fd_order", 2)
-        return xT, magnus(lambda t: field_jacobian(system.field, t, sol.sol(t), sc, order),
-                          t0, t1, N, n)
+        return magnus(lambda t: field_jacobian(system.field, t, sol.sol(t), sc, order),
+                      t0, t1, N, n, sc)
     # the system's own chart (planar: the rotating frame), its transition matrix there
-    return xT, magnus(lambda t: jac(t, sol.sol(t)), t0, t1, N, n)
+    return magnus(lambda t: jac(t, sol.sol(t)), t0, t1, N, n)
 
 
 MAGNUS_STEPS = 120
 _GAUSS = (0.5 - math.sqrt(15.0) / 10.0, 0.5, 0.5 + math.sqrt(15.0) / 10.0)
 
 
-def magnus(jac, t0: float, t1: float, steps: int, n: int) -> np.ndarray:
-    """The transition matrix of ``Phi' = jac(t) Phi`` from t0 to t1: sixth-order Magnus
-    (Blanes, Casas & Ros 2000; three Gauss-Legendre points per step)."""
-    from scipy.linalg import expm
+def expm_taylor(A: np.ndarray) -> np.ndarray:
+    """``exp(A)`` by scaling and squaring with an 18-term Taylor polynomial (Horner): for
+    the small exponents of a Magnus step it is exact to rounding, and here it is far
+    quicker than ``scipy.linalg.expm``, whose Pade set-up dominates at this size."""
+    nrm = float(np.max(np.sum(np.abs(A), axis=0))) if A.size else 0.0
+    if not math.isfinite(nrm):
+        return np.full_like(A, np.nan)
+    sq = max(0, math.ceil(math.log2(nrm / 0.25))) if nrm > 0.25 else 0
+    X = A / 2.0 ** sq
+    eye = np.eye(len(A))
+    E = eye + X / 18.0
+    for k in range(17, 0, -1):
+        E = eye + (X @ E) / k
+    for _ in range(sq):
+        E = E @ E
+    return E
 
+
+def magnus(jac, t0: float, t1: float, steps: int, n: int,
+           scale: np.ndarray | None = None) -> np.ndarray:
+    """The transition matrix of ``Phi' = jac(t) Phi`` from t0 to t1: sixth-order Magnus
+    (Blanes, Casas & Ros 2000; three Gauss-Legendre points per step).
+
+    ``scale`` (the state's units) balances each step's exponent as ``D^-1 Omega D`` before
+    ``expm``: with omega^2 in the 1e5 and tilts in the 1e-1 the raw norm would cost
+    ``expm`` a dozen extra squarings, and the result is the same matrix."""
     h = (t1 - t0) / steps
     Phi = np.eye(n)
     s15 = math.sqrt(15.0)
+    d = np.ones(n) if scale is None else np.asarray(scale, dtype=float)
     for k in range(steps):
         t = t0 + k * h
-        A1, A2, A3 = (jac(t + c * h) for c in _GAUSS)
+        A1, A2, A3 = ((jac(t + c * h) * d[None, :]) / d[:, None] for c in _GAUSS)
         a1 = h * A2
         a2 = (s15 * h / 3.0) * (A3 - A1)
         a3 = (10.0 * h / 3.0) * (A3 - 2.0 * A2 + A1)
@@ -126,8 +160,8 @@ def magnus(jac, t0: float, t1: float, steps: int, n: int) -> np.ndarray:
         Y = -20.0 * a1 - a3 + C1
         Z = a2 + C2
         Om = a1 + a3 / 12.0 + (Y @ Z - Z @ Y) / 240.0
-        Phi = expm(Om) @ Phi
-    return Phi
+        Phi = expm_taylor(Om) @ Phi
+    return (Phi * d[:, None]) / d[None, :]
 
 
 def _check(sol, system) -> None:
@@ -260,27 +294,28 @@ def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
     """
     T = system.period
     n_tr = system.transient_periods()
-    x, _ = propagate(system, system.start(), 0.0, n_tr * T, rtol=1e-9)
+    x, _ = propagate(system, system.start(), 0.0, n_tr * T, rtol=1e-8)
     x_run = system.wrap(x)
     x = system.freeze_start(x_run)
-    res = math.inf
+    res, rising = math.inf, 0
     for _ in range(max_iter):
-        xT, _ = propagate(system, x, 0.0, T, frozen=True)
+        sol = _integrate(system, x, 0.0, T, True, RTOL, True)
+        xT = sol.y[:, -1].copy()
         r = system.residual(xT, x)
-        res = system.norm(r)
-        x = system.wrap(system.retract(x, r))
-        if res < tol:
+        prev, res = res, system.norm(r)
+        if res < tol or rising >= 2:  # converged (x is on the orbit), or not contracting
             break
+        x = system.wrap(system.retract(x, r))
+        rising = rising + 1 if res > 0.5 * prev else 0
     # linearised along the frozen orbit (on the circle: the family's point, where today's
-    # rotating-frame Jacobian is taken); the true loop's run from it gives the drift
-    _, M = propagate(system, x, 0.0, T, frozen=True, variational=True)
-    xT, _ = propagate(system, x, 0.0, T)
+    # rotating-frame Jacobian is taken), the last period integrated
+    M = monodromy_along(system, sol, 0.0, T)
     mu, lab, coupling, Mt, Mc = _labelled(system, M, x)
     tr = [abs(z) for z, lb in zip(mu, lab, strict=True) if lb == "tracking"]
-    if tr and max(tr) >= 1.0:
+    if tr and max(tr) >= 1.0 - NEUTRAL:
         raise ConfigError(f"the Floquet analysis of {system.name}: the tracking error diverges "
-                          f"(largest tracking multiplier |mu| = {max(tr):.4g} >= 1 on the "
-                          "orbit); accepted: a loop that tracks its reference")
+                          f"(largest tracking multiplier |mu| = {max(tr):.4g} >= 1 along the "
+                          "loop's path); accepted: a loop that tracks its reference")
     if not res < 1e3 * tol:
         raise ConfigError(f"the Floquet analysis of {system.name}: shooting for the periodic "
                           f"orbit did not converge (residual {res:.3g} after {max_iter} "
@@ -288,16 +323,20 @@ def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
                           "orbit; accepted: a loop that tracks its periodic reference")
     nul = [abs(z) for z, lb in zip(mu, lab, strict=True) if lb == "null space"]
     frozen = bool(nul) and max(nul) >= 1.0 - 1e-3
-    if nul and not frozen:  # Newton on the true period map: the orbit is isolated
-        for _ in range(12):
+    if nul and not frozen:
+        # Newton on the true period map (the orbit is isolated), with the frozen orbit's
+        # monodromy as the Jacobian: close to the true one, so convergence is fast; the
+        # multipliers are then taken along the true orbit
+        A = Mt - np.eye(len(Mt))
+        for _ in range(20):
+            xT, _ = propagate(system, x, 0.0, T)
             r = system.residual(xT, x)
             res = system.norm(r)
             if res < tol:
                 break
-            x = system.wrap(system.retract(x, -np.linalg.lstsq(Mt - np.eye(len(r)), r,
-                                                                rcond=None)[0]))
-            xT, M = propagate(system, x, 0.0, T, variational=True)
-            mu, lab, coupling, Mt, Mc = _labelled(system, M, x)
+            x = system.wrap(system.retract(x, -np.linalg.lstsq(A, r, rcond=None)[0]))
+        xT, M = propagate(system, x, 0.0, T, variational=True)
+        mu, lab, coupling, Mt, Mc = _labelled(system, M, x)
         if not res < 1e3 * tol:
             raise ConfigError(f"the Floquet analysis of {system.name}: Newton on the period map "
                               f"did not converge (residual {res:.3g}); accepted: a loop that "
@@ -305,7 +344,7 @@ def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
     order = np.lexsort((np.round(mu.imag, 12), -np.abs(mu)))
     mu = mu[order]
     lab = [lab[i] for i in order]
-    c0, c1 = system.null_coordinates(x), system.null_coordinates(system.fold(xT))
+    c0 = system.null_coordinates(x)
     # the drift of the run itself: one period of the true loop from where its transient
     # ended (FL4's psi' is not frozen there: pinv keeps it, so psi drifts at that rate)
     xr, _ = propagate(system, x_run, 0.0, T)
@@ -313,12 +352,10 @@ def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
     dr = system.null_coordinates(system.fold(xr)) - cr
     drifts = bool(np.any(np.abs(dr) > system.drift_tol))
     drift = {"names": system.null_names, "at_orbit_start": c0.tolist(),
-             "per_period": dr.tolist(), "per_period_from_orbit": (c1 - c0).tolist(),
-             "units": system.null_units,
+             "per_period": dr.tolist(), "units": system.null_units,
              "threshold": np.broadcast_to(system.drift_tol, dr.shape).tolist(),
              "how": "the true loop's change over one period from where the run from the "
-                    "scenario's start ended its transient (per_period_from_orbit: from the "
-                    "orbit's start)"}
+                    "scenario's start ended its transient"}
     notes = list(system.notes)
     if frozen:
         notes.append("the null-space coordinates are neutral or slow here: the orbit is the "

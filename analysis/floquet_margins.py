@@ -33,10 +33,9 @@ from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.linalg import expm
 from scipy.optimize import linear_sum_assignment
 
-from .floquet import _GAUSS, field_jacobian
+from .floquet import _GAUSS, expm_taylor, field_jacobian
 
 __all__ = ["OrbitLinearisation", "orbit_margins", "largest_stable_delay", "lowest_stable_rate",
            "motor_lag_boundary", "gain_interval", "MARGINAL"]
@@ -99,7 +98,7 @@ class OrbitLinearisation:
             C2 = -(a1 @ X - X @ a1) / 60.0
             Y = -20.0 * a1 - a3 + C1
             Z = a2 + C2
-            Phi = expm(a1 + a3 / 12.0 + (Y @ Z - Z @ Y) / 240.0) @ Phi
+            Phi = expm_taylor(a1 + a3 / 12.0 + (Y @ Z - Z @ Y) / 240.0) @ Phi
         return Phi
 
     def radius(self, M: np.ndarray, per: float) -> float:
@@ -166,7 +165,7 @@ class OrbitLinearisation:
                 E = np.zeros((n + m, n + m))
                 E[:n, :n] = Ap[j] * h
                 E[:n, n:] = Bp[j] * h
-                Z = expm(E)
+                Z = expm_taylor(E)
                 Phi, Gam = Z[:n, :n], Z[:n, n:]
                 S = np.zeros((N, N))
                 if delay == 0:
@@ -266,7 +265,7 @@ def _simulate_from_start(sc, sets: dict[str, Any], duration: float) -> dict[str,
 
     try:
         r = simulate(sc.with_overrides({**sets, "sim.duration": duration}))
-        s = r.summary
+        s = r.summary()
         return {"set": sets, "status": str(s.get("status")),
                 "final_error": s.get("final_error")}
     except Exception as exc:  # noqa: BLE001 - a failed check is reported, not fatal
@@ -334,6 +333,6 @@ def orbit_margins(res, simulate_checks: bool = True) -> dict[str, Any]:
     for kind, runs in sim.items():
         txt = "; ".join(f"{', '.join(f'{a}={b:g}' for a, b in r['set'].items() if a != 'sim.dt')}"
                         f": {r.get('status', r.get('error'))}" for r in runs)
-        lines.append(f"  simulated from the start  {kind}: {txt}")
+        lines.append(f"simulated from the start   {kind}: {txt}")
     out["lines"] = lines
     return out

@@ -267,17 +267,43 @@ class System3D(_Base):
             self.null_units = ["scaled"] * self.n_null
             self.drift_tol = np.full(self.n_null, 1e-9)
         self.N = N
+        from scipy.linalg import qr
+
+        piv = qr(J * self.D, pivoting=True)[2]
+        self._piv = (np.sort(piv[:rank]), np.sort(piv[rank:]))
+        from tiltalloc.alloc.simulator import integrator as I
+        from tiltalloc.alloc.tilt3d import integrate as IN
+
+        self._IN = IN
+        self._AW = self.run.AW.copy()
+        self._AW[IN.AW_WARM] = 0.0  # as Run3D.field: no warm start between calls
+        self._info = I.new_info()
+        self._iw = np.zeros(self.run.n, dtype=np.int64)
+        self.magnus_steps = 60
 
     def field(self, t: float, x: np.ndarray) -> np.ndarray:
-        return self.run.field(t, x)[0]
+        """:meth:`Run3D.field` without its per-call allocations (the Jacobians call it
+        tens of thousands of times)."""
+        run, w, IN = self.run, self.run.work, self._IN
+        ds = np.zeros(self.n)
+        IN._stage(run.method, run.need_pref, float(t), np.ascontiguousarray(x, float), run.P,
+                  run.RP, run.AT, self._AW, run.wu, run.wv, self._info, False, *w[:5],
+                  *w[5:12], self._iw, *w[13:18], ds)
+        return ds
 
     def frozen_field(self, t: float, x: np.ndarray) -> np.ndarray:
-        ds = self.run.field(t, x)[0]
+        ds = self.field(t, x)
         if not self.n_null:
             return ds
         M = self.M
         J = M.affine_terms(self.run.P, x)[1] * self.D
-        Z = np.linalg.svd(J)[2][self.na - self.n_null:].T * self.D[:, None]
+        # a basis of null(J) from the pivot columns picked at hover (any basis serves:
+        # Z (N^T Z)^-1 N^T does not depend on it), cheaper than an SVD per call
+        p, q = self._piv
+        Zs = np.zeros((self.na, self.n_null))
+        Zs[p] = -np.linalg.solve(J[:, p], J[:, q])
+        Zs[q] = np.eye(self.n_null)
+        Z = Zs * self.D[:, None]
         u = ds[M.S_W:]
         ds[M.S_W:] = u - Z @ np.linalg.solve(self.N.T @ Z, self.N.T @ u)
         return ds
@@ -350,7 +376,7 @@ class System3D(_Base):
 
         def acc(t, xi):
             x = self.retract(x0, xi)
-            ds = self.run.field(0.0, x)[0]
+            ds = self.field(0.0, x)
             return np.concatenate([ds[iv:iv + 3], ds[iw:iw + 3]])
 
         C = np.zeros((nt, nt))

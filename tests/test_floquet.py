@@ -15,6 +15,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from tiltalloc.alloc.errors import ConfigError
+from tiltalloc.alloc.scenario import load_scenario
 
 T = 2.0 * math.pi
 
@@ -110,11 +111,65 @@ def test_monodromy_against_finite_differences_of_whole_runs(gait):
     assert err < 1e-6 * max(1.0, np.max(np.abs(M_fd)))
 
 
-@pytest.mark.slow  # two whole Floquet analyses and a reference run per state (~1 min)
-def test_fl3_nullspace_isolated_orbit_monodromy_and_reproduction():
+@pytest.fixture(scope="module")
+def fl3_ns():
     from tiltalloc.analysis.floquet import floquet_analysis
+    from tiltalloc.analysis.floquet_margins import OrbitLinearisation
 
     res = floquet_analysis("fl3", "nullspace")
+    return res, OrbitLinearisation(res)
+
+
+@pytest.mark.slow  # the orbit, its linearisation and tight bisections (~40 s)
+def test_fl3_nullspace_margins_reproduce_todays_boundaries(fl3_ns):
+    """Today's delay, rate and motor-lag boundaries (analysis.sampled on the rotating-frame
+    RealLoop at the same split) from the multipliers of the periodic loop."""
+    from tiltalloc.analysis import floquet_margins as FM
+    from tiltalloc.analysis import sampled as S
+    from tiltalloc.analysis.realloop import real_loop
+
+    res, lin = fl3_ns
+    rl = real_loop("fl3", "nullspace", delta=res.drift["at_orbit_start"][0])
+    lagged = [0, 1]  # the propellers' rates; the tilt rate is not lagged
+    assert FM.largest_stable_delay(lin, 100.0) == S.largest_stable_delay(rl, 100.0)
+    tau, tau0 = FM.motor_lag_boundary(lin, rel=1e-10), S.motor_lag_boundary(rl, lagged,
+                                                                            rel=1e-10)
+    assert abs(tau / tau0 - 1) < 1e-6
+    f, f0 = FM.lowest_stable_rate(lin, rel=1e-10), S.lowest_stable_rate(rl, rel=1e-10)
+    assert abs(f / f0 - 1) < 1e-6
+
+
+@pytest.mark.slow  # the orbit and four compiled runs at 1 ms steps (~30 s)
+def test_the_delay_boundary_holds_in_simulation_from_near_the_orbit(fl3_ns):
+    """Predicted on the orbit: stable with k samples of delay at 100 Hz, unstable with k + 1.
+    From the orbit's start, 1 cm off, the compiled simulator's error shrinks at k and grows
+    at k + 1."""
+    from tiltalloc.alloc.simulator import simulate
+    from tiltalloc.analysis import floquet_margins as FM
+
+    res, lin = fl3_ns
+    k = FM.largest_stable_delay(lin, 100.0)
+    assert k is not None and k > 0
+    x = [float(v) for v in res.orbit_start]
+    sets = ["allocator.name=nullspace", "controller.rate=100", "sim.dt=0.001",
+            "sim.duration=100", f"initial.position={x[0] + 0.01!r},{x[1]!r}",
+            f"initial.velocity={x[2]!r},{x[3]!r}", f"initial.omega={x[4]!r},{x[5]!r}",
+            f"initial.alpha={x[6]!r}"]
+
+    def envelope(delay):
+        r = simulate(load_scenario("fl3", sets + [f"controller.delay={delay}"]))
+        e, t = r["err"], r.t
+        return [float(np.max(e[(t >= a) & (t < a + 10)])) for a in (20.0, 89.0)]
+
+    early, late = envelope(k)
+    assert late < early
+    early, late = envelope(k + 1)
+    assert late > early
+
+
+@pytest.mark.slow  # two whole Floquet analyses and a reference run per state (~1 min)
+def test_fl3_nullspace_isolated_orbit_monodromy_and_reproduction(fl3_ns):
+    res, _ = fl3_ns
     assert not res.frozen and np.all(np.abs(res.multipliers) < 1)
     psi = res.drift["at_orbit_start"][0]
     _check_circle(res, _today("fl3", "nullspace", psi), 1)
