@@ -1,0 +1,81 @@
+"""The Floquet analysis of the tilt-rotor orbit, warm, side by side with its own pieces.
+
+    python benchmarks/bench_floquet.py [--runs N] [--allocator NAME]
+
+Run by hand, not by CI.  After one untimed call (numba's cache loaded, the kernels
+dispatched), each run times, interleaved on this shared machine:
+
+- ``floquet_analysis("tiltrotor")``: transient, shooting, monodromy, labelled multipliers
+  (issue 23, item 7: under 2 s warm);
+- the compiled simulator's run of the same scenario over one period (``sim.duration`` =
+  2 pi s), as the unit the analysis is measured in;
+- one period of the monodromy by the adaptive route it replaced (``solve_ivp`` on the 20 +
+  400 variational equations, DOP853 at rtol 1e-11) -- with ``--adaptive`` only: it takes
+  a minute or more.
+
+Printed: the median wall time over ``N`` runs (min-max), and the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+
+def _time(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--allocator", default="pinv")
+    ap.add_argument("--adaptive", action="store_true")
+    args = ap.parse_args()
+
+    import numpy as np
+    from scipy.integrate import solve_ivp
+
+    from tiltalloc.alloc.scenario import load_scenario
+    from tiltalloc.alloc.simulator import simulate
+    from tiltalloc.analysis.floquet import field_jacobian, floquet_analysis
+
+    one_period = load_scenario("tiltrotor", [f"allocator.name={args.allocator}",
+                                             f"sim.duration={2 * math.pi!r}"])
+    res = floquet_analysis("tiltrotor", args.allocator)  # warm-up, untimed
+    simulate(one_period)
+    fl, sim = [], []
+    for _ in range(args.runs):
+        fl.append(_time(lambda: floquet_analysis("tiltrotor", args.allocator)))
+        sim.append(_time(lambda: simulate(one_period)))
+    f_med, s_med = statistics.median(fl), statistics.median(sim)
+    print(f"tiltrotor + {args.allocator}, {args.runs} runs, median (min-max):")
+    print(f"  floquet_analysis        {f_med:7.3f} s ({min(fl):.3f}-{max(fl):.3f})   "
+          f"target < 2 s: {'met' if f_med < 2.0 else 'NOT met'}")
+    print(f"  simulate, one period    {s_med:7.3f} s ({min(sim):.3f}-{max(sim):.3f})   "
+          f"analysis / run = {f_med / s_med:.1f}")
+    if args.adaptive:
+        sysm = res.system
+        n = sysm.n
+        x0 = res.orbit_start
+
+        def rhs(t, z):
+            J = field_jacobian(sysm.field, t, z[:n], sysm.scale)
+            return np.concatenate([sysm.frozen_field(t, z[:n]),
+                                   (J @ z[n:].reshape(n, n)).ravel()])
+
+        sc = sysm.scale
+        atol = np.concatenate([1e-11 * sc, (1e-11 * sc[:, None] / sc[None, :]).ravel()])
+        ad = _time(lambda: solve_ivp(rhs, (0.0, res.period),
+                                     np.concatenate([x0, np.eye(n).ravel()]),
+                                     method="DOP853", rtol=1e-11, atol=atol))
+        print(f"  adaptive variational    {ad:7.3f} s (one run)   "
+              f"adaptive / floquet_analysis = {ad / f_med:.1f}")
+
+
+if __name__ == "__main__":
+    main()
