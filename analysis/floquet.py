@@ -347,15 +347,18 @@ def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
     c0 = system.null_coordinates(x)
     # the drift of the run itself: one period of the true loop from where its transient
     # ended (FL4's psi' is not frozen there: pinv keeps it, so psi drifts at that rate)
-    xr, _ = propagate(system, x_run, 0.0, T)
-    cr = system.null_coordinates(x_run)
+    # (an isolated orbit: from the orbit itself, where the run is headed)
+    start = x_run if frozen else x
+    xr, _ = propagate(system, start, 0.0, T)
+    cr = system.null_coordinates(start)
     dr = system.null_coordinates(system.fold(xr)) - cr
     drifts = bool(np.any(np.abs(dr) > system.drift_tol))
     drift = {"names": system.null_names, "at_orbit_start": c0.tolist(),
              "per_period": dr.tolist(), "units": system.null_units,
              "threshold": np.broadcast_to(system.drift_tol, dr.shape).tolist(),
              "how": "the true loop's change over one period from where the run from the "
-                    "scenario's start ended its transient"}
+                    "scenario's start ended its transient (frozen orbits) or from the "
+                    "isolated orbit"}
     notes = list(system.notes)
     if frozen:
         notes.append("the null-space coordinates are neutral or slow here: the orbit is the "

@@ -125,7 +125,7 @@ class PlanarSystem(_Base):
         self.tscale = self.scale
         self.null_names = ["psi", "dpsi"][:self.n_null]
         self.null_units = ["rad", "rad/s"][:self.n_null]
-        self.drift_tol = 1e-9
+        self.drift_tol = 1e-8  # rad (rad/s) per period: the orbit's integration is at 1e-11
         if self.n_null:
             self._ti = loop.tilt_input
 

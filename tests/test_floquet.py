@@ -41,29 +41,37 @@ def _today(name, allocator, delta):
     return np.linalg.eigvals(A)
 
 
-def _check_circle(res, lam, n_null):
-    """Simple (null-space) multipliers to 1e-6; each tracking cluster's geometric mean to
-    1e-6 (relative) and each tracking multiplier to 1e-3."""
-    lam = lam[np.argsort(lam.real)]
-    null_lam = lam[len(lam) - n_null:]
-    track_lam = lam[:len(lam) - n_null]
-    mu_null = np.sort(res.null.real)
-    if n_null:
-        assert np.allclose(mu_null, np.sort(np.exp(null_lam * T).real), rtol=0, atol=1e-6)
-    # on the circle every tracking pole p +- i Omega maps to exp(p T): one cluster per
-    # designed pole; here the designed pole is repeated, so one cluster
-    tr = res.tracking
-    gm = np.exp(np.mean(np.log(tr.astype(complex))))
-    assert abs(gm / np.exp(np.mean(track_lam) * T) - 1) < 1e-6
-    for z in tr:
-        assert np.min(np.abs(np.exp(track_lam * T) - z)) < 1e-3
+def _check_circle(res, lam, gains):
+    """Today's eigenvalues lam (rotating frame): the designed poles +- i Omega, matched as
+    analysis.linear matches them, and the extra (split) mode(s).  A simple extra mode
+    gives its multiplier to 1e-6; each cluster of tracking poles its geometric mean to 1e-6
+    (relative), and each tracking multiplier is within 1e-3 of one exp(lambda T)."""
+    from scipy.optimize import linear_sum_assignment
+
+    p = np.roots(np.concatenate([[1.0], gains]))
+    expected = np.concatenate([p + 1j, p - 1j])   # Omega = 1 rad/s on the paper's circle
+    r, c = linear_sum_assignment(np.abs(expected[:, None] - lam[None, :]))
+    track_lam = lam[c]
+    extra = np.delete(lam, c)
+    isolated = all(np.min(np.abs(expected - z)) > 0.05 for z in extra)
+    if isolated:
+        assert np.allclose(np.sort(res.null.real), np.sort(np.exp(extra * T).real), rtol=0,
+                           atol=1e-6)
+        tr = res.tracking
+        gm = np.exp(np.mean(np.log(tr.astype(complex))))
+        assert abs(gm / np.exp(np.mean(track_lam) * T) - 1) < 1e-6
+    else:  # the extra mode sits in the tracking cluster (nullspace's hold gain 1): together
+        gm = np.exp(np.mean(np.log(res.multipliers.astype(complex))))
+        assert abs(gm / np.exp(np.mean(lam) * T) - 1) < 1e-6
+    for z in res.tracking:
+        assert np.min(np.abs(np.exp(lam * T) - z)) < 1e-3
 
 
 def test_fl3_pinv_reproduces_the_rotating_frame_eigenvalues(fl3_pinv):
     res = fl3_pinv
     assert res.frozen and res.labels.count("null space") == 1
     psi = res.drift["at_orbit_start"][0]
-    _check_circle(res, _today("fl3", "pinv", psi), 1)
+    _check_circle(res, _today("fl3", "pinv", psi), [3.0, 3.0, 1.0])
     # the designed poles, an analytic reference: (s + 1)^3 on both axes -> exp(-T), six times
     gm = np.exp(np.mean(np.log(res.tracking.astype(complex))))
     assert abs(gm / math.exp(-T) - 1) < 1e-6
@@ -172,7 +180,7 @@ def test_fl3_nullspace_isolated_orbit_monodromy_and_reproduction(fl3_ns):
     res, _ = fl3_ns
     assert not res.frozen and np.all(np.abs(res.multipliers) < 1)
     psi = res.drift["at_orbit_start"][0]
-    _check_circle(res, _today("fl3", "nullspace", psi), 1)
+    _check_circle(res, _today("fl3", "nullspace", psi), [3.0, 3.0, 1.0])
     sysm = res.system
     x0 = res.orbit_start
     n = len(x0)
