@@ -91,6 +91,11 @@ class OrbitLinearisation:
         for k in range(self.steps):
             A1, A2, A3 = mats[3 * k], mats[3 * k + 1], mats[3 * k + 2]
             a1 = h * A2
+            if np.max(np.abs(a1)) > 1.0:
+                # stiff (a short motor lag): Magnus's series diverges there; the exponential
+                # midpoint rule (second order) stays exact for the constant stiff part
+                Phi = expm_taylor(a1) @ Phi
+                continue
             a2 = (s15 * h / 3.0) * (A3 - A1)
             a3 = (10.0 * h / 3.0) * (A3 - 2.0 * A2 + A1)
             C1 = a1 @ a2 - a2 @ a1
@@ -104,6 +109,8 @@ class OrbitLinearisation:
     def radius(self, M: np.ndarray, per: float) -> float:
         """Largest |mu| of M leaving out the multipliers matched to the orbit's null-space
         ones; ``per`` the time M spans (for the marginal tolerance)."""
+        if not np.all(np.isfinite(M)):
+            return math.inf
         mu = np.linalg.eigvals(M)
         if self.n_null and np.min(np.abs(self.base_null)) > 1.0 - 1e-3:
             ref = self.base_null ** (per / self.T)
