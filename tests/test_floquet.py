@@ -67,6 +67,7 @@ def _check_circle(res, lam, gains):
         assert np.min(np.abs(np.exp(lam * T) - z)) < 1e-3
 
 
+@pytest.mark.slow  # the orbit of FL3 + pinv (12-40 s on a shared machine)
 def test_fl3_pinv_reproduces_the_rotating_frame_eigenvalues(fl3_pinv):
     res = fl3_pinv
     assert res.frozen and res.labels.count("null space") == 1
@@ -77,6 +78,7 @@ def test_fl3_pinv_reproduces_the_rotating_frame_eigenvalues(fl3_pinv):
     assert abs(gm / math.exp(-T) - 1) < 1e-6
 
 
+@pytest.mark.slow  # shares the orbit above
 def test_fl3_pinv_drifts_at_the_drift_analysis_rate(fl3_pinv):
     """pinv's split drifts: the change over one period is the drift flow's (today's
     rate from the family, frames.Family.flow) times the period, to first order."""
