@@ -234,7 +234,9 @@ class FloquetResult:
         if len(nl) == 0:
             return "asymptotically stable (no null space)"
         if np.all(nl < 1.0 - NEUTRAL):
-            return "asymptotically stable: the null space contracts too"
+            return ("asymptotically stable: the null space contracts too"
+                    + (", slowly, while its coordinates drift on the frozen orbit"
+                       if self.drifts else ""))
         if np.any(nl > 1.0 + NEUTRAL):
             return (f"tracking stable; the null space is unstable (|mu| = {np.max(nl):.7g}: "
                     "its coordinates grow)")
@@ -309,7 +311,14 @@ def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
         rising = rising + 1 if res > 0.5 * prev else 0
     # linearised along the frozen orbit (on the circle: the family's point, where today's
     # rotating-frame Jacobian is taken), the last period integrated
-    M = monodromy_along(system, sol, 0.0, T)
+    if getattr(system, "linearise_on_true_run", False):
+        # linearised along the true loop's run from the frozen orbit's start: a trajectory,
+        # so the tracking block is exactly the designed dynamics (along the frozen orbit a
+        # drift as fast as the 3-D wobble's would leak into it); the run's drift over the
+        # period is tiny beside the state (3-D: alternating thrust 1e-4 of hover)
+        _, M = propagate(system, x, 0.0, T, variational=True)
+    else:
+        M = monodromy_along(system, sol, 0.0, T)
     mu, lab, coupling, Mt, Mc = _labelled(system, M, x)
     tr = [abs(z) for z, lb in zip(mu, lab, strict=True) if lb == "tracking"]
     if tr and max(tr) >= 1.0 - NEUTRAL:

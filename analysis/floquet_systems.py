@@ -280,6 +280,7 @@ class System3D(_Base):
         self._info = I.new_info()
         self._iw = np.zeros(self.run.n, dtype=np.int64)
         self.magnus_steps = 60
+        self.linearise_on_true_run = True
 
     def field(self, t: float, x: np.ndarray) -> np.ndarray:
         """:meth:`Run3D.field` without its per-call allocations (the Jacobians call it
