@@ -24,7 +24,11 @@ or broken analysis does not take the others down):
 - :mod:`tiltalloc.analysis.drift` -- state-drift theory on any periodic path
   (``tiltalloc analyze``); :mod:`tiltalloc.analysis.mismatch_drift` -- the drift when the
   plant is not the controller's model.  The theory is in ``docs/theory/``;
-- :mod:`tiltalloc.analysis.speed` -- the allocators' speed in the compiled loop, side by side.
+- :mod:`tiltalloc.analysis.speed` -- the allocators' speed in the compiled loop, side by side;
+- :mod:`tiltalloc.analysis.floquet` -- Floquet stability on any periodic path, planar and 3-D
+  (the systems in :mod:`tiltalloc.analysis.floquet_systems`, the margins on the orbit in
+  :mod:`tiltalloc.analysis.floquet_margins`, the summary lines in
+  :mod:`tiltalloc.analysis.floquet_report`).
 
 This package may import :mod:`tiltalloc.alloc`, never :mod:`tiltalloc.reports`.
 """
@@ -36,7 +40,8 @@ from typing import Any
 
 __all__ = ["metrics", "compare", "sweep", "studies", "frames", "linear", "realloop", "sampled",
            "saturation", "satmodel", "circle", "describing", "roa", "verify", "drift",
-           "mismatch_drift", "speed"]
+           "mismatch_drift", "speed", "floquet", "floquet_systems", "floquet_margins",
+           "floquet_report"]
 
 
 def __getattr__(name: str) -> Any:
