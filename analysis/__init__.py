@@ -41,7 +41,7 @@ from typing import Any
 __all__ = ["metrics", "compare", "sweep", "studies", "frames", "linear", "realloop", "sampled",
            "saturation", "satmodel", "circle", "describing", "roa", "verify", "drift",
            "mismatch_drift", "speed", "floquet", "floquet_systems", "floquet_margins",
-           "floquet_report"]
+           "floquet_report", "floquet_numerics"]
 
 
 def __getattr__(name: str) -> Any:

@@ -35,7 +35,10 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import linear_sum_assignment
 
-from .floquet import _GAUSS, expm_taylor, field_jacobian
+from tiltalloc.alloc.simulator import simulate
+
+from .floquet_numerics import GAUSS, expm_taylor, field_jacobian
+from .frames import from_world, is_relative_equilibrium, rotating_field, to_world
 
 __all__ = ["OrbitLinearisation", "orbit_margins", "largest_stable_delay", "lowest_stable_rate",
            "motor_lag_boundary", "gain_interval", "MARGINAL"]
@@ -48,8 +51,6 @@ class OrbitLinearisation:
     """The loop along its orbit split at the actuators: ``A_p, B_p, K`` at the nodes."""
 
     def __init__(self, res, steps: int = MARGIN_STEPS):
-        from .frames import from_world, is_relative_equilibrium, rotating_field, to_world
-
         sysm = res.system
         self.res = res
         cl, fam, loop = sysm.cl, sysm.fam, sysm.loop
@@ -60,7 +61,7 @@ class OrbitLinearisation:
         sol = solve_ivp(f, (0.0, T), res.orbit_start, method="DOP853", rtol=1e-11,
                         atol=1e-11 * sysm.scale, dense_output=True)
         h = T / steps
-        self.times = np.array([(k + c) * h for k in range(steps) for c in _GAUSS])
+        self.times = np.array([(k + c) * h for k in range(steps) for c in GAUSS])
         m = loop.n_input
         Ap, Bp, K = [], [], []
         for t in self.times:
@@ -268,8 +269,6 @@ def gain_interval(lin: OrbitLinearisation, i: int, rel: float = 1e-4) -> tuple[f
 
 
 def _simulate_from_start(sc, sets: dict[str, Any], duration: float) -> dict[str, Any]:
-    from tiltalloc.alloc.simulator import simulate
-
     try:
         r = simulate(sc.with_overrides({**sets, "sim.duration": duration}))
         s = r.summary()

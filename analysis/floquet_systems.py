@@ -27,11 +27,19 @@ import math
 from fractions import Fraction
 
 import numpy as np
+from scipy.linalg import qr
 
+from tiltalloc.alloc.allocators.base import make_allocator
 from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
+from tiltalloc.alloc.simulator import ClosedLoop
+from tiltalloc.alloc.simulator import integrator as I
+from tiltalloc.alloc.tilt3d import integrate as IN
+from tiltalloc.alloc.tilt3d import model as M
+from tiltalloc.alloc.tilt3d.simulate import Run3D
 
-from .floquet import field_jacobian
+from .floquet_numerics import field_jacobian
+from .frames import Family, from_world, rotating_field, to_world
 
 __all__ = ["PlanarSystem", "System3D", "system_for", "common_period", "CONTINUOUS"]
 
@@ -79,10 +87,7 @@ class PlanarSystem(_Base):
     """A planar loop (fl3, fl4, gait) as a Floquet system (module docstring)."""
 
     def __init__(self, sc: Scenario):
-        from tiltalloc.alloc.simulator import ClosedLoop
-
-        from .frames import Family, from_world, rotating_field
-        from .linear import check_gains
+        from .linear import check_gains  # deferred: control (python-control)
 
         self.notes = []
         over = {k: v for k, v in CONTINUOUS.items()}
@@ -156,8 +161,6 @@ class PlanarSystem(_Base):
         tracking errors kept): frozen, psi must not move."""
         if self.n_null < 2:
             return x
-        from .frames import to_world
-
         y = self._from_world(self.loop, self.fam, x, 0.0)
         y[len(y) - self.n_null + 1:] = 0.0
         return to_world(self.loop, self.fam, y, 0.0)
@@ -222,10 +225,6 @@ class System3D(_Base):
     """The 3-D loop (fl3d) as a Floquet system (module docstring)."""
 
     def __init__(self, sc: Scenario):
-        from tiltalloc.alloc.allocators.base import make_allocator
-        from tiltalloc.alloc.tilt3d import model as M
-        from tiltalloc.alloc.tilt3d.simulate import Run3D
-
         self.notes = []
         self.M = M
         self.sc = sc
@@ -267,13 +266,8 @@ class System3D(_Base):
             self.null_units = ["scaled"] * self.n_null
             self.drift_tol = np.full(self.n_null, 1e-9)
         self.N = N
-        from scipy.linalg import qr
-
         piv = qr(J * self.D, pivoting=True)[2]
         self._piv = (np.sort(piv[:rank]), np.sort(piv[rank:]))
-        from tiltalloc.alloc.simulator import integrator as I
-        from tiltalloc.alloc.tilt3d import integrate as IN
-
         self._IN = IN
         self._AW = self.run.AW.copy()
         self._AW[IN.AW_WARM] = 0.0  # as Run3D.field: no warm start between calls

@@ -1,0 +1,89 @@
+"""The Floquet analysis's numerics: the field's Jacobian and the Magnus integrator.
+
+Shared by :mod:`.floquet` (the monodromy), :mod:`.floquet_systems` (the charts) and
+:mod:`.floquet_margins` (the perturbed periodic loops).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["field_jacobian", "magnus", "expm_taylor", "FD_REL", "FD_REL4", "MAGNUS_STEPS",
+           "GAUSS"]
+
+FD_REL = 1e-6         # central-difference step of the field's Jacobian, relative to |x_j|
+FD_REL4 = 1e-3        # the same for the fourth-order stencil
+
+
+def field_jacobian(fun, t: float, x: np.ndarray, scale: np.ndarray, order: int = 2
+                   ) -> np.ndarray:
+    """``d fun(t, x) / dx`` by central differences, step ``rel * max(scale_j, |x_j|)``:
+    second order (``rel`` = FD_REL) or fourth order (``rel`` = FD_REL4, the five-point
+    stencil: rounding ~1e-13 instead of ~1e-10, which a defective triple multiplier
+    would turn into a 1e-4 instead of a 1e-3 spread, by the cube root)."""
+    cols = []
+    for j in range(len(x)):
+        h = (FD_REL if order == 2 else FD_REL4) * max(scale[j], abs(x[j]))
+        e = np.zeros(len(x))
+        e[j] = h
+        d1 = fun(t, x + e) - fun(t, x - e)
+        if order == 2:
+            cols.append(d1 / (2.0 * h))
+        else:
+            d2 = fun(t, x + 2.0 * e) - fun(t, x - 2.0 * e)
+            cols.append((8.0 * d1 - d2) / (12.0 * h))
+    return np.array(cols).T
+
+
+MAGNUS_STEPS = 120
+GAUSS = (0.5 - math.sqrt(15.0) / 10.0, 0.5, 0.5 + math.sqrt(15.0) / 10.0)
+
+
+def expm_taylor(A: np.ndarray) -> np.ndarray:
+    """``exp(A)`` by scaling and squaring with an 18-term Taylor polynomial (Horner): for
+    the small exponents of a Magnus step it is exact to rounding, and here it is far
+    quicker than ``scipy.linalg.expm``, whose Pade set-up dominates at this size."""
+    nrm = float(np.max(np.sum(np.abs(A), axis=0))) if A.size else 0.0
+    if not math.isfinite(nrm):
+        return np.full_like(A, np.nan)
+    sq = max(0, math.ceil(math.log2(nrm / 0.25))) if nrm > 0.25 else 0
+    X = A / 2.0 ** sq
+    eye = np.eye(len(A))
+    E = eye + X / 18.0
+    for k in range(17, 0, -1):
+        E = eye + (X @ E) / k
+    for _ in range(sq):
+        E = E @ E
+    return E
+
+
+def magnus(jac, t0: float, t1: float, steps: int, n: int,
+           scale: np.ndarray | None = None) -> np.ndarray:
+    """The transition matrix of ``Phi' = jac(t) Phi`` from t0 to t1: sixth-order Magnus
+    (Blanes, Casas & Ros 2000; three Gauss-Legendre points per step).
+
+    ``scale`` (the state's units) balances each step's exponent as ``D^-1 Omega D`` before
+    ``expm``: with omega^2 in the 1e5 and tilts in the 1e-1 the raw norm would cost
+    ``expm`` a dozen extra squarings, and the result is the same matrix."""
+    h = (t1 - t0) / steps
+    Phi = np.eye(n)
+    s15 = math.sqrt(15.0)
+    d = np.ones(n) if scale is None else np.asarray(scale, dtype=float)
+    for k in range(steps):
+        t = t0 + k * h
+        A1, A2, A3 = ((jac(t + c * h) * d[None, :]) / d[:, None] for c in GAUSS)
+        a1 = h * A2
+        a2 = (s15 * h / 3.0) * (A3 - A1)
+        a3 = (10.0 * h / 3.0) * (A3 - 2.0 * A2 + A1)
+        C1 = a1 @ a2 - a2 @ a1
+        X = 2.0 * a3 + C1
+        C2 = -(a1 @ X - X @ a1) / 60.0
+        Y = -20.0 * a1 - a3 + C1
+        Z = a2 + C2
+        Om = a1 + a3 / 12.0 + (Y @ Z - Z @ Y) / 240.0
+        Phi = expm_taylor(Om) @ Phi
+    return (Phi * d[:, None]) / d[None, :]
+
+
