@@ -41,7 +41,7 @@ from .floquet_numerics import GAUSS, expm_taylor, field_jacobian
 from .frames import from_world, is_relative_equilibrium, rotating_field, to_world
 
 __all__ = ["OrbitLinearisation", "orbit_margins", "largest_stable_delay", "lowest_stable_rate",
-           "motor_lag_boundary", "gain_interval", "MARGINAL"]
+           "motor_lag_boundary", "gain_interval", "whole_input_gain_interval", "MARGINAL"]
 
 MARGINAL = 1e-7      # as analysis.sampled: a rate below this per second is not growth
 MARGIN_STEPS = 40    # Magnus steps of the margins' periodic systems
@@ -266,6 +266,66 @@ def gain_interval(lin: OrbitLinearisation, i: int, rel: float = 1e-4) -> tuple[f
     up = _first_change(lambda g: lin.gain_stable(i, g), np.geomspace(1.0, 1e3, 25), rel)
     lo = _first_change(lambda g: lin.gain_stable(i, 1.0 / g), np.geomspace(1.0, 1e3, 25), rel)
     return (0.0 if math.isinf(lo) else 1.0 / lo, up)
+
+
+def whole_input_gain_interval(scenario, allocator: str | None = None, i: int = 0,
+                              g_max: float = 4.0, halvings: int = 3) -> dict[str, Any]:
+    """The whole-input gain margin of actuator ``i``: ``u_i -> g u_i`` between the allocator
+    and the plant, which moves the orbit, so the orbit is shot again at each g (planar
+    loops).  Stable at g: the shooting converges and every tracking multiplier is inside the
+    unit circle.  Scanned outwards from 1 on ``1 +- ...`` up to ``g_max`` (and 1/g_max),
+    each edge refined by ``halvings`` bisections in log g; slow (one shooting per g)."""
+    from tiltalloc.alloc.errors import ConfigError
+
+    from .floquet import shoot
+    from .floquet_systems import system_for
+
+    system = system_for(scenario, allocator)
+    m = system.loop.n_input
+
+    why: dict[float, str] = {}
+
+    def stable(g):
+        G = np.ones(m)
+        G[i] = g
+        system.gain = G
+        try:
+            r = shoot(system)
+        except ConfigError as exc:  # no orbit found from the start: counted as lost
+            why[g] = f"no periodic orbit found ({exc})"
+            return False
+        finally:
+            system.gain = None
+        top = float(np.max(np.abs(r.tracking)))
+        why[g] = f"largest tracking multiplier {top:.4g}"
+        return top < 1.0
+
+    out = {"input": system.loop.input_names[i], "shootings": 0}
+    for side, sign in (("upper", 1.0), ("lower", -1.0)):
+        grid = np.geomspace(1.0, g_max, 5)[1:] ** sign
+        good, bad = 1.0, None
+        for g in grid:
+            out["shootings"] += 1
+            if stable(float(g)):
+                good = float(g)
+            else:
+                bad = float(g)
+                break
+        if bad is None:
+            out[side] = None  # stable over the whole scan: beyond g_max (1/g_max)
+            out[side + "_scanned_to"] = good
+            continue
+        for _ in range(halvings):
+            mid = math.sqrt(good * bad)
+            out["shootings"] += 1
+            if stable(mid):
+                good = mid
+            else:
+                bad = mid
+        out[side] = good
+        out[side + "_unstable_at"] = bad
+        out[side + "_why"] = why.get(bad, "")
+    return out
 
 
 def _simulate_from_start(sc, sets: dict[str, Any], duration: float) -> dict[str, Any]:

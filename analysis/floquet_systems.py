@@ -135,13 +135,21 @@ class PlanarSystem(_Base):
             self._ti = loop.tilt_input
 
     # --- the loop ----------------------------------------------------------------------
+    # an actuator gain error u -> gain * u between the allocator and the plant (the
+    # whole-input gain margin, floquet_margins.whole_input_gain_interval); None: none
+    gain: np.ndarray | None = None
+
     def field(self, t: float, x: np.ndarray) -> np.ndarray:
-        return self.cl.field(t, x)
+        if self.gain is None:
+            return self.cl.field(t, x)
+        return self.cl.derivative(t, x, self.gain * self.cl.control(t, x)[0])
 
     def frozen_field(self, t: float, x: np.ndarray) -> np.ndarray:
         if not self.n_null:
-            return self.cl.field(t, x)
+            return self.field(t, x)
         u, _ = self.cl.control(t, x)
+        if self.gain is not None:  # freeze what the plant gets: B's null vector is the same
+            u = self.gain * u
         B = self.cl.problem(t, x, measured=True).B
         z = np.linalg.svd(B)[2][-1]          # B's null vector (3 inputs, 2 outputs)
         one_r = 1.0 - self.fam.r
@@ -191,8 +199,15 @@ class PlanarSystem(_Base):
         on the chart by a term of the order of the drift; this chart is the one in which the
         circle's orbits are relative equilibria, so there it is exactly today's Jacobian."""
         y = self._from_world(self.loop, self.fam, x, t)
-        return field_jacobian(lambda tt, yy: self._rot(self.cl, self.fam, yy, tt), t, y,
-                              np.ones(len(y)), order=4)
+        if self.gain is None:
+            return field_jacobian(lambda tt, yy: self._rot(self.cl, self.fam, yy, tt), t, y,
+                                  np.ones(len(y)), order=4)
+
+        def scaled(tt, yy):
+            u = self.gain * self.cl.control(tt, to_world(self.loop, self.fam, yy, tt))[0]
+            return self._rot(self.cl, self.fam, yy, tt, u=u)
+
+        return field_jacobian(scaled, t, y, np.ones(len(y)), order=4)
 
     def to_tangent(self, M: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """The monodromy in the loop's own state from the rotating-frame one (the frame at
