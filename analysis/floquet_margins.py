@@ -19,7 +19,8 @@ matching them to the unperturbed orbit's (they are what a perturbation does not 
 - **motor lag**: ``1/(tau s + 1)`` on each propeller input, the tilt unlagged.
 - **gain margins**, form 1 (today's): the deviation from the orbit's input scaled by g on one
   actuator (``du_i -> g du_i``); the interval of g around 1 with the loop stable.  Form 2
-  (``u_i -> g u_i``, which moves the orbit) is not computed here yet.
+  (``u_i -> g u_i``, which moves the orbit): :func:`whole_input_gain_interval` shoots the
+  orbit again at each g (slow; not run by ``analyze``).
 
 Each boundary is also simulated from the scenario's start (compiled simulator), and both
 results are printed: from the paper's start the loop can diverge well inside the orbit's
@@ -374,7 +375,8 @@ def orbit_margins(res, simulate_checks: bool = True) -> dict[str, Any]:
             "delay_and_rate": "on the orbit, a small-perturbation statement",
             "motor_lag": "on the orbit, a small-perturbation statement",
             "gain_deviation": "u = u_orbit + g (u - u_orbit) on one actuator, on the orbit",
-            "gain_whole_input": "u -> g u (moves the orbit): not computed yet"}}
+            "gain_whole_input": "u -> g u (moves the orbit): not run by analyze (one "
+                                "shooting per g); whole_input_gain_interval()"}}
     sim: dict[str, Any] = {}
     if simulate_checks:
         base = {"sim.dt": min(0.001, 0.1 / rate)}
@@ -395,7 +397,8 @@ def orbit_margins(res, simulate_checks: bool = True) -> dict[str, Any]:
     for g in gains:
         lines.append(f"                           gain on the deviation at {g['input']}: "
                      f"{g['lower']:.4g} .. {g['upper']:.4g}")
-    lines.append("                           gain on the whole input (u -> g u): not computed")
+    lines.append("                           gain on the whole input (u -> g u): not run here "
+                 "(floquet_margins.whole_input_gain_interval)")
     for kind, runs in sim.items():
         txt = "; ".join(f"{', '.join(f'{a}={b:g}' for a, b in r['set'].items() if a != 'sim.dt')}"
                         f": {r.get('status', r.get('error'))}" for r in runs)
