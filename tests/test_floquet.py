@@ -321,3 +321,21 @@ def test_tiltrotor_multipliers(allocator):
         assert np.all(np.abs(res.null - 1) < 1e-4)
     else:
         assert np.all(np.abs(res.multipliers) < 1 - 1e-3)
+
+
+@pytest.mark.slow  # the 3-D loop's compile when cold
+def test_analyze_writes_the_floquet_keys_for_a_3d_scenario(run_cli, tmp_path):
+    """Issue 23, item 6: floquet.period, floquet.multipliers ({re, im, label}) and
+    floquet.margins in analyze's JSON; the 3-D loop is no longer refused."""
+    import json
+
+    out = tmp_path / "a.json"
+    rc, text, err = run_cli("analyze", "tiltrotor", "--json", out)
+    assert rc == 0, err
+    fl = json.loads(out.read_text())["floquet"]
+    assert fl["period"] == pytest.approx(T)
+    assert len(fl["multipliers"]) == 20
+    assert {"re", "im", "label"} <= set(fl["multipliers"][0])
+    assert {m["label"] for m in fl["multipliers"]} == {"tracking", "null space"}
+    assert "margins" in fl
+    assert "null space multipliers" in text and "verdict" in text
