@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from tiltalloc.alloc.errors import SimulationError
+from tiltalloc.alloc.errors import ConfigError, SimulationError
 from tiltalloc.alloc.io import check_output_path, json_safe, write_text
 from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
 
@@ -40,9 +40,9 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
     """
     sc = resolve_scenario(scenario, allocator)
     if sc.loop.runner:  # the 3-D loop: its Floquet analysis (the others are planar)
-        return {"floquet": floquet_analysis(sc, margins=True)}
+        return {"floquet": _floquet(sc)}
     check_gains(sc)
-    out: dict[str, Any] = {"floquet": floquet_analysis(sc, margins=True)}
+    out: dict[str, Any] = {"floquet": _floquet(sc)}
     if is_relative_equilibrium(sc.reference):
         out["linear"] = linear_analysis(sc)
         out["saturation"] = saturation_analysis(sc, n_samples=n_samples, seed=seed)
@@ -67,6 +67,17 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
         except (SimulationError, ValueError) as exc:
             out["mismatch"] = exc
     return out
+
+
+def _floquet(sc):
+    """The Floquet analysis; bad input and a diverging loop raise (exit 2), a numerical
+    failure is kept as the section's one line, as the drift analysis's is."""
+    try:
+        return floquet_analysis(sc, margins=True)
+    except ConfigError:
+        raise
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+        return SimulationError(f"the Floquet analysis failed: {type(exc).__name__}: {exc}")
 
 
 class NotApplicable(str):
