@@ -348,5 +348,12 @@ def floquet_analysis(scenario, allocator: str | None = None, *, margins: bool = 
         # deferred: numba (the margins' compiled runs)
         from .floquet_margins import orbit_margins
 
-        out.margins = orbit_margins(out)
+        try:
+            out.margins = orbit_margins(out)
+        except ConfigError:
+            raise
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+            # the orbit's multipliers stand without its margins
+            why = f"{type(exc).__name__}: {exc}"
+            out.margins = {"error": why, "lines": [f"margins                    failed: {why}"]}
     return out
