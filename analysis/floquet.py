@@ -216,6 +216,18 @@ def label_multipliers(Mc: np.ndarray, n_null: int) -> tuple[np.ndarray, list[str
 
 
 def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
+    """The orbit, the monodromy matrix and the labelled multipliers of ``system``
+    (:func:`_shoot`); a loop that overflows on the way is one ConfigError, not warnings."""
+    with np.errstate(all="ignore"):
+        try:
+            return _shoot(system, max_iter=max_iter, tol=tol)
+        except np.linalg.LinAlgError as exc:
+            raise ConfigError(f"the Floquet analysis of {system.name}: the tracking error "
+                              f"diverges (the linearisation became singular: {exc}); "
+                              "accepted: a loop that tracks its reference") from None
+
+
+def _shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
     """The orbit, the monodromy matrix and the labelled multipliers of ``system``.
 
     The run from the start settles the tracking error; the frozen loop's period map (which
@@ -241,6 +253,10 @@ def shoot(system, *, max_iter: int = 40, tol: float = 1e-10) -> FloquetResult:
         rising = rising + 1 if res > 0.5 * prev else 0
     # linearised along the frozen orbit (on the circle: the family's point, where today's
     # rotating-frame Jacobian is taken), the last period integrated
+    if not np.all(np.isfinite(x)):
+        raise ConfigError(f"the Floquet analysis of {system.name}: the tracking error diverges "
+                          "(the state became non-finite while shooting); accepted: a loop "
+                          "that tracks its reference")
     if getattr(system, "linearise_on_true_run", False):
         # linearised along the true loop's run from the frozen orbit's start: a trajectory,
         # so the tracking block is exactly the designed dynamics (along the frozen orbit a
