@@ -5,18 +5,22 @@ coordinates drift, a periodic orbit of the loop with those coordinates frozen). 
 finds it by shooting and linearises the loop along it:
 
 1. **The orbit.**  The run from the scenario's start (:mod:`scipy.integrate.solve_ivp`,
-   DOP853 at tight tolerance) over a whole number of periods long enough for the designed
-   tracking transient to die, then the period map's fixed point: Newton on
-   ``x(T) - x(0) = 0`` (the step by least squares on ``M - I``) where every null-space
-   multiplier is inside the unit circle, else the fixed point of the *frozen* loop, whose
-   inputs lose the null-space component that moves the null-space coordinates (their
-   tracking is unchanged: that component is in the null space of the effectiveness).  The
-   frozen coordinates keep the values the run from the start reached; the true loop's drift
-   over one period from that orbit is reported.
+   DOP853) over a whole number of periods long enough for the designed tracking transient
+   to die, then the fixed point of the *frozen* loop's period map: its inputs lose the
+   null-space component that moves the null-space coordinates (their tracking is unchanged:
+   that component is in the null space of the effectiveness), so they keep the values the
+   run reached, and the map contracts at the tracking multipliers' rate.  Where the true
+   loop's null-space multipliers are then inside the unit circle, Newton on the true period
+   map (the step by least squares on ``M - I``) moves to the loop's own isolated orbit;
+   else the orbit stays frozen, and the true loop's drift over one period is reported.
 2. **The monodromy matrix** ``M = dx(T)/dx(0)`` from the variational equations
-   ``Phi' = Df(t, x(t)) Phi`` integrated beside the orbit.  ``Df`` is the Jacobian of the
-   closed-loop *field* by central differences (the field is compiled float64 code, which a
-   complex step cannot pass through); no run is differenced.
+   ``Phi' = Df(t, x(t)) Phi`` along the orbit, by the sixth-order Magnus method on the
+   orbit's dense output.  ``Df`` is the Jacobian of the closed-loop *field* by central
+   differences (the field is compiled float64 code, which a complex step cannot pass
+   through); no run is differenced.  A frozen orbit is linearised with the true loop's
+   field: the planar loops along the frozen orbit in the rotating frame (on the circle that
+   is today's rotating-frame Jacobian), the 3-D loop along the true run from the orbit's
+   start (a trajectory, so its tracking block stays the designed one).
 3. **The multipliers**, the eigenvalues of ``M`` on the state's tangent space (3-D: the
    attitude by a 3-vector, not the quaternion's 4 numbers), each labelled ``tracking`` or
    ``null space``: in the chart (tracking errors, null-space coordinates) the tracking block
@@ -152,11 +156,11 @@ class FloquetResult:
 
     @property
     def stable(self) -> bool:
-        """Every multiplier inside the unit circle (a neutral one counts as not unstable
-        when ``marginal``)."""
+        """Every multiplier strictly inside the unit circle (asymptotic stability)."""
         return bool(np.all(np.abs(self.multipliers) < 1.0 - NEUTRAL))
 
     def verdict(self) -> str:
+        """One line: the tracking error's stability and what the null space does."""
         tr = float(np.max(np.abs(self.tracking))) if len(self.tracking) else 0.0
         nl = np.abs(self.null)
         if tr >= 1.0:
