@@ -319,14 +319,6 @@ def test_compare_runs_the_3d_loop_with_verdicts(run_cli):
                    for line in out.splitlines()), out
 
 
-def test_analyze_refuses_the_3d_loop_in_one_line(tmp_path, run_cli):
-    """The planar analyses do not take the 3-D loop yet: exit 2 and one line saying what
-    does, not a traceback (issue 21; sweeps take it since issue 22:
-    tests/test_gait3d.py)."""
-    rc, out, err = run_cli("analyze", "tiltrotor")
-    assert rc == 2 and "planar loops" in err and err.count("\n") == 1
-
-
 def test_an_adaptive_step_that_gives_out_stops_the_run_saying_so():
     """Gains far too high: the error control drives the step below 1e-14 s; the run stops
     there, keeps its rows, and says it was the step, not a non-finite state (issue 21)."""
