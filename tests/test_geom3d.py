@@ -189,6 +189,16 @@ def test_omni_hex_pinv_is_stiff_along_the_alternating_tilt():
     assert rates[1] < -1e6 and 9.0 < rates[1] / rates[0] < 11.0
 
 
+def test_omni_hex_pinv_stops_at_the_step_floor_instead_of_crawling():
+    """The mode above, met by a run: the adaptive step falls to ``sim.min_step`` within a
+    few milliseconds of the circle, and the run stops there saying so, its rows kept,
+    instead of crawling on (before the floor a 1 s run did not end)."""
+    res = tiltalloc.simulate("omni-hex", "pinv", duration=1.0)
+    assert res.status == "nonfinite" and "adaptive step fell below 1e-07 s" in res.message
+    assert float(res.message.split("t = ")[1].split(" s")[0]) < 0.1
+    assert len(res.data) >= 1 and np.all(np.isfinite(res.data))
+
+
 # --- rotor tables of a file's own, and the rank check ------------------------------------
 
 X_QUAD = 'base = "tiltrotor"\nname = "x-quad"\n[allocator]\nweights = [1.0]\n' + "".join(

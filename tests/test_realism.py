@@ -360,7 +360,15 @@ def test_scenarios_lists_every_realism_key_with_its_unit(capsys):
     assert main(["scenarios"]) == 0
     out = capsys.readouterr().out
     assert "fl3-fault" in out and "fl3-real" in out
-    lines = {ln.split()[0]: ln for ln in out.splitlines() if ln.startswith("  ")}
+    # the planar block only: the 3-D loop's block lists keys of the same names (its own
+    # plant.k_f, motor.*, ...) with their 3-D meaning
+    planar = []
+    for ln in out.split("--set keys:\n", 1)[1].splitlines():
+        if not ln.startswith("  "):
+            break
+        planar.append(ln)
+    assert planar
+    lines = {ln.split()[0]: ln for ln in planar}
     for key, f in SCENARIO_KEYS.items():
         if key.split(".")[0] in ("motor", "fault", "noise", "disturbance") or key in (
                 "controller.rate", "controller.delay") or (key.startswith("plant.")

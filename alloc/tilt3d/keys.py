@@ -72,6 +72,10 @@ KEYS: dict[str, dict[str, Any]] = {
                      help="relative tolerance (adaptive)"),
     "sim.atol": dict(kind="float", lo=1e-16, hi=1.0, default=1e-9,
                      help="absolute tolerance, on the state scaled to hover (adaptive)"),
+    # the tilt-rotor's stiffest mode, at hover (-4e4 1/s), steps at ~1e-4 s: the floor
+    # leaves 3 orders for stiffer loops and stops one that would crawl (omni-hex + pinv)
+    "sim.min_step": dict(kind="float", lo=0.0, hi=1.0, unit="s", default=1e-7,
+                         help="adaptive step floor: below it the run stops, saying so"),
     "allocator.name": dict(kind="str", what="an allocator name (see allocators above)"),
     "allocator.epsilon": dict(kind="float", **_POS, default=1e-6),
     "allocator.weights": dict(kind="floats", length=_ANY, **_POS, default=[1.0],

@@ -65,6 +65,7 @@ class Run3D:
         self.ctl = np.zeros(IN.N_CTL)
         self.ctl[IN.C_ADAPTIVE] = 1.0 if d["sim"]["method"] == "adaptive" else 0.0
         self.ctl[IN.C_RTOL], self.ctl[IN.C_ATOL] = d["sim"]["rtol"], d["sim"]["atol"]
+        self.ctl[IN.C_MIN_STEP] = d["sim"]["min_step"]
         self.ctl[IN.C_H] = min(1e-6, d["sim"]["dt"])
         self.work = IN.workspace(len(self.s0), self.n)
         scale = self.work[-5]
@@ -182,8 +183,10 @@ def simulate(sc, alloc: Allocator, progress: bool = False) -> Result3D:
                                               for v in s[M.S_W:M.S_W + run.geometry.n_rotors])
                    + " rad/s (the whole state: result.final_state)")
         if run.ctl[IN.C_TINY]:
-            why = ("the adaptive step fell below 1e-14 s (too stiff to integrate explicitly "
-                   "here: lower the gains, or check the geometry and its limits)")
+            floor = max(run.ctl[IN.C_MIN_STEP], 1e-14 * max(1.0, abs(stop_time)))
+            why = (f"the adaptive step fell below {floor:.3g} s (sim.min_step: too stiff to "
+                   "integrate explicitly here; lower the gains, try another allocator, or "
+                   "check the geometry and its limits)")
         message = (f"run stopped at t = {stop_time:.4g} s: {why}; kept {rows} rows up "
                    "to there" + (f" ({dropped} row(s) with non-finite values left out)"
                                  if dropped else ""))
