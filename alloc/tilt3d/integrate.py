@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .._jit import hot
+from .._jit import hot, inlined
 from ..allocators import general as G
 from ..allocators import kernel as AK
 from ..simulator.integrator import (
@@ -32,6 +32,7 @@ from ..simulator.integrator import (
 )
 from ..status import Status
 from . import loop as LP
+from . import minnorm6 as MN
 from . import model as M
 
 __all__ = ["run", "workspace", "allocator_vector", "C_H", "C_ACCEPTED", "C_REJECTED", "N_CTL"]
@@ -79,20 +80,43 @@ def workspace(n_state: int, n_in: int) -> tuple[np.ndarray, ...]:
             np.zeros(n_in), np.zeros(n_in), np.zeros(n_in),           # up, u, u0 (warm start)
             np.zeros(n_in, dtype=np.int64),                            # wset
             *G.workspace(6, n_in),                                     # A, T, ir, vec, perm
+            np.zeros((MN.ROWS, n_in)), np.zeros((4, MN.ROWS)),          # Qt, V6 (min_norm6)
+            np.zeros(MN.ROWS, dtype=np.int64),                         # piv6
             np.zeros((7, n_state)), np.zeros(n_state), np.zeros(n_state),  # K, y, scale
             np.zeros(n_in), _C, _A, _E)                                # u of the FSAL stage
 
 
-@hot
-def _stage(method, need_pref, t, y, P, RP, AT, AW, wu, wv, info, count,
-           ref, R, Rd, D, FT, B, nu, lo, hi, up, u, u0, wset, GA, GT, GI, GV, GP, kout):
-    """Controller then plant at (t, y): the allocated u and kout = f(t, y); the status."""
-    n = LP.build(t, y, P, RP, AT, ref, R, Rd, D, FT, B, nu, lo, hi, up, need_pref)
+@inlined
+def _stage_body(method, need_pref, t, y, P, RP, AT, AW, wu, wv, info, count, F2, F1, I1, GI,
+                kout):
+    """Controller then plant at (t, y): the allocated u and kout = f(t, y); the status.
+
+    The work arrays come in three tuples: an inlined function takes at most
+    30 arguments (past that CPython passes them as ``*args``, which numba cannot inline)."""
+    ref, R, Rd, D, B, GA, GT, GV, Qt, V6 = F2
+    FT, nu, lo, hi, up, u, u0 = F1
+    wset, GP, piv6 = I1
+    fast = method == AK.PINV or method == AK.WPINV or method == AK.NULLSPACE
+    n = LP.build(t, y, P, RP, AT, ref, R, Rd, D, FT, B, nu, lo, hi, up, need_pref, not fast)
     pref = method == AK.NULLSPACE or AW[AW_PREF] != 0.0
-    # the pinv family's full-rank case inline (the stage's hot path), the rest by the solver
-    if (method == AK.PINV or method == AK.WPINV or method == AK.NULLSPACE) and \
-            G.min_norm_full_rank(method, 6, n, B, nu, wu, up, pref, AW[AW_RANK_TOL], GT, GV,
-                                 GP, u):
+    done = False
+    if fast:  # the pinv family's full-rank case inline (the stage's hot path)
+        r = V6[0]
+        for i in range(6):
+            acc = nu[i]
+            if pref:
+                for j in range(n):
+                    acc -= B[i, j] * up[j]
+            r[i] = acc
+        done = MN.min_norm6(n, B, r, wu, method != AK.PINV, AW[AW_RANK_TOL], Qt, V6[1],
+                            V6[2], V6[3], piv6, u)
+        if done:
+            if pref:
+                for j in range(n):
+                    u[j] += up[j]
+        else:  # the general solver reads the bounds (a non-finite problem's u is in them)
+            LP.bounds(y, P, n, lo, hi)
+    if done:
         st = AK.OK
     else:
         st = G.solve_single(method, 6, n, B, nu, lo, hi, wu, wv, AW[AW_EPS], up,
@@ -109,9 +133,45 @@ def _stage(method, need_pref, t, y, P, RP, AT, AW, wu, wv, info, count,
 
 
 @hot
+def _stage(method, need_pref, t, y, P, RP, AT, AW, wu, wv, info, count,
+           ref, R, Rd, D, FT, B, nu, lo, hi, up, u, u0, wset, GA, GT, GI, GV, GP, Qt, V6, piv6,
+           kout):
+    """:func:`_stage_body` as a function of its own (the interval's first stage, the adaptive
+    stages and :meth:`.simulate.Run3D.field` call it; ode3's stages inline the body)."""
+    return _stage_body(method, need_pref, t, y, P, RP, AT, AW, wu, wv, info, count,
+                       (ref, R, Rd, D, B, GA, GT, GV, Qt, V6), (FT, nu, lo, hi, up, u, u0),
+                       (wset, GP, piv6), GI, kout)
+
+
+@inlined
+def _interval_start(st, t, k, every, end_row, s, u, P, lo, hi, n, N, info, out, rows, RP, AT,
+                    ref, R, Rd):
+    """The bookkeeping after an interval's first stage: its row, the limits, the smallest
+    speed.  Returns (rows, stop): ``stop`` when the run ends here."""
+    if end_row or st >= _STOPPING or k % every == 0:
+        LP.record(t, s, u, st, P, RP, AT, ref, R, Rd, out[rows])
+        rows += 1
+    if end_row:
+        return rows, True
+    if st >= _STOPPING:
+        info[I_STOP] = st
+        info[I_STOP_T] = t
+        return rows, True
+    if st == _AT_BOUND or LP.at_limit(s, u, P, lo, hi, n):
+        info[I_NLIMITED] += 1
+        if info[I_FIRST_LIMIT] < 0.0:
+            info[I_FIRST_LIMIT] = t
+    for j in range(N):
+        w = LP.signed_root(s[M.S_W + j])
+        if w < info[I_MIN_OMEGA]:
+            info[I_MIN_OMEGA] = w
+    return rows, False
+
+
+@hot
 def run(method, need_pref, P, RP, AT, AW, wu, wv, s, dt, step0, n_steps, every, out, row0,
         info, ctl, ref, R, Rd, D, FT, B, nu, lo, hi, up, u, u0, wset, GA, GT, GI, GV, GP,
-        K, y, scale, ufs, c, a, e):
+        Qt, V6, piv6, K, y, scale, ufs, c, a, e):
     """Advance ``s`` in place over output steps ``step0 .. step0 + n_steps`` of length dt;
     return the rows written so far (``n_steps = -1``: evaluate and record at step0 only)."""
     ns = s.shape[0]
@@ -120,49 +180,32 @@ def run(method, need_pref, P, RP, AT, AW, wu, wv, s, dt, step0, n_steps, every, 
     N = int(P[M.Q_NROT])
     adaptive = ctl[C_ADAPTIVE] != 0.0
     end_row = n_steps < 0
+    F2 = (ref, R, Rd, D, B, GA, GT, GV, Qt, V6)
+    F1 = (FT, nu, lo, hi, up, u, u0)
+    I1 = (wset, GP, piv6)
     for i in range(1 if end_row else n_steps):
         k = step0 + i
         t = k * dt
-        # the controller at the interval's start: the row, the limits, ode3's first stage
-        if adaptive and ctl[C_FSAL] != 0.0:
-            st = int(ctl[C_FSAL_ST])
-            for j in range(n):
-                u[j] = ufs[j]
-        else:
-            st = _stage(method, need_pref, t, s, P, RP, AT, AW, wu, wv, info, not end_row,
-                        ref, R, Rd, D, FT, B, nu, lo, hi, up, u, u0, wset, GA, GT, GI, GV, GP,
-                        K[0])
-            ctl[C_FSAL] = 1.0 if adaptive else 0.0
-            for j in range(n):
-                ufs[j] = u[j]
-            ctl[C_FSAL_ST] = st
-        if end_row or st >= _STOPPING or k % every == 0:
-            LP.record(t, s, u, st, P, RP, AT, ref, R, Rd, out[rows])
-            rows += 1
-        if end_row:
-            return rows
-        if st >= _STOPPING:
-            info[I_STOP] = st
-            info[I_STOP_T] = t
-            return rows
-        if st == _AT_BOUND or LP.at_limit(s, u, P, lo, hi, n):
-            info[I_NLIMITED] += 1
-            if info[I_FIRST_LIMIT] < 0.0:
-                info[I_FIRST_LIMIT] = t
-        for j in range(N):
-            w = LP.signed_root(s[M.S_W + j])
-            if w < info[I_MIN_OMEGA]:
-                info[I_MIN_OMEGA] = w
-        if not adaptive:
-            # ode3 (Bogacki-Shampine 3): c = (0, 1/2, 3/4), b = (2/9, 1/3, 4/9)
-            for stg in range(1, 3):
-                cc = 0.5 if stg == 1 else 0.75
-                for j in range(ns):
-                    y[j] = s[j] + cc * dt * K[stg - 1, j]
-                st = _stage(method, need_pref, t + cc * dt, y, P, RP, AT, AW, wu, wv, info,
-                            True, ref, R, Rd, D, FT, B, nu, lo, hi, up, u, u0, wset, GA, GT,
-                            GI, GV, GP, K[stg])
-                if st >= _STOPPING:
+        if not adaptive and not end_row:
+            # ode3 (Bogacki-Shampine 3): c = (0, 1/2, 3/4), b = (2/9, 1/3, 4/9); its three
+            # stages share one inlined body (a real call per stage cost ~1/4 of the stage)
+            for stg in range(3):
+                cc = 0.0 if stg == 0 else (0.5 if stg == 1 else 0.75)
+                if stg == 0:
+                    for j in range(ns):
+                        y[j] = s[j]
+                else:
+                    for j in range(ns):
+                        y[j] = s[j] + cc * dt * K[stg - 1, j]
+                st = _stage_body(method, need_pref, t + cc * dt, y, P, RP, AT, AW, wu, wv,
+                                 info, True, F2, F1, I1, GI, K[stg])
+                if stg == 0:
+                    ctl[C_FSAL] = 0.0
+                    rows, halt = _interval_start(st, t, k, every, False, s, u, P, lo, hi, n,
+                                                 N, info, out, rows, RP, AT, ref, R, Rd)
+                    if halt:
+                        return rows
+                elif st >= _STOPPING:
                     info[I_STOP] = st
                     info[I_STOP_T] = t + cc * dt
                     return rows
@@ -181,6 +224,23 @@ def run(method, need_pref, P, RP, AT, AW, wu, wv, s, dt, step0, n_steps, every, 
                 return rows
             LP.project(s)
             continue
+        # the controller at the interval's start: the row, the limits (adaptive, end row)
+        if adaptive and ctl[C_FSAL] != 0.0:
+            st = int(ctl[C_FSAL_ST])
+            for j in range(n):
+                u[j] = ufs[j]
+        else:
+            st = _stage(method, need_pref, t, s, P, RP, AT, AW, wu, wv, info, not end_row,
+                        ref, R, Rd, D, FT, B, nu, lo, hi, up, u, u0, wset, GA, GT, GI, GV, GP,
+                        Qt, V6, piv6, K[0])
+            ctl[C_FSAL] = 1.0 if adaptive else 0.0
+            for j in range(n):
+                ufs[j] = u[j]
+            ctl[C_FSAL_ST] = st
+        rows, halt = _interval_start(st, t, k, every, end_row, s, u, P, lo, hi, n, N, info,
+                                     out, rows, RP, AT, ref, R, Rd)
+        if halt:
+            return rows
         # adaptive: Dormand-Prince 5(4) steps from t to t + dt, the last one landing on it
         t_end = (k + 1) * dt
         tc = t
@@ -200,7 +260,7 @@ def run(method, need_pref, P, RP, AT, AW, wu, wv, s, dt, step0, n_steps, every, 
                     y[j] = s[j] + h * acc
                 st = _stage(method, need_pref, tc + c[stg] * h, y, P, RP, AT, AW, wu, wv,
                             info, True, ref, R, Rd, D, FT, B, nu, lo, hi, up, u, u0, wset, GA,
-                            GT, GI, GV, GP, K[stg])
+                            GT, GI, GV, GP, Qt, V6, piv6, K[stg])
                 if st >= _STOPPING:
                     stop = st
                     break

@@ -24,7 +24,7 @@ from . import model as M
 from . import paths as PA
 from .geometry import geometry_from_section
 
-__all__ = ["FL3D_SPEC", "pack", "build", "record", "n_columns", "columns"]
+__all__ = ["FL3D_SPEC", "pack", "build", "bounds", "record", "n_columns", "columns"]
 
 CODE = 3
 FL3D_SPEC = register_loop(LoopSpec(
@@ -100,8 +100,10 @@ def attitude_angle(R, Rd):
 
 
 @inlined
-def build(t, s, P, RP, AT, ref, R, Rd, D, FT, B, nu, lo, hi, up, need_pref):
-    """Fill the allocation problem at (t, s); return the number of inputs n."""
+def build(t, s, P, RP, AT, ref, R, Rd, D, FT, B, nu, lo, hi, up, need_pref, need_bounds=True):
+    """Fill the allocation problem at (t, s); return the number of inputs n.  Without
+    ``need_bounds`` lo and hi are left alone (the pinv family's fast path ignores them: its
+    caller fills them with :func:`bounds` only when it falls back to the general solver)."""
     n, dp, dq, dr = M.affine(P, s, R, D, FT, B, nu)  # nu holds A for now
     PA.path_at(RP, t, ref)
     f0, f1, f2, f3 = PA.phi_at(AT, t)
@@ -127,17 +129,33 @@ def build(t, s, P, RP, AT, ref, R, Rd, D, FT, B, nu, lo, hi, up, need_pref):
         a = AT[1 + j]
         nu[3 + j] = (f3 * a + c1 * (f2 * a - dw[j]) + c2 * (f1 * a - s[M.S_WB + j])
                      + c3 * e[j] - nu[3 + j])
+    if need_bounds:
+        bounds(s, P, n, lo, hi)
+    if need_pref:
+        N = int(P[M.Q_NROT])
+        mean = 0.0
+        for i in range(N):
+            mean += s[M.S_W + i]
+        mean /= N
+        h = P[M.Q_HOLD]
+        for i in range(N):
+            up[i] = -h * (s[M.S_W + i] - mean)
+        for j in range(N, n):
+            up[j] = -h * s[M.S_W + j]
+    return n
+
+
+@inlined
+def bounds(s, P, n, lo, hi):
+    """The allocation bounds lo, hi at state s (the module docstring's rate bounds)."""
     N = int(P[M.Q_NROT])
     g = P[M.Q_GAMMA]
     wmin = P[M.Q_WMIN]
     wmax = P[M.Q_WMAX]
-    mean = 0.0
     for i in range(N):
         w = s[M.S_W + i]
-        mean += w
         lo[i] = -g * (w - wmin)
         hi[i] = g * (wmax - w) if wmax < np.inf else np.inf
-    mean /= N
     tmax = P[M.Q_TMAX]
     trate = P[M.Q_TRATE]
     for j in range(N, n):
@@ -147,13 +165,6 @@ def build(t, s, P, RP, AT, ref, R, Rd, D, FT, B, nu, lo, hi, up, need_pref):
         if tmax < np.inf:
             lo[j] = max(lo[j], -g * (a + tmax))
             hi[j] = min(hi[j], g * (tmax - a))
-    if need_pref:
-        h = P[M.Q_HOLD]
-        for i in range(N):
-            up[i] = -h * (s[M.S_W + i] - mean)
-        for j in range(N, n):
-            up[j] = -h * s[M.S_W + j]
-    return n
 
 
 @inlined

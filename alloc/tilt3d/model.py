@@ -198,16 +198,16 @@ def body_acceleration(P, s, FT):
 
 
 @inlined
-def _column(P, R, B, j, bx, by, bz, tx, ty, tz):
-    """Column j of J from a body force (bx, by, bz) and torque (tx, ty, tz) per unit input."""
-    im = 1.0 / P[Q_MASS]
-    B[0, j] = im * (R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz)
-    B[1, j] = im * (R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz)
-    B[2, j] = im * (R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz)
-    a, b, c = _imul(P, Q_IINV, tx, ty, tz)
-    B[3, j] = a
-    B[4, j] = b
-    B[5, j] = c
+def _column(Rm, Iv, im, B, j, bx, by, bz, tx, ty, tz):
+    """Column j of J from a body force (bx, by, bz) and torque (tx, ty, tz) per unit input;
+    ``Rm`` and ``Iv`` are R and I^-1 row-major as scalars, ``im`` = 1 / m (read once per
+    stage: B's stores could alias R and P, so the compiler reloaded them for every column)."""
+    B[0, j] = im * (Rm[0] * bx + Rm[1] * by + Rm[2] * bz)
+    B[1, j] = im * (Rm[3] * bx + Rm[4] * by + Rm[5] * bz)
+    B[2, j] = im * (Rm[6] * bx + Rm[7] * by + Rm[8] * bz)
+    B[3, j] = Iv[0] * tx + Iv[1] * ty + Iv[2] * tz
+    B[4, j] = Iv[3] * tx + Iv[4] * ty + Iv[5] * tz
+    B[5, j] = Iv[6] * tx + Iv[7] * ty + Iv[8] * tz
 
 
 @inlined
@@ -218,6 +218,10 @@ def affine(P, s, R, D, FT, B, A):
     rotation_of(s, R)
     rotor_directions(P, s, D)
     body_wrench(P, s, D, FT)
+    Rm = (R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2])
+    Iv = (P[Q_IINV], P[Q_IINV + 1], P[Q_IINV + 2], P[Q_IINV + 3], P[Q_IINV + 4],
+          P[Q_IINV + 5], P[Q_IINV + 6], P[Q_IINV + 7], P[Q_IINV + 8])
+    im = 1.0 / P[Q_MASS]
     for i in range(N):
         b = Q_ROT0 + ROT_STRIDE * i
         kf = P[b + R_KF]
@@ -237,7 +241,7 @@ def affine(P, s, R, D, FT, B, A):
             fy = kf * uy
             fz = kf * uz
             j = i if part == 0 else N + int(P[b + R_TIDX])
-            _column(P, R, B, j, fx, fy, fz, ry * fz - rz * fy - km * ux,
+            _column(Rm, Iv, im, B, j, fx, fy, fz, ry * fz - rz * fy - km * ux,
                     rz * fx - rx * fz - km * uy, rx * fy - ry * fx - km * uz)
     p = s[S_WB]
     q = s[S_WB + 1]
@@ -246,7 +250,6 @@ def affine(P, s, R, D, FT, B, A):
     cx = q * FT[2] - r * FT[1]
     cy = r * FT[0] - p * FT[2]
     cz = p * FT[1] - q * FT[0]
-    im = 1.0 / P[Q_MASS]
     A[0] = im * (R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz)
     A[1] = im * (R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz)
     A[2] = im * (R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz)

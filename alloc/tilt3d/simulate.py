@@ -79,7 +79,8 @@ class Run3D:
         ds = np.zeros(len(s))
         st = IN._stage(self.method, self.need_pref, float(t), np.ascontiguousarray(s, float),
                        self.P, self.RP, self.AT, AW, self.wu, self.wv, I.new_info(), False,
-                       *w[:5], *w[5:12], np.zeros(self.n, dtype=np.int64), *w[13:18], ds)
+                       *w[:5], *w[5:12], np.zeros(self.n, dtype=np.int64), *w[13:21],
+                       ds)
         return ds, int(st)
 
 
