@@ -1,11 +1,12 @@
-"""The 3-D loop's specialised minimum-norm solve (:mod:`tiltalloc.alloc.tilt3d.minnorm6`).
+"""The 3-D stage's shortcuts for speed, held to their definitions: its minimum-norm solve
+(:mod:`tiltalloc.alloc.tilt3d.minnorm6`, in place of the general pivoted QR) and the tilts'
+cos and sin by angle addition (:func:`tiltalloc.alloc.tilt3d.model.rotor_directions`).
 
-It replaced the general pivoted QR in the stage for speed; these tests hold it to the
-definition.  The reference is the exact minimum-norm solution of the double-precision J and
-r, ``J^T (J J^T)^-1 r`` in rational arithmetic (``fractions``), so it carries no rounding of
-its own; J comes from the test suite's own model (``tests/reference3d.py``), not the kernel.
-A backward-stable solve of a J with condition number kappa can be off by about kappa eps
-relative (numpy's ``pinv``, an SVD, is: up to ~4e-10 here), so that is the bound.
+For the solve the reference is the exact minimum-norm solution of the double-precision J
+and r, ``J^T (J J^T)^-1 r`` in rational arithmetic (``fractions``), so it carries no rounding
+of its own; J comes from the test suite's own model (``tests/reference3d.py``), not the
+kernel.  A backward-stable solve of a J with condition number kappa can be off by about
+kappa eps relative (numpy's ``pinv``, an SVD, is: up to ~4e-10 here), so that is the bound.
 """
 
 from __future__ import annotations
@@ -16,7 +17,10 @@ import numpy as np
 import pytest
 import reference3d as REF  # tests/ is on sys.path (pytest rootdir import)
 
+from tiltalloc.alloc.scenario import load_scenario
 from tiltalloc.alloc.tilt3d import minnorm6 as MN
+from tiltalloc.alloc.tilt3d import model as M
+from tiltalloc.alloc.tilt3d.geometry import geometry_from_section
 
 EPS = np.finfo(float).eps
 
@@ -122,3 +126,34 @@ def test_non_finite_or_short_problems_are_declined():
         rb[4] = bad
         assert not MN.solve(J, rb)[0]
     assert not MN.solve(J[:, :5], r)[0]  # n < 6: no full row rank
+
+
+def test_tilt_directions_by_angle_addition_match_the_reference_model():
+    """The stage takes cos and sin of a tilt within 1e-3 of the last one it computed by the
+    angle-addition formula (:func:`.model.rotor_directions`): J at tilts that close to the
+    remembered one (a fresh D remembers alpha = 0), and then at a state near the first one
+    reusing that D, equals the reference model's to 1e-12 of each row's scale."""
+    sc = load_scenario("tiltrotor")
+    d = sc.data
+    P = M.pack(geometry_from_section(d["vehicle"]), d["controller"], d["limits"])
+    geom = REF.tiltrotor()
+    rng = np.random.default_rng(11)
+    R3, D, FT = np.zeros((3, 3)), M.work_d(), np.zeros(6)
+    B, A = np.zeros((6, 24)), np.zeros(6)
+    s = M.hover_state(geometry_from_section(d["vehicle"]))
+    for k in range(12):
+        if k % 4 == 0:
+            s[M.S_W + 4:] = rng.uniform(-0.9, 0.9, 4)  # far: cos and sin called, remembered
+        else:
+            s[M.S_W + 4:] += rng.uniform(-9e-4, 9e-4, 4) / 3  # near: by angle addition
+        q = rng.normal(size=4)
+        s[M.S_Q:M.S_Q + 4] = q / np.linalg.norm(q)
+        s[M.S_WB:M.S_WB + 3] = rng.normal(size=3)
+        n = M._affine_py(P, s, R3, D, FT, B, A)
+        J_ref = REF.affine(geom, REF.quat_to_R(s[M.S_Q:M.S_Q + 4]), s[M.S_WB:M.S_WB + 3],
+                           s[M.S_W:M.S_W + 4], s[M.S_W + 4:])[1]
+        scale = np.abs(J_ref).max(axis=1, keepdims=True)
+        np.testing.assert_allclose(B[:, :n] / scale, J_ref / scale, rtol=0, atol=1e-12)
+    # the last three states took the angle-addition path: D still remembers the k = 8 tilts
+    gap = np.abs(s[M.S_W + 4:] - D[:4, M.D_ALPHA])
+    assert np.all((gap > 0.0) & (gap < 1e-3)), gap

@@ -75,7 +75,7 @@ def allocator_vector(options: dict, n: int) -> tuple[np.ndarray, np.ndarray, np.
 def workspace(n_state: int, n_in: int) -> tuple[np.ndarray, ...]:
     """The run's work arrays, in :func:`run`'s order after ``ctl``."""
     return (np.zeros((4, 3)), np.zeros((3, 3)), np.eye(3),
-            np.zeros((M.MAX_ROTORS, 6)), np.zeros(6),                 # ref, R, Rd, D, FT
+            M.work_d(), np.zeros(6),                                   # ref, R, Rd, D, FT
             np.zeros((6, n_in)), np.zeros(6), np.zeros(n_in), np.zeros(n_in),  # B nu lo hi
             np.zeros(n_in), np.zeros(n_in), np.zeros(n_in),           # up, u, u0 (warm start)
             np.zeros(n_in, dtype=np.int64),                            # wset

@@ -123,11 +123,15 @@ def min_norm6(n, B, r, wu, weighted, tol, Qt, beta, dg, cn, piv, u):
             cn[c] = s0 + s1
     if abs(dg[ROWS - 1]) <= tol * _BOUND * r11:
         return False
+    # R^T z = P^T r (R[i, k] = Qt[k, i] above the diagonal); the reciprocals first, off the
+    # substitution's chain of dependent steps
+    for k in range(ROWS):
+        cn[k] = 1.0 / dg[k]
     for k in range(ROWS):
         s = r[piv[k]]
         for i in range(k):
             s -= Qt[k, i] * u[i]
-        u[k] = s / dg[k]
+        u[k] = s * cn[k]
     for j in range(ROWS, n):
         u[j] = 0.0
     for k in range(ROWS - 1, -1, -1):

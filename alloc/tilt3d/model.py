@@ -27,7 +27,7 @@ import numpy as np
 from .._jit import hot, inlined
 from .geometry import GRAVITY, MAX_ROTORS, Geometry
 
-__all__ = ["pack", "state_size", "hover_state", "affine_terms", "rotor_wrench",
+__all__ = ["pack", "state_size", "hover_state", "affine_terms", "rotor_wrench", "work_d",
            "S_P", "S_V", "S_Q", "S_WB", "S_W", "N_P"]
 
 # --- the parameter vector ------------------------------------------------------------------
@@ -117,9 +117,20 @@ def rotation_of(s, R):
     R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
+#: D's columns past the directions: the tilt whose cos and sin D holds (:func:`rotor_directions`)
+D_ALPHA, D_COS, D_SIN, D_COLS = 6, 7, 8, 9
+_NEAR = 1e-3  # |alpha - D_ALPHA| below this: cos and sin by the angle-addition formula
+
+
 @inlined
 def rotor_directions(P, s, D):
-    """D[i, 0:3] = u_i(alpha_i), D[i, 3:6] = a_i x u_i (zero for a fixed rotor)."""
+    """D[i, 0:3] = u_i(alpha_i), D[i, 3:6] = a_i x u_i (zero for a fixed rotor).
+
+    D[i, 6:9] keeps (alpha, cos alpha, sin alpha) of the last tilt whose cos and sin were
+    called for (a new D must start at (0, 1, 0): :func:`work_d`).  A stage's tilt is within
+    ``_NEAR`` of it on almost every stage (an ode3 step moves it by dt alpha'), so cos and
+    sin come from the angle-addition formula with delta's Taylor series, whose truncation
+    (delta^8 / 8!, delta^7 / 7!) is below 1e-28 there: the 8 calls were ~15 % of a stage."""
     N = int(P[Q_NROT])
     for i in range(N):
         b = Q_ROT0 + ROT_STRIDE * i
@@ -131,8 +142,19 @@ def rotor_directions(P, s, D):
             ay = P[b + R_TILT + 1]
             az = P[b + R_TILT + 2]
             al = s[S_W + N + int(P[b + R_TIDX])]
-            c = math.cos(al)
-            sn = math.sin(al)
+            d = al - D[i, D_ALPHA]
+            if abs(d) < _NEAR:
+                d2 = d * d
+                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
+                sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)))
+                c = D[i, D_COS] * cd - D[i, D_SIN] * sd
+                sn = D[i, D_SIN] * cd + D[i, D_COS] * sd
+            else:
+                c = math.cos(al)
+                sn = math.sin(al)
+                D[i, D_ALPHA] = al
+                D[i, D_COS] = c
+                D[i, D_SIN] = sn
             dot = (ax * nx + ay * ny + az * nz) * (1.0 - c)
             # Rodrigues: n cos + (a x n) sin + a (a . n)(1 - cos)
             ux = nx * c + (ay * nz - az * ny) * sn + ax * dot
@@ -314,8 +336,15 @@ def _derivative_py(s, u, P, R, D, FT, ds):
     derivative(s, u, P, R, D, FT, False, ds)
 
 
+def work_d() -> np.ndarray:
+    """A new D for :func:`rotor_directions` (its cos/sin memory at alpha = 0)."""
+    D = np.zeros((MAX_ROTORS, D_COLS))
+    D[:, D_COS] = 1.0
+    return D
+
+
 def _work():
-    return np.zeros((3, 3)), np.zeros((MAX_ROTORS, 6)), np.zeros(6)
+    return np.zeros((3, 3)), work_d(), np.zeros(6)
 
 
 def affine_terms(P: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
