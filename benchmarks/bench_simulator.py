@@ -272,13 +272,21 @@ def tilt3d(repeats: int = 5) -> None:
     Target: >= 0.15x the planar loop's steps/s.  Then the adaptive run's cost per simulated
     second (the 3-D scenarios' default).
 
-    Flop count per stage of the 3-D loop (tilt-rotor: 4 rotors, 4 tilts, J 6 x 8): rotor
-    directions ~130 and 8 sin/cos, wrench ~100, J's 8 columns ~480, A ~80, references and
-    the virtual command ~150 and 6 transcendental, the pivoted-QR minimum-norm solve of
-    6 x 8 ~830, plant ~80: ~1850 flops (x3 per ode3 step).  Planar FL3's stage is ~150 flops
-    and 4 transcendental, so arithmetic alone bounds the ratio near 0.1; the planar stage is
-    dominated by its fixed costs (calls, trigonometry, the recorder's bookkeeping), which
-    the 3-D stage shares.
+    Flop count per stage of the 3-D loop (tilt-rotor: 4 rotors, 4 tilts, J 6 x 8), counted by
+    hand from the kernels: R from the quaternion ~35 (1 sqrt); rotor directions ~230 (the
+    tilts' cos and sin by angle addition from the last ones computed, so no transcendental
+    on almost every stage); wrench ~100; J's 8 columns ~360; A with the gyroscopic term
+    ~110; references, e_R and the virtual command ~150 (cos and sin of Omega t); the 6 x 8
+    minimum-norm solve by pivoted Householder QR ~900 (6 sqrt, 12 divisions: copy and norms
+    ~100, reflectors with the fused norm update ~570, R^T z and the 6 reflectors back ~190);
+    plant and the ode3 combination ~120: ~2000 flops a stage, ~6000 a step.  Planar FL3's
+    stage is ~150 flops and 4 transcendental and costs ~0.1 us, mostly fixed costs (calls,
+    trigonometry, bookkeeping) the 3-D stage also pays.  The 3-D stage's ~2000 flops run at
+    ~3 flops/ns (a ~0.7 us stage, the pieces timed in compiled loops): they are latency-bound,
+    above all the QR's six reflectors, each waiting on the last (sqrt, divide, dot products,
+    update, the next pivot's norm), ~300 ns.  So the ratio is bounded near
+    0.1 / (0.1 + 2000 flops / 3 flops/ns) ~ 0.13-0.15 until the flop count or the QR's
+    chain of dependent steps shrinks.
     """
     ode3 = {"sim.method": "ode3", "sim.dt": 5e-5}
     simulate("fl3", "pinv", duration=1.0)
