@@ -27,7 +27,7 @@ import numpy as np
 from .._jit import hot, inlined
 from .geometry import GRAVITY, MAX_ROTORS, Geometry
 
-__all__ = ["pack", "state_size", "hover_state", "affine_terms", "rotor_wrench",
+__all__ = ["pack", "state_size", "hover_state", "affine_terms", "rotor_wrench", "work_d",
            "S_P", "S_V", "S_Q", "S_WB", "S_W", "N_P"]
 
 # --- the parameter vector ------------------------------------------------------------------
@@ -117,9 +117,20 @@ def rotation_of(s, R):
     R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
+#: D's columns past the directions: the tilt whose cos and sin D holds (:func:`rotor_directions`)
+D_ALPHA, D_COS, D_SIN, D_COLS = 6, 7, 8, 9
+_NEAR = 1e-3  # |alpha - D_ALPHA| below this: cos and sin by the angle-addition formula
+
+
 @inlined
 def rotor_directions(P, s, D):
-    """D[i, 0:3] = u_i(alpha_i), D[i, 3:6] = a_i x u_i (zero for a fixed rotor)."""
+    """D[i, 0:3] = u_i(alpha_i), D[i, 3:6] = a_i x u_i (zero for a fixed rotor).
+
+    D[i, 6:9] keeps (alpha, cos alpha, sin alpha) of the last tilt whose cos and sin were
+    called for (a new D must start at (0, 1, 0): :func:`work_d`).  A stage's tilt is within
+    ``_NEAR`` of it on almost every stage (an ode3 step moves it by dt alpha'), so cos and
+    sin come from the angle-addition formula with delta's Taylor series, whose truncation
+    (delta^8 / 8!, delta^7 / 7!) is below 1e-28 there: the 8 calls were ~15 % of a stage."""
     N = int(P[Q_NROT])
     for i in range(N):
         b = Q_ROT0 + ROT_STRIDE * i
@@ -131,8 +142,19 @@ def rotor_directions(P, s, D):
             ay = P[b + R_TILT + 1]
             az = P[b + R_TILT + 2]
             al = s[S_W + N + int(P[b + R_TIDX])]
-            c = math.cos(al)
-            sn = math.sin(al)
+            d = al - D[i, D_ALPHA]
+            if abs(d) < _NEAR:
+                d2 = d * d
+                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
+                sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)))
+                c = D[i, D_COS] * cd - D[i, D_SIN] * sd
+                sn = D[i, D_SIN] * cd + D[i, D_COS] * sd
+            else:
+                c = math.cos(al)
+                sn = math.sin(al)
+                D[i, D_ALPHA] = al
+                D[i, D_COS] = c
+                D[i, D_SIN] = sn
             dot = (ax * nx + ay * ny + az * nz) * (1.0 - c)
             # Rodrigues: n cos + (a x n) sin + a (a . n)(1 - cos)
             ux = nx * c + (ay * nz - az * ny) * sn + ax * dot
@@ -198,16 +220,16 @@ def body_acceleration(P, s, FT):
 
 
 @inlined
-def _column(P, R, B, j, bx, by, bz, tx, ty, tz):
-    """Column j of J from a body force (bx, by, bz) and torque (tx, ty, tz) per unit input."""
-    im = 1.0 / P[Q_MASS]
-    B[0, j] = im * (R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz)
-    B[1, j] = im * (R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz)
-    B[2, j] = im * (R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz)
-    a, b, c = _imul(P, Q_IINV, tx, ty, tz)
-    B[3, j] = a
-    B[4, j] = b
-    B[5, j] = c
+def _column(Rm, Iv, im, B, j, bx, by, bz, tx, ty, tz):
+    """Column j of J from a body force (bx, by, bz) and torque (tx, ty, tz) per unit input;
+    ``Rm`` and ``Iv`` are R and I^-1 row-major as scalars, ``im`` = 1 / m (read once per
+    stage: B's stores could alias R and P, so the compiler reloaded them for every column)."""
+    B[0, j] = im * (Rm[0] * bx + Rm[1] * by + Rm[2] * bz)
+    B[1, j] = im * (Rm[3] * bx + Rm[4] * by + Rm[5] * bz)
+    B[2, j] = im * (Rm[6] * bx + Rm[7] * by + Rm[8] * bz)
+    B[3, j] = Iv[0] * tx + Iv[1] * ty + Iv[2] * tz
+    B[4, j] = Iv[3] * tx + Iv[4] * ty + Iv[5] * tz
+    B[5, j] = Iv[6] * tx + Iv[7] * ty + Iv[8] * tz
 
 
 @inlined
@@ -218,6 +240,10 @@ def affine(P, s, R, D, FT, B, A):
     rotation_of(s, R)
     rotor_directions(P, s, D)
     body_wrench(P, s, D, FT)
+    Rm = (R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2])
+    Iv = (P[Q_IINV], P[Q_IINV + 1], P[Q_IINV + 2], P[Q_IINV + 3], P[Q_IINV + 4],
+          P[Q_IINV + 5], P[Q_IINV + 6], P[Q_IINV + 7], P[Q_IINV + 8])
+    im = 1.0 / P[Q_MASS]
     for i in range(N):
         b = Q_ROT0 + ROT_STRIDE * i
         kf = P[b + R_KF]
@@ -237,7 +263,7 @@ def affine(P, s, R, D, FT, B, A):
             fy = kf * uy
             fz = kf * uz
             j = i if part == 0 else N + int(P[b + R_TIDX])
-            _column(P, R, B, j, fx, fy, fz, ry * fz - rz * fy - km * ux,
+            _column(Rm, Iv, im, B, j, fx, fy, fz, ry * fz - rz * fy - km * ux,
                     rz * fx - rx * fz - km * uy, rx * fy - ry * fx - km * uz)
     p = s[S_WB]
     q = s[S_WB + 1]
@@ -246,7 +272,6 @@ def affine(P, s, R, D, FT, B, A):
     cx = q * FT[2] - r * FT[1]
     cy = r * FT[0] - p * FT[2]
     cz = p * FT[1] - q * FT[0]
-    im = 1.0 / P[Q_MASS]
     A[0] = im * (R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz)
     A[1] = im * (R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz)
     A[2] = im * (R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz)
@@ -311,8 +336,15 @@ def _derivative_py(s, u, P, R, D, FT, ds):
     derivative(s, u, P, R, D, FT, False, ds)
 
 
+def work_d() -> np.ndarray:
+    """A new D for :func:`rotor_directions` (its cos/sin memory at alpha = 0)."""
+    D = np.zeros((MAX_ROTORS, D_COLS))
+    D[:, D_COS] = 1.0
+    return D
+
+
 def _work():
-    return np.zeros((3, 3)), np.zeros((MAX_ROTORS, 6)), np.zeros(6)
+    return np.zeros((3, 3)), work_d(), np.zeros(6)
 
 
 def affine_terms(P: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -50,6 +50,7 @@ from ..simulator.integrator import (
     count_allocation,
 )
 from ..status import Status
+from . import gait as GS
 from . import integrate as IN
 from . import loop as LP
 from . import model as M
@@ -257,7 +258,10 @@ def control(method, need_pref, t, ym, Pc, V, X, RP, AT, AW, wu, wv, info, count,
     n = LP.build(t, ym, Pc, RP, AT, ref, R, Rd, D, FT, B, nu, lo, hi, up, need_pref)
     _pin(Pc, V, X, ym, B, lo, hi, up, need_pref)
     pref = method == AK.NULLSPACE or AW[IN.AW_PREF] != 0.0
-    if (method == AK.PINV or method == AK.WPINV or method == AK.NULLSPACE) and \
+    if method == AK.GAIT:  # the null-space coordinates pinned by k more rows (.gait)
+        st = GS.solve(t, ym, Pc, B, nu, lo, hi, wu, wv, AW, up, AW[IN.AW_PREF] != 0.0, u0,
+                      wset, GA, GT, GI, GV, GP, u)
+    elif (method == AK.PINV or method == AK.WPINV or method == AK.NULLSPACE) and \
             G.min_norm_full_rank(method, 6, n, B, nu, wu, up, pref, AW[IN.AW_RANK_TOL], GT,
                                  GV, GP, u):
         st = AK.OK
@@ -343,7 +347,7 @@ def _deliver(j, V, X, u, n):
 @hot
 def run(method, need_pref, Pc, Pp, V, X, RP, AT, AW, wu, wv, s, nb, dt, step0, n_steps,
         every, out, row0, info, ctl, yp, ym, ref, R, Rd, D, FT, B, nu, lo, hi, up, u, u0,
-        wset, GA, GT, GI, GV, GP, K, y, scale, ufs, c, a, e):
+        wset, GA, GT, GI, GV, GP, Qt, V6, piv6, K, y, scale, ufs, c, a, e):
     """:func:`tiltalloc.alloc.tilt3d.integrate.run` with the realism on: advance ``s``
     (base state, then the motor states) in place over output steps ``step0 .. step0 +
     n_steps``; return the rows written so far (``n_steps = -1``: record step0 only)."""
