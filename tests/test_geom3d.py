@@ -189,12 +189,14 @@ def test_omni_hex_pinv_is_stiff_along_the_alternating_tilt():
     assert rates[1] < -1e6 and 9.0 < rates[1] / rates[0] < 11.0
 
 
-def test_omni_hex_pinv_stops_at_the_step_floor_instead_of_crawling():
-    """The mode above, met by a run: the adaptive step falls to ``sim.min_step`` within a
-    few milliseconds of the circle, and the run stops there saying so, its rows kept,
-    instead of crawling on (before the floor a 1 s run did not end)."""
+def test_omni_hex_pinv_stops_at_the_step_budget_instead_of_crawling():
+    """The mode above, met by a run: within a few milliseconds of the circle the adaptive
+    integrator needs more than ``sim.max_steps`` steps for one output interval, and the run
+    stops there saying so, its rows kept, instead of crawling on (without the budget a
+    1 s run took 511 s of wall time, with the steps near 1e-9 s)."""
     res = tiltalloc.simulate("omni-hex", "pinv", duration=1.0)
-    assert res.status == "nonfinite" and "adaptive step fell below 1e-07 s" in res.message
+    assert res.status == "nonfinite", res.message
+    assert "took more than 10000 steps in one output interval" in res.message
     assert float(res.message.split("t = ")[1].split(" s")[0]) < 0.1
     assert len(res.data) >= 1 and np.all(np.isfinite(res.data))
 

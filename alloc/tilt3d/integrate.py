@@ -45,7 +45,7 @@ _AT_BOUND = int(Status.AT_BOUND)
 AW_EPS, AW_PREF, AW_RANK_TOL, AW_MAX_ITER, AW_WARM = 0, 1, 2, 3, 4
 # adaptive controller state (kept between chunks)
 (C_H, C_ACCEPTED, C_REJECTED, C_FSAL, C_RTOL, C_ATOL, C_ADAPTIVE, C_FSAL_ST, C_TINY,
- C_MIN_STEP) = range(10)
+ C_MAX_STEPS) = range(10)
 N_CTL = 10
 
 # Dormand-Prince 5(4): nodes, the stage matrix (row i: a_i1 .. a_i,i-1), the 5th-order
@@ -257,7 +257,17 @@ def run(method, need_pref, P, RP, AT, AW, wu, wv, s, dt, step0, n_steps, every, 
         tc = t
         rtol = ctl[C_RTOL]
         atol = ctl[C_ATOL]
+        tries = 0
         while tc < t_end:
+            # the budget (sim.max_steps): a loop too stiff to step explicitly stops here
+            # instead of crawling on ever smaller steps
+            tries += 1
+            if tries > ctl[C_MAX_STEPS]:
+                ctl[C_TINY] = 2.0
+                info[I_STOP] = _NONFINITE
+                info[I_STOP_T] = tc
+                ctl[C_FSAL] = 0.0
+                return rows
             h = ctl[C_H]
             land = tc + h >= t_end - 1e-12 * dt
             if land:
@@ -292,9 +302,7 @@ def run(method, need_pref, P, RP, AT, AW, wu, wv, s, dt, step0, n_steps, every, 
                 ctl[C_REJECTED] += 1
                 fac = 0.2 if not finite or err != err else max(0.2, 0.9 * err ** -0.2)
                 ctl[C_H] = h * fac
-                # the floor (sim.min_step): a loop too stiff to step explicitly stops here
-                # instead of crawling on ever smaller steps
-                if ctl[C_H] < max(ctl[C_MIN_STEP], 1e-14 * max(1.0, abs(tc))):
+                if ctl[C_H] < 1e-14 * max(1.0, abs(tc)):
                     ctl[C_TINY] = 0.0 if stop else 1.0  # the step, not the state, gave out
                     info[I_STOP] = stop if stop else _NONFINITE
                     info[I_STOP_T] = tc

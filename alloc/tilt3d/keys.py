@@ -66,16 +66,19 @@ KEYS: dict[str, dict[str, Any]] = {
                    help="ode3 step; adaptive: the output interval"),
     "sim.duration": dict(kind="float", **_POS, unit="s"),
     "sim.every": dict(kind="int", lo=0, hi=1e18, default=0),
-    "sim.method": dict(kind="str", choices=("ode3", "adaptive"), default="adaptive",
-                       help="fixed-step ode3 or adaptive Dormand-Prince 5(4)"),
+    "sim.method": dict(kind="str", choices=("ode3", "adaptive", "stiff"), default="adaptive",
+                       help="fixed-step ode3, adaptive Dormand-Prince 5(4), or stiff (SciPy's "
+                            "implicit Radau on the compiled field: slow, for loops too stiff "
+                            "for the others)"),
     "sim.rtol": dict(kind="float", lo=1e-14, hi=1e-2, default=1e-9,
                      help="relative tolerance (adaptive)"),
     "sim.atol": dict(kind="float", lo=1e-16, hi=1.0, default=1e-9,
                      help="absolute tolerance, on the state scaled to hover (adaptive)"),
-    # the tilt-rotor's stiffest mode, at hover (-4e4 1/s), steps at ~1e-4 s: the floor
-    # leaves 3 orders for stiffer loops and stops one that would crawl (omni-hex + pinv)
-    "sim.min_step": dict(kind="float", lo=0.0, hi=1.0, unit="s", default=1e-7,
-                         help="adaptive step floor: below it the run stops, saying so"),
+    # the built-in scenarios take < 100 steps in any output interval (their start's stiff
+    # layer included): the budget stops a loop that would crawl (omni-hex + pinv: 1e5)
+    "sim.max_steps": dict(kind="int", lo=1, hi=1e9, default=10_000,
+                          help="adaptive steps allowed in one output interval (sim.dt); "
+                               "past them the run stops, saying so"),
     "allocator.name": dict(kind="str", what="an allocator name (see allocators above)"),
     "allocator.epsilon": dict(kind="float", **_POS, default=1e-6),
     "allocator.weights": dict(kind="floats", length=_ANY, **_POS, default=[1.0],

@@ -432,7 +432,14 @@ def run(method, need_pref, Pc, Pp, V, X, RP, AT, AW, wu, wv, s, nb, dt, step0, n
         tc = t
         rtol = ctl[IN.C_RTOL]
         atol = ctl[IN.C_ATOL]
+        tries = 0
         while tc < t_end:
+            tries += 1  # the budget (sim.max_steps), as in integrate.run
+            if tries > ctl[IN.C_MAX_STEPS]:
+                ctl[IN.C_TINY] = 2.0
+                info[I_STOP] = _NONFINITE
+                info[I_STOP_T] = tc
+                return rows
             h = ctl[IN.C_H]
             land = tc + h >= t_end - 1e-12 * dt
             if land:
@@ -467,7 +474,7 @@ def run(method, need_pref, Pc, Pp, V, X, RP, AT, AW, wu, wv, s, nb, dt, step0, n
                 ctl[IN.C_REJECTED] += 1
                 fac = 0.2 if not finite or err != err else max(0.2, 0.9 * err ** -0.2)
                 ctl[IN.C_H] = h * fac
-                if ctl[IN.C_H] < max(ctl[IN.C_MIN_STEP], 1e-14 * max(1.0, abs(tc))):
+                if ctl[IN.C_H] < 1e-14 * max(1.0, abs(tc)):
                     ctl[IN.C_TINY] = 0.0 if stop else 1.0
                     info[I_STOP] = stop if stop else _NONFINITE
                     info[I_STOP_T] = tc

@@ -165,7 +165,7 @@ class Result3D(SimulationResult):
             f"  allocations     {s['allocations']} ({s['fallbacks']} fallbacks, "
             f"{s['at_bound']} at a bound); {s['integrator']}"
             + (f", {s['accepted_steps']} steps ({s['rejected_steps']} rejected)"
-               if s["integrator"] == "adaptive" else ""),
+               if s["integrator"] in ("adaptive", "stiff") else ""),
         ]
         return lines
 

@@ -24,6 +24,7 @@ from . import integrate as IN
 from . import loop as LP
 from . import model as M
 from . import realism as RE
+from . import stiff as ST
 from .geometry import Geometry, geometry_from_section
 from .paths import pack_attitude, pack_path
 from .result import Result3D
@@ -65,7 +66,7 @@ class Run3D:
         self.ctl = np.zeros(IN.N_CTL)
         self.ctl[IN.C_ADAPTIVE] = 1.0 if d["sim"]["method"] == "adaptive" else 0.0
         self.ctl[IN.C_RTOL], self.ctl[IN.C_ATOL] = d["sim"]["rtol"], d["sim"]["atol"]
-        self.ctl[IN.C_MIN_STEP] = d["sim"]["min_step"]
+        self.ctl[IN.C_MAX_STEPS] = d["sim"]["max_steps"]
         self.ctl[IN.C_H] = min(1e-6, d["sim"]["dt"])
         self.work = IN.workspace(len(self.s0), self.n)
         scale = self.work[-5]
@@ -73,12 +74,22 @@ class Run3D:
         scale[M.S_W:M.S_W + geo.n_rotors] = max(self.P[M.Q_WHOVER], 1.0)
         # realism on: its own compiled run (off: the run below, untouched)
         self.real = RE.Realism(self, d) if RE.is_on(d) else None
+        self.stiff = None
+        if d["sim"]["method"] == "stiff":  # SciPy's Radau on the compiled field (.stiff)
+            if self.real is not None:
+                raise ConfigError("sim.method = stiff takes no realism keys (plant.*, motor.*, "
+                                  "controller.rate/delay, noise.*, disturbance.*, fault.*); "
+                                  "use sim.method = adaptive or ode3 with them")
+            self.stiff = ST.StiffStepper(self, d["sim"]["rtol"], d["sim"]["atol"],
+                                         d["sim"]["duration"])
 
     def start_state(self) -> np.ndarray:
         """The state a run starts from (the motor states appended when a lag is on)."""
         return (self.s0 if self.real is None else self.real.s0).copy()
 
     def advance(self, s, dt, step0, n_steps, every, out, row0, info) -> int:
+        if self.stiff is not None:
+            return self.stiff.advance(s, dt, step0, n_steps, every, out, row0, info)
         if self.real is not None:
             return self.real.advance(self, s, dt, step0, n_steps, every, out, row0, info)
         return IN.run(self.method, self.need_pref, self.P, self.RP, self.AT, self.AW,
@@ -183,11 +194,16 @@ def simulate(sc, alloc: Allocator, progress: bool = False) -> Result3D:
                    + ", omega = " + ", ".join(f"{math.copysign(math.sqrt(abs(v)), v):.6g}"
                                               for v in s[M.S_W:M.S_W + run.geometry.n_rotors])
                    + " rad/s (the whole state: result.final_state)")
-        if run.ctl[IN.C_TINY]:
-            floor = max(run.ctl[IN.C_MIN_STEP], 1e-14 * max(1.0, abs(stop_time)))
-            why = (f"the adaptive step fell below {floor:.3g} s (sim.min_step: too stiff to "
-                   "integrate explicitly here; lower the gains, try another allocator, or "
-                   "check the geometry and its limits)")
+        if run.ctl[IN.C_TINY] == 2.0:
+            why = (f"the adaptive integrator took more than {run.ctl[IN.C_MAX_STEPS]:.0f} "
+                   f"steps in one output interval of {run.scenario.get('sim.dt'):g} s "
+                   "(sim.max_steps: too stiff to integrate explicitly here; use sim.method = "
+                   "stiff, another allocator or lower gains)")
+        elif run.ctl[IN.C_TINY]:
+            why = ("the adaptive step fell below 1e-14 s (too stiff to integrate explicitly "
+                   "here: lower the gains, or check the geometry and its limits)")
+        if run.stiff is not None and run.stiff.failure:
+            why = f"{why} ({run.stiff.failure})"
         message = (f"run stopped at t = {stop_time:.4g} s: {why}; kept {rows} rows up "
                    "to there" + (f" ({dropped} row(s) with non-finite values left out)"
                                  if dropped else ""))
