@@ -19,8 +19,10 @@ matching them to the unperturbed orbit's (they are what a perturbation does not 
 - **motor lag**: ``1/(tau s + 1)`` on each propeller input, the tilt unlagged.
 - **gain margins**, form 1 (today's): the deviation from the orbit's input scaled by g on one
   actuator (``du_i -> g du_i``); the interval of g around 1 with the loop stable.  Form 2
-  (``u_i -> g u_i``, which moves the orbit): :func:`whole_input_gain_interval` shoots the
-  orbit again at each g (slow; not run by ``analyze``).
+  (``u_i -> g u_i``, a real actuator gain error, which moves the orbit):
+  :func:`whole_input_gains` shoots the orbit again at each g, warm-started from the nearest
+  stable g's orbit, with coarse tolerances (a verdict, not a multiplier): each side is
+  scanned at 2 and 4 (1/2, 1/4), the first loss refined by 3 bisections in log g.
 
 Each boundary is also simulated from the scenario's start (compiled simulator), and both
 results are printed: from the paper's start the loop can diverge well inside the orbit's
@@ -42,7 +44,8 @@ from .floquet_numerics import GAUSS, expm_taylor, field_jacobian
 from .frames import from_world, is_relative_equilibrium, rotating_field, to_world
 
 __all__ = ["OrbitLinearisation", "orbit_margins", "largest_stable_delay", "lowest_stable_rate",
-           "motor_lag_boundary", "gain_interval", "whole_input_gain_interval", "MARGINAL"]
+           "motor_lag_boundary", "gain_interval", "whole_input_gain_interval",
+           "whole_input_gains", "MARGINAL"]
 
 MARGINAL = 1e-7      # as analysis.sampled: a rate below this per second is not growth
 MARGIN_STEPS = 40    # Magnus steps of the margins' periodic systems
@@ -269,48 +272,112 @@ def gain_interval(lin: OrbitLinearisation, i: int, rel: float = 1e-4) -> tuple[f
     return (0.0 if math.isinf(lo) else 1.0 / lo, up)
 
 
-def whole_input_gain_interval(scenario, allocator: str | None = None, i: int = 0,
-                              g_max: float = 4.0, halvings: int = 3) -> dict[str, Any]:
-    """The whole-input gain margin of actuator ``i``: ``u_i -> g u_i`` between the allocator
-    and the plant, which moves the orbit, so the orbit is shot again at each g (planar
-    loops).  Stable at g: the shooting converges and every tracking multiplier is inside the
-    unit circle.  Scanned outwards from 1 on ``1 +- ...`` up to ``g_max`` (and 1/g_max),
-    each edge refined by ``halvings`` bisections in log g; slow (one shooting per g)."""
+WHOLE_RTOL = 1e-8     # the moved orbits' integration: a stability verdict, not a multiplier
+WHOLE_TOL = 1e-7      # their shooting residual (system.norm)
+WHOLE_G_MAX = 4.0     # the whole-input scan's reach (and 1/4 below)
+WHOLE_STEPS = 16      # Magnus steps of their monodromy (the tracking poles need h |lambda| << 1)
+
+
+class _Lost(Exception):
+    """No periodic orbit at this gain (the shooting diverged or did not contract)."""
+
+
+def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated: bool
+                 ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The orbit of the loop with the whole input scaled by ``G``, shot from ``x0`` (the
+    previous gain's orbit): the frozen loop's period map iterated, then, where the orbit is
+    isolated (null space inside the unit circle), Newton on the true map with ``Mt - I``
+    (the previous gain's tangent monodromy) as its Jacobian.  Returns the orbit's start, its
+    tangent monodromy (coarse: WHOLE_STEPS Magnus steps) and the largest tracking |mu|."""
     from tiltalloc.alloc.errors import ConfigError
 
-    from .floquet import shoot
-    from .floquet_systems import system_for
+    from .floquet import _integrate, _labelled, monodromy_along, propagate
 
-    system = system_for(scenario, allocator)
+    T = system.period
+    system.gain, system.var_order = G, 2
+    try:
+        with np.errstate(all="ignore"):
+            x, res, prev, rising = x0.copy(), math.inf, math.inf, 0
+            for _ in range(40):  # contracts at the tracking multipliers' rate
+                xT, _ = propagate(system, x, 0.0, T, frozen=True, rtol=WHOLE_RTOL)
+                r = system.residual(xT, x)
+                prev, res = res, system.norm(r)
+                # a non-normal map may grow the residual for a few periods before it shrinks
+                rising = rising + 1 if res > 0.9 * prev else 0
+                if not math.isfinite(res) or res > 1e3 or rising > 4:
+                    raise _Lost(f"no periodic orbit (shooting residual {res:.3g}, rising)")
+                x = system.wrap(system.retract(x, r))
+                if res < WHOLE_TOL:
+                    break
+            if isolated:
+                A = Mt - np.eye(len(Mt))
+                for _ in range(12):
+                    xT, _ = propagate(system, x, 0.0, T, rtol=WHOLE_RTOL)
+                    r = system.residual(xT, x)
+                    res = system.norm(r)
+                    if not math.isfinite(res) or res > 1e3:
+                        raise _Lost(f"Newton on the period map diverged ({res:.3g})")
+                    if res < WHOLE_TOL:
+                        break
+                    x = system.wrap(system.retract(x, -np.linalg.lstsq(A, r, rcond=None)[0]))
+            if res > 1e-4:
+                raise _Lost(f"no periodic orbit (shooting residual {res:.3g})")
+            sol = _integrate(system, x, 0.0, T, not isolated, WHOLE_RTOL, True)
+            M = monodromy_along(system, sol, 0.0, T, WHOLE_STEPS)
+            if not np.all(np.isfinite(M)):
+                raise _Lost("the linearisation along the orbit overflowed")
+            mu, lab, _, Mt2, _ = _labelled(system, M, x)
+    except (ConfigError, np.linalg.LinAlgError) as exc:
+        raise _Lost(f"no periodic orbit ({exc})") from None
+    finally:
+        system.gain, system.var_order = None, 4
+    tr = [abs(z) for z, lb in zip(mu, lab, strict=True) if lb == "tracking"]
+    nul = [abs(z) for z, lb in zip(mu, lab, strict=True) if lb != "tracking"]
+    # an isolated orbit's null space counts too: it must keep contracting
+    top = max(tr + (nul if isolated else []))
+    return x, Mt2, float(top)
+
+
+def whole_input_gains(res, i: int, g_max: float | None = None, scan: int = 2,
+                      halvings: int = 3
+                      ) -> dict[str, Any]:
+    """The whole-input gain margin of actuator ``i`` on the orbit of ``res`` (a planar
+    :class:`~.floquet.FloquetResult`): ``u_i -> g u_i`` between the allocator and the plant,
+    which moves the orbit, so it is shot again at each g, warm-started from the nearest
+    stable g's orbit (a few periods each; coarse tolerances, WHOLE_*).
+
+    Stable at g: the orbit is found and every tracking multiplier (and, where the orbit is
+    isolated, every null-space one) is inside the unit circle.  Each side scanned outwards
+    on ``scan`` log-spaced gains up to ``g_max`` (1/``g_max``), the first loss refined by
+    ``halvings`` bisections in log g: the edge is known to within a factor
+    ``(g_max^(1/scan))^(2^-halvings)``."""
+    g_max = WHOLE_G_MAX if g_max is None else g_max
+    system = res.system
     m = system.loop.n_input
-
-    why: dict[float, str] = {}
-
-    def stable(g):
-        G = np.ones(m)
-        G[i] = g
-        system.gain = G
-        try:
-            r = shoot(system)
-        except ConfigError as exc:  # no orbit found from the start: counted as lost
-            why[g] = f"no periodic orbit found ({exc})"
-            return False
-        finally:
-            system.gain = None
-        top = float(np.max(np.abs(r.tracking)))
-        why[g] = f"largest tracking multiplier {top:.4g}"
-        return top < 1.0
-
-    out = {"input": system.loop.input_names[i], "shootings": 0}
+    isolated = not res.frozen
+    base = (res.orbit_start, res.monodromy)
+    out: dict[str, Any] = {"input": system.loop.input_names[i], "shootings": 0}
     for side, sign in (("upper", 1.0), ("lower", -1.0)):
-        grid = np.geomspace(1.0, g_max, 5)[1:] ** sign
-        good, bad = 1.0, None
-        for g in grid:
+        grid = np.geomspace(1.0, g_max, scan + 1)[1:] ** sign
+        good, warm, bad, why = 1.0, base, None, ""
+
+        def at(g, warm):
+            G = np.ones(m)
+            G[i] = g
             out["shootings"] += 1
-            if stable(float(g)):
+            x, Mt, top = _moved_orbit(system, G, warm[0], warm[1], isolated)
+            if top >= 1.0:
+                raise _Lost(f"largest multiplier |mu| = {top:.4g}")
+            return (x, Mt), top
+
+        for g in grid:
+            try:
+                warm, top = at(float(g), warm)
                 good = float(g)
-            else:
-                bad = float(g)
+                out[side + "_orbit_start"] = warm[0].tolist()
+                out[side + "_top_multiplier"] = top
+            except _Lost as exc:
+                bad, why = float(g), str(exc)
                 break
         if bad is None:
             out[side] = None  # stable over the whole scan: beyond g_max (1/g_max)
@@ -318,15 +385,35 @@ def whole_input_gain_interval(scenario, allocator: str | None = None, i: int = 0
             continue
         for _ in range(halvings):
             mid = math.sqrt(good * bad)
-            out["shootings"] += 1
-            if stable(mid):
+            try:
+                warm, top = at(mid, warm)
                 good = mid
-            else:
-                bad = mid
+                out[side + "_orbit_start"] = warm[0].tolist()
+                out[side + "_top_multiplier"] = top
+            except _Lost as exc:
+                bad, why = mid, str(exc)
         out[side] = good
         out[side + "_unstable_at"] = bad
-        out[side + "_why"] = why.get(bad, "")
+        out[side + "_why"] = why
     return out
+
+
+def whole_input_gain_interval(scenario, allocator: str | None = None, i: int = 0,
+                              g_max: float | None = None, halvings: int = 3) -> dict[str, Any]:
+    """:func:`whole_input_gains` of actuator ``i`` of a scenario (its orbit shot first;
+    planar loops)."""
+    from .floquet import floquet_analysis
+
+    return whole_input_gains(floquet_analysis(scenario, allocator), i, g_max=g_max,
+                             halvings=halvings)
+
+
+def _edge(w: dict[str, Any], side: str) -> str:
+    """One edge of a whole-input interval: the last stable g and where it was lost."""
+    if w[side] is None:
+        return (f"{'<' if side == 'lower' else '>'} {w[side + '_scanned_to']:.4g} "
+                "(stable over the scan)")
+    return f"{w[side]:.4g} (lost at {w[side + '_unstable_at']:.4g}: {w[side + '_why']})"
 
 
 def _simulate_from_start(sc, sets: dict[str, Any], duration: float) -> dict[str, Any]:
@@ -339,12 +426,14 @@ def _simulate_from_start(sc, sets: dict[str, Any], duration: float) -> dict[str,
         return {"set": sets, "error": str(exc)}
 
 
-def orbit_margins(res, simulate_checks: bool = True) -> dict[str, Any]:
+def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
+                  ) -> dict[str, Any]:
     """The margins on the orbit of a :class:`~.floquet.FloquetResult` (module docstring)."""
     if res.system is None or not hasattr(res.system, "cl"):
-        return {"lines": ["margins                    not computed for the 3-D loop yet "
-                          "(its plant/control split is not exposed to Python)"],
-                "note": "not computed for the 3-D loop"}
+        return {"lines": ["margins                    planar loops only so far: the delay / "
+                          "rate, motor-lag and both gain margins are not computed for the "
+                          "3-D loop (its plant/control split is not exposed to Python)"],
+                "note": "planar loops only so far: not computed for the 3-D loop"}
     sysm = res.system
     orig = sysm.original
     lin = OrbitLinearisation(res)
@@ -356,6 +445,7 @@ def orbit_margins(res, simulate_checks: bool = True) -> dict[str, Any]:
     tau = motor_lag_boundary(lin)
     gains = [dict(zip(("lower", "upper"), gain_interval(lin, i), strict=True),
                   input=lin.input_names[i]) for i in range(lin.m)]
+    whole = [whole_input_gains(res, i) for i in range(lin.m)] if whole_input else None
     out: dict[str, Any] = {
         "rate_Hz": rate, "rate_source": rate_src, "sample_period_s": h,
         "samples_per_period": n_s if not lin.autonomous else None,
@@ -366,7 +456,7 @@ def orbit_margins(res, simulate_checks: bool = True) -> dict[str, Any]:
         "motor_lag_boundary_s": tau, "lagged_inputs": [lin.input_names[i] for i in lin.lagged],
         "scenario_motor_time_constant_s": float(orig.get("motor.time_constant")),
         "gain_margins_deviation": gains,
-        "gain_margins_whole_input": None,
+        "gain_margins_whole_input": whole,
         "how": "the loop linearised along the orbit (rotating-frame chart), split at the "
                "actuators; multipliers of the sampled (ZOH, z^-k delay chain), lagged or "
                "gain-scaled periodic loop; the orbit's neutral null-space multipliers left "
@@ -375,8 +465,10 @@ def orbit_margins(res, simulate_checks: bool = True) -> dict[str, Any]:
             "delay_and_rate": "on the orbit, a small-perturbation statement",
             "motor_lag": "on the orbit, a small-perturbation statement",
             "gain_deviation": "u = u_orbit + g (u - u_orbit) on one actuator, on the orbit",
-            "gain_whole_input": "u -> g u (moves the orbit): not run by analyze (one "
-                                "shooting per g); whole_input_gain_interval()"}}
+            "gain_whole_input": "u -> g u on one actuator (moves the orbit: shot again at "
+                                "each g, warm-started from the nearest stable g's orbit), "
+                                f"scanned to {WHOLE_G_MAX:g} and 1/{WHOLE_G_MAX:g}, edges to "
+                                "a factor of about 1.1"}}
     sim: dict[str, Any] = {}
     if simulate_checks:
         base = {"sim.dt": min(0.001, 0.1 / rate)}
@@ -397,8 +489,12 @@ def orbit_margins(res, simulate_checks: bool = True) -> dict[str, Any]:
     for g in gains:
         lines.append(f"                           gain on the deviation at {g['input']}: "
                      f"{g['lower']:.4g} .. {g['upper']:.4g}")
-    lines.append("                           gain on the whole input (u -> g u): not run here "
-                 "(floquet_margins.whole_input_gain_interval)")
+    for w in whole or []:
+        lines.append(f"                           gain on the whole input (u -> g u) at "
+                     f"{w['input']}: {_edge(w, 'lower')} .. {_edge(w, 'upper')}")
+    if whole is None:
+        lines.append("                           gain on the whole input (u -> g u): not run "
+                     "(orbit_margins(whole_input=False))")
     for kind, runs in sim.items():
         txt = "; ".join(f"{', '.join(f'{a}={b:g}' for a, b in r['set'].items() if a != 'sim.dt')}"
                         f": {r.get('status', r.get('error'))}" for r in runs)

@@ -138,6 +138,10 @@ class PlanarSystem(_Base):
     # an actuator gain error u -> gain * u between the allocator and the plant (the
     # whole-input gain margin, floquet_margins.whole_input_gain_interval); None: none
     gain: np.ndarray | None = None
+    # the variational Jacobian's stencil: fourth order for the multipliers (a defective
+    # triple multiplier splits by the cube root of the rounding); the moved orbits of the
+    # whole-input gain margin take second order, enough for a stability verdict
+    var_order: int = 4
 
     def field(self, t: float, x: np.ndarray) -> np.ndarray:
         if self.gain is None:
@@ -201,13 +205,13 @@ class PlanarSystem(_Base):
         y = self._from_world(self.loop, self.fam, x, t)
         if self.gain is None:
             return field_jacobian(lambda tt, yy: self._rot(self.cl, self.fam, yy, tt), t, y,
-                                  np.ones(len(y)), order=4)
+                                  np.ones(len(y)), order=self.var_order)
 
         def scaled(tt, yy):
             u = self.gain * self.cl.control(tt, to_world(self.loop, self.fam, yy, tt))[0]
             return self._rot(self.cl, self.fam, yy, tt, u=u)
 
-        return field_jacobian(scaled, t, y, np.ones(len(y)), order=4)
+        return field_jacobian(scaled, t, y, np.ones(len(y)), order=self.var_order)
 
     def to_tangent(self, M: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """The monodromy in the loop's own state from the rotating-frame one (the frame at

@@ -339,3 +339,41 @@ def test_analyze_writes_the_floquet_keys_for_a_3d_scenario(run_cli, tmp_path):
     assert {m["label"] for m in fl["multipliers"]} == {"tracking", "null space"}
     assert "margins" in fl
     assert "null space multipliers" in text and "verdict" in text
+
+
+def _period_steps(cl, G, x, period, n, scale):
+    """max |x((k+1)T) - x(kT)| / scale for k < n: solve_ivp on the loop's own closed-loop
+    field with the whole input scaled by G (not the shooting, its Magnus or its labels);
+    inf once the run stops or overflows."""
+    out = []
+    with np.errstate(all="ignore"):
+        for _ in range(n):
+            sol = solve_ivp(lambda t, z: cl.derivative(t, z, G * cl.control(t, z)[0]),
+                            (0.0, period), x, method="DOP853", rtol=1e-10, atol=1e-10 * scale)
+            if sol.status != 0 or not np.all(np.isfinite(sol.y[:, -1])):
+                return out + [math.inf] * (n - len(out))
+            out.append(float(np.max(np.abs(sol.y[:, -1] - x) / scale)))
+            x = sol.y[:, -1]
+    return out
+
+
+def test_whole_input_gain_edge_holds_in_simulation(gait):
+    """gait + pinv, q2_cmd -> g q2_cmd (the orbit moves with g): just inside the reported
+    lower edge a run from near the moved orbit settles back onto a periodic motion; just
+    outside, from the same start, it does not settle at all."""
+    from tiltalloc.alloc.simulator import ClosedLoop
+    from tiltalloc.analysis.floquet_margins import whole_input_gains
+
+    w = whole_input_gains(gait, 1, g_max=16.0)
+    assert w["input"] == "q2_cmd" and w["upper"] is None  # stable up to 16
+    lo, bad = w["lower"], w["lower_unstable_at"]
+    assert bad < lo < 0.5
+    sysm = gait.system
+    cl = ClosedLoop(sysm.sc)
+    x0 = np.array(w["lower_orbit_start"])
+    assert np.all(sysm.shift == 0.0)  # the gait loop's state returns to itself
+    pert = x0 + 1e-3 * sysm.scale * np.array([1.0, -1.0, 0.5, 0.5])
+    inside = _period_steps(cl, np.array([1.0, lo]), pert, gait.period, 25, sysm.scale)
+    assert inside[-1] < 0.3 * inside[0] and inside[-1] < 1e-3
+    outside = _period_steps(cl, np.array([1.0, bad]), x0, gait.period, 12, sysm.scale)
+    assert min(outside[6:]) > 1e-2
