@@ -411,8 +411,7 @@ def whole_input_gain_interval(scenario, allocator: str | None = None, i: int = 0
 def _edge(w: dict[str, Any], side: str) -> str:
     """One edge of a whole-input interval: the last stable g and where it was lost."""
     if w[side] is None:
-        return (f"{'<' if side == 'lower' else '>'} {w[side + '_scanned_to']:.4g} "
-                "(stable over the scan)")
+        return f"{w[side + '_scanned_to']:.4g} (scan's end, stable)"
     return f"{w[side]:.4g} (lost at {w[side + '_unstable_at']:.4g}: {w[side + '_why']})"
 
 
@@ -490,8 +489,9 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
         lines.append(f"                           gain on the deviation at {g['input']}: "
                      f"{g['lower']:.4g} .. {g['upper']:.4g}")
     for w in whole or []:
-        lines.append(f"                           gain on the whole input (u -> g u) at "
-                     f"{w['input']}: {_edge(w, 'lower')} .. {_edge(w, 'upper')}")
+        lines.append(f"                           gain on the whole input (u -> g u, orbit "
+                     f"shot at each g) at {w['input']}: {_edge(w, 'lower')} .. "
+                     f"{_edge(w, 'upper')}")
     if whole is None:
         lines.append("                           gain on the whole input (u -> g u): not run "
                      "(orbit_margins(whole_input=False))")
