@@ -275,6 +275,7 @@ def gain_interval(lin: OrbitLinearisation, i: int, rel: float = 1e-4) -> tuple[f
 WHOLE_RTOL = 1e-8     # the moved orbits' integration: a stability verdict, not a multiplier
 WHOLE_TOL = 1e-7      # their shooting residual (system.norm)
 WHOLE_G_MAX = 4.0     # the whole-input scan's reach (and 1/4 below)
+WHOLE_EVALS = 40000   # field evaluations per period before a moved orbit counts as lost
 WHOLE_STEPS = 16      # Magnus steps of their monodromy (the tracking poles need h |lambda| << 1)
 
 
@@ -291,10 +292,30 @@ def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated
     tangent monodromy (coarse: WHOLE_STEPS Magnus steps) and the largest tracking |mu|."""
     from tiltalloc.alloc.errors import ConfigError
 
-    from .floquet import _integrate, _labelled, monodromy_along, propagate
+    from .floquet import _integrate, _labelled, monodromy_along
+    from .floquet import propagate as _propagate
 
     T = system.period
     system.gain, system.var_order = G, 2
+    # a loop driven into a singularity stalls solve_ivp on ever smaller steps (minutes):
+    # an evaluation budget per period ends that run as a loss instead
+    calls = [0]
+
+    def budget(f):
+        def counted(t, x):
+            calls[0] += 1
+            if calls[0] > WHOLE_EVALS:
+                raise _Lost(f"no periodic orbit (the integration stalled: over {WHOLE_EVALS} "
+                            "field evaluations in one period)")
+            return f(t, x)
+        return counted
+
+    system.field, system.frozen_field = budget(system.field), budget(system.frozen_field)
+
+    def propagate(*a, **k):
+        calls[0] = 0
+        return _propagate(*a, **k)
+
     try:
         with np.errstate(all="ignore"):
             x, res, prev, rising = x0.copy(), math.inf, math.inf, 0
@@ -322,6 +343,7 @@ def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated
                     x = system.wrap(system.retract(x, -np.linalg.lstsq(A, r, rcond=None)[0]))
             if res > 1e-4:
                 raise _Lost(f"no periodic orbit (shooting residual {res:.3g})")
+            calls[0] = 0
             sol = _integrate(system, x, 0.0, T, not isolated, WHOLE_RTOL, True)
             M = monodromy_along(system, sol, 0.0, T, WHOLE_STEPS)
             if not np.all(np.isfinite(M)):
@@ -331,6 +353,7 @@ def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated
         raise _Lost(f"no periodic orbit ({exc})") from None
     finally:
         system.gain, system.var_order = None, 4
+        del system.field, system.frozen_field  # the class's own again
     tr = [abs(z) for z, lb in zip(mu, lab, strict=True) if lb == "tracking"]
     nul = [abs(z) for z, lb in zip(mu, lab, strict=True) if lb != "tracking"]
     # an isolated orbit's null space counts too: it must keep contracting

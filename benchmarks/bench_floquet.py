@@ -14,6 +14,12 @@ dispatched), each run times, interleaved on this shared machine:
   a minute or more.
 
 Printed: the median wall time over ``N`` runs (min-max), and the ratios.
+
+``--whole-gain SCENARIO`` (a planar one, e.g. ``fl3``) times instead, interleaved: the
+whole-input gain margins of every actuator (``whole_input_gains``: moved orbits warm-started,
+coarse), the rest of ``orbit_margins`` without them (no simulations), and one cold
+``floquet_analysis`` (the shooting from the scenario's start that the first version of the
+whole-input margin repeated at every g); per warm moved orbit against one cold shooting.
 """
 
 from __future__ import annotations
@@ -35,7 +41,10 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--allocator", default="pinv")
     ap.add_argument("--adaptive", action="store_true")
+    ap.add_argument("--whole-gain", metavar="SCENARIO")
     args = ap.parse_args()
+    if args.whole_gain:
+        return _whole_gain(args.whole_gain, args.allocator, args.runs)
 
     import numpy as np
     from scipy.integrate import solve_ivp
@@ -75,6 +84,32 @@ def main() -> None:
                                      method="DOP853", rtol=1e-11, atol=atol))
         print(f"  adaptive variational    {ad:7.3f} s (one run)   "
               f"adaptive / floquet_analysis = {ad / f_med:.1f}")
+
+
+def _whole_gain(name: str, allocator: str, runs: int) -> None:
+    from tiltalloc.analysis.floquet import floquet_analysis
+    from tiltalloc.analysis.floquet_margins import orbit_margins, whole_input_gains
+
+    res = floquet_analysis(name, allocator)  # warm-up, untimed
+    m = res.system.loop.n_input
+    shootings = []
+    wh, rest, cold = [], [], []
+    for _ in range(runs):
+        ws: list = []
+        wh.append(_time(lambda ws=ws: ws.extend(whole_input_gains(res, i) for i in range(m))))
+        shootings.append(sum(w["shootings"] for w in ws))
+        rest.append(_time(lambda: orbit_margins(res, simulate_checks=False,
+                                                whole_input=False)))
+        cold.append(_time(lambda: floquet_analysis(name, allocator)))
+    w_med, r_med, c_med = (statistics.median(v) for v in (wh, rest, cold))
+    per = w_med / statistics.median(shootings)
+    print(f"{name} + {allocator}, {runs} runs, median (min-max):")
+    print(f"  whole-input gains, {m} inputs, {statistics.median(shootings):g} moved orbits "
+          f"{w_med:7.3f} s ({min(wh):.3f}-{max(wh):.3f})")
+    print(f"  the other margins (no simulations)   {r_med:7.3f} s ({min(rest):.3f}-"
+          f"{max(rest):.3f})   whole-input / other = {w_med / r_med:.2f}")
+    print(f"  one cold floquet_analysis            {c_med:7.3f} s ({min(cold):.3f}-"
+          f"{max(cold):.3f})   cold shooting / warm moved orbit = {c_med / per:.1f}")
 
 
 if __name__ == "__main__":
