@@ -339,6 +339,7 @@ def test_analyze_writes_the_floquet_keys_for_a_3d_scenario(run_cli, tmp_path):
     assert {m["label"] for m in fl["multipliers"]} == {"tracking", "null space"}
     assert "margins" in fl
     assert "null space multipliers" in text and "verdict" in text
+    assert "planar loops only so far" in text and "planar loops only" in fl["margins"]["note"]
 
 
 def _period_steps(cl, G, x, period, n, scale):
@@ -377,3 +378,22 @@ def test_whole_input_gain_edge_holds_in_simulation(gait):
     assert inside[-1] < 0.3 * inside[0] and inside[-1] < 1e-3
     outside = _period_steps(cl, np.array([1.0, bad]), x0, gait.period, 12, sysm.scale)
     assert min(outside[6:]) > 1e-2
+
+
+def test_margins_report_both_gain_forms_labelled(gait):
+    """analyze's floquet.margins: per actuator, the deviation form and the whole-input form,
+    each in its own labelled line; the whole-input edges bracket 1 (stable at g = 1)."""
+    from tiltalloc.analysis.floquet_margins import orbit_margins
+
+    m = orbit_margins(gait, simulate_checks=False)
+    names = ["q1_cmd", "q2_cmd"]
+    assert [g["input"] for g in m["gain_margins_deviation"]] == names
+    assert [g["input"] for g in m["gain_margins_whole_input"]] == names
+    for w in m["gain_margins_whole_input"]:
+        lo = w["lower"] if w["lower"] is not None else w["lower_scanned_to"]
+        hi = w["upper"] if w["upper"] is not None else w["upper_scanned_to"]
+        assert lo < 1.0 < hi
+    text = "\n".join(m["lines"])
+    for n in names:
+        assert f"gain on the deviation at {n}:" in text
+        assert f"gain on the whole input (u -> g u, orbit shot at each g) at {n}:" in text
