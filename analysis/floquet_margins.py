@@ -373,7 +373,16 @@ def whole_input_gains(res, i: int, g_max: float | None = None, scan: int = 2,
     isolated, every null-space one) is inside the unit circle.  Each side scanned outwards
     on ``scan`` log-spaced gains up to ``g_max`` (1/``g_max``), the first loss refined by
     ``halvings`` bisections in log g: the edge is known to within a factor
-    ``(g_max^(1/scan))^(2^-halvings)``."""
+    ``(g_max^(1/scan))^(2^-halvings)``.
+
+    Returns
+    -------
+    dict
+        ``input``, ``shootings``; per side (``lower``, ``upper``): the last stable g (None:
+        stable over the whole scan, then ``<side>_scanned_to``), ``<side>_unstable_at`` and
+        ``<side>_why`` where it was lost, ``<side>_top_multiplier`` (largest counted |mu|
+        at the last stable g) and ``<side>_orbit_start`` (that orbit's start).
+    """
     g_max = WHOLE_G_MAX if g_max is None else g_max
     system = res.system
     m = system.loop.n_input
