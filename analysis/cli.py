@@ -32,17 +32,19 @@ __all__ = ["run_cli", "analyze", "format_summary", "section_lines", "linear_line
 
 
 def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: int = 0,
-            t_start: float = 100.0, t_end: float = 2000.0) -> dict[str, Any]:
-    """Run the three analyses; return the result objects by name.
+            t_start: float = 100.0, t_end: float = 2000.0, gain_scan: bool = True
+            ) -> dict[str, Any]:
+    """Run the three analyses; return the result objects by name.  ``gain_scan=False``
+    skips the Floquet margins' whole-input gain scan (most of the analysis's time).
 
     A drift analysis whose simulation stops before ``t_start`` gives its
     :class:`~tiltalloc.alloc.errors.SimulationError` under ``"drift"`` instead of a result.
     """
     sc = resolve_scenario(scenario, allocator)
     if sc.loop.runner:  # the 3-D loop: its Floquet analysis (the others are planar)
-        return {"floquet": _floquet(sc)}
+        return {"floquet": _floquet(sc, gain_scan)}
     check_gains(sc)
-    out: dict[str, Any] = {"floquet": _floquet(sc)}
+    out: dict[str, Any] = {"floquet": _floquet(sc, gain_scan)}
     if is_relative_equilibrium(sc.reference):
         out["linear"] = linear_analysis(sc)
         out["saturation"] = saturation_analysis(sc, n_samples=n_samples, seed=seed)
@@ -69,11 +71,11 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
     return out
 
 
-def _floquet(sc):
+def _floquet(sc, gain_scan: bool = True):
     """The Floquet analysis; bad input and a diverging loop raise (exit 2), a numerical
     failure is kept as the section's one line, as the drift analysis's is."""
     try:
-        return floquet_analysis(sc, margins=True)
+        return floquet_analysis(sc, margins=True, whole_input=gain_scan)
     except ConfigError:
         raise
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
@@ -337,7 +339,7 @@ def run_cli(args) -> int:
     quiet = getattr(args, "quiet", False)
     sc = load_scenario(args.scenario, list(getattr(args, "sets", []) or []))
     sc = resolve_scenario(sc, getattr(args, "allocator", None))
-    results = analyze(sc)
+    results = analyze(sc, gain_scan=not getattr(args, "no_gain_scan", False))
     if not quiet:
         print(format_summary(results))
     failed = isinstance(results.get("drift"), Exception)

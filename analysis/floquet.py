@@ -338,8 +338,8 @@ def _labelled(system, M: np.ndarray, x0: np.ndarray):
     return mu, lab, coupling, Mt, Mc
 
 
-def floquet_analysis(scenario, allocator: str | None = None, *, margins: bool = False
-                     ) -> FloquetResult:
+def floquet_analysis(scenario, allocator: str | None = None, *, margins: bool = False,
+                     whole_input: bool = True) -> FloquetResult:
     """The Floquet analysis of one scenario (planar or 3-D) with its allocator.
 
     Parameters
@@ -369,7 +369,7 @@ def floquet_analysis(scenario, allocator: str | None = None, *, margins: bool = 
         from .floquet_margins import orbit_margins
 
         try:
-            out.margins = orbit_margins(out)
+            out.margins = orbit_margins(out, whole_input=whole_input)
         except ConfigError:
             raise
         except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:

@@ -526,7 +526,7 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
                      f"{_edge(w, 'upper')}")
     if whole is None:
         lines.append("                           gain on the whole input (u -> g u): not run "
-                     "(orbit_margins(whole_input=False))")
+                     "(analyze --no-gain-scan)")
     for kind, runs in sim.items():
         txt = "; ".join(f"{', '.join(f'{a}={b:g}' for a, b in r['set'].items() if a != 'sim.dt')}"
                         f": {r.get('status', r.get('error'))}" for r in runs)

@@ -132,9 +132,11 @@ def test_plot_and_cli(tmp_path, capsys):
     la = linear_analysis("gait", None)
     assert isinstance(la.plot(), matplotlib.figure.Figure)
     out = tmp_path / "an.json"
-    assert main(["analyze", "fl3", "--json", str(out)]) == 0
+    # the whole-input gain scan (most of analyze's time) is test_floquet's
+    assert main(["analyze", "fl3", "--json", str(out), "--no-gain-scan"]) == 0
     text = capsys.readouterr().out
     assert "linear" in text and "saturation" in text and "drift" in text
+    assert "gain on the whole input (u -> g u): not run (analyze --no-gain-scan)" in text
     doc = json.loads(out.read_text())
     assert set(doc) >= {"linear", "saturation", "drift"}
     assert doc["drift"]["max_rel_error"] < 5e-3

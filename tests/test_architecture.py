@@ -106,7 +106,8 @@ def test_import_tiltalloc_is_lazy():
 
 
 @pytest.mark.parametrize("cmd", [["simulate", "fl3", "--duration", "0.5", "--no-progress"],
-                                 ["analyze", "fl3", "--set", "sim.duration=1"]])
+                                 ["analyze", "fl3", "--set", "sim.duration=1",
+                                  "--no-gain-scan"]])
 def test_user_folders_named_like_layers_do_not_shadow_ours(tmp_path, cmd):
     for name in ("analysis", "reports", "alloc"):
         (tmp_path / name).mkdir()

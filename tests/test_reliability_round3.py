@@ -515,7 +515,7 @@ _ANALYZE_SETS = st.one_of(
        st.lists(_ANALYZE_SETS, max_size=2))
 def test_hypothesis_analyze_options(run_cli, scenario, allocator, sets):
     """Issue 25 (Deliver): the --set grammar test extended to the analyze options."""
-    args = ["analyze", scenario, "--quiet"]
+    args = ["analyze", scenario, "--quiet", "--no-gain-scan"]  # the scan: test_floquet
     if allocator is not None:
         args += ["--allocator", allocator]
     for s in sets:

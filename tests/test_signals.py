@@ -45,7 +45,7 @@ COMMANDS = {
                  "200000", "--json", "out.json", "--no-progress"], "workers"),
     "sweep": (["sweep", "s.toml", "--out", "rows", "--scheduler", "local", "--workers", "2",
                "--no-progress"], "workers"),
-    "analyze": (["analyze", "fl3", "--json", "out.json", "--quiet"], 3.0),
+    "analyze": (["analyze", "fl3", "--json", "out.json", "--quiet", "--no-gain-scan"], 3.0),
     "report": (["report", "--quick", "--out", "out.pdf", "--no-progress"], "workers"),
 }
 

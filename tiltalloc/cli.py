@@ -115,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     common(a)
     a.add_argument("--json", metavar="FILE", type=_path, help="write the analysis as JSON")
     a.add_argument("--quiet", action="store_true", help="print only errors")
+    a.add_argument("--no-gain-scan", action="store_true",
+                   help="skip the whole-input gain margins (u -> g u per actuator, the orbit "
+                        "shot again at each g: most of the analysis's time)")
 
     w = sub.add_parser("sweep", help="a grid / Monte Carlo sweep on Dask, rows to Parquet")
     w.add_argument("spec", metavar="SPEC.toml", type=_path, help="the sweep spec (see the README)")
