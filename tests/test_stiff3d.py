@@ -28,7 +28,7 @@ def test_stiff_agrees_with_the_adaptive_run_where_both_integrate():
         np.testing.assert_allclose(s[col], a[col], rtol=1e-6, atol=1e-7, err_msg=col)
 
 
-@pytest.mark.slow  # ~20-60 s: Radau from Python through the fast alternating-tilt mode
+@pytest.mark.slow  # ~5-10 s: Radau from Python through the fast alternating-tilt mode
 def test_omni_hex_tracks_with_pinv_under_the_stiff_integrator():
     """omni-hex + pinv: the explicit step collapses (test_geom3d), the implicit one follows
     the slow motion; the loop tracks the circle with the designed error decay (k = c =

@@ -15,9 +15,9 @@ from its dense output, with the compiled :func:`.loop.record`.  It is an ``advan
 :class:`.simulate.Run3D` (the same contract as the compiled run), so chunks, progress,
 interrupts and stops are the driver's.  The quaternion is kept unit at every evaluation
 (the field sees the rotation it stands for).  Realism keys are refused with it (they have a
-compiled run of their own).  Cost: a Python call per field evaluation, ~1e3 times the
-compiled runs' per simulated second on the tilt-rotor; it is for the loops the others
-cannot integrate.
+compiled run of their own).  Cost: a Python call per field evaluation, ~100 times the
+adaptive run's CPU per simulated second on the tilt-rotor circle; it is for the loops the
+others cannot integrate.
 """
 
 from __future__ import annotations
