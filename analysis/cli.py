@@ -20,7 +20,7 @@ from tiltalloc.alloc.io import check_output_path, json_safe, write_text
 from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
 
 from .drift import DriftAnalysis, drift_analysis
-from .floquet import floquet_analysis
+from .floquet_margins import floquet_with_margins
 from .floquet_report import floquet_lines
 from .frames import is_relative_equilibrium
 from .linear import LinearAnalysis, check_gains, linear_analysis
@@ -75,7 +75,7 @@ def _floquet(sc, gain_scan: bool = True):
     """The Floquet analysis; bad input and a diverging loop raise (exit 2), a numerical
     failure is kept as the section's one line, as the drift analysis's is."""
     try:
-        return floquet_analysis(sc, margins=True, whole_input=gain_scan)
+        return floquet_with_margins(sc, whole_input=gain_scan)
     except ConfigError:
         raise
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:

@@ -338,9 +338,9 @@ def _labelled(system, M: np.ndarray, x0: np.ndarray):
     return mu, lab, coupling, Mt, Mc
 
 
-def floquet_analysis(scenario, allocator: str | None = None, *, margins: bool = False,
-                     whole_input: bool = True) -> FloquetResult:
-    """The Floquet analysis of one scenario (planar or 3-D) with its allocator.
+def floquet_analysis(scenario, allocator: str | None = None) -> FloquetResult:
+    """The Floquet analysis of one scenario (planar or 3-D) with its allocator (its
+    margins: :func:`.floquet_margins.floquet_with_margins`).
 
     Parameters
     ----------
@@ -348,8 +348,6 @@ def floquet_analysis(scenario, allocator: str | None = None, *, margins: bool = 
         A built-in name, a TOML path or a loaded scenario; its reference must be periodic.
     allocator : str, optional
         Default the scenario's.
-    margins : bool
-        Also compute the margins on the orbit (:mod:`.floquet_margins`).
 
     Returns
     -------
@@ -362,18 +360,4 @@ def floquet_analysis(scenario, allocator: str | None = None, *, margins: bool = 
     """
     from .floquet_systems import system_for  # deferred: the 3-D kernels only when asked
 
-    system = system_for(scenario, allocator)
-    out = shoot(system)
-    if margins:
-        # deferred: numba (the margins' compiled runs)
-        from .floquet_margins import orbit_margins
-
-        try:
-            out.margins = orbit_margins(out, whole_input=whole_input)
-        except ConfigError:
-            raise
-        except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
-            # the orbit's multipliers stand without its margins
-            why = f"{type(exc).__name__}: {exc}"
-            out.margins = {"error": why, "lines": [f"margins                    failed: {why}"]}
-    return out
+    return shoot(system_for(scenario, allocator))

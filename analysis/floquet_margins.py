@@ -38,14 +38,17 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import linear_sum_assignment
 
+from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.simulator import simulate
 
+from .floquet import _integrate, _labelled, floquet_analysis, monodromy_along
+from .floquet import propagate as _propagate
 from .floquet_numerics import GAUSS, expm_taylor, field_jacobian
 from .frames import from_world, is_relative_equilibrium, rotating_field, to_world
 
 __all__ = ["OrbitLinearisation", "orbit_margins", "largest_stable_delay", "lowest_stable_rate",
            "motor_lag_boundary", "gain_interval", "whole_input_gain_interval",
-           "whole_input_gains", "MARGINAL"]
+           "floquet_with_margins", "whole_input_gains", "MARGINAL"]
 
 MARGINAL = 1e-7      # as analysis.sampled: a rate below this per second is not growth
 MARGIN_STEPS = 40    # Magnus steps of the margins' periodic systems
@@ -290,10 +293,6 @@ def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated
     isolated (null space inside the unit circle), Newton on the true map with ``Mt - I``
     (the previous gain's tangent monodromy) as its Jacobian.  Returns the orbit's start, its
     tangent monodromy (coarse: WHOLE_STEPS Magnus steps) and the largest tracking |mu|."""
-    from tiltalloc.alloc.errors import ConfigError
-
-    from .floquet import _integrate, _labelled, monodromy_along
-    from .floquet import propagate as _propagate
 
     T = system.period
     system.gain, system.var_order = G, 2
@@ -430,16 +429,6 @@ def whole_input_gains(res, i: int, g_max: float | None = None, scan: int = 2,
     return out
 
 
-def whole_input_gain_interval(scenario, allocator: str | None = None, i: int = 0,
-                              g_max: float | None = None, halvings: int = 3) -> dict[str, Any]:
-    """:func:`whole_input_gains` of actuator ``i`` of a scenario (its orbit shot first;
-    planar loops)."""
-    from .floquet import floquet_analysis
-
-    return whole_input_gains(floquet_analysis(scenario, allocator), i, g_max=g_max,
-                             halvings=halvings)
-
-
 def _edge(w: dict[str, Any], side: str) -> str:
     """One edge of a whole-input interval: the last stable g and where it was lost."""
     if w[side] is None:
@@ -533,3 +522,27 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
         lines.append(f"simulated from the start   {kind}: {txt}")
     out["lines"] = lines
     return out
+
+
+def floquet_with_margins(scenario, allocator: str | None = None, whole_input: bool = True):
+    """:func:`.floquet.floquet_analysis` with its margins on the orbit
+    (:func:`orbit_margins`; ``whole_input=False`` skips the whole-input gain scan).  A
+    numerical failure of the margins leaves the orbit's multipliers standing, with the
+    reason; bad input and a diverging loop raise."""
+    out = floquet_analysis(scenario, allocator)
+    try:
+        out.margins = orbit_margins(out, whole_input=whole_input)
+    except ConfigError:
+        raise
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+        why = f"{type(exc).__name__}: {exc}"
+        out.margins = {"error": why, "lines": [f"margins                    failed: {why}"]}
+    return out
+
+
+def whole_input_gain_interval(scenario, allocator: str | None = None, i: int = 0,
+                              g_max: float | None = None, halvings: int = 3) -> dict[str, Any]:
+    """:func:`whole_input_gains` of actuator ``i`` of a scenario (its orbit shot first;
+    planar loops)."""
+    return whole_input_gains(floquet_analysis(scenario, allocator), i, g_max=g_max,
+                             halvings=halvings)

@@ -302,7 +302,7 @@ class System3D(_Base):
         ds = np.zeros(self.n)
         IN._stage(run.method, run.need_pref, float(t), np.ascontiguousarray(x, float), run.P,
                   run.RP, run.AT, self._AW, run.wu, run.wv, self._info, False, *w[:5],
-                  *w[5:12], self._iw, *w[13:18], ds)
+                  *w[5:12], self._iw, *w[13:21], ds)
         return ds
 
     def frozen_field(self, t: float, x: np.ndarray) -> np.ndarray:
