@@ -43,7 +43,7 @@ from tiltalloc.alloc.simulator import simulate
 
 from .floquet import _integrate, _labelled, floquet_analysis, monodromy_along
 from .floquet import propagate as _propagate
-from .floquet_numerics import GAUSS, expm_taylor, field_jacobian
+from .floquet_numerics import GAUSS, expm_taylor, field_jacobian, magnus_omega
 from .frames import from_world, is_relative_equilibrium, rotating_field, to_world
 
 __all__ = ["OrbitLinearisation", "orbit_margins", "largest_stable_delay", "lowest_stable_rate",
@@ -94,7 +94,6 @@ class OrbitLinearisation:
     def monodromy(self, mats: np.ndarray) -> np.ndarray:
         """Sixth-order Magnus over one period of the node matrices ``mats`` (3 per step)."""
         h = self.T / self.steps
-        s15 = math.sqrt(15.0)
         Phi = np.eye(mats.shape[1])
         for k in range(self.steps):
             A1, A2, A3 = mats[3 * k], mats[3 * k + 1], mats[3 * k + 2]
@@ -104,14 +103,7 @@ class OrbitLinearisation:
                 # midpoint rule (second order) stays exact for the constant stiff part
                 Phi = expm_taylor(a1) @ Phi
                 continue
-            a2 = (s15 * h / 3.0) * (A3 - A1)
-            a3 = (10.0 * h / 3.0) * (A3 - 2.0 * A2 + A1)
-            C1 = a1 @ a2 - a2 @ a1
-            X = 2.0 * a3 + C1
-            C2 = -(a1 @ X - X @ a1) / 60.0
-            Y = -20.0 * a1 - a3 + C1
-            Z = a2 + C2
-            Phi = expm_taylor(a1 + a3 / 12.0 + (Y @ Z - Z @ Y) / 240.0) @ Phi
+            Phi = expm_taylor(magnus_omega(h, A1, A2, A3)) @ Phi
         return Phi
 
     def radius(self, M: np.ndarray, per: float) -> float:

@@ -10,7 +10,8 @@ import math
 
 import numpy as np
 
-__all__ = ["field_jacobian", "magnus", "expm_taylor", "FD_REL", "FD_REL4", "MAGNUS_STEPS",
+__all__ = ["field_jacobian", "magnus", "magnus_omega", "expm_taylor", "FD_REL", "FD_REL4",
+           "MAGNUS_STEPS",
            "GAUSS"]
 
 FD_REL = 1e-6         # central-difference step of the field's Jacobian, relative to |x_j|
@@ -69,21 +70,24 @@ def magnus(jac, t0: float, t1: float, steps: int, n: int,
     ``expm`` a dozen extra squarings, and the result is the same matrix."""
     h = (t1 - t0) / steps
     Phi = np.eye(n)
-    s15 = math.sqrt(15.0)
     d = np.ones(n) if scale is None else np.asarray(scale, dtype=float)
     for k in range(steps):
         t = t0 + k * h
         A1, A2, A3 = ((jac(t + c * h) * d[None, :]) / d[:, None] for c in GAUSS)
-        a1 = h * A2
-        a2 = (s15 * h / 3.0) * (A3 - A1)
-        a3 = (10.0 * h / 3.0) * (A3 - 2.0 * A2 + A1)
-        C1 = a1 @ a2 - a2 @ a1
-        X = 2.0 * a3 + C1
-        C2 = -(a1 @ X - X @ a1) / 60.0
-        Y = -20.0 * a1 - a3 + C1
-        Z = a2 + C2
-        Om = a1 + a3 / 12.0 + (Y @ Z - Z @ Y) / 240.0
-        Phi = expm_taylor(Om) @ Phi
+        Phi = expm_taylor(magnus_omega(h, A1, A2, A3)) @ Phi
     return (Phi * d[:, None]) / d[None, :]
 
 
+def magnus_omega(h: float, A1: np.ndarray, A2: np.ndarray, A3: np.ndarray) -> np.ndarray:
+    """The sixth-order Magnus exponent of one step h from the Jacobians at its three Gauss
+    points (the step's propagator is expm of it)."""
+    s15 = math.sqrt(15.0)
+    a1 = h * A2
+    a2 = (s15 * h / 3.0) * (A3 - A1)
+    a3 = (10.0 * h / 3.0) * (A3 - 2.0 * A2 + A1)
+    C1 = a1 @ a2 - a2 @ a1
+    X = 2.0 * a3 + C1
+    C2 = -(a1 @ X - X @ a1) / 60.0
+    Y = -20.0 * a1 - a3 + C1
+    Z = a2 + C2
+    return a1 + a3 / 12.0 + (Y @ Z - Z @ Y) / 240.0
