@@ -1,13 +1,16 @@
-"""The README's usage examples: find them, run them, compare them with what the README shows.
+"""The usage examples of the README and docs/*.md: find them, run them, compare them with
+what the text shows.
 
-A usage example is an indented block of README.md whose first line is ``$ tiltalloc ...``;
+A usage example is an indented block of README.md or of a page of docs/ whose first line is
+``$ tiltalloc ...``;
 the lines after each ``$`` line, up to the next one, are the output the README shows.
 Install commands, the command synopsis and the development how-to do not start with ``$``
 and are not examples.
 
 Comparison (:func:`compare`):
 
-- timing fields are masked on both sides: ``1.82 M steps/s`` (or ``719 k steps/s``),
+- timing fields are masked on both sides: the number of ``1.82 M steps/s`` (in any
+  notation: ``0.0317``, ``5e-05``; the unit is fixed, so ``k steps/s`` is a difference),
   ``in 11.3 s``, and the wall-clock columns (``alloc med``, ``alloc worst``, ``speed``) of
   a comparison table;
 - runs of spaces count as one (a table's alignment follows its widest cell), and blank
@@ -21,8 +24,8 @@ Maintainers, after a change of output::
     python tests/readme_examples.py --show          # every example and what it prints now
     python tests/readme_examples.py --show --diff   # only those that differ, with the diff
 
-then bring the README in line by hand.  The test (``tests/test_readme.py``) always compares
-with the README's text, never with a stored run.
+then bring the text in line by hand.  The test (``tests/test_readme.py``) always compares
+with the text, never with a stored run; it runs a command shown in two places once.
 """
 
 from __future__ import annotations
@@ -41,21 +44,31 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 
+
+def pages() -> list[Path]:
+    """The files whose examples are run: the README, then every page of docs/."""
+    return [README, *sorted((ROOT / "docs").glob("*.md"))]
+
 TIMING_COLUMNS = ("alloc med", "alloc worst", "speed")
 _MASKS = [
-    # k or M: on a loaded machine a run's speed drops below 1 M steps/s
-    (re.compile(r"\d+(?:\.\d+)?\s*[kM] steps/s"), "<T> steps/s"),
+    # always M (tiltalloc.cli._speed): under load a speed is 0.0317 or 5e-05 M steps/s
+    (re.compile(r"\b\d+(?:\.\d*)?(?:e[-+]?\d+)?\s+M steps/s"), "<T> M steps/s"),
     (re.compile(r"\bin \d+(?:\.\d+)? s\b"), "in <T> s"),
 ]
 
 
 @dataclass
 class Example:
-    """One ``$ tiltalloc ...`` command of the README and the output shown under it."""
+    """One ``$ tiltalloc ...`` command of a page and the output shown under it."""
 
-    line: int            # 1-based line of the ``$`` in README.md
+    line: int            # 1-based line of the ``$`` in its page
     command: str         # without the ``$ ``
-    expected: list[str]  # the README's output lines, indentation removed
+    expected: list[str]  # the page's output lines, indentation removed
+    page: str = "README.md"  # relative to the repository
+
+    @property
+    def where(self) -> str:
+        return f"{self.page}:{self.line}"
 
     def args(self) -> list[str]:
         """The arguments after ``tiltalloc``: what ``tiltalloc.cli.main`` takes."""
@@ -67,9 +80,13 @@ class Example:
         return [sys.executable, "-m", "tiltalloc", *self.args()]
 
 
-def examples(text: str | None = None) -> list[Example]:
-    """Every usage example of the README, in order."""
-    lines = (README.read_text(encoding="utf-8") if text is None else text).splitlines()
+def examples(text: str | None = None, page: str = "README.md") -> list[Example]:
+    """Every usage example of ``text`` (a page's text, named ``page``), in order; without
+    ``text``, those of every page (:func:`pages`), the README's first."""
+    if text is None:
+        return [ex for p in pages() for ex in examples(p.read_text(encoding="utf-8"),
+                                                       str(p.relative_to(ROOT)))]
+    lines = text.splitlines()
     out: list[Example] = []
     i = 0
     in_fence = False
@@ -93,7 +110,7 @@ def examples(text: str | None = None) -> list[Example]:
             cur: Example | None = None
             for k, b in block:
                 if b.startswith("$ "):
-                    cur = Example(k + 1, b[2:].strip(), [])
+                    cur = Example(k + 1, b[2:].strip(), [], page)
                     out.append(cur)
                 elif cur is not None:
                     cur.expected.append(b)
@@ -150,7 +167,7 @@ def normalise(lines: list[str]) -> list[str]:
 
 
 def compare(expected: list[str], actual: list[str]) -> str | None:
-    """``None`` when the output matches what the README shows, else why not."""
+    """``None`` when the output matches what the page shows, else why not."""
     exp, act = normalise(expected), normalise(actual)
 
     def match(i: int, j: int) -> bool:
@@ -172,36 +189,39 @@ def compare(expected: list[str], actual: list[str]) -> str | None:
 
     if match(0, 0):
         return None
-    diff = difflib.unified_diff(exp, act, "README (masked)", "actual (masked)", lineterm="")
+    diff = difflib.unified_diff(exp, act, "text (masked)", "actual (masked)", lineterm="")
     return "\n".join(diff)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="Run the README's usage examples and show what "
-                                             "they print now.")
+    ap = argparse.ArgumentParser(description="Run the usage examples of the README and "
+                                             "docs/*.md and show what they print now.")
     ap.add_argument("--show", action="store_true", help="print every example's actual output")
     ap.add_argument("--diff", action="store_true", help="only examples that differ, with a "
                                                         "diff against the README")
     ap.add_argument("-k", metavar="TEXT", help="only examples whose command contains TEXT")
     a = ap.parse_args(argv)
     bad = 0
+    runs: dict[str, tuple[int, str]] = {}  # a command shown twice runs once
     with tempfile.TemporaryDirectory() as d:
         for ex in examples():
             if a.k and a.k not in ex.command:
                 continue
-            rc, out = run(ex, Path(d))
+            if ex.command not in runs:
+                runs[ex.command] = run(ex, Path(d))
+            rc, out = runs[ex.command]
             why = compare(ex.expected, out.splitlines())
             bad += why is not None
             if a.diff and why is None:
                 continue
-            print(f"--- README.md:{ex.line}: $ {ex.command}   (exit {rc}, "
+            print(f"--- {ex.where}: $ {ex.command}   (exit {rc}, "
                   f"{'matches' if why is None else 'DIFFERS'})")
             if a.show or a.diff:
                 print("\n".join("    " + ln for ln in out.rstrip("\n").splitlines()))
             if a.diff and why:
                 print(why)
             print()
-    print(f"{bad} example(s) differ from the README")
+    print(f"{bad} example(s) differ from their page")
     return 1 if bad else 0
 
 

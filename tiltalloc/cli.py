@@ -120,7 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "shot again at each g: most of the analysis's time)")
 
     w = sub.add_parser("sweep", help="a grid / Monte Carlo sweep on Dask, rows to Parquet")
-    w.add_argument("spec", metavar="SPEC.toml", type=_path, help="the sweep spec (see the README)")
+    w.add_argument("spec", metavar="SPEC.toml", type=_path,
+                   help="the sweep spec (see docs/sweeps.md)")
     w.add_argument("--out", metavar="DIR", type=_path, help="output directory (default SPEC-sweep)")
     w.add_argument("--scheduler", metavar="ADDRESS",
                    help="tcp://HOST:PORT of a running Dask scheduler (default: a local "
