@@ -3,7 +3,7 @@
 Every number of the ``tiltalloc compare`` table (and of the report's tables) comes from
 :func:`compute_metrics`; the verdict comes from :func:`verdict`, a fixed rule over those
 numbers with the thresholds below (module constants, so that a test or a user can read
-them; the README explains them).
+them; docs/cli.md, "Reading the verdicts", explains them).
 
 The verdict is the first rule that matches, in this order:
 

@@ -3,6 +3,7 @@ cluster with a worker killed midway, bad specs."""
 
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -118,6 +119,70 @@ def test_summary_and_plot(sweep40, tmp_path):
     assert q[2] == pytest.approx(np.median(pinv[np.isfinite(pinv)]))
     fig = sweep40.plot()
     fig.savefig(tmp_path / "p.png")
+    # the grid axis with its unit, the metric with its unit, one scale, a title
+    axes = _check_figure(fig, 2)
+    assert all(ax.get_xlabel() == "vehicle.mass [kg]" for ax in axes)
+    assert all(ax.get_ylabel() == "final_error [m]" for ax in axes)
+    xs = np.concatenate([ln.get_xdata() for ln in axes[0].lines])
+    assert set(np.round(xs, 9)) == {0.8, 0.9, 1.0, 1.1, 1.2}
+
+
+def _check_figure(fig, panels):
+    """Every panel labelled on both axes, all panels on one scale, the figure titled."""
+    axes = fig.axes[:panels]
+    assert len(axes) == panels
+    for ax in axes:
+        assert ax.get_xlabel().strip() and ax.get_ylabel().strip() and ax.get_title().strip()
+    assert len({ax.get_xlim() for ax in axes}) == 1 and len({ax.get_ylim() for ax in axes}) == 1
+    assert fig.get_suptitle().strip()
+    return axes
+
+
+def test_plot_of_a_2d_grid_and_of_random_draws(tmp_path):
+    grid2 = S.sweep('scenario = "fl3"\nallocators = ["pinv", "qp"]\nduration = 1.0\n[grid]\n'
+                    '"vehicle.mass" = [0.9, 1.1]\n"limits.omega_min" = [0.0, 150.0, 190.0]\n',
+                    tmp_path / "g2", scheduler="inprocess")
+    fig = grid2.plot()
+    axes = _check_figure(fig, 2)
+    assert axes[0].get_ylabel() == "vehicle.mass [kg]"
+    assert axes[0].get_xlabel() == "limits.omega_min [rad/s]"
+    # one colour range for both panels, and a colour bar that names the metric
+    meshes = [ax.collections[0] for ax in axes]
+    assert len({m.norm.vmin for m in meshes}) == 1 and len({m.norm.vmax for m in meshes}) == 1
+    assert fig.axes[2].get_ylabel() == "final_error [m]"
+    rnd = S.sweep('scenario = "fl3"\nallocators = ["pinv", "nullspace"]\nduration = 1.0\n'
+                  'samples = 6\n[random]\n"initial.position" = { uniform = [-1.0, 1.0], '
+                  'offset = true }\n', tmp_path / "r", scheduler="inprocess")
+    fig = rnd.plot("final_split")
+    axes = _check_figure(fig, 2)
+    assert axes[0].get_xlabel() == "final_split [rad]" and axes[0].get_ylabel() == "runs"
+    # the same bins in both panels
+    edges = [tuple(np.round([p.get_x() for p in ax.patches], 12)) for ax in axes]
+    assert edges[0] == edges[1]
+
+
+def _docs_spec() -> str:
+    text = (ROOT / "docs" / "sweeps.md").read_text()
+    return re.search(r"```toml\n(# gait-mass\.toml\n.*?)```", text, flags=re.S).group(1)
+
+
+def test_the_docs_sweep_sweeps_a_key_that_matters(tmp_path):
+    """The spec of docs/sweeps.md, with fewer draws: every grid value gives other rows, for
+    each allocator (a key without effect in the loop gives the same rows at every value)."""
+    text = _docs_spec().replace("samples = 500", "samples = 3")
+    spec = S.load_spec(text)
+    assert not set(spec.sets) & ({a.key for a in spec.grid} | {a.key for a in spec.random})
+    res = S.sweep(text, tmp_path / "rows", scheduler="inprocess")
+    assert res.complete
+    (axis,) = spec.grid
+    rows = res.rows().to_pylist()
+    for name in spec.allocators:
+        for k in range(3):  # the same draw at each grid value
+            same_draw = [r for r in rows if r["allocator"] == name and r["point"] % 3 == k]
+            assert len(same_draw) == len(axis.values)
+            for m in ("final_error", "rms_error", "ise"):
+                vals = [r[m] for r in same_draw]
+                assert len(set(vals)) == len(vals), (name, k, m, vals)
 
 
 LONG = """
@@ -257,6 +322,12 @@ def test_real_cluster_survives_a_killed_worker(dask_cluster, tmp_path):
     ('scenario = "fl3"\nallocators = ["pinv"]\n[random]\n'
      '"vehicle.mass" = { uniform = [0.9, 1.1] }\n', ["samples"]),
     ('scenario = "fl3"\nallocators = ["pinv", "nope"]\n', ["nope", "available"]),
+    # a key set and swept or drawn: the axis would replace the set value
+    ('scenario = "fl3"\nallocators = ["pinv"]\n[set]\n"vehicle.mass" = 1.0\n[grid]\n'
+     '"vehicle.mass" = [0.9, 1.1]\n', ["vehicle.mass", "[set]", "give it once"]),
+    ('scenario = "gait"\nallocators = ["pinv"]\nsamples = 2\n[set]\n"plant.saturation" = "clip"\n'
+     '[random]\n"plant.saturation" = { choice = ["clip", "clamp"] }\n',
+     ["plant.saturation", "[set]", "give it once"]),
 ])
 def test_bad_spec_exits_2_with_one_line(tmp_path, capsys, text, words):
     spec = tmp_path / "bad.toml"

@@ -121,50 +121,9 @@ class Sweep:
                           "interrupted": self.interrupted})
 
     def plot(self, metric: str = "final_error", fig=None):
-        """A heat map of the median ``metric`` over a 2-D grid, a line over a 1-D grid, or
-        the distribution of ``metric`` per allocator for a random sweep."""
-        import matplotlib.pyplot as plt  # deferred: matplotlib, only when a figure is drawn
+        """The metric against the grid, one panel per allocator on shared scales, with
+        units and a title (:func:`.plot.plot_sweep`): a heat map over a 2-D grid, a line
+        with the runs and their spread over a 1-D grid, distributions without a grid."""
+        from .plot import plot_sweep
 
-        spec = self.spec
-        n_alloc = len(spec.allocators)
-        fig = fig or plt.figure(figsize=(4.2 * n_alloc, 3.6), layout="constrained")
-        axes = fig.subplots(1, n_alloc, squeeze=False)[0]
-        t = self.rows(["point", "allocator", metric])
-        point = t.column("point").to_numpy()
-        alloc = np.array(t.column("allocator").to_pylist(), dtype=object)
-        val = np.asarray(t.column(metric).to_numpy(zero_copy_only=False), dtype=float)
-        scalar = [a for a in spec.grid if not isinstance(a.values[0], tuple)]
-        S = max(1, spec.samples)
-        log = metric in ("final_error", "rms_error", "ise", "max_error")
-        for ax, name in zip(axes, spec.allocators, strict=True):
-            sel = alloc == name
-            if len(spec.grid) == 2 and len(scalar) == 2 and not spec.random:
-                grid = np.full(spec.shape, np.nan)
-                grid.flat[point[sel] // S] = val[sel]
-                z = np.log10(np.maximum(grid, 1e-300)) if log else grid
-                im = ax.pcolormesh(np.arange(spec.shape[1] + 1), np.arange(spec.shape[0] + 1),
-                                   z, shading="flat")
-                ax.set_xticks(np.arange(spec.shape[1]) + 0.5,
-                              [f"{v:.3g}" for v in spec.grid[1].values], fontsize=7)
-                ax.set_yticks(np.arange(spec.shape[0]) + 0.5,
-                              [f"{v:.3g}" for v in spec.grid[0].values], fontsize=7)
-                ax.set_xlabel(spec.grid[1].key)
-                ax.set_ylabel(spec.grid[0].key)
-                fig.colorbar(im, ax=ax, label=("log10 " if log else "") + metric)
-            elif len(spec.grid) == 1 and scalar and not spec.random:
-                x = np.array(spec.grid[0].values, dtype=float)[point[sel] // S]
-                o = np.argsort(x)
-                ax.plot(x[o], val[sel][o], "o-")
-                ax.set_xlabel(spec.grid[0].key)
-                ax.set_ylabel(metric)
-                if log:
-                    ax.set_yscale("log")
-            else:
-                x = val[sel & np.isfinite(val)]
-                if log:
-                    x = np.log10(np.maximum(x, 1e-300))
-                ax.hist(x, bins=40)
-                ax.set_xlabel(("log10 " if log else "") + metric)
-                ax.set_ylabel("runs")
-            ax.set_title(name)
-        return fig
+        return plot_sweep(self, metric, fig)

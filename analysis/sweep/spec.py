@@ -312,6 +312,11 @@ def load_spec(spec: str | os.PathLike | dict | SweepSpec) -> SweepSpec:
     dup = {a.key for a in grid} & {a.key for a in rnd}
     if dup:
         raise _err(f"key {sorted(dup)[0]!r} is both a grid and a random axis; give it once")
+    # an axis replaces a set value (a draw with offset = true is added to it: that is kept)
+    both = sorted(({a.key for a in grid} | {a.key for a in rnd if not a.offset}) & set(sets))
+    if both:
+        raise _err(f"key {both[0]!r} is both in [set] and an axis, which replaces the set value;"
+                   " give it once (or draw with offset = true around the set value)")
     if rnd and samples == 0:
         raise _err("random axes need samples >= 1 (draws per grid point); samples = 0 means "
                    "grid only")
