@@ -28,7 +28,9 @@ or broken analysis does not take the others down):
 - :mod:`tiltalloc.analysis.floquet` -- Floquet stability on any periodic path, planar and 3-D
   (the systems in :mod:`tiltalloc.analysis.floquet_systems`, the margins on the orbit in
   :mod:`tiltalloc.analysis.floquet_margins`, the summary lines in
-  :mod:`tiltalloc.analysis.floquet_report`).
+  :mod:`tiltalloc.analysis.floquet_report`);
+- :mod:`tiltalloc.analysis.invertibility` -- where the allocation problem loses rank, over a
+  grid of two state coordinates (``analyze --map``).
 
 This package may import :mod:`tiltalloc.alloc`, never :mod:`tiltalloc.reports`.
 """
@@ -41,7 +43,7 @@ from typing import Any
 __all__ = ["metrics", "compare", "sweep", "studies", "frames", "linear", "realloop", "sampled",
            "saturation", "satmodel", "circle", "describing", "roa", "verify", "drift",
            "mismatch_drift", "speed", "floquet", "floquet_systems", "floquet_margins",
-           "floquet_report", "floquet_numerics"]
+           "floquet_report", "floquet_numerics", "invertibility"]
 
 
 def __getattr__(name: str) -> Any:

@@ -23,6 +23,7 @@ from .drift import DriftAnalysis, drift_analysis
 from .floquet_margins import floquet_with_margins
 from .floquet_report import floquet_lines
 from .frames import is_relative_equilibrium
+from .invertibility import InvertibilityMap, invertibility_map
 from .linear import LinearAnalysis, check_gains, linear_analysis
 from .mismatch_drift import mismatch_drift, plant_mismatch
 from .saturation import SaturationAnalysis, saturation_analysis
@@ -32,19 +33,24 @@ __all__ = ["run_cli", "analyze", "format_summary", "section_lines", "linear_line
 
 
 def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: int = 0,
-            t_start: float = 100.0, t_end: float = 2000.0, gain_scan: bool = True
-            ) -> dict[str, Any]:
-    """Run the three analyses; return the result objects by name.  ``gain_scan=False``
+            t_start: float = 100.0, t_end: float = 2000.0, gain_scan: bool = True,
+            inv_map: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run the analyses; return the result objects by name.  ``gain_scan=False``
     skips the Floquet margins' whole-input gain scan (most of the analysis's time).
+    ``inv_map`` holds :func:`~.invertibility.invertibility_map`'s keyword arguments
+    (``coordinates``, ``ranges``, ``points``, ``pinned``); the map is always drawn, by
+    default over :func:`~.invertibility.default_coordinates`.
 
     A drift analysis whose simulation stops before ``t_start`` gives its
     :class:`~tiltalloc.alloc.errors.SimulationError` under ``"drift"`` instead of a result.
     """
     sc = resolve_scenario(scenario, allocator)
+    # the map first: a bad --map is bad input, refused before the long analyses
+    inv = invertibility_map(sc, **(inv_map or {}))
     if sc.loop.runner:  # the 3-D loop: its Floquet analysis (the others are planar)
-        return {"floquet": _floquet(sc, gain_scan)}
+        return {"floquet": _floquet(sc, gain_scan), "invertibility": inv}
     check_gains(sc)
-    out: dict[str, Any] = {"floquet": _floquet(sc, gain_scan)}
+    out: dict[str, Any] = {"floquet": _floquet(sc, gain_scan), "invertibility": inv}
     if is_relative_equilibrium(sc.reference):
         out["linear"] = linear_analysis(sc)
         out["saturation"] = saturation_analysis(sc, n_samples=n_samples, seed=seed)
@@ -105,6 +111,9 @@ def _g(x, fmt: str = ".4g") -> str:
 def format_summary(results: dict[str, Any]) -> str:
     """The human-readable summary ``tiltalloc analyze`` prints."""
     fl = floquet_lines(results["floquet"]) if "floquet" in results else []
+    inv = results.get("invertibility")
+    if isinstance(inv, InvertibilityMap):
+        fl += ["", "invertibility (where the allocation problem loses rank)"] + inv.lines()
     if "linear" not in results:  # the 3-D loop: the Floquet analysis alone
         return "\n".join(fl[1:])
     return "\n".join([_summary(results)] + fl)
@@ -331,6 +340,28 @@ def _mismatch_lines(mm) -> list[str]:
     return out
 
 
+def _map_options(args) -> dict[str, Any]:
+    """--map, --map-at, --map-points as :func:`invertibility_map`'s keywords."""
+    opts: dict[str, Any] = {}
+    if getattr(args, "map", None):
+        opts["coordinates"] = args.map
+    if getattr(args, "map_points", None) is not None:
+        opts["points"] = args.map_points
+    pins = {}
+    for item in filter(None, (getattr(args, "map_at", None) or "").split(",")):
+        k, eq, v = item.partition("=")
+        try:
+            val = float(v)
+        except ValueError:
+            val = None
+        if not eq or val is None:
+            raise ConfigError(f"--map-at: {item.strip()!r} is not NAME=VALUE (a number)")
+        pins[k.strip()] = val
+    if pins:
+        opts["pinned"] = pins
+    return opts
+
+
 def run_cli(args) -> int:
     """Entry point of ``tiltalloc analyze`` (``args``: scenario, allocator, sets, json)."""
     path = getattr(args, "json", None)
@@ -339,7 +370,8 @@ def run_cli(args) -> int:
     quiet = getattr(args, "quiet", False)
     sc = load_scenario(args.scenario, list(getattr(args, "sets", []) or []))
     sc = resolve_scenario(sc, getattr(args, "allocator", None))
-    results = analyze(sc, gain_scan=not getattr(args, "no_gain_scan", False))
+    results = analyze(sc, gain_scan=not getattr(args, "no_gain_scan", False),
+                      inv_map=_map_options(args))
     if not quiet:
         print(format_summary(results))
     failed = isinstance(results.get("drift"), Exception)

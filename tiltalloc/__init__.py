@@ -46,6 +46,7 @@ _API = {
     "compare": "tiltalloc.analysis.compare",
     "sweep": "tiltalloc.analysis.sweep",
     "analyze": "tiltalloc.analysis.cli",
+    "invertibility_map": "tiltalloc.analysis.invertibility",
     "report": "tiltalloc.reports.report",
 }
 

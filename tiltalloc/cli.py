@@ -118,6 +118,13 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--no-gain-scan", action="store_true",
                    help="skip the whole-input gain margins (u -> g u per actuator, the orbit "
                         "shot again at each g: most of the analysis's time)")
+    a.add_argument("--map", metavar="A,B",
+                   help="the invertibility map's two state coordinates, each optionally "
+                        "NAME=LO:HI (default per loop, e.g. omega1,omega2)")
+    a.add_argument("--map-at", metavar="NAME=V,...",
+                   help="other coordinates pinned for the whole map, e.g. omega1=0,omega3=0")
+    a.add_argument("--map-points", type=int, metavar="N",
+                   help="grid points per axis of the map (3..401, default 61)")
 
     w = sub.add_parser("sweep", help="a grid / Monte Carlo sweep on Dask, rows to Parquet")
     w.add_argument("spec", metavar="SPEC.toml", type=_path, help="the sweep spec (see the README)")
