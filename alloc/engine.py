@@ -375,14 +375,18 @@ class Engine:
             time.sleep(0.02)
         kill_new()
 
-    def _close_dask(self, timeout: float) -> None:
+    def _close_dask(self, timeout: float, interruptible: bool = False) -> None:
+        """Close the client, then the cluster.  ``interruptible``: an interrupt meanwhile
+        propagates (the caller aborts), with what is not closed yet still held."""
+        caught = (Exception,) if interruptible else (BaseException,)
         if self._client is not None:
-            with contextlib.suppress(BaseException):
+            with contextlib.suppress(*caught):
                 self._client.close(timeout=timeout)
+            self._client = None
         if self._cluster is not None:
-            with contextlib.suppress(BaseException):
+            with contextlib.suppress(*caught):
                 self._cluster.close(timeout=timeout)
-        self._client = self._cluster = None
+            self._cluster = None
 
     # -- tasks -----------------------------------------------------------------------------
 
@@ -446,24 +450,44 @@ class Engine:
     def close(self, abort: bool = False) -> None:
         """End the workers: wait for them (``abort=False``) or kill them now (``abort``).
         An external cluster's workers are left running; only the client closes."""
+        # An interrupt during a normal close (the work done, the workers ending: the
+        # shutdown phase) ends them as one during the work does: killed at once, quietly,
+        # and the interrupt goes on (swallowed here, it left a cluster closing for seconds
+        # and its tasks' "never retrieved" lines on the terminal)
         if self._pool is not None:
             pool, self._pool = self._pool, None
-            if not abort:
-                pool.shutdown(wait=True)
-                return
             procs = list((getattr(pool, "_processes", None) or {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for p in procs:
-                with contextlib.suppress(Exception):
-                    p.kill()
-            for p in procs:
-                with contextlib.suppress(Exception):
-                    p.join(2.0)
+            if not abort:
+                try:
+                    pool.shutdown(wait=True)
+                    return
+                except BaseException:
+                    self._kill_pool(pool, procs)
+                    raise
+            self._kill_pool(pool, procs)
         elif self.kind == "dask":
             if abort:
                 self._abort_dask()
-            else:
-                self._close_dask(_ABORT_TIMEOUT if abort else _CLOSE_TIMEOUT)
+                return
+            try:
+                self._close_dask(_CLOSE_TIMEOUT, interruptible=True)
+            except BaseException:
+                self._abort_dask()
+                raise
+
+    @staticmethod
+    def _kill_pool(pool: cf.ProcessPoolExecutor, procs: list) -> None:
+        """Kill and reap a pool's worker processes (``procs``: listed before its shutdown,
+        which forgets them)."""
+        with contextlib.suppress(Exception):
+            pool.shutdown(wait=False, cancel_futures=True)
+        procs = procs or list((getattr(pool, "_processes", None) or {}).values())
+        for p in procs:
+            with contextlib.suppress(Exception):
+                p.kill()
+        for p in procs:
+            with contextlib.suppress(Exception):
+                p.join(2.0)
 
     def __enter__(self) -> Engine:
         return self

@@ -3,6 +3,7 @@ policies."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
@@ -111,3 +112,33 @@ def test_default_workers_is_one_per_usable_core_and_at_most_one_per_task():
 def test_a_bad_scheduler_is_one_line_naming_what_is_accepted(bad):
     with pytest.raises(ConfigError, match="expected tcp://HOST:PORT, local or inprocess"):
         E.check_scheduler(bad)
+
+
+def test_an_interrupt_during_the_normal_close_kills_the_workers_and_goes_on(tmp_path):
+    """Ctrl-C while the engine waits for its workers to end (the shutdown phase: the block
+    is done, a task still running) is an interrupt like one during the work: the workers
+    are killed at once and the KeyboardInterrupt propagates (it was lost in the wait)."""
+    import threading
+
+    pids = tmp_path / "pids"
+    busy: list[int] = []
+    timer = None
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with E.Engine(E.PROCESSES, workers=1) as eng:
+                eng.submit(_sleep, str(pids))
+                while not (pids.exists() and pids.read_text().split()):
+                    time.sleep(0.02)
+                busy = [int(x) for x in pids.read_text().split()]
+                timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+                timer.start()
+                t0 = time.monotonic()
+            # the block ends normally: the close waits for the 10-minute task
+        assert time.monotonic() - t0 < 2.0
+        assert all(_gone(pid) for pid in busy)
+    finally:
+        if timer is not None:
+            timer.cancel()
+        for pid in busy:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
