@@ -139,3 +139,142 @@ def test_a_signal_ends_the_command_within_2_s_leaving_nothing(tmp_path, busy_loo
     if (tmp_path / "out.pdf").exists():
         data = (tmp_path / "out.pdf").read_bytes()
         assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF")
+
+
+# -- at each phase of a command (issue 25, D12 and D13) ----------------------------------
+
+#: runs ``tiltalloc ARGS`` with one pause, at the phase named by argv[1]: the marker file
+#: argv[2] appears when the command is there, and it waits there (in Python: a signal's
+#: handler runs at once) until it is signalled.  The phases are reached through the
+#: functions the command calls, so each signal lands where its name says.
+PHASE_HOOK = r'''
+import os, sys, time
+
+if __name__ == "__main__":  # a spawned worker imports this file as __mp_main__
+    phase, marker = sys.argv[1], sys.argv[2]
+
+    def pause():
+        with open(marker, "w") as fh:
+            fh.write(phase)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 120.0:
+            time.sleep(0.01)
+
+    def before(owner, name, when=lambda *a, **k: True):
+        orig = getattr(owner, name)
+        def hooked(*a, **k):
+            if when(*a, **k):
+                pause()
+            return orig(*a, **k)
+        setattr(owner, name, hooked)
+
+    if phase == "estimate":  # the kernels compiled and one run timed, in this process
+        from tiltalloc.analysis.sweep import runner
+        before(runner, "_estimate_run")
+    elif phase == "cluster-start":  # the LocalCluster starting (in the engine's start thread)
+        import distributed
+        before(distributed, "LocalCluster")
+    elif phase == "workers-up":  # the cluster's workers up, its client not yet
+        import distributed
+        before(distributed, "Client")
+    elif phase == "runs":  # a result back, the other workers busy
+        from tiltalloc.analysis.sweep import store
+        before(store, "write_part")
+    elif phase == "parquet-write":  # a part file half written: its temporary on disk
+        import pyarrow.parquet as pq
+        orig_write = pq.write_table
+        def write_table(table, where, *a, **k):
+            orig_write(table, where, *a, **k)
+            pause()
+        pq.write_table = write_table
+    elif phase == "shutdown":  # every run done, the client closing the cluster
+        import distributed
+        before(distributed.Client, "close")
+    elif phase == "summary":  # the workers ended, the summary being printed
+        from tiltalloc.analysis.sweep import result
+        before(result.Sweep, "summary")
+    elif phase == "output":  # compare's JSON being written
+        from tiltalloc.analysis import compare
+        before(compare, "write_text")
+    sys.argv = ["tiltalloc"] + sys.argv[3:]
+    from tiltalloc.cli import run
+    run()
+'''
+
+SHORT_SPEC = """scenario = "fl3"
+allocators = ["pinv", "nullspace"]
+duration = 20.0
+[grid]
+"vehicle.mass" = { start = 0.9, stop = 1.1, num = 8 }
+"""
+
+_SWEEP_LOCAL = ["sweep", "short.toml", "--out", "rows", "--scheduler", "local", "--workers",
+                "2", "--batch-size", "2", "--no-progress"]
+_SWEEP_HERE = ["sweep", "short.toml", "--out", "rows", "--scheduler", "inprocess",
+               "--batch-size", "2", "--no-progress"]
+# 3 x 1.2e6 steps: estimated above the in-process threshold (a cluster), about 1 s of work
+_COMPARE = ["compare", "fl3", "--allocators", "pinv,qp,nullspace", "--duration", "12000",
+            "--json", "out.json", "--no-progress"]
+
+PHASES = [(_SWEEP_LOCAL, p) for p in ("estimate", "cluster-start", "workers-up", "runs",
+                                      "parquet-write", "shutdown", "summary")]
+PHASES += [(_SWEEP_HERE, p) for p in ("estimate", "runs", "parquet-write", "summary")]
+PHASES += [(_COMPARE, p) for p in ("cluster-start", "workers-up", "shutdown", "output")]
+
+
+def _signal_at_phase(tmp_path: Path, args: list[str], phase: str, sig: int, group: bool):
+    (tmp_path / "short.toml").write_text(SHORT_SPEC)
+    hook = tmp_path / "hook.py"
+    hook.write_text(PHASE_HOOK)
+    marker = tmp_path / "at-phase"
+    env = {k: v for k, v in os.environ.items() if k != "SOURCE_DATE_EPOCH"}
+    p = subprocess.Popen([sys.executable, str(hook), phase, str(marker), *args], cwd=tmp_path,
+                         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=_default_signals, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while p.poll() is None and not marker.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert p.poll() is None and marker.exists(), \
+            f"never reached {phase}: {p.poll()}, {p.stderr.read() if p.poll() is not None else ''}"
+        time.sleep(0.2)
+        if group:
+            os.killpg(p.pid, sig)  # a terminal's Ctrl-C, or `kill -TERM -PGID`
+        else:
+            os.kill(p.pid, sig)  # `kill -TERM PID`
+        t0 = time.monotonic()
+        err = p.communicate(timeout=60)[1]
+        while _group_alive(p.pid) and time.monotonic() - t0 < BUDGET:
+            time.sleep(0.01)
+        gone = not _group_alive(p.pid)
+    finally:
+        if p.poll() is None or _group_alive(p.pid):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    return p.returncode, err, gone
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig, group", [(signal.SIGTERM, False), (signal.SIGTERM, True),
+                                        (signal.SIGINT, True)],
+                         ids=["SIGTERM-pid", "SIGTERM-group", "SIGINT-group"])
+@pytest.mark.parametrize("args, phase", PHASES,
+                         ids=[f"{a[0]}-{a[5] if a[0] == 'sweep' else 'local'}-{p}"
+                              for a, p in PHASES])
+def test_a_signal_at_each_phase_exits_128_plus_it_with_one_line_and_nothing_left(
+        tmp_path, args, phase, sig, group):
+    """SIGTERM exits 143 and SIGINT 130 whatever the command was doing -- the kernels'
+    warm-up, the cluster's start, the runs, a Parquet part half written, the cluster's
+    close, the summary -- with the one line ``tiltalloc: interrupted`` (no worker's
+    traceback, no "Task exception was never retrieved"), no process and no temporary left."""
+    rc, err, gone = _signal_at_phase(tmp_path, args, phase, sig, group)
+    assert rc == 128 + sig, err
+    assert "Traceback" not in err and "never retrieved" not in err, err
+    assert err.strip().splitlines()[-1:] == ["tiltalloc: interrupted"], err
+    assert gone, f"processes left in the group {BUDGET} s after {sig!r} at {phase}"
+    assert _leftovers(tmp_path) == []
+    if (tmp_path / "rows").exists():  # every part file written is whole
+        import pyarrow.parquet as pq
+
+        pq.read_table(tmp_path / "rows")

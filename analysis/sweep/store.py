@@ -6,6 +6,7 @@ Every file is written to a hidden temporary name and renamed, so it is whole or 
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata as md
 import json
 import os
@@ -141,8 +142,13 @@ def write_part(out: Path, schema, rows: list[dict[str, Any]]) -> Path:
     table = pa.Table.from_pylist(rows, schema=schema)
     name = f"part-{rows[0]['index']:09d}-{rows[-1]['index']:09d}.parquet"
     tmp = out / f".{name}.{uuid.uuid4().hex[:8]}.tmp"
-    pq.write_table(table, tmp)
-    os.replace(tmp, out / name)
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, out / name)
+    except BaseException:  # an interrupt in the write, too: no temporary left behind
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
     return out / name
 
 
