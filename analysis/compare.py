@@ -27,6 +27,7 @@ from tiltalloc.alloc.io import json_safe, write_text
 from tiltalloc.alloc.scenario import load_scenario
 from tiltalloc.alloc.simulator import simulate, warm_runs
 from tiltalloc.alloc.simulator.driver import check_size
+from tiltalloc.alloc.status import Status
 
 from . import metrics as M
 
@@ -109,6 +110,8 @@ def _run_one(spec: RunSpec) -> RunOutcome:
         if duration is None:
             duration = float(sc.get("sim.duration"))
         res = simulate(sc, spec.allocator, duration=duration)
+        if res.status == Status.INTERRUPTED:  # in this process: the comparison's interrupt
+            raise KeyboardInterrupt  # (see sweep.plan): not a row, and not lost
         timing = (M.time_allocation(res, n_samples=spec.timing_samples)
                   if spec.timing_samples > 0 else None)
         m = M.compute_metrics(res, timing)

@@ -366,6 +366,8 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     dt = sc.get("sim.dt")
     every = max(1, int(round(1.0 / dt)))  # one row per second is plenty for a slow drift
     res = simulate(sc, duration=t_end, every=every)
+    if res.status == Status.INTERRUPTED:  # the command's interrupt, not a short simulation
+        raise KeyboardInterrupt
     t_sim = res.t
     q1s, q2s = res.q1, res.q2
     d_sim = res["split"]

@@ -151,7 +151,7 @@ PHASE_HOOK = r'''
 import os, sys, time
 
 if __name__ == "__main__":  # a spawned worker imports this file as __mp_main__
-    phase, marker = sys.argv[1], sys.argv[2]
+    phase, marker, command = sys.argv[1], sys.argv[2], sys.argv[3]
 
     def pause():
         with open(marker, "w") as fh:
@@ -193,6 +193,22 @@ if __name__ == "__main__":  # a spawned worker imports this file as __mp_main__
     elif phase == "summary":  # the workers ended, the summary being printed
         from tiltalloc.analysis.sweep import result
         before(result.Sweep, "summary")
+    elif phase == "a-run":  # a simulation under way in this process, between two chunks
+        from tiltalloc.alloc.simulator import driver
+        orig_advance = driver.advance_in_chunks
+        def real_run():  # a sweep's: once a part is written (not a warm-up or probe run)
+            if command != "sweep":
+                return True
+            return os.path.isdir("rows") and any(n.startswith("part-")
+                                                 for n in os.listdir("rows"))
+        def advance_in_chunks(advance, *a, **k):
+            if not real_run():
+                return orig_advance(advance, *a, **k)
+            def paused(*aa, **kk):
+                pause()
+                return advance(*aa, **kk)
+            return orig_advance(paused, *a, **k)
+        driver.advance_in_chunks = advance_in_chunks
     elif phase == "output":  # compare's JSON being written
         from tiltalloc.analysis import compare
         before(compare, "write_text")
@@ -216,10 +232,21 @@ _SWEEP_HERE = ["sweep", "short.toml", "--out", "rows", "--scheduler", "inprocess
 _COMPARE = ["compare", "fl3", "--allocators", "pinv,qp,nullspace", "--duration", "12000",
             "--json", "out.json", "--no-progress"]
 
+# a few seconds of runs estimated: in this process
+_COMPARE_HERE = ["compare", "fl3", "--allocators", "pinv,nullspace", "--duration", "10",
+                 "--json", "out.json", "--no-progress"]
+
 PHASES = [(_SWEEP_LOCAL, p) for p in ("estimate", "cluster-start", "workers-up", "runs",
                                       "parquet-write", "shutdown", "summary")]
-PHASES += [(_SWEEP_HERE, p) for p in ("estimate", "runs", "parquet-write", "summary")]
+PHASES += [(_SWEEP_HERE, p) for p in ("estimate", "a-run", "runs", "parquet-write",
+                                      "summary")]
 PHASES += [(_COMPARE, p) for p in ("cluster-start", "workers-up", "shutdown", "output")]
+PHASES += [(_COMPARE_HERE, "a-run")]
+
+
+def _phase_id(args: list[str], phase: str) -> str:
+    where = args[5] if args[0] == "sweep" else "here" if args is _COMPARE_HERE else "local"
+    return f"{args[0]}-{where}-{phase}"
 
 
 def _signal_at_phase(tmp_path: Path, args: list[str], phase: str, sig: int, group: bool):
@@ -260,8 +287,7 @@ def _signal_at_phase(tmp_path: Path, args: list[str], phase: str, sig: int, grou
                                         (signal.SIGINT, True)],
                          ids=["SIGTERM-pid", "SIGTERM-group", "SIGINT-group"])
 @pytest.mark.parametrize("args, phase", PHASES,
-                         ids=[f"{a[0]}-{a[5] if a[0] == 'sweep' else 'local'}-{p}"
-                              for a, p in PHASES])
+                         ids=[_phase_id(a, p) for a, p in PHASES])
 def test_a_signal_at_each_phase_exits_128_plus_it_with_one_line_and_nothing_left(
         tmp_path, args, phase, sig, group):
     """SIGTERM exits 143 and SIGINT 130 whatever the command was doing -- the kernels'
@@ -277,4 +303,11 @@ def test_a_signal_at_each_phase_exits_128_plus_it_with_one_line_and_nothing_left
     if (tmp_path / "rows").exists():  # every part file written is whole
         import pyarrow.parquet as pq
 
-        pq.read_table(tmp_path / "rows")
+        rows = pq.read_table(tmp_path / "rows").to_pylist()
+        # a run cut short by the interrupt is not a row (it was, with status "interrupted",
+        # and the in-process sweep went on to its end as if nothing had come)
+        assert "interrupted" not in {r["status"] for r in rows}
+        if phase == "a-run":
+            assert len(rows) < 16
+    if phase == "a-run" and args[0] == "compare":  # interrupted before its output
+        assert not (tmp_path / "out.json").exists()

@@ -16,6 +16,7 @@ import numpy as np
 
 from tiltalloc.alloc.scenario import Scenario
 from tiltalloc.alloc.simulator import simulate
+from tiltalloc.alloc.status import Status
 
 from .. import metrics as M
 from .spec import _DISTRIBUTIONS, RandomAxis, _apply
@@ -90,6 +91,11 @@ class _Plan:
             # run's values, its length and its allocator in a single set of overrides
             ov = {"sim.duration": self.duration, **vals, "allocator.name": name}
             res = simulate(self.base.with_overrides(ov))
+            if res.status == Status.INTERRUPTED:
+                # Ctrl-C or SIGTERM in this process (an in-process sweep): the simulator kept
+                # the run's rows, but the interrupt is the sweep's -- not a row, and not
+                # lost (the sweep went on with the next runs until its end)
+                raise KeyboardInterrupt
             m = M.compute_metrics(res)
             ise = M.integral_squared_error(res)
         except Exception as exc:  # noqa: BLE001 - a failing run is a row, not a crash
@@ -119,7 +125,9 @@ def warm(spec_json: str, duration: float | None = None) -> float:
     t0 = time.perf_counter()
     plan = _plan(spec_json)
     for name in plan.allocators:
-        simulate(plan.base, name, duration=duration or plan.base.get("sim.dt"))
+        res = simulate(plan.base, name, duration=duration or plan.base.get("sim.dt"))
+        if res.status == Status.INTERRUPTED:  # see _Plan.row
+            raise KeyboardInterrupt
     return time.perf_counter() - t0
 
 
