@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -32,21 +34,31 @@ __all__ = ["run_cli", "analyze", "format_summary", "section_lines", "linear_line
 
 
 def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: int = 0,
-            t_start: float = 100.0, t_end: float = 2000.0, gain_scan: bool = True
-            ) -> dict[str, Any]:
+            t_start: float = 100.0, t_end: float = 2000.0, gain_scan: bool = True,
+            stage: Callable[[str], Any] | None = None) -> dict[str, Any]:
     """Run the three analyses; return the result objects by name.  ``gain_scan=False``
     skips the Floquet margins' whole-input gain scan (most of the analysis's time).
+    ``stage(text)`` is called as each analysis starts (``tiltalloc analyze`` prints it on
+    a terminal's stderr: an analysis of a Fourier path with motor lag takes minutes).
 
     A drift analysis whose simulation stops before ``t_start`` gives its
     :class:`~tiltalloc.alloc.errors.SimulationError` under ``"drift"`` instead of a result.
     """
     sc = resolve_scenario(scenario, allocator)
+    say = stage or (lambda text: None)
+    floquet_what = ("the Floquet analysis: the orbit, its margins"
+                    + (", the whole-input gain scan (skip it: --no-gain-scan)" if gain_scan
+                       else ""))
     if sc.loop.runner:  # the 3-D loop: its Floquet analysis (the others are planar)
+        say(floquet_what)
         return {"floquet": _floquet(sc, gain_scan)}
     check_gains(sc)
+    say(floquet_what)
     out: dict[str, Any] = {"floquet": _floquet(sc, gain_scan)}
     if is_relative_equilibrium(sc.reference):
+        say("the linear analysis")
         out["linear"] = linear_analysis(sc)
+        say(f"the saturation analysis ({n_samples} samples)")
         out["saturation"] = saturation_analysis(sc, n_samples=n_samples, seed=seed)
     else:  # the circle-only analyses say so, in one line each
         kind = sc.get("reference.kind")
@@ -54,6 +66,7 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
             out[k] = NotApplicable(f"{k} analysis: does not apply to reference.kind={kind} "
                                    "(it linearises about the circle's relative equilibria)")
     scenario, allocator = sc, None
+    say(f"the drift analysis (its check simulates {t_end:g} s)")
     try:
         out["drift"] = drift_analysis(scenario, allocator, t_start=t_start, t_end=t_end)
     except SimulationError as exc:
@@ -331,6 +344,21 @@ def _mismatch_lines(mm) -> list[str]:
     return out
 
 
+def _stage_printer() -> Callable[[str], None] | None:
+    """On a terminal, one line on stderr as each analysis starts, with the time so far (a
+    Fourier path with motor lag takes minutes, and said nothing for all of them); nothing
+    into a file or a pipe, as the progress bars of compare and sweep."""
+    if not (sys.stderr is not None and sys.stderr.isatty()):
+        return None
+    t0 = time.monotonic()
+
+    def stage(text: str) -> None:
+        print(f"analyze: {text} ... ({time.monotonic() - t0:.0f} s so far)", file=sys.stderr,
+              flush=True)
+
+    return stage
+
+
 def run_cli(args) -> int:
     """Entry point of ``tiltalloc analyze`` (``args``: scenario, allocator, sets, json)."""
     path = getattr(args, "json", None)
@@ -339,7 +367,8 @@ def run_cli(args) -> int:
     quiet = getattr(args, "quiet", False)
     sc = load_scenario(args.scenario, list(getattr(args, "sets", []) or []))
     sc = resolve_scenario(sc, getattr(args, "allocator", None))
-    results = analyze(sc, gain_scan=not getattr(args, "no_gain_scan", False))
+    results = analyze(sc, gain_scan=not getattr(args, "no_gain_scan", False),
+                      stage=None if quiet else _stage_printer())
     if not quiet:
         print(format_summary(results))
     failed = isinstance(results.get("drift"), Exception)

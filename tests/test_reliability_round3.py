@@ -606,3 +606,42 @@ def test_a_signal_just_after_the_output_still_says_interrupted(sig, code):
     assert p.returncode == code, (p.returncode, p.stderr)
     assert p.stdout == "the output, written\n"
     assert _one_line(p.stderr) == "tiltalloc: interrupted"
+
+
+def test_analyze_says_each_stage_on_a_terminal_and_nothing_into_a_file(monkeypatch, capsys):
+    """Issue 25, newcomer run: with a Fourier path and motor lag ``analyze`` ran for minutes
+    (measured: ~150 s of CPU for ``ellipse --set motor.time_constant=0.05``, 20 min of wall
+    on a loaded machine) and said nothing.  On a terminal each analysis now says when it
+    starts, on stderr; into a file or a pipe (a log, a test) nothing changes."""
+    import io
+    import sys
+
+    from tiltalloc.analysis import cli as A
+
+    calls: list[str] = []
+    for name in ("floquet_with_margins", "linear_analysis", "saturation_analysis",
+                 "drift_analysis"):
+        monkeypatch.setattr(A, name, lambda *a, _n=name, **k: calls.append(_n) or _n)
+    stages: list[str] = []
+    A.analyze("fl3", stage=stages.append)
+    # each stage is announced before its analysis runs, in the order they run
+    assert [s.split(" (")[0] for s in stages] == [
+        "the Floquet analysis: the orbit, its margins, the whole-input gain scan",
+        "the linear analysis", "the saturation analysis", "the drift analysis"]
+    assert calls == ["floquet_with_margins", "linear_analysis", "saturation_analysis",
+                     "drift_analysis"]
+    stages.clear()
+    A.analyze("ellipse", gain_scan=False, stage=stages.append)  # no circle: two analyses
+    assert stages[0] == "the Floquet analysis: the orbit, its margins"
+    assert stages[1].startswith("the drift analysis") and len(stages) == 2
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    assert A._stage_printer() is None  # a file: nothing
+    tty = Tty()
+    monkeypatch.setattr(sys, "stderr", tty)
+    A._stage_printer()("the drift analysis")
+    assert tty.getvalue().startswith("analyze: the drift analysis ... (0 s so far)")
