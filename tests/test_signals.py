@@ -160,10 +160,10 @@ if __name__ == "__main__":  # a spawned worker imports this file as __mp_main__
         while time.monotonic() - t0 < 120.0:
             time.sleep(0.01)
 
-    def before(owner, name, when=lambda *a, **k: True):
-        orig = getattr(owner, name)
+    def before(owner, name):  # the first call only (an abort may call it again)
+        orig, first = getattr(owner, name), [True]
         def hooked(*a, **k):
-            if when(*a, **k):
+            if first.pop() if first else False:
                 pause()
             return orig(*a, **k)
         setattr(owner, name, hooked)
