@@ -610,8 +610,9 @@ def test_a_signal_just_after_the_output_still_says_interrupted(sig, code):
 
 def test_analyze_says_each_stage_on_a_terminal_and_nothing_into_a_file(monkeypatch, capsys):
     """Issue 25, newcomer run: with a Fourier path and motor lag ``analyze`` ran for minutes
-    (measured: ~150 s of CPU for ``ellipse --set motor.time_constant=0.05``, 20 min of wall
-    on a loaded machine) and said nothing.  On a terminal each analysis now says when it
+    and said nothing (measured for ``ellipse --set motor.time_constant=0.05``: 88 s of CPU
+    in the Floquet analysis, then the drift analysis unfinished after 92 s more; 25 min of
+    wall on the loaded machine).  On a terminal each analysis now says when it
     starts, on stderr; into a file or a pipe (a log, a test) nothing changes."""
     import io
     import sys
