@@ -412,8 +412,7 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
             return abs(y[0]) - edge
 
         hit_edge.terminal = True
-        sol = solve_ivp(rhs, (t0, t_end), y0, method="DOP853", rtol=1e-10, atol=1e-12,
-                        events=hit_edge, dense_output=True)
+        sol = _integrate_slow_flow(rhs, (t0, t_end), y0, hit_edge)
         valid_until = float(sol.t[-1])
         t_pred = np.linspace(t0, valid_until, 400)
         d_pred = sol.sol(t_pred)[0]
@@ -474,6 +473,36 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
                           "equilibria": equilibria}, end, weights,
                          res.status.name.lower(), valid_until, drifts, series,
                          sc.get("reference.kind"), float(fam.period), flow_kind)
+
+
+#: right-hand sides DOP853 may take on the slow flow before it is judged stiff and Radau
+#: takes over (measured: the ellipse with motor.time_constant = 0.05 took 75 649 steps, 1.13 M
+#: evaluations, and had not reached t_end after 197 s of CPU; the built-in scenarios need
+#: far fewer)
+STIFF_EVALUATIONS = 100_000
+
+
+class _Stiff(Exception):
+    pass
+
+
+def _integrate_slow_flow(rhs, span, y0, event):
+    """The slow flow from ``y0`` over ``span``: DOP853, or Radau (implicit) when the flow is
+    stiff -- a steep f near its equilibrium holds an explicit method to tiny steps."""
+    count = [0]
+
+    def counted(t, y):
+        count[0] += 1
+        if count[0] > STIFF_EVALUATIONS:
+            raise _Stiff
+        return rhs(t, y)
+
+    try:
+        return solve_ivp(counted, span, y0, method="DOP853", rtol=1e-10, atol=1e-12,
+                         events=event, dense_output=True)
+    except _Stiff:
+        return solve_ivp(rhs, span, y0, method="Radau", rtol=1e-10, atol=1e-12,
+                         events=event, dense_output=True)
 
 
 def _equilibria(sf: SlowFlow, grid: np.ndarray, rates: np.ndarray

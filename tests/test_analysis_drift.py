@@ -137,3 +137,30 @@ def test_plot_returns_a_figure():
 
     dr = drift_analysis("fl3", "pinv", t_start=100.0, t_end=300.0)
     assert isinstance(dr.plot(), matplotlib.figure.Figure)
+
+
+def test_a_stiff_slow_flow_goes_to_an_implicit_method_and_stays_exact():
+    """Issue 25, newcomer run: on the ellipse with motor lag the slow flow is stiff and
+    DOP853 took 75 649 steps (1.13 M evaluations) without reaching t_end in 197 s of CPU.
+    Past its budget Radau takes over.  Reference: y' = -k (y - 1) has y = 1 + (y0 - 1)
+    e^(-k t); DOP853 alone would need about 3.3 k / t_end steps of 12 evaluations."""
+    import math
+
+    from tiltalloc.analysis import drift as D
+
+    k, calls = 1e4, [0]
+
+    def rhs(t, y):
+        calls[0] += 1
+        return [-k * (y[0] - 1.0)]
+
+    def edge(t, y):
+        return abs(y[0]) - 10.0
+
+    edge.terminal = True
+    sol = D._integrate_slow_flow(rhs, (0.0, 100.0), [0.5], edge)
+    assert sol.success and sol.t[-1] == 100.0
+    assert calls[0] < 2 * D.STIFF_EVALUATIONS  # not the millions DOP853 would take
+    for t in (1e-4, 5e-4, 1.0, 100.0):
+        assert math.isclose(sol.sol(t)[0], 1.0 - 0.5 * math.exp(-k * t), rel_tol=1e-6,
+                            abs_tol=1e-9)
