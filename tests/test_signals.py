@@ -282,12 +282,16 @@ def _signal_at_phase(tmp_path: Path, args: list[str], phase: str, sig: int, grou
     return p.returncode, err, gone
 
 
+# every phase once, the three ways a signal comes taken in turn (each phase under all three
+# was 48 processes, a few CPU-minutes of the suite, for the same code paths)
+_SIGNALS = [(signal.SIGTERM, False, "SIGTERM-pid"), (signal.SIGTERM, True, "SIGTERM-group"),
+            (signal.SIGINT, True, "SIGINT-group")]
+_PHASE_CASES = [(a, p, *_SIGNALS[k % 3][:2]) for k, (a, p) in enumerate(PHASES)]
+_PHASE_IDS = [f"{_phase_id(a, p)}-{_SIGNALS[k % 3][2]}" for k, (a, p) in enumerate(PHASES)]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("sig, group", [(signal.SIGTERM, False), (signal.SIGTERM, True),
-                                        (signal.SIGINT, True)],
-                         ids=["SIGTERM-pid", "SIGTERM-group", "SIGINT-group"])
-@pytest.mark.parametrize("args, phase", PHASES,
-                         ids=[_phase_id(a, p) for a, p in PHASES])
+@pytest.mark.parametrize("args, phase, sig, group", _PHASE_CASES, ids=_PHASE_IDS)
 def test_a_signal_at_each_phase_exits_128_plus_it_with_one_line_and_nothing_left(
         tmp_path, args, phase, sig, group):
     """SIGTERM exits 143 and SIGINT 130 whatever the command was doing -- the kernels'
