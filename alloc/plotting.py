@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["plot_result", "style", "STYLE", "window_slice", "panel_trajectory", "panel_error",
-           "panel_inputs", "panel_direction", "panel_split", "panel_thrust", "panel_omega",
+           "panel_inputs", "panel_direction", "panel_split", "split_series", "panel_thrust",
+           "panel_omega",
            "direction_series", "thrust_series", "vehicle_to_centre", "centre_of", "wrap_angle",
            "finish_layout"]
 
@@ -163,10 +164,21 @@ def panel_omega(ax, res, window=None) -> None:
     ax.legend(loc="best")
 
 
+def split_series(res) -> dict[str, np.ndarray]:
+    """The split angle delta over time, NaN where both realised thrusts are zero: the net
+    thrust has no direction there, so its angle from the mid line is undefined (drawn as a
+    gap, not as the 0 the simulator records)."""
+    d = thrust_series(res)
+    split = np.array(res["split"], dtype=float)
+    split[(d["F1"] <= 0.0) & (d["F2"] <= 0.0)] = np.nan
+    return {"t": res["t"], "split": split}
+
+
 def panel_split(ax, res, window=None) -> None:
-    t = res["t"]
+    d = split_series(res)
+    t = d["t"]
     th = res.scenario.vehicle.theta
-    ax.plot(t, res["split"], label=r"split $\delta$")
+    ax.plot(t, d["split"], label=r"split $\delta$")
     ax.axhline(th, color="0.5", ls=":", lw=0.8, label=r"$\pm\theta$")
     ax.axhline(-th, color="0.5", ls=":", lw=0.8)
     ax.set(xlabel="t [s]", ylabel="split angle [rad]")

@@ -132,7 +132,9 @@ class SaturationAnalysis:
 
         if fig is None:
             fig = plt.figure(figsize=(10, 4))
-        ax1, ax2 = fig.subplots(1, 2)
+        channels = self.model is not None and self.model.n_channels
+        # without a saturated channel there is no loop to draw: one panel, not an empty one
+        ax1, ax2 = fig.subplots(1, 2) if channels else (fig.subplots(1, 1), None)
         cert = self.certificate
         Wc = cert.get("W")
         if cert.get("status") not in ("certified", "verified") or Wc is None:
@@ -172,7 +174,7 @@ class SaturationAnalysis:
             ax1.set_ylabel(r"$\xi_{p,y}$ [m]")
             ax1.legend(fontsize=7)
         ax1.set_title(f"{self.scenario} + {self.allocator}: region of attraction")
-        if self.model is not None and self.model.n_channels:
+        if channels:
             w = np.logspace(-3, 3, 2000)
             n_ch = self.model.n_channels
             for i, name in enumerate(self.model.channel_names):
@@ -194,9 +196,6 @@ class SaturationAnalysis:
             ax2.set_ylabel("Im H(jω) [-]")
             ax2.legend(fontsize=7)
             ax2.set_title("channel loops and the describing function locus")
-        else:
-            ax2.text(0.5, 0.5, "no input saturation", ha="center", va="center",
-                     transform=ax2.transAxes)
         finish_layout(fig)
         return fig
 

@@ -192,7 +192,11 @@ def gait_nnls_vs_clipping(n_starts: int = 500, position_box: float = 5.0,
 
 def _plot_gait(st: Study, fig) -> None:
     d = st.data
-    a1, a2 = fig.subplots(1, 2)
+    names = ["pinv", "qp"]
+    frac = [d["diverge_fraction"][k] for k in names]
+    # no start diverging with either method: a bar chart of 0 % against 0 % would be an
+    # empty axes; the finding says it in a sentence
+    a1, a2 = fig.subplots(1, 2) if max(frac) > 0 else (fig.subplots(1, 1), None)
     r = np.asarray(d["ratio"], dtype=float)
     r = r[np.isfinite(r) & (r > 0)]
     a1.hist(np.log10(r), bins=40, color="0.5")
@@ -202,8 +206,8 @@ def _plot_gait(st: Study, fig) -> None:
     a1.set_xlabel("log10 ISE(qp) / ISE(pinv)  (< 0: NNLS better)")
     a1.set_ylabel("starts (both converge)")
     a1.legend(fontsize=7)
-    names = ["pinv", "qp"]
-    frac = [d["diverge_fraction"][k] for k in names]
+    if a2 is None:
+        return
     a2.bar(["clipping (pinv)", "NNLS (qp)"], frac, color=["C0", "C1"])
     for i, f in enumerate(frac):
         a2.text(i, f, f"{f:.1%}", ha="center", va="bottom", fontsize=8)
@@ -378,13 +382,21 @@ def _plot_mismatch(st: Study, fig) -> None:
         im = ax.imshow(fe, origin="lower", aspect="auto", cmap="viridis")
         for i, row in enumerate(d[name]["verdict"]):
             for j, v in enumerate(row):
-                ax.text(j, i, v, ha="center", va="center", fontsize=5.5, color="w")
+                # dark text on the map's light (yellow) end, white on its dark end
+                r, g, b, _ = im.cmap(im.norm(fe[i, j]))
+                dark = 0.299 * r + 0.587 * g + 0.114 * b > 0.5
+                ax.text(j, i, v, ha="center", va="center", fontsize=5.5,
+                        color="k" if dark else "w")
         ax.set_xticks(range(len(d["kf_factor"])), [f"{v:g}" for v in d["kf_factor"]])
         ax.set_yticks(range(len(d["mass_factor"])), [f"{v:g}" for v in d["mass_factor"]])
         ax.set_xlabel("plant K_F / model")
         ax.set_ylabel("plant mass / model")
         ax.set_title(name)
         fig.colorbar(im, ax=ax, label="log10 final error [m]")
+
+
+#: colour of the certified region over the error map: apart from viridis at both ends
+_REGION = "#e377c2"
 
 
 # --- (d) region of convergence ------------------------------------------------------------
@@ -490,7 +502,7 @@ def _certified_level(scenario: str, allocator: str, xs: np.ndarray, extent: floa
     fine_v = [[value(a, b) for b in fine] for a in fine]
     return ({"value": grid_v, "fine": fine.tolist(), "fine_value": fine_v},
             " (the LMI ellipsoid of the exact saturated model, sliced at the scenario's "
-            "initial velocity) is the white contour")
+            "initial velocity) is the pink contour")
 
 
 def _plot_roc(st: Study, fig) -> None:
@@ -507,15 +519,15 @@ def _plot_roc(st: Study, fig) -> None:
         t = np.linspace(0, 2 * np.pi, 200)
         L = np.linalg.cholesky(W)
         e = L @ np.vstack([np.cos(t), np.sin(t)])
-        ax.plot(e[0], e[1], "w-", lw=1.5, label="certified ellipse")
+        ax.plot(e[0], e[1], "-", color=_REGION, lw=1.5, label="certified ellipse")
     lev = d.get("certified")
     if lev is not None:
         f = np.asarray(lev["fine"])
-        ax.contour(f, f, np.asarray(lev["fine_value"]).T, levels=[1.0], colors="w",
+        ax.contour(f, f, np.asarray(lev["fine_value"]).T, levels=[1.0], colors=_REGION,
                    linewidths=1.5)
-        ax.plot([], [], "w-", lw=1.5, label="certified region (LMI)")
+        ax.plot([], [], "-", color=_REGION, lw=1.5, label="certified region (LMI)")
     ax.set_aspect("equal")
     ax.set_xlabel("initial x offset [m]")
     ax.set_ylabel("initial y offset [m]")
-    ax.legend(fontsize=7, loc="upper right", facecolor="0.55", framealpha=0.9)  # white lines show
+    ax.legend(fontsize=7, loc="upper right")
     fig.colorbar(im, ax=ax, label="log10 final error [m]")

@@ -11,6 +11,7 @@ hash salt and no date, so the same data give the same bytes.
 from __future__ import annotations
 
 import io
+import math
 import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -28,7 +29,7 @@ from tiltalloc.alloc.plotting import (
 )
 
 __all__ = ["LANDSCAPE_FIGURE", "PORTRAIT_FIGURE", "REPORT_STYLE", "report_style", "PANELS",
-           "font_paths",
+           "font_paths", "row_legends", "LEGEND_MARGIN", "legends_outside",
            "experiment_figure", "svg_bytes", "analysis_figure", "analysis_svg"]
 
 #: figure sizes (inches) that fill the text area of an A4 page under a heading and caption
@@ -94,8 +95,14 @@ PANELS: dict[str, tuple[str, Any]] = {
 
 def experiment_figure(columns: Sequence[tuple[str, Any]], rows: Sequence[tuple[str, str]],
                       window: tuple[float, float] | None = None,
-                      size: tuple[float, float] = LANDSCAPE_FIGURE):
+                      size: tuple[float, float] = LANDSCAPE_FIGURE,
+                      marks: Sequence[tuple[float, str]] = ()):
     """One paper experiment: a row per panel, a column per allocator.
+
+    The report's figure style: the panels of a row share their y-axis (the columns compare
+    at a glance); each row's legend sits once, right of the row, outside the data
+    (:func:`row_legends`); a panel title names the quantity only -- the paper's figure a
+    row reproduces is named in the caption (one numbering: the report's).
 
     Parameters
     ----------
@@ -103,9 +110,11 @@ def experiment_figure(columns: Sequence[tuple[str, Any]], rows: Sequence[tuple[s
         One column per allocator; ``None`` (a failed run) leaves the column with a note.
     rows : sequence of (panel, paper figure)
         Panel names from :data:`PANELS` and the paper figure each row reproduces (``""``:
-        none).
+        none; the caption names it).
     window : (t0, t1), optional
         Time window of the thrust-direction panel (the paper's Fig. 15 shows 1990-2000 s).
+    marks : sequence of (t, label)
+        Instants marked by a vertical line on every time axis (a propeller fault).
 
     Returns
     -------
@@ -116,14 +125,14 @@ def experiment_figure(columns: Sequence[tuple[str, Any]], rows: Sequence[tuple[s
     fig = Figure(figsize=size)
     nr, nc = len(rows), len(columns)
     # a fixed grid, not a layout engine: the panels are alike, and constrained layout
-    # costs about half of the drawing time of a page
+    # costs about half of the drawing time of a page; the right margin holds the legends
     top = 1.0 - 0.42 / size[1]
-    axs = fig.subplots(nr, nc, squeeze=False, gridspec_kw=dict(
-        left=0.62 / size[0], right=1.0 - 0.3 / size[0], top=top, bottom=0.42 / size[1],
-        hspace=0.95 * 4 / max(nr, 1) if nr > 1 else 0.0,
-        wspace=0.36 if nc > 1 else 0.0))
+    axs = fig.subplots(nr, nc, squeeze=False, sharey="row", gridspec_kw=dict(
+        left=0.62 / size[0], right=1.0 - LEGEND_MARGIN / size[0], top=top,
+        bottom=0.42 / size[1], hspace=0.95 * 4 / max(nr, 1) if nr > 1 else 0.0,
+        wspace=0.12 if nc > 1 else 0.0))
     for j, (head, res) in enumerate(columns):
-        for i, (panel, figlabel) in enumerate(rows):
+        for i, (panel, _figlabel) in enumerate(rows):
             ax = axs[i, j]
             name, draw = PANELS[panel]
             if res is None:
@@ -132,14 +141,77 @@ def experiment_figure(columns: Sequence[tuple[str, Any]], rows: Sequence[tuple[s
                 ax.set_axis_off()
                 continue
             draw(ax, res, window if panel == "direction" else None)
+            if panel != "trajectory":
+                lo, hi = window if panel == "direction" and window else (-math.inf, math.inf)
+                for t, label in marks:
+                    if lo <= t <= hi:
+                        ax.axvline(t, color="k", ls="--", lw=0.7, label=label)
             sub = name + (f" ({window[0]:g}–{window[1]:g} s)" if panel == "direction"
                           and window else "")
-            ax.set_title((f"Fig. {figlabel}: " if figlabel else "") + sub, loc="left")
+            ax.set_title(sub, loc="left")
+            if j > 0:  # the row's y-axis is the first column's
+                ax.tick_params(labelleft=False)
+                ax.set_ylabel("")
             if i == 0:
                 ax.annotate(head, (0.5, 1.0), xycoords="axes fraction", xytext=(0, 14),
                             textcoords="offset points", ha="center", va="bottom",
                             fontsize=8.5, fontweight="bold")
+    row_legends(axs)
     return fig
+
+
+#: room right of the last column for the rows' legends [inch]
+LEGEND_MARGIN = 1.25
+
+
+def row_legends(axs) -> None:
+    """One legend per row of ``axs`` (a 2-D array of Axes), right of its last panel: outside
+    the data, and once (the columns of a row draw the same series).  The legends the panel
+    functions drew inside their axes are removed."""
+    for row in axs:
+        handles: dict[str, Any] = {}
+        for ax in row:
+            if ax.get_legend() is not None:
+                ax.get_legend().remove()
+            for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+                if not lab.startswith("_"):
+                    handles.setdefault(lab, h)
+        if handles:
+            row[-1].legend(list(handles.values()), list(handles), loc="upper left",
+                           bbox_to_anchor=(1.03, 1.0), borderaxespad=0.0)
+
+
+#: height of one legend row under an analysis figure's axes [inch]
+_LEGEND_ROW = 0.14
+#: from the bottom of the axes to the top of its legend: room for the tick labels and the
+#: axis label [inch]
+_LEGEND_DROP = 0.36
+
+
+def legends_outside(fig) -> float:
+    """Move every legend of ``fig`` below its axes (outside the data, under the axis label).
+
+    Returns the height [inch] the legends need below the axes' labels: the caller adds it
+    to the figure's bottom margin.
+    """
+    from matplotlib.transforms import ScaledTranslation  # deferred: matplotlib
+
+    need = 0.0
+    for ax in fig.axes:
+        leg = ax.get_legend()
+        if leg is None:
+            continue
+        handles, labels = ax.get_legend_handles_labels()
+        leg.remove()
+        if not labels:
+            continue
+        ncol = 2 if max(len(lab) for lab in labels) < 30 else 1
+        nrow = math.ceil(len(labels) / ncol)
+        anchor = ax.transAxes + ScaledTranslation(0.0, -_LEGEND_DROP, fig.dpi_scale_trans)
+        ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                  bbox_transform=anchor, ncol=ncol, borderaxespad=0.0, frameon=False)
+        need = max(need, nrow * _LEGEND_ROW + 0.08)
+    return need
 
 
 def svg_bytes(fig) -> bytes:
@@ -159,16 +231,22 @@ def svg_bytes(fig) -> bytes:
 def analysis_figure(result):
     """An analysis result's own ``.plot()``, in the report's style, drawn into a figure of
     the page's width (without pyplot) with the report's fixed margins
-    (:class:`.layout.FixedMargins`: no layout pass measuring every label first)."""
+    (:class:`.layout.FixedMargins`: no layout pass measuring every label first), its
+    legends moved below the axes (:func:`legends_outside`) and the figure made taller by
+    the room they take."""
     # deferred: matplotlib (.layout imports it), only when a figure is drawn
     from matplotlib.figure import Figure
 
     from .layout import FixedMargins  # deferred: matplotlib, as above
 
     engine = FixedMargins()
+    w, h = PORTRAIT_FIGURE[0], PORTRAIT_FIGURE[0] * 0.42
     with report_style():
-        fig = result.plot(fig=Figure(figsize=(PORTRAIT_FIGURE[0], PORTRAIT_FIGURE[0] * 0.42),
-                                     layout=engine))
+        fig = result.plot(fig=Figure(figsize=(w, h), layout=engine))
+        extra = legends_outside(fig)
+        if extra:
+            engine.margins["bottom"] += extra
+            fig.set_size_inches(w, h + extra)
         # placed once, here: savefig draws a figure twice while it has any layout engine
         engine.execute(fig)
         fig.set_layout_engine(None)

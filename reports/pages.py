@@ -38,7 +38,7 @@ from tiltalloc.analysis.compare import RunOutcome, RunSpec
 from tiltalloc.analysis.speed import measure_speed
 
 from . import typeset as T
-from .figures import analysis_svg, experiment_figure, report_style
+from .figures import PANELS, analysis_svg, experiment_figure, report_style
 from .findings import findings
 
 __all__ = ["Section", "SECTIONS", "Page", "PageData", "Job", "ReportConfig", "register_pages",
@@ -255,11 +255,15 @@ def analysis_job(label: str, module: str, function: str, cost: float = 1.0,
 def experiment_figure_job(data: PageData):
     """Figure of an experiment page (``params``: ``rows``, ``window``)."""
     cols = []
+    marks: list[tuple[float, str]] = []
     for o in data.outcomes():
         m = o.metrics
         cols.append((f"{m.allocator} ({m.verdict})", o.result))
+        if m.fault_time is not None and not marks:
+            marks.append((m.fault_time, f"fault (t = {m.fault_time:g} s)"))
     with report_style():
-        return experiment_figure(cols, data.params["rows"], data.params.get("window"))
+        return experiment_figure(cols, data.params["rows"], data.params.get("window"),
+                                 marks=marks)
 
 
 # --- the paper's experiments --------------------------------------------------------------
@@ -331,7 +335,7 @@ def plan(quick: bool = False) -> list[Experiment]:
         Experiment("fl3-fault", "FL3 with a lost propeller", "fl3-fault", 70.0,
                    [(a, a, {}) for a in _available("fl3", ("pinv", "qp"))]
                    + [("pinv, never detected", "pinv", {"fault.detection_delay": "inf"})],
-                   [("error", ""), ("inputs", ""), ("direction", "")],
+                   [("error", ""), ("thrust", ""), ("inputs", ""), ("direction", "")],
                    window=(40.0, 70.0),
                    note="Propeller 2 loses all its thrust at t = 50 s and the controller "
                         "learns of it 0.1 s later: the loop goes on tracking on one thrust "
@@ -350,7 +354,11 @@ def plan(quick: bool = False) -> list[Experiment]:
 
 def _experiment_caption(e: Experiment) -> Callable[[PageData], str]:
     def cap(data: PageData) -> str:
-        what = (f"Reproduces the paper's {e.paper}. " if e.paper else "")
+        what = (f"Reproduces the paper's {e.paper}" if e.paper else "")
+        named = [f"{PANELS[r][0]} (Fig. {f})" for r, f in e.rows if f]
+        if what and named:
+            what += ": rows " + ", ".join(named)
+        what += ". " if what else ""
         return (what + f"Scenario `{e.scenario}`, {e.duration:g} s; columns: "
                 + ", ".join(f"`{label}`" for label, _, _ in e.columns)
                 + (". The direction row shows the mid line φ and φ ± θ measured from the "
@@ -565,7 +573,7 @@ SWEEP_CAPTIONS = {
                       "the plant's mass × K_F, relative to the controller's model.",
     "convergence_region": "Final position error (colour, log scale) of each start on the grid "
                           "of initial position offsets; crosses: starts that do not "
-                          "converge; white: the certified region of the analysis section.",
+                          "converge; pink: the certified region of the analysis section.",
 }
 
 

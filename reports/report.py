@@ -39,7 +39,7 @@ from tqdm import tqdm
 from tiltalloc.alloc import __version__
 from tiltalloc.alloc.engine import default_workers
 from tiltalloc.alloc.errors import ConfigError
-from tiltalloc.alloc.scenario import SCENARIO_KEYS, load_scenario
+from tiltalloc.alloc.scenario import load_scenario
 from tiltalloc.analysis.compare import RunOutcome
 
 from . import typeset as TS
@@ -59,6 +59,7 @@ from .pages import (
     plan,
     sweep_plan,
 )
+from .scenario_table import scenario_table
 from .tasks import Task, execute, execute_run, page_data, run_key, tasks_of
 from .vehicle3d import vehicle3d_pages  # noqa: F401 - registers the 3-D vehicle's pages
 
@@ -174,28 +175,11 @@ def _title_page(info: dict[str, Any], pages: list[Page]) -> str:
                       ("software", ", ".join(info["versions"])),
                       ("typesetting", "Typst (typst package), figures by matplotlib (SVG)"))],
                   first="", caption="")[0]
-        + "\n*Scenario set* (the built-in scenarios; every parameter in section Methods):\n"
+        + "\n*Scenario set* (the built-in scenarios; their parameters in @scenarios):\n"
         + T.bullets(scen_lines, raw=True)
+        # the provenance table above is not one of the report's numbered tables
+        + "\n#counter(figure.where(kind: table)).update(0)"
         + "\n#pagebreak()\n#outline(depth: 2, indent: auto)\n")
-
-
-def _scenario_table() -> str:
-    names = ("fl3", "gait", "fl4")
-    flat = [load_scenario(n).flat() for n in names]
-
-    def fmt(v):
-        if isinstance(v, float):
-            return f"{v:.10g}"
-        if isinstance(v, list):
-            return ", ".join(f"{x:g}" if isinstance(x, (int, float)) else str(x) for x in v)
-        return str(v)
-
-    cols = [TS.Column(n, "", n, str, align="left") for n in names]
-    rows = [{"name": k, **{n: fmt(f.get(k, "")) for n, f in zip(names, flat, strict=True)}}
-            for k in SCENARIO_KEYS]
-    src, _ = TS.table(cols, rows, first="key", caption="Every parameter of the built-in "
-                      "scenarios (`tiltalloc scenarios --show NAME`).", font_size="7pt")
-    return src
 
 
 def _page_markup(page: Page, data: PageData, fig_path: str | None, first_in: Any) -> str:
@@ -237,8 +221,8 @@ def _document(info: dict[str, Any], pages: list[Page], datas: dict[str, PageData
             first = sec
         src.append(_page_markup(p, datas[p.key], figs.get(p.key), first))
         if p.key == "methods":
-            src.append("\n#pagebreak(weak: true)\n" + TS.heading("Scenario parameters", 2)
-                       + _scenario_table())
+            src.append("\n#landscape[" + TS.heading("Scenario parameters", 2)
+                       + scenario_table() + "]\n")
     return "".join(src), sections
 
 

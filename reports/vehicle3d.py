@@ -22,7 +22,7 @@ import numpy as np
 from tiltalloc.analysis import metrics as M
 
 from . import typeset as T
-from .figures import LANDSCAPE_FIGURE, report_style
+from .figures import LANDSCAPE_FIGURE, LEGEND_MARGIN, report_style, row_legends
 from .pages import (
     PLOT_ROWS,
     SECTIONS,
@@ -128,12 +128,18 @@ def vehicle3d_figure(data: PageData):
     with report_style():
         fig = Figure(figsize=size)
         nr, nc = len(ROWS_3D), len(cols)
-        gs = fig.add_gridspec(nr, nc, left=0.7 / size[0], right=1.0 - 0.55 / size[0],
+        gs = fig.add_gridspec(nr, nc, left=0.7 / size[0],
+                              right=1.0 - LEGEND_MARGIN / size[0],
                               top=1.0 - 0.42 / size[1], bottom=0.42 / size[1],
-                              hspace=1.3, wspace=0.4)
+                              hspace=1.3, wspace=0.12)
+        grid = np.empty((nr, nc), dtype=object)
         for j, (head, res) in enumerate(cols):
             for i, row in enumerate(ROWS_3D):
-                ax = fig.add_subplot(gs[i, j], projection="3d" if row == "path" else None)
+                flat = row != "path"
+                share = grid[i, 0] if flat and j > 0 else None  # a row shares its y-axis
+                ax = fig.add_subplot(gs[i, j], projection=None if flat else "3d",
+                                     sharey=share)
+                grid[i, j] = ax
                 if res is None:
                     ax.set_axis_off()
                     ax.text2D(0.5, 0.5, "run failed", transform=ax.transAxes) \
@@ -147,6 +153,10 @@ def vehicle3d_figure(data: PageData):
                               fontsize=8.5, fontweight="bold")
                 else:
                     ax.set_title(_ROW_TITLES[row], loc="left")
+                    if j > 0:
+                        ax.tick_params(labelleft=False)
+                        ax.set_ylabel("")
+        row_legends(grid[1:])  # the 3-D path row has no legend
     return fig
 
 
