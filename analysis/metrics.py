@@ -37,9 +37,11 @@ verdict        rule (T = simulated time, t_tr = start of the tail, e = position 
                (after a recovered fault the split is the fault's: no drift verdict)
 =============  ============================================================================
 
-A run shorter than its transient whose error is still coming down (e(T) > 1 m, the tail's
-second half below its first) is not called diverging; it gets one of the other verdicts and
-its reason says "still converging".
+A run whose error is still coming down (e(T) > ``GROWTH_FLOOR``, the mean over the tail's
+second half below (1 - ``OFFSET_TOLERANCE``) times the first half's) is not yet on the orbit:
+above 1 m it is not called diverging, and at any size it is not called drifting (the split
+moves with the converging error: ``tracks``, unless it saturates); its reason says "still
+converging".
 
 The tail starts at ``t_tr = min(TRANSIENT_TIME, TRANSIENT_FRACTION * T)`` (10 s, or half
 of a shorter run): "RMS after the transient" is the RMS of the recorded error over
@@ -316,11 +318,22 @@ def verdict(m: RunMetrics) -> tuple[str, str]:
         return "saturates", (f"at a limit for {m.time_at_limit:.4g} s "
                              f"({100 * m.time_at_limit / m.duration:.3g} % of the run)"
                              + converging)
+    if not converging and m.final_error > GROWTH_FLOOR:
+        # below 1 m too: an error still coming down is a transient, not yet the orbit
+        early, late = m.early_tail_error, m.late_tail_error
+        if math.isfinite(early) and math.isfinite(late) and late < (1.0 - OFFSET_TOLERANCE) \
+                * early:
+            converging = (f"; still converging: error {m.final_error:.3g} m, tail mean "
+                          f"{late:.3g} m after {early:.3g} m")
     if m.fault_time is not None:  # recovered; the split is the fault's, not a drift
         return "tracks", (f"recovered from the fault at t = {m.fault_time:.4g} s in "
                           f"{m.recovery_time:.3g} s (peak error {m.fault_peak_error:.3g} m), "
                           f"then RMS error {m.recovered_error:.2g} m" + converging)
     what = m.extra.get("drift_name", "split angle")
+    if converging:
+        # the split moves with the converging error: a drift is judged on the orbit only
+        return "tracks", (f"split {m.final_split:+.2g} rad, rate {m.split_rate:+.2g} rad/s, "
+                          "not judged as drift before the error settles" + converging)
     if abs(m.final_split) > DRIFT_ANGLE:
         return "drifts", (f"{what} {m.final_split:+.3g} rad, |.| > {DRIFT_ANGLE:g} rad"
                           + converging)

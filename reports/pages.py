@@ -33,11 +33,11 @@ from typing import Any
 
 from tiltalloc.alloc.allocators import available_allocators, describe_allocators
 from tiltalloc.analysis import metrics as M
-from tiltalloc.analysis.cli import section_lines
 from tiltalloc.analysis.compare import RunOutcome, RunSpec
 from tiltalloc.analysis.speed import measure_speed
 
 from . import typeset as T
+from .analysis_text import analysis_markup
 from .figures import PANELS, analysis_svg, experiment_figure, report_style
 from .findings import findings
 
@@ -237,12 +237,12 @@ def run_analysis(module: str, function: str, **kwargs) -> dict[str, Any]:
     except Exception as exc:  # noqa: BLE001
         return {"ok": False, "error": f"plot: {type(exc).__name__}: {exc}", "data": data,
                 "call": f"{module}.{function}"}
-    try:  # what `tiltalloc analyze` prints for this result, for the page's table
-        lines = section_lines(res)
-    except TypeError:  # a study: its finding is its text
-        lines = []
+    try:  # the page's text: the numbers `tiltalloc analyze` prints, in sentences
+        markup = analysis_markup(res)
+    except Exception as exc:  # noqa: BLE001 - the figure and the data still make a page
+        markup = T.paragraph(f"(The text of this page failed: {type(exc).__name__}: {exc})")
     return {"ok": True, "data": data, "svg": svg, "call": f"{module}.{function}",
-            "lines": lines}
+            "markup": markup}
 
 
 def analysis_job(label: str, module: str, function: str, cost: float = 1.0,
@@ -495,11 +495,7 @@ def _analysis_body(job_label: str) -> Callable[[PageData], str]:
         if not a["ok"]:
             return ("\n*This analysis failed.* " + T.text(f"{a['call']} raised: {a['error']}")
                     + "\n")
-        lines = a.get("lines") or []
-        if not lines:
-            return ""
-        out = "\n" + T.summary_table(lines, caption="What `tiltalloc analyze` prints for this "
-                                     "analysis (the README explains each line).")
+        out = a.get("markup") or ""
         d = a.get("data", {})
         if d.get("times") and d.get("predicted") and d.get("simulated"):
             cols = [T.Column(h, "rad²/s²", k, T.fmt_fixed(2)) for k, h in (
@@ -676,8 +672,11 @@ def _methods_body(data: PageData) -> str:
             f"over the last {100 * th['DRIFT_WINDOW']:g} % of the run: the paper's state "
             "drift.",
             "*tracks*: none of the above."], raw=True)
-        + "\nA short run whose error is still falling is not called diverging; its reason "
-          "says \"still converging\".\n")
+        + "\nA run whose error is still falling (the tail's second half below "
+          f"{100 * (1 - th.get('OFFSET_TOLERANCE', 0.1)):g} % of its first, and above "
+          f"{1000 * th['GROWTH_FLOOR']:g} mm) is not yet on the orbit: it is not called "
+          "diverging, nor drifting (its split still moves with the error); its reason says "
+          "\"still converging\".\n")
 
 
 @register_pages

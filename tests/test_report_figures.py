@@ -1,14 +1,22 @@
-"""The report's analysis figures at fixed margins: every label inside the figure and clear of
-the other axes (reports.layout.FixedMargins replaced matplotlib's measuring layouts)."""
+"""The report's figures as a reviewer reads them: the analysis figures at fixed margins with
+every label inside the figure and clear of the other axes (reports.layout.FixedMargins
+replaced matplotlib's measuring layouts); on every figure of the report no empty axes and no
+legend on the data."""
 
 import importlib
 
+import numpy as np
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import QuadMesh
+from matplotlib.figure import Figure
 
+from tiltalloc.alloc.engine import default_workers
 from tiltalloc.reports import figures as F
 from tiltalloc.reports import layout as LY
 from tiltalloc.reports import pages as PG
+from tiltalloc.reports import tasks as RT
+from tiltalloc.reports import vehicle3d as V3
 
 # the module-scoped fixture `results` is computed once per xdist worker: the module's tests
 # run on one worker (conftest turns -n's scheduling into --dist loadgroup)
@@ -81,3 +89,139 @@ def test_the_check_sees_a_label_pushed_out(results, monkeypatch):
     bad = _misplaced(F.analysis_figure(res))
     assert any("leaves the figure" in b for b in bad)
     assert any("runs into" in b for b in bad)
+
+
+# --- no empty axes, no legend on the data ---------------------------------------------------
+
+def _is_3d(ax) -> bool:
+    return ax.name == "3d"
+
+
+def _has_data(ax) -> bool:
+    """Something drawn from data: a line of three finite points or more, a non-empty
+    collection (scatter, mesh, contour), an image, or a bar (a patch with area)."""
+    for ln in ax.lines:
+        xy = np.asarray(ln.get_data_3d() if _is_3d(ax) else ln.get_xydata(), dtype=float)
+        xy = xy.T if _is_3d(ax) else xy
+        if np.count_nonzero(np.all(np.isfinite(xy), axis=1)) >= 3:
+            return True
+    if any(len(c.get_paths()) or len(c.get_offsets()) for c in ax.collections):
+        return True
+    if ax.images:
+        return True
+    return any(getattr(p, "get_height", lambda: 0)() for p in ax.patches)
+
+
+def _axes_of(fig) -> list:
+    """The data axes: not colorbars, not a failed run's switched-off note."""
+    return [ax for ax in fig.axes if ax.get_visible() and ax.axison
+            and not hasattr(ax, "_colorbar")]
+
+
+def empty_axes(fig) -> list[str]:
+    return [f"empty axes: {ax.get_title(loc='left') or ax.get_title() or ax}"
+            for ax in _axes_of(fig) if not _has_data(ax)]
+
+
+def legends_on_data(fig) -> list[str]:
+    """Legends whose box covers a drawn data point of any axes (display coordinates, the
+    points inside their axes), or an image or mesh."""
+    FigureCanvasAgg(fig)
+    with F.report_style():
+        fig.draw_without_rendering()
+        r = fig.canvas.get_renderer()
+        legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+        legends += list(fig.legends)
+        bad = []
+        for leg in legends:
+            box = leg.get_window_extent(r).padded(-1.0)
+            for ax in _axes_of(fig):
+                if _is_3d(ax) or not box.overlaps(ax.bbox):
+                    continue
+                if ax.images or any(isinstance(c, QuadMesh) for c in ax.collections):
+                    bad.append(f"legend over the map of {ax.get_title()}")
+                    continue
+                pts = [ln.get_transform().transform(ln.get_xydata()) for ln in ax.lines]
+                pts += [c.get_offset_transform().transform(c.get_offsets())
+                        for c in ax.collections if len(c.get_offsets())]
+                for p in pts:
+                    p = p[np.all(np.isfinite(p), axis=1)]
+                    inside = ((p[:, 0] >= ax.bbox.x0) & (p[:, 0] <= ax.bbox.x1)
+                              & (p[:, 1] >= ax.bbox.y0) & (p[:, 1] <= ax.bbox.y1))
+                    p = p[inside]
+                    hit = ((p[:, 0] > box.x0) & (p[:, 0] < box.x1) & (p[:, 1] > box.y0)
+                           & (p[:, 1] < box.y1))
+                    if np.any(hit):
+                        bad.append(f"legend {[t.get_text() for t in leg.get_texts()][:3]} "
+                                   f"on {int(hit.sum())} points of {ax.get_title(loc='left')}")
+                        break
+    return bad
+
+
+@pytest.fixture(scope="module")
+def page_figures():
+    """The figures of the quick report's experiment and 3-D pages, drawn by the report's
+    own figure functions from the report's own runs (the runs only: no analysis, no
+    typesetting)."""
+    cfg = PG.ReportConfig(quick=True, deterministic=True)
+    pages = [p for p in PG.collect_pages(cfg)
+             if p.figure in (PG.experiment_figure_job, V3.vehicle3d_figure)]
+    tasks = {k: t for k, t in RT.tasks_of(pages).items() if t.kind == "run"}
+    results = RT.execute(tasks, cfg, default_workers(len(tasks)), lambda t: None)
+    with F.report_style():
+        return {p.key: p.figure(RT.page_data(p, cfg, results)) for p in pages}
+
+
+@pytest.mark.slow  # page_figures: every run of the quick report's figure pages
+def test_no_page_figure_has_an_empty_axes_or_a_legend_on_its_data(page_figures):
+    assert {"fl3-10", "fl3-fault", "fl4-long", "tiltrotor-10"} <= set(page_figures)
+    bad = {k: empty_axes(f) + legends_on_data(f) for k, f in page_figures.items()}
+    bad = {k: v for k, v in bad.items() if v}
+    assert not bad, bad
+
+
+@pytest.mark.slow  # page_figures, as above
+def test_page_figures_share_y_along_a_row_and_mark_the_fault(page_figures):
+    fig = page_figures["fl3-10"]
+    grid = [ax for ax in fig.axes if not _is_3d(ax)]
+    rows: dict[float, list] = {}
+    for ax in grid:
+        rows.setdefault(round(ax.get_position().y0, 3), []).append(ax)
+    for row in rows.values():
+        assert len({ax.get_ylim() for ax in row}) == 1, [ax.get_ylim() for ax in row]
+    # the panel titles name the quantity; the paper's figure is in the caption
+    assert not any("Fig." in ax.get_title(loc="left") for ax in fig.axes)
+    fault = page_figures["fl3-fault"]
+    titles = [ax.get_title(loc="left") for ax in fault.axes]
+    assert any("thrust" in t for t in titles)
+    marked = [ax for ax in fault.axes if any(ln.get_label().startswith("fault")
+                                            for ln in ax.lines)]
+    assert len(marked) >= len(fault.axes) - 1  # every time axis
+
+
+@pytest.mark.slow  # results: every analysis behind the report's figures, 23 s under load
+def test_no_analysis_figure_has_an_empty_axes_or_a_legend_on_its_data(results):
+    bad = {}
+    for k, res in results.items():
+        fig = F.analysis_figure(res)
+        found = empty_axes(fig) + legends_on_data(fig)
+        if found:
+            bad[k] = found
+    assert not bad, bad
+
+
+def test_the_checks_see_an_empty_axes_and_a_legend_on_the_data():
+    """The checks can fail: a legend put over the middle of a line, and an axes with only a
+    note in it."""
+    with F.report_style():
+        fig = Figure(figsize=(6, 3))
+        a1, a2 = fig.subplots(1, 2)
+        t = np.linspace(0, 1, 200)
+        a1.plot(t, 0.5 + 0 * t, label="a flat line")
+        a1.legend(loc="center")
+        a2.text(0.5, 0.5, "no input saturation", transform=a2.transAxes)
+    assert legends_on_data(fig) and "a flat line" in legends_on_data(fig)[0]
+    assert len(empty_axes(fig)) == 1
+    with F.report_style():
+        F.row_legends(np.array([[a1]]))  # the report's placement: right of the row
+    assert not legends_on_data(fig)
