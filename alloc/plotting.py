@@ -118,11 +118,19 @@ def panel_direction(ax, res, window=None) -> None:
     ax.plot(d["t"], d["upper"], ":", color="#bcbd22", label=r"$\varphi+\theta$")
     ax.plot(d["t"], d["lower"], ":", color="#9467bd", label=r"$\varphi-\theta$")
     ax.set(xlabel="t [s]", ylabel="angle from centre dir. [rad]")
+    if np.nanmax(np.abs(d["mid"]), initial=0.0) > np.pi / 2:
+        # the angle is wrapped: mark ±π, where a line leaves the panel and comes back on
+        # the other side (the same direction), and read the axis in fractions of π
+        for y in (-np.pi, np.pi):
+            ax.axhline(y, color="0.6", lw=0.5, ls="--")
+        ax.set_yticks([-np.pi, -np.pi / 2, 0.0, np.pi / 2, np.pi],
+                      [r"$-\pi$", r"$-\pi/2$", "0", r"$\pi/2$", r"$\pi$"])
     ax.legend(loc="best", ncol=2)
 
 
 def thrust_series(res) -> dict[str, np.ndarray]:
-    """Thrust each propeller really gives, F_i [N], under the run's saturation model.
+    """Thrust each propeller really gives, F_i [N], under the run's saturation model and
+    after a lost propeller's fault (``fault.kind = loss``: its ``fault.effectiveness`` share).
 
     ``clip`` and ``clamp``: K_F max(omega_i, 0)^2 (a propeller spinning backwards in the
     controller's model gives no thrust); ``none``: K_F omega_i^2.  omega^2 of the
@@ -143,8 +151,15 @@ def thrust_series(res) -> dict[str, np.ndarray]:
     w1, w2 = res["omega1"], res["omega2"]
     if sat != "none":
         w1, w2 = np.maximum(w1, 0.0), np.maximum(w2, 0.0)
-    return {"t": res["t"], "F1": k_f[0] * w1 ** 2, "F2": k_f[1] * w2 ** 2,
-            "saturation": sat}
+    F = [k_f[0] * w1 ** 2, k_f[1] * w2 ** 2]
+    try:  # a lost propeller gives its effectiveness' fraction of the thrust from the fault on
+        t_f, kind = float(sc.get("fault.time")), str(sc.get("fault.kind"))
+        i, eff = int(sc.get("fault.propeller")) - 1, float(sc.get("fault.effectiveness"))
+    except Exception:  # noqa: BLE001 - a loop without the fault keys
+        t_f, kind = np.inf, ""
+    if np.isfinite(t_f) and kind == "loss":
+        F[i] = np.where(res["t"] >= t_f, eff * F[i], F[i])
+    return {"t": res["t"], "F1": F[0], "F2": F[1], "saturation": sat}
 
 
 def panel_thrust(ax, res, window=None) -> None:
