@@ -377,9 +377,19 @@ def _plot_mismatch(st: Study, fig) -> None:
     d = st.data
     names = [k for k in d if k not in ("mass_factor", "kf_factor")]
     axes = fig.subplots(1, len(names), squeeze=False)[0]
+    # the study is about the split's drift: colour by its rate (the final error is in the
+    # finding); one colour scale for both panels, floored where a split is held exactly
+    rate = all("split_rate" in d[n] for n in names)
+    key, label, floor = (("split_rate", "log10 |split rate| [rad/s]", 1e-12) if rate else
+                         ("final_error", "log10 final error [m]", 1e-300))
+    maps = {n: np.log10(np.maximum(np.abs(np.asarray(d[n][key], dtype=float)), floor))
+            for n in names}
+    lo = min(float(np.nanmin(v)) for v in maps.values())
+    hi = max(float(np.nanmax(v)) for v in maps.values())
     for ax, name in zip(axes, names, strict=True):
-        fe = np.log10(np.maximum(np.asarray(d[name]["final_error"], dtype=float), 1e-300))
-        im = ax.imshow(fe, origin="lower", aspect="auto", cmap="viridis")
+        fe = maps[name]
+        im = ax.imshow(fe, origin="lower", aspect="auto", cmap="viridis", vmin=lo,
+                       vmax=max(hi, lo + 1e-9))
         for i, row in enumerate(d[name]["verdict"]):
             for j, v in enumerate(row):
                 # dark text on the map's light (yellow) end, white on its dark end
@@ -392,7 +402,7 @@ def _plot_mismatch(st: Study, fig) -> None:
         ax.set_xlabel("plant K_F / model")
         ax.set_ylabel("plant mass / model")
         ax.set_title(name)
-        fig.colorbar(im, ax=ax, label="log10 final error [m]")
+        fig.colorbar(im, ax=ax, label=label)
 
 
 #: colour of the certified region over the error map: apart from viridis at both ends

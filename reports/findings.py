@@ -22,7 +22,7 @@ import re as _re
 _WORDS = [("omega1^2 and omega2^2", "ω₁² and ω₂²"),
           ("|q1 - q2|/(q1 + q2)", "|ω₁² − ω₂²|/(ω₁² + ω₂²)"), ("omega^2", "ω²"),
           ("min omega", "min ω"), ("(omega stops at 0)", "(ω stops at 0)"),
-          ("+-", "±")]
+          ("+-", "±"), ("delta'", "δ̇"), ("s^n", "sⁿ"), ("|.|", "|·|")]
 _SUP = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 
@@ -43,6 +43,7 @@ def symbols(s: str) -> str:
         exp = ("-" if m.group(2) == "-" else "") + m.group(3)
         return f"{m.group(1)}×10{exp.translate(_SUP)}"
 
+    s = _re.sub(r"\^(-?\d+)", lambda m: m.group(1).translate(_SUP), s)  # (s+1)^3: (s+1)³
     return _re.sub(r"(\d(?:\.\d+)?)e([-+]?)0*(\d+)", power, s)
 
 

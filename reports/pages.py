@@ -39,7 +39,7 @@ from tiltalloc.analysis.speed import measure_speed
 from . import typeset as T
 from .analysis_text import analysis_markup
 from .figures import PANELS, analysis_svg, experiment_figure, report_style
-from .findings import findings
+from .findings import findings, symbols
 
 __all__ = ["Section", "SECTIONS", "Page", "PageData", "Job", "ReportConfig", "register_pages",
            "PAGE_FACTORIES", "collect_pages", "experiment_runs", "analysis_job",
@@ -423,7 +423,8 @@ def _comparison_body(e: Experiment) -> Callable[[PageData], str]:
         data.tables[e.key] = {"columns": [c.key for c in cols], "rows": rows,
                               "cells": cells}
         reasons = [f"*{T.text(o.metrics.allocator)}*: {T.text(o.metrics.verdict)} — "
-                   + T.text(o.metrics.error or o.metrics.reason) for o in data.outcomes()]
+                   + T.text(symbols(o.metrics.error or o.metrics.reason))
+                   for o in data.outcomes()]
         tail = M._tail_start(e.duration)
         return (src + T.bullets(reasons, raw=True)
                 + f"\n#note[RMS tail: RMS of the position error over t ≥ {tail:g} s. Split: "
@@ -565,12 +566,26 @@ SWEEP_CAPTIONS = {
                             "wpinv weight on the tilt rate, simulated and from the drift "
                             "theory, for two gain sets. Right: the split angle at the end "
                             "(dotted: the cone's edge ±θ).",
-    "mismatch_study": "Final position error (colour, log scale) and verdict of each cell of "
-                      "the plant's mass × K_F, relative to the controller's model.",
+    "mismatch_study": "The split's drift rate at the end of each run (colour, log scale, "
+                      "one scale for both allocators) and its verdict, in each cell of the "
+                      "plant's mass × K#sub[F] relative to the controller's model.",
     "convergence_region": "Final position error (colour, log scale) of each start on the grid "
                           "of initial position offsets; crosses: starts that do not "
                           "converge; pink: the certified region of the analysis section.",
 }
+
+
+def _study_caption(fn: str, job_label: str) -> Callable[[PageData], str]:
+    def cap(data: PageData) -> str:
+        text = SWEEP_CAPTIONS.get(fn, "")
+        a = data.jobs[job_label]
+        frac = (a.get("data") or {}).get("data", {}).get("diverge_fraction") if a["ok"] \
+            else None
+        if fn == "gait_nnls_vs_clipping" and frac and not any(frac.values()):
+            # the figure leaves out its bar chart of 0 % against 0 %: say it here
+            text = text.split(" Right:")[0] + " No start diverges with either method."
+        return text
+    return cap
 
 
 def _study_body(job_label: str) -> Callable[[PageData], str]:
@@ -579,7 +594,7 @@ def _study_body(job_label: str) -> Callable[[PageData], str]:
         if not a["ok"]:
             return ("\n*This study failed.* " + T.text(f"{a['call']} raised: {a['error']}")
                     + "\n")
-        return "\n" + T.text(a["data"].get("finding", "")) + "\n"
+        return "\n" + T.text(symbols(a["data"].get("finding", ""))) + "\n"
     return body
 
 
@@ -592,7 +607,7 @@ def sweep_pages(cfg: ReportConfig) -> list[Page]:
                            quick=cfg.quick, scheduler="inprocess", **(kw[0] if kw else {}))
         out.append(Page(f"sweep-{i + 1}", "sweeps", title, jobs=[job],
                         figure=_analysis_figure, body=_study_body(title),
-                        caption=T.text(SWEEP_CAPTIONS.get(fn, "")),
+                        caption=_study_caption(fn, title),
                         params={"job": title}, new_sheet=False))
     return out
 
@@ -745,7 +760,7 @@ def _findings_body(data: PageData) -> str:
         if pd.page.section == "sweeps" and "job" in pd.params:
             a = pd.jobs[pd.params["job"]]
             if a["ok"] and a["data"].get("finding"):  # claims over many runs, not one start
-                studies.append(a["data"]["finding"])
+                studies.append(symbols(a["data"]["finding"]))
     facts = findings(rows, ana, exps) + studies
     data.tables["findings"] = facts
     return T.bullets(facts)
