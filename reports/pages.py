@@ -61,6 +61,7 @@ class Section:
     key: str
     title: str
     intro: str = ""   # Typst markup under the heading
+    new_page: bool = True  # False: follows the section before on its sheet (no half-empty page)
 
 
 #: the report's sections, in order; pages name theirs by key
@@ -72,16 +73,21 @@ SECTIONS: list[Section] = [
             "The paper's experiments on the built-in scenarios, one page each: a column per "
             "allocator (`pinv` is the paper's allocation), a row per figure of the paper."),
     Section("comparison", "Comparison",
-            "The numbers of every run of the experiments, one table per experiment. No "
-            "wall-clock figures: speed has its own section."),
+            "The numbers of every run of the experiments, one table per experiment, each run's "
+            "verdict with the numbers that decided it under the table. No wall-clock figures: "
+            "speed has its own section. RMS tail: RMS of the position error over the tail "
+            "(under each table). Split: angle of the net thrust from the mid line (0: equal "
+            "thrusts, ±θ: one propeller). At limit: time with a propeller at ω#sub[min] or "
+            "ω#sub[max] or an allocation bound. Effort: time mean of ω₁² + ω₂². Verdict rules: "
+            "section Methods."),
     Section("analysis", "Analysis",
             "Linearisation about the orbit, stability under saturation and the state-drift "
-            "theory, each checked against simulations."),
-    Section("sweeps", "Sweeps", "Studies over many runs."),
+            "theory, each checked against simulations.", new_page=False),
+    Section("sweeps", "Sweeps", "Studies over many runs.", new_page=False),
     Section("speed", "Speed", ""),
     Section("findings", "Findings",
             "Sentences generated from the measured numbers: with other numbers the same "
-            "code says other things."),
+            "code says other things.", new_page=False),
 ]
 
 
@@ -426,12 +432,8 @@ def _comparison_body(e: Experiment) -> Callable[[PageData], str]:
                    + T.text(symbols(o.metrics.error or o.metrics.reason))
                    for o in data.outcomes()]
         tail = M._tail_start(e.duration)
-        return (src + T.bullets(reasons, raw=True)
-                + f"\n#note[RMS tail: RMS of the position error over t ≥ {tail:g} s. Split: "
-                  "angle of the net thrust from the mid line (0: equal thrusts, ±θ: one "
-                  "propeller). At limit: time with a propeller at ω#sub[min] or ω#sub[max] or "
-                  "an allocation bound. Effort: time mean of ω₁² + ω₂². Verdict rules: "
-                  "section Methods.]\n")
+        return (src + f"#text(size: 8.5pt)[{T.bullets(reasons, raw=True)}]"
+                + f"\n#note[RMS tail: over t ≥ {tail:g} s.]\n")
     return body
 
 
@@ -763,7 +765,7 @@ def _findings_body(data: PageData) -> str:
                 studies.append(symbols(a["data"]["finding"]))
     facts = findings(rows, ana, exps) + studies
     data.tables["findings"] = facts
-    return T.bullets(facts)
+    return f"\n#text(size: 9pt)[{T.bullets(facts)}]\n"
 
 
 @register_pages

@@ -201,8 +201,10 @@ def _page_markup(page: Page, data: PageData, fig_path: str | None, first_in: Any
     inner = "".join(parts)
     if page.landscape:
         return f"\n#landscape[{inner}]\n"
-    if page.new_sheet or first_in is not None:
+    if page.new_sheet or (first_in is not None and first_in.new_page):
         return f"\n#pagebreak(weak: true)\n{inner}\n"
+    if first_in is not None:
+        return f"\n#v(2em)\n{inner}\n"
     return f"\n#v(1.2em)\n{inner}\n"
 
 

@@ -48,7 +48,11 @@ def value_text(v: Any) -> str:
     if isinstance(v, float):
         if math.isinf(v):
             return "∞" if v > 0 else "−∞"
-        return f"{v:.6g}".replace("-", "\u2212")
+        out = f"{v:.6g}"
+        if "e" in out:  # 1e-06 -> 1×10⁻⁶
+            m, e = out.split("e")
+            out = ("" if m == "1" else m + "×") + "10" + str(int(e)).translate(_SUP)
+        return out.replace("-", "\u2212")
     if isinstance(v, (list, tuple)):
         return ", ".join(value_text(x) for x in v)
     return str(v)

@@ -100,6 +100,26 @@ def test_paper_figures_are_named_in_the_captions(page_texts):
     assert "Reproduces" not in text[i:text.index("Figure", i) + 60]
 
 
+@pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load
+def test_text_is_typeset_maths_and_table_1_lists_every_scenario(page_texts):
+    """A reviewer's read: no ASCII maths, no Python values, no pointer to the README; the
+    first table is Table 1, every built-in scenario with its keys and their units."""
+    from tiltalloc.alloc.scenario import builtin_scenarios
+
+    text = re.sub(r"\s+", " ", " ".join(page_texts))
+    for ascii_ in ("s^n", "+-", "omega^2", "delta'", "<=", "None", "False", "True",
+                   "README explains", "tiltalloc analyze` prints"):
+        assert ascii_ not in text, ascii_
+    first = re.search(r"Table (\d+):", text)
+    assert first and first.group(1) == "1"
+    i = text.index("Table 1:")
+    table = text[i:text.index("At their default in every", i)]
+    for name in builtin_scenarios():
+        assert name in table, name
+    for unit in ("kg", "N s²", "rad/s", "kg m²"):
+        assert unit in table, unit
+
+
 def _ulp(cell: str) -> float:
     """Unit in the last place of a printed number: 2.2×10⁻⁷ -> 1e-8, 0.020 -> 0.001."""
     m = cell.replace("\u2212", "-").replace("+", "").split("×10")[0]
