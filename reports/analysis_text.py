@@ -16,9 +16,15 @@ from tiltalloc.analysis.linear import LinearAnalysis
 from tiltalloc.analysis.saturation import SaturationAnalysis
 
 from . import typeset as T
+from .findings import symbols
 
 __all__ = ["analysis_markup", "linear_markup", "saturation_markup", "drift_markup",
            "number", "complex_text"]
+
+
+def _t(s: Any) -> str:
+    """A string of an analysis in print: its plain-text maths as symbols, then literal."""
+    return T.text(symbols(str(s)))
 
 
 def number(x: Any, digits: int = 3) -> str:
@@ -131,7 +137,7 @@ def linear_markup(lin: LinearAnalysis) -> str:
                  f"Hz. With a first-order motor lag on {', '.join(rp['lagged_inputs'])} it is "
                  f"{lag}.")
     return ("".join(T.paragraph(p, raw=True) for p in out) + "\n" + table
-            + (T.paragraph(T.text("; ".join(notes))) if notes else "")
+            + (T.paragraph(_t("; ".join(notes)), raw=True) if notes else "")
             + T.paragraph(tail, raw=True))
 
 
@@ -139,11 +145,11 @@ def saturation_markup(sat: SaturationAnalysis) -> str:
     """The saturation analysis: the model, the describing function and the circle criterion
     per channel, the region and how it was checked, and the certificate."""
     if not sat.applicable:
-        return T.paragraph(T.text(f"Not applicable here: {sat.reason}."))
-    out = [f"The loop is modelled as {T.text(sat.model_description)}."]
+        return T.paragraph(_t(f"Not applicable here: {sat.reason}."), raw=True)
+    out = [f"The loop is modelled as {_t(sat.model_description)}."]
     for d in sat.describing_function:
         lc = d["limit_cycles"]
-        out.append(f"Channel {T.text(d['channel'])}: the describing function predicts "
+        out.append(f"Channel {_t(d['channel'])}: the describing function predicts "
                    + ("no limit cycle" if not lc else "a limit cycle of "
                       + "; ".join(f"amplitude {number(c['amplitude'], 4)} "
                                   f"({number(c['amplitude_normalised'])} × the saturation "
@@ -155,23 +161,23 @@ def saturation_markup(sat: SaturationAnalysis) -> str:
             txt = "the circle criterion holds globally, for the sector [0, 1]"
         elif b is None:
             txt = (f"the circle criterion fails for every sector [k₁, 1] "
-                   f"({T.text(c['global']['reason'])})")
+                   f"({_t(c['global']['reason'])})")
         else:
-            txt = (f"the circle criterion fails globally ({T.text(c['global']['reason'])}) but "
+            txt = (f"the circle criterion fails globally ({_t(c['global']['reason'])}) but "
                    f"holds for the sector [{number(b['k1'])}, 1]: locally, for this channel "
                    f"alone (the others linear), while |v| ≤ {number(c['valid_amplitude'])}")
-        out.append(f"Channel {T.text(c['channel'])}: {txt}.")
+        out.append(f"Channel {_t(c['channel'])}: {txt}.")
     e = sat.ellipsoid
     if e.get("W") is not None:
         o = sat.outside_scale
         where = "inside" if e["initial_level"] <= 1 else "outside"
         out.append(
-            f"The model's ellipsoid (LMI {T.text(e['status'])}, {T.text(e.get('solver'))}) has "
+            f"The model's ellipsoid (LMI {_t(e['status'])}, {_t(e.get('solver'))}) has "
             f"semi-axes {', '.join(number(a) for a in e['semi_axes'])}: position errors up "
             f"to {number(e['max_position_error'])} m and velocity errors up to "
             f"{number(e['max_velocity_error'])} m/s. Of {sat.n_samples} initial errors "
             f"sampled inside it, {sat.n_converged} converge in the full loop "
-            f"({100 * sat.verified_fraction:.1f} %): {T.text(e.get('claim', ''))}. Along "
+            f"({100 * sat.verified_fraction:.1f} %): {_t(e.get('claim', ''))}. Along "
             f"{o['n_directions']} directions beyond it, convergence is still seen up to "
             f"{number(o['min'])} / {number(o['median'])} / {number(o['max'])} times the "
             "ellipsoid (least / median / most); "
@@ -182,13 +188,13 @@ def saturation_markup(sat: SaturationAnalysis) -> str:
             f"{o['n_capped']} converged up to {o['max_scale']:g} times. The scenario's own "
             f"start lies {where} it, at level {number(e['initial_level'])}.")
     else:
-        out.append(f"No ellipsoid from the model: {T.text(e.get('status'))}.")
+        out.append(f"No ellipsoid from the model: {_t(e.get('status'))}.")
     c = sat.certificate
-    cert = (f"Certificate: *{T.text(str(c.get('status', 'none')).upper())}*, "
-            f"{T.text(c.get('reason'))}.")
+    cert = (f"Certificate: *{_t(str(c.get('status', 'none')).upper())}*, "
+            f"{_t(c.get('reason'))}.")
     cov = c.get("coverage")
     if cov:
-        cert += " " + T.text(cov["note"] if "note" in cov else (
+        cert += " " + _t(cov["note"] if "note" in cov else (
             f"The samples reach a split of {number(cov['max_abs_psi'])} rad of the region's "
             f"semi-axis {number(cov['psi_semi_axis'])} rad; "
             f"{100 * cov['fraction_beyond_tenth']:.0f} % of them lie beyond a tenth of it."))
@@ -208,7 +214,7 @@ def drift_markup(dr: DriftAnalysis) -> str:
                    f"{number(dr.rate_at_start, 4)} rad/s at the simulated split: "
                    + ("the split drifts." if dr.drifts else "no drift."))
     es = dr.end_state
-    out.append(f"The flow ends in a {T.text(es['kind'])}: δ = {number(es['delta'], 4)} rad, "
+    out.append(f"The flow ends in a {_t(es['kind'])}: δ = {number(es['delta'], 4)} rad, "
                f"ω₁² = {number(es['q1'], 6)} and ω₂² = {number(es['q2'], 6)} rad²/s²"
                + (f" at t = {number(es['time'], 5)} s" if "time" in es else "") + ".")
     if dr.reference_kind != "circle":

@@ -27,7 +27,7 @@ _SUP = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 
 #: the analyses' plain-text names, in quoted reasons (whole words only)
-_NAMES = [(r"\bomega_min\b", "ω_min"),
+_NAMES = [(r"\bomega_min\b", "ωₘᵢₙ"), (r"\bomega_max\b", "ωₘₐₓ"),
           (r"\bomega([12])\b", lambda m: "ω" + "₁₂"[int(m.group(1)) - 1]),
           (r"\bomega\b", "ω"), (r"\bpsi\b", "ψ"), (r"\bdelta\b", "δ"), (r"\btheta\b", "θ"),
           (r" >= ", " ≥ "), (r" <= ", " ≤ ")]

@@ -84,7 +84,7 @@ SECTIONS: list[Section] = [
             "Linearisation about the orbit, stability under saturation and the state-drift "
             "theory, each checked against simulations.", new_page=False),
     Section("sweeps", "Sweeps", "Studies over many runs.", new_page=False),
-    Section("speed", "Speed", ""),
+    Section("speed", "Speed", "", new_page=False),
     Section("findings", "Findings",
             "Sentences generated from the measured numbers: with other numbers the same "
             "code says other things.", new_page=False),

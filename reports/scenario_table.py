@@ -86,10 +86,9 @@ def scenario_rows() -> tuple[list[str], list[dict[str, Any]], list[str]]:
     for k in keys:
         have = [n for n in names if k in flats[n]]
         vals = {n: flats[n][k] for n in have}
-        defaults = {tables[n][k].default for n in have if k in tables[n]
-                    if not isinstance(tables[n][k].default, list)}
-        at_default = (len(defaults) == 1 and len({value_text(v) for v in vals.values()}) == 1
-                      and value_text(next(iter(vals.values()))) == value_text(defaults.pop()))
+        defaults = {value_text(tables[n][k].default) for n in have if k in tables[n]}
+        shown = {value_text(v) for v in vals.values()}
+        at_default = len(defaults) == 1 and shown == defaults
         if at_default:
             quiet.append(k)
             continue
