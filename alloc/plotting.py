@@ -58,7 +58,7 @@ def panel_trajectory(ax, res, window=None) -> None:
 def panel_error(ax, res, window=None) -> None:
     t, e = res["t"], np.abs(res["err"])
     pos = e > 0  # the run starts on the reference: log scale from the first nonzero error
-    ax.semilogy(t[pos], e[pos], label="|p_ref - p|")
+    ax.semilogy(t[pos], e[pos], label=r"$|p_\mathrm{ref} - p|$")
     ax.set(xlabel="t [s]", ylabel="position error [m]")
 
 

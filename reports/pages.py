@@ -369,7 +369,9 @@ def _experiment_caption(e: Experiment) -> Callable[[PageData], str]:
                 + ", ".join(f"`{label}`" for label, _, _ in e.columns)
                 + (". The direction row shows the mid line φ and φ ± θ measured from the "
                    "direction from the vehicle to the centre (the paper's Fig. 11): tracking "
-                   "needs 0 inside φ ± θ" if any(r == "direction" for r, _ in e.rows)
+                   "needs 0 inside φ ± θ; the angle is wrapped, so a line leaving at −π "
+                   "comes back at +π (the same direction)" if any(r == "direction"
+                                                                 for r, _ in e.rows)
                    else "") + ". Verdicts from the comparison table.")
     return cap
 
