@@ -410,7 +410,8 @@ def comparison_columns() -> list[T.Column]:
         T.Column("at limit", "s", "time_at_limit", T.fmt_fixed(2), "limits"),
         T.Column("min ω", "rad/s", "min_omega", T.fmt_fixed(1), "limits"),
         T.Column("mean ω₁²+ω₂²", "rad²/s²", "mean_effort", T.fmt_fixed(0), "effort"),
-        T.Column("fallbacks", "", "fallbacks", lambda v: str(v), "numerics"),
+        T.Column("fallbacks", "", "fallbacks", lambda v: "–" if v is None else str(v),
+                 "numerics"),
         T.Column("verdict", "", "verdict", str, "", "left"),
     ]
 
