@@ -80,8 +80,8 @@ def linear_markup(lin: LinearAnalysis) -> str:
          "numerical splitting of a repeated, defective eigenvalue).")
     if len(lin.extra):
         eq = lin.equilibrium_residual < 1e-9
-        s += (f" One mode more, the split's, sits at {_poles(lin.extra)} rad/s; the drift "
-              f"flow there has {_poles(lin.flow_modes)} and the orbit point "
+        s += (f" One mode more, the split's, sits at {_poles(lin.extra)} rad/s (the drift "
+              f"flow's own: {_poles(lin.flow_modes)} rad/s), and the orbit point "
               + ("is a relative equilibrium" if eq else
                  f"is not an equilibrium (|dξ/dt| = {number(lin.equilibrium_residual)}): it "
                  "drifts")
