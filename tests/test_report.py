@@ -108,7 +108,7 @@ def test_text_is_typeset_maths_and_table_1_lists_every_scenario(page_texts):
 
     text = re.sub(r"\s+", " ", " ".join(page_texts))
     for ascii_ in ("s^n", "+-", "omega^2", "delta'", "<=", "None", "False", "True",
-                   "README explains", "tiltalloc analyze` prints"):
+                   "README explains", "What tiltalloc analyze prints"):
         assert ascii_ not in text, ascii_
     first = re.search(r"Table (\d+):", text)
     assert first and first.group(1) == "1"
