@@ -118,8 +118,9 @@ SCENARIO_KEYS: dict[str, _Field] = {
     "controller.effectiveness": _Field("str", choices=("exact", "paper_eq27")),
     "controller.hold_gain": _Field("float", lo=0.0, unit="1/s",
                                   help="split-holding preference: rate per rad of mid-line error"),
-    "controller.hold_gain2": _Field("float", lo=0.0, unit="1/s",
-                                   help="fl4 only: second gain of the preference"),
+    "controller.hold_gain2": _Field("float", lo=0.0, unit="1/s^2",
+                                   help="fl4 only: second gain of the preference (per rad "
+                                        "of mid-line error)"),
     "controller.sampled": _Field("bool"),
     "plant.saturation": _Field("str", choices=tuple(SATURATION_MODELS)),
     "limits.omega_min": _Field("float", lo=0.0, unit="rad/s"),

@@ -33,13 +33,13 @@ from typing import Any
 
 from tiltalloc.alloc.allocators import available_allocators, describe_allocators
 from tiltalloc.analysis import metrics as M
-from tiltalloc.analysis.cli import section_lines
 from tiltalloc.analysis.compare import RunOutcome, RunSpec
 from tiltalloc.analysis.speed import measure_speed
 
 from . import typeset as T
-from .figures import analysis_svg, experiment_figure, report_style
-from .findings import findings
+from .analysis_text import analysis_markup
+from .figures import PANELS, analysis_svg, experiment_figure, report_style
+from .findings import findings, symbols
 
 __all__ = ["Section", "SECTIONS", "Page", "PageData", "Job", "ReportConfig", "register_pages",
            "PAGE_FACTORIES", "collect_pages", "experiment_runs", "analysis_job",
@@ -61,6 +61,7 @@ class Section:
     key: str
     title: str
     intro: str = ""   # Typst markup under the heading
+    new_page: bool = True  # False: follows the section before on its sheet (no half-empty page)
 
 
 #: the report's sections, in order; pages name theirs by key
@@ -72,16 +73,21 @@ SECTIONS: list[Section] = [
             "The paper's experiments on the built-in scenarios, one page each: a column per "
             "allocator (`pinv` is the paper's allocation), a row per figure of the paper."),
     Section("comparison", "Comparison",
-            "The numbers of every run of the experiments, one table per experiment. No "
-            "wall-clock figures: speed has its own section."),
+            "The numbers of every run of the experiments, one table per experiment, each run's "
+            "verdict with the numbers that decided it under the table. No wall-clock figures: "
+            "speed has its own section. RMS tail: RMS of the position error over the tail "
+            "(under each table). Split: angle of the net thrust from the mid line (0: equal "
+            "thrusts, ±θ: one propeller). At limit: time with a propeller at ω#sub[min] or "
+            "ω#sub[max] or an allocation bound. Effort: time mean of ω₁² + ω₂². Verdict rules: "
+            "section Methods."),
     Section("analysis", "Analysis",
             "Linearisation about the orbit, stability under saturation and the state-drift "
-            "theory, each checked against simulations."),
-    Section("sweeps", "Sweeps", "Studies over many runs."),
-    Section("speed", "Speed", ""),
+            "theory, each checked against simulations.", new_page=False),
+    Section("sweeps", "Sweeps", "Studies over many runs.", new_page=False),
+    Section("speed", "Speed", "", new_page=False),
     Section("findings", "Findings",
             "Sentences generated from the measured numbers: with other numbers the same "
-            "code says other things."),
+            "code says other things.", new_page=False),
 ]
 
 
@@ -237,12 +243,12 @@ def run_analysis(module: str, function: str, **kwargs) -> dict[str, Any]:
     except Exception as exc:  # noqa: BLE001
         return {"ok": False, "error": f"plot: {type(exc).__name__}: {exc}", "data": data,
                 "call": f"{module}.{function}"}
-    try:  # what `tiltalloc analyze` prints for this result, for the page's table
-        lines = section_lines(res)
-    except TypeError:  # a study: its finding is its text
-        lines = []
+    try:  # the page's text: the numbers `tiltalloc analyze` prints, in sentences
+        markup = analysis_markup(res)
+    except Exception as exc:  # noqa: BLE001 - the figure and the data still make a page
+        markup = T.paragraph(f"(The text of this page failed: {type(exc).__name__}: {exc})")
     return {"ok": True, "data": data, "svg": svg, "call": f"{module}.{function}",
-            "lines": lines}
+            "markup": markup}
 
 
 def analysis_job(label: str, module: str, function: str, cost: float = 1.0,
@@ -255,11 +261,15 @@ def analysis_job(label: str, module: str, function: str, cost: float = 1.0,
 def experiment_figure_job(data: PageData):
     """Figure of an experiment page (``params``: ``rows``, ``window``)."""
     cols = []
+    marks: list[tuple[float, str]] = []
     for o in data.outcomes():
         m = o.metrics
         cols.append((f"{m.allocator} ({m.verdict})", o.result))
+        if m.fault_time is not None and not marks:
+            marks.append((m.fault_time, f"fault (t = {m.fault_time:g} s)"))
     with report_style():
-        return experiment_figure(cols, data.params["rows"], data.params.get("window"))
+        return experiment_figure(cols, data.params["rows"], data.params.get("window"),
+                                 marks=marks)
 
 
 # --- the paper's experiments --------------------------------------------------------------
@@ -331,7 +341,7 @@ def plan(quick: bool = False) -> list[Experiment]:
         Experiment("fl3-fault", "FL3 with a lost propeller", "fl3-fault", 70.0,
                    [(a, a, {}) for a in _available("fl3", ("pinv", "qp"))]
                    + [("pinv, never detected", "pinv", {"fault.detection_delay": "inf"})],
-                   [("error", ""), ("inputs", ""), ("direction", "")],
+                   [("error", ""), ("thrust", ""), ("inputs", ""), ("direction", "")],
                    window=(40.0, 70.0),
                    note="Propeller 2 loses all its thrust at t = 50 s and the controller "
                         "learns of it 0.1 s later: the loop goes on tracking on one thrust "
@@ -350,12 +360,18 @@ def plan(quick: bool = False) -> list[Experiment]:
 
 def _experiment_caption(e: Experiment) -> Callable[[PageData], str]:
     def cap(data: PageData) -> str:
-        what = (f"Reproduces the paper's {e.paper}. " if e.paper else "")
+        what = (f"Reproduces the paper's {e.paper}" if e.paper else "")
+        named = [f"{PANELS[r][0]} (Fig. {f})" for r, f in e.rows if f]
+        if what and named:
+            what += ": rows " + ", ".join(named)
+        what += ". " if what else ""
         return (what + f"Scenario `{e.scenario}`, {e.duration:g} s; columns: "
                 + ", ".join(f"`{label}`" for label, _, _ in e.columns)
                 + (". The direction row shows the mid line φ and φ ± θ measured from the "
                    "direction from the vehicle to the centre (the paper's Fig. 11): tracking "
-                   "needs 0 inside φ ± θ" if any(r == "direction" for r, _ in e.rows)
+                   "needs 0 inside φ ± θ; the angle is wrapped, so a line leaving at −π "
+                   "comes back at +π (the same direction)" if any(r == "direction"
+                                                                 for r, _ in e.rows)
                    else "") + ". Verdicts from the comparison table.")
     return cap
 
@@ -394,7 +410,8 @@ def comparison_columns() -> list[T.Column]:
         T.Column("at limit", "s", "time_at_limit", T.fmt_fixed(2), "limits"),
         T.Column("min ω", "rad/s", "min_omega", T.fmt_fixed(1), "limits"),
         T.Column("mean ω₁²+ω₂²", "rad²/s²", "mean_effort", T.fmt_fixed(0), "effort"),
-        T.Column("fallbacks", "", "fallbacks", lambda v: str(v), "numerics"),
+        T.Column("fallbacks", "", "fallbacks", lambda v: "–" if v is None else str(v),
+                 "numerics"),
         T.Column("verdict", "", "verdict", str, "", "left"),
     ]
 
@@ -415,14 +432,11 @@ def _comparison_body(e: Experiment) -> Callable[[PageData], str]:
         data.tables[e.key] = {"columns": [c.key for c in cols], "rows": rows,
                               "cells": cells}
         reasons = [f"*{T.text(o.metrics.allocator)}*: {T.text(o.metrics.verdict)} — "
-                   + T.text(o.metrics.error or o.metrics.reason) for o in data.outcomes()]
+                   + T.text(symbols(o.metrics.error or o.metrics.reason))
+                   for o in data.outcomes()]
         tail = M._tail_start(e.duration)
-        return (src + T.bullets(reasons, raw=True)
-                + f"\n#note[RMS tail: RMS of the position error over t ≥ {tail:g} s. Split: "
-                  "angle of the net thrust from the mid line (0: equal thrusts, ±θ: one "
-                  "propeller). At limit: time with a propeller at ω#sub[min] or ω#sub[max] or "
-                  "an allocation bound. Effort: time mean of ω₁² + ω₂². Verdict rules: "
-                  "section Methods.]\n")
+        return (src + f"#text(size: 8.5pt)[{T.bullets(reasons, raw=True)}]"
+                + f"\n#note[RMS tail: over t ≥ {tail:g} s.]\n")
     return body
 
 
@@ -487,11 +501,7 @@ def _analysis_body(job_label: str) -> Callable[[PageData], str]:
         if not a["ok"]:
             return ("\n*This analysis failed.* " + T.text(f"{a['call']} raised: {a['error']}")
                     + "\n")
-        lines = a.get("lines") or []
-        if not lines:
-            return ""
-        out = "\n" + T.summary_table(lines, caption="What `tiltalloc analyze` prints for this "
-                                     "analysis (the README explains each line).")
+        out = a.get("markup") or ""
         d = a.get("data", {})
         if d.get("times") and d.get("predicted") and d.get("simulated"):
             cols = [T.Column(h, "rad²/s²", k, T.fmt_fixed(2)) for k, h in (
@@ -561,12 +571,26 @@ SWEEP_CAPTIONS = {
                             "wpinv weight on the tilt rate, simulated and from the drift "
                             "theory, for two gain sets. Right: the split angle at the end "
                             "(dotted: the cone's edge ±θ).",
-    "mismatch_study": "Final position error (colour, log scale) and verdict of each cell of "
-                      "the plant's mass × K_F, relative to the controller's model.",
+    "mismatch_study": "The split's drift rate at the end of each run (colour, log scale, "
+                      "one scale for both allocators) and its verdict, in each cell of the "
+                      "plant's mass × K#sub[F] relative to the controller's model.",
     "convergence_region": "Final position error (colour, log scale) of each start on the grid "
                           "of initial position offsets; crosses: starts that do not "
-                          "converge; white: the certified region of the analysis section.",
+                          "converge; pink: the certified region of the analysis section.",
 }
+
+
+def _study_caption(fn: str, job_label: str) -> Callable[[PageData], str]:
+    def cap(data: PageData) -> str:
+        text = SWEEP_CAPTIONS.get(fn, "")
+        a = data.jobs[job_label]
+        frac = (a.get("data") or {}).get("data", {}).get("diverge_fraction") if a["ok"] \
+            else None
+        if fn == "gait_nnls_vs_clipping" and frac and not any(frac.values()):
+            # the figure leaves out its bar chart of 0 % against 0 %: say it here
+            text = text.split(" Right:")[0] + " No start diverges with either method."
+        return text
+    return cap
 
 
 def _study_body(job_label: str) -> Callable[[PageData], str]:
@@ -575,7 +599,7 @@ def _study_body(job_label: str) -> Callable[[PageData], str]:
         if not a["ok"]:
             return ("\n*This study failed.* " + T.text(f"{a['call']} raised: {a['error']}")
                     + "\n")
-        return "\n" + T.text(a["data"].get("finding", "")) + "\n"
+        return "\n" + T.text(symbols(a["data"].get("finding", ""))) + "\n"
     return body
 
 
@@ -588,7 +612,7 @@ def sweep_pages(cfg: ReportConfig) -> list[Page]:
                            quick=cfg.quick, scheduler="inprocess", **(kw[0] if kw else {}))
         out.append(Page(f"sweep-{i + 1}", "sweeps", title, jobs=[job],
                         figure=_analysis_figure, body=_study_body(title),
-                        caption=T.text(SWEEP_CAPTIONS.get(fn, "")),
+                        caption=_study_caption(fn, title),
                         params={"job": title}, new_sheet=False))
     return out
 
@@ -668,8 +692,11 @@ def _methods_body(data: PageData) -> str:
             f"over the last {100 * th['DRIFT_WINDOW']:g} % of the run: the paper's state "
             "drift.",
             "*tracks*: none of the above."], raw=True)
-        + "\nA short run whose error is still falling is not called diverging; its reason "
-          "says \"still converging\".\n")
+        + "\nA run whose error is still falling (the tail's second half below "
+          f"{100 * (1 - th.get('OFFSET_TOLERANCE', 0.1)):g} % of its first, and above "
+          f"{1000 * th['GROWTH_FLOOR']:g} mm) is not yet on the orbit: it is not called "
+          "diverging, nor drifting (its split still moves with the error); its reason says "
+          "\"still converging\".\n")
 
 
 @register_pages
@@ -738,10 +765,10 @@ def _findings_body(data: PageData) -> str:
         if pd.page.section == "sweeps" and "job" in pd.params:
             a = pd.jobs[pd.params["job"]]
             if a["ok"] and a["data"].get("finding"):  # claims over many runs, not one start
-                studies.append(a["data"]["finding"])
+                studies.append(symbols(a["data"]["finding"]))
     facts = findings(rows, ana, exps) + studies
     data.tables["findings"] = facts
-    return T.bullets(facts)
+    return f"\n#text(size: 9pt)[{T.bullets(facts)}]\n"
 
 
 @register_pages
