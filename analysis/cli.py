@@ -25,7 +25,7 @@ from .floquet_report import floquet_lines
 from .frames import is_relative_equilibrium
 from .linear import LinearAnalysis, check_gains, linear_analysis
 from .mismatch_drift import mismatch_drift, plant_mismatch
-from .saturation import SaturationAnalysis, saturation_analysis
+from .saturation import SaturationAnalysis, certificate_heading, saturation_analysis
 
 __all__ = ["run_cli", "analyze", "format_summary", "section_lines", "linear_lines",
            "saturation_lines"]
@@ -184,7 +184,8 @@ def linear_lines(lin) -> list[str]:
                    and w[0] > 1e-6]
             again = (f" (unstable on {_g(win[-1][0], '.3g')}..{_g(win[-1][1], '.3g')}, stable "
                      "again below)" if win else "")
-            out.append(f"  at {a['input']:<15s} gain margin lower {_g(a['gain_margin_lower'])}"
+            out.append(f"  at {a['input']:<15s} deviation gain (du -> g du, u* kept) lower "
+                       f"{_g(a['gain_margin_lower'])}"
                        f"{again} / upper {_g(a['gain_margin_upper'])}, phase margin "
                        f"{_g(a['phase_margin_deg'], '.1f')} deg, disk margin "
                        f"{_g(a['disk_margin'], '.3g')} (gain x{_g(a['disk_gain_margin'], '.3g')}"
@@ -199,14 +200,15 @@ def linear_lines(lin) -> list[str]:
             k = rp["largest_stable_delay_samples"]
             ktxt = ("unstable without delay" if k == -1 else "beyond 400" if k is None
                     else f"{k} samples ({1000 * rp['largest_stable_delay_s']:.0f} ms)")
-            out.append(f"  sampled (ZOH)      largest stable delay at {rp['rate_Hz']:g} Hz: "
-                       f"{ktxt}; lowest stable rate, no delay: "
-                       f"{_g(rp['lowest_stable_rate_Hz'], '.4g')} Hz")
+            out.append(f"  sampled (ZOH)      on the orbit: largest stable delay at "
+                       f"{rp['rate_Hz']:g} Hz: {ktxt}; lowest stable rate, no delay: "
+                       f"{_g(rp['lowest_stable_rate_Hz'], '.4g')} Hz (eigenvalues; from the "
+                       "start: the floquet section)")
             tau = rp["motor_lag_boundary_s"]
             ttxt = ("stable for every tau up to 10 s" if tau == math.inf else
                     f"stable for tau < {tau:.4g} s")
-            out.append(f"  motor lag          {ttxt} (first-order lag on "
-                       f"{', '.join(rp['lagged_inputs'])})")
+            out.append(f"  motor lag          on the orbit: {ttxt} (first-order lag on "
+                       f"{', '.join(rp['lagged_inputs'])}; eigenvalues)")
     return out
 
 
@@ -240,9 +242,14 @@ def saturation_lines(sat) -> list[str]:
                        f"{', '.join(f'{a:.3g}' for a in e['semi_axes'])}; "
                        f"|e_p| <= {e['max_position_error']:.3g} m, "
                        f"|e_v| <= {e['max_velocity_error']:.3g} m/s")
+            real = e.get("realisable") or {}
+            part = ("" if real.get("fraction", 1.0) >= 1 else
+                    f" (its part with q > 0: realisable fraction {real['fraction']:.3g}, "
+                    f"{real['n_realisable']}/{real['n_draws']} uniform draws; "
+                    f"{sat.n_rejected} starts redrawn)")
             out.append(f"  its verification   {sat.n_converged}/{sat.n_samples} initial errors "
-                       f"inside converge in the full loop ({100 * sat.verified_fraction:.1f} %)"
-                       f": {e.get('claim', '')}")
+                       f"inside{part} converge in the full loop "
+                       f"({100 * sat.verified_fraction:.1f} %): {e.get('claim', '')}")
             o = sat.outside_scale
             where = "inside" if e["initial_level"] <= 1 else "outside"
             out.append(f"  beyond it          along {o['n_directions']} directions convergence "
@@ -259,7 +266,7 @@ def saturation_lines(sat) -> list[str]:
         else:
             out.append(f"  model's ellipsoid  {e.get('status')}")
         c = sat.certificate
-        out.append(f"  certificate        {c.get('status', 'none').upper()}: {c.get('reason')}")
+        out.append(f"  certificate        {certificate_heading(c)}: {c.get('reason')}")
         cov = c.get("coverage")
         if cov:
             out.append("  split coverage     " + (cov["note"] if "note" in cov else

@@ -496,11 +496,11 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
             else f"{k} samples ({1000 * k * h:.1f} ms)")
     lines = [f"margins (on the orbit)     largest stable delay at {rate:g} Hz ({rate_src}): "
              f"{ktxt}; lowest stable rate, no delay: {f_lo:.4g} Hz",
-             f"                           motor lag: stable for tau < {tau:.4g} s (lag on "
-             f"{', '.join(out['lagged_inputs'])})"]
+             f"                           motor lag (on the orbit): stable for tau < "
+             f"{tau:.4g} s (lag on {', '.join(out['lagged_inputs'])})"]
     for g in gains:
-        lines.append(f"                           gain on the deviation at {g['input']}: "
-                     f"{g['lower']:.4g} .. {g['upper']:.4g}")
+        lines.append(f"                           gain on the deviation (du -> g du, u* kept; "
+                     f"on the orbit) at {g['input']}: {g['lower']:.4g} .. {g['upper']:.4g}")
     for w in whole or []:
         lines.append(f"                           gain on the whole input (u -> g u, orbit "
                      f"shot at each g) at {w['input']}: {_edge(w, 'lower')} .. "

@@ -33,7 +33,12 @@ from .frames import (
 )
 
 __all__ = ["RealLoop", "real_loop", "actuator_margins", "gain_interval", "gain_scan",
-           "marginal_modes", "input_sensitivity_peak", "input_disk_margin"]
+           "marginal_modes", "input_sensitivity_peak", "input_disk_margin", "DEVIATION_GAIN"]
+
+#: what the per-actuator gain margins perturb: a real actuator gain error also scales the
+#: orbit's own input u* (a new orbit; the Floquet margins' whole-input gains compute that)
+DEVIATION_GAIN = ("the deviation from the orbit's input, u = u* + g du on one actuator (u* "
+                  "kept): on the orbit, not a real actuator gain error u -> g u")
 
 
 @dataclass
@@ -263,6 +268,7 @@ def actuator_margins(rl: RealLoop, omega=None) -> list[dict[str, Any]]:
         sm_lo = [g for g in gms if g < 1.0]
         out.append({
             "input": name,
+            "perturbation": DEVIATION_GAIN,
             "gain_margin_upper": hi_f,
             "gain_margin_lower": lo_f,
             "gain_interval_eig": [lo_f, hi_f],

@@ -171,4 +171,7 @@ def realism_predictions(rl: RealLoop, lagged: list[int], rate: float = 100.0
             "lagged_inputs": [rl.input_names[i] for i in lagged],
             "how": "ZOH (control.sample_system) of the rotating-frame linearised plant, the "
                    "control law through a z^-k chain; motors: 1/(tau s + 1) on each "
-                   "propeller input, the loop's eigenvalues"}
+                   "propeller input, the loop's eigenvalues",
+            "scope": "on the orbit: eigenvalues of the loop linearised about it, a "
+                     "small-perturbation statement; not simulated from the scenario's start "
+                     "(the Floquet margins' simulated_from_start is)"}

@@ -40,18 +40,20 @@ from .realloop import real_loop
 from .roa import lyapunov_ellipsoid, roa_ellipsoid, sample_in_ellipsoid
 from .satmodel import SaturatedModel, linearised_model, saturated_model
 from .verify import (
+    certificate_heading,
     converges,
     initial_overrides,
     lowest_speed,
     outside_scale,
     psi_coverage,
+    realisable_fraction,
     verify_region,
 )
 
 __all__ = ["SaturatedModel", "saturated_model", "circle_criterion", "CircleCriterion",
            "largest_sector", "describing_function_analysis", "roa_ellipsoid",
            "SaturationAnalysis", "saturation_analysis", "OneSidedSaturation", "certificate",
-           "N_CERTIFICATE"]
+           "N_CERTIFICATE", "certificate_heading"]
 
 N_CERTIFICATE = 500  # samples of a certificate's verification (after any shrink)
 SHRINK_STEP = 2.0 ** -0.5  # a verified region's shrink per refuted try (in length)
@@ -72,8 +74,12 @@ class SaturationAnalysis:
         Per channel: the global sector ``[0, 1]`` result and the widest sector ``[k1, 1]`` for
         which the criterion holds, with the amplitude ``1/k1`` (physical units) it covers.
     certificate : dict
-        ``status`` (certified / verified / refuted / none), ``reason``, the region ``W`` and
-        its verification: samples, boundary points, split coverage, shrink factor.
+        ``status`` (certified / verified / preliminary / refuted / none), ``reason``, the
+        region ``W`` and its verification: samples, boundary points, split coverage, shrink
+        factor, and ``realisable`` (the share of the region whose starts need no negative
+        thrust: what is verified is the ellipsoid ∩ {q > 0}).  A certificate verified on
+        fewer samples than :data:`N_CERTIFICATE` is ``preliminary``; ``kind`` keeps what it
+        would be (certified / verified).
     ellipsoid : dict
         The model's LMI ellipsoid: ``W`` (``x' W^-1 x <= 1``), semi-axes, solver status, LMI checks.
     verified_fraction : float
@@ -135,7 +141,7 @@ class SaturationAnalysis:
         ax1, ax2 = fig.subplots(1, 2)
         cert = self.certificate
         Wc = cert.get("W")
-        if cert.get("status") not in ("certified", "verified") or Wc is None:
+        if cert.get("status") not in ("certified", "verified", "preliminary") or Wc is None:
             ax1.text(0.5, 0.5, f"no certified region: {cert.get('reason') or self.reason}",
                      ha="center", va="center", wrap=True, fontsize=8,
                      transform=ax1.transAxes)
@@ -145,14 +151,14 @@ class SaturationAnalysis:
             th = np.linspace(0, 2 * np.pi, 200)
             Lc = np.linalg.cholesky(Wp)
             e = Lc @ np.vstack([np.cos(th), np.sin(th)])
-            ax1.plot(e[0], e[1], "k", label=f"{cert['status']} region")
+            ax1.plot(e[0], e[1], "k", label=f"{certificate_heading(cert).lower()} region")
             # where divergence was first seen, in the worst direction: for the exact LMI
             # the search beyond it (outside_scale), for a verified region the start that
             # refuted the largest ellipsoid tried before its shrink; never a median
             worst = (self.outside_scale or {}).get("worst_direction")
             first = cert.get("first_divergence")
             d = lab = None
-            if cert["status"] == "certified" and worst:
+            if cert.get("kind", cert["status"]) == "certified" and worst:
                 d = np.asarray(worst["direction"])[:2] * worst["scale"]
                 lab = f"first divergence, x{worst['scale']:.3g} (worst direction)"
             elif first:
@@ -259,6 +265,9 @@ def saturation_analysis(scenario: str | Scenario, allocator: str | None = None,
         # where the scenario's own start (the paper's) lies: inside the certificate iff <= 1
         x0 = from_world(sc.loop, fam, sc.initial_state(), 0.0)[:model.A.shape[0]]
         ell["initial_level"] = float(x0 @ np.linalg.solve(ell["W"], x0))
+        # its starts that need a negative thrust are redrawn below: what is verified is the
+        # ellipsoid ∩ {q > 0}, this share of it
+        ell["realisable"] = realisable_fraction(sc, fam, ell["W"])
     poles = np.abs(np.linalg.eigvals(model.A_cl).real)
     T = duration if duration is not None else 40.0 / max(float(np.min(poles)), 1e-3)
     tol = 1e-3
@@ -303,11 +312,13 @@ def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int
     if model.exact and ell.get("W") is not None:
         W = np.asarray(ell["W"])
         v = verify_region(sc, fam, W, n, rng, T, tol)
-        status = "refuted" if v["refuted"] else "certified"
+        real = realisable_fraction(sc, fam, W)
         reason = ("the LMI on the exact model (error dynamics exactly linear plus the "
                   f"plant's clip); {v['n_converged']}/{v['n_samples']} sampled starts "
-                  f"({v['n_boundary']} on the boundary) converge in the full loop")
-        return {"status": status, "reason": reason, "W": W, "shrink": 1.0,
+                  f"({v['n_boundary']} on the boundary) converge in the full loop"
+                  + _realisable_note(v, real))
+        return {**_status("certified", v), "reason": reason, "W": W, "shrink": 1.0,
+                "realisable": real,
                 "coverage": psi_coverage(sc.loop, W, v["samples"]), **_counts(v)}
     rl = real_loop(sc)
     loop = sc.loop
@@ -341,8 +352,8 @@ def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int
     for name, e in (("sector", sector), ("lyapunov", lyap)):
         runs[name] = (None if e.get("W") is None else
                       _shrink(sc, fam, np.asarray(e["W"]), n, rng, Tv, tol, split, max_shrinks))
-    comparison = {name: _region_size(e, runs[name]) for name, e in (("sector", sector),
-                                                                    ("lyapunov", lyap))}
+    comparison = {name: _region_size(sc, fam, e, runs[name])
+                  for name, e in (("sector", sector), ("lyapunov", lyap))}
     kept, note = "sector", ""
     if runs["sector"] is None:
         why = (f"the sector LMI gave no region ({sector.get('status')}"
@@ -351,14 +362,20 @@ def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int
                "no shrink of the sector LMI's ellipsoid kept every sampled start converging")
         kept, note = "lyapunov", f"; {why}, so the earlier Lyapunov construction is kept"
     elif runs["lyapunov"] is not None:
-        ls, ll = comparison["sector"]["log_det"], comparison["lyapunov"]["log_det"]
-        ratio = math.exp(0.5 * (ls - ll))
-        ps, pl = (comparison[k]["position_semi_axes"] for k in ("sector", "lyapunov"))
-        note = (f"; certified volume x{ratio:.3g} that of the earlier Lyapunov ellipsoid "
-                f"inside the unsaturated set (shrunk x{comparison['lyapunov']['shrink']:.3g}; "
-                f"position semi-axes {ps[0]:.3g}, {ps[1]:.3g} m against {pl[0]:.3g}, "
-                f"{pl[1]:.3g} m)"
-                + (" -- SMALLER: the sector form certifies less here" if ratio < 1 else ""))
+        # both verified: keep the larger region, measured where it is verified (the
+        # ellipsoid ∩ {q > 0}), not the sector one by default
+        cs, cl = comparison["sector"], comparison["lyapunov"]
+        ratio = math.exp(cs["log_volume_realisable"] - cl["log_volume_realisable"])
+        kept = "sector" if ratio >= 1 else "lyapunov"
+        other = "lyapunov" if kept == "sector" else "sector"
+        ps, pl = (comparison[k]["position_semi_axes"] for k in (kept, other))
+        big = max(ratio, 1.0 / ratio)
+        note = (f"; both constructions verified, the larger kept: on its part with q > 0 "
+                f"its volume is x{big:.3g} the "
+                + ("earlier Lyapunov ellipsoid's inside the unsaturated set"
+                   if kept == "sector" else "sector-condition LMI ellipsoid's")
+                + f" (that one shrunk x{comparison[other]['shrink']:.3g}; position semi-axes "
+                f"{ps[0]:.3g}, {ps[1]:.3g} m against {pl[0]:.3g}, {pl[1]:.3g} m)")
     if runs[kept] is None:
         return {"status": "none", "reason": "a sampled start diverged at every shrink down "
                 f"to x{SHRINK_STEP ** (max_shrinks - 1):.3g} of both the sector LMI's and the "
@@ -377,13 +394,15 @@ def certificate(sc: Scenario, model: SaturatedModel, ell: dict[str, Any], n: int
     what = ("the sector-condition LMI ellipsoid of the full linearised loop (dead-zone omega >= "
             "omega_min, split mode included)" if kept == "sector" else
             "the Lyapunov ellipsoid of the full linearised loop inside omega >= omega_min")
-    return {"status": "verified",
+    real = comparison[kept]["realisable"]
+    return {**_status("verified", v),
             "reason": ("the orbit is asymptotically stable with the split mode "
                        f"(slowest eigenvalue {top:.3g}); {what}, shrunk x{shrink:.3g} until all "
                        f"{v['n_samples']} sampled starts ({v['n_boundary']} on the boundary; "
                        f"{v['n_rejected']} that need a negative thrust redrawn) converge in "
-                       f"the full loop{note}"),
+                       f"the full loop" + _realisable_note(v, real) + note),
             "W": W, "shrink": shrink, "construction": kept, "model": lm.description,
+            "realisable": real,
             "lmi": {k: e.get(k) for k in ("status", "solver", "lmi1_max_eig", "lmi2_min_eig",
                                           "log_det")},
             "comparison": comparison, "first_divergence": first, "duration": Tv,
@@ -427,8 +446,28 @@ def _shrink(sc: Scenario, fam: Family, W0: np.ndarray, n: int, rng: np.random.Ge
     return None
 
 
-def _region_size(e: dict[str, Any], run) -> dict[str, Any]:
-    """Size of an ellipsoid before and after its shrink (log det W, position semi-axes)."""
+def _status(kind: str, v: dict[str, Any]) -> dict[str, Any]:
+    """``status`` of a verification of ``kind`` (certified / verified): ``refuted`` if a
+    start diverged, ``preliminary`` on fewer samples than the definition's
+    :data:`N_CERTIFICATE`, else ``kind``."""
+    status = ("refuted" if v["refuted"] else
+              "preliminary" if v["n_samples"] < N_CERTIFICATE else kind)
+    return {"status": status, "kind": kind, "n_required": N_CERTIFICATE}
+
+
+def _realisable_note(v: dict[str, Any], real: dict[str, Any]) -> str:
+    """What the verification covered: the ellipsoid ∩ {q > 0} (its share, counted)."""
+    if real["fraction"] >= 1:
+        return "; every start of the region is realisable (q > 0)"
+    return (f"; what is verified is the ellipsoid's part with q > 0 (a start that needs a "
+            f"negative thrust cannot be flown): realisable fraction {real['fraction']:.3g} "
+            f"({real['n_realisable']}/{real['n_draws']} uniform draws), log volume on that "
+            f"set {real['log_volume']:.4g}")
+
+
+def _region_size(sc: Scenario, fam: Family, e: dict[str, Any], run) -> dict[str, Any]:
+    """Size of an ellipsoid before and after its shrink (log det W, position semi-axes; the
+    share of the shrunk one with q > 0 and the log volume of that part)."""
     if e.get("W") is None:
         return {"lmi_status": e.get("status"), "check": e.get("check"), "certified": False}
     W0 = np.asarray(e["W"])
@@ -437,9 +476,11 @@ def _region_size(e: dict[str, Any], run) -> dict[str, Any]:
            "certified": run is not None}
     if run is not None:
         W, shrink, v, _ = run
+        real = realisable_fraction(sc, fam, W)
         out.update(shrink=shrink, log_det=float(np.linalg.slogdet(W)[1]),
                    position_semi_axes=np.sqrt(np.linalg.eigvalsh(W[:2, :2])).tolist(),
-                   n_samples=v["n_samples"], n_rejected=v["n_rejected"])
+                   n_samples=v["n_samples"], n_rejected=v["n_rejected"],
+                   realisable=real, log_volume_realisable=real["log_volume"])
     return out
 
 

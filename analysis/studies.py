@@ -427,11 +427,11 @@ def convergence_region(scenario: str = "gait", allocator: str = "pinv", extent: 
     conv = (fe < tol) & (rows["verdict"].reshape(n, n) != "diverges")
     xs = np.linspace(-extent, extent, n)
     # the largest square |dx|, |dy| <= r whose grid points all converge
-    r_ok = 0.0
+    r_ok, n_ok = 0.0, 0
     for r in sorted({abs(v) for v in xs}):
         inside = (np.abs(xs)[:, None] <= r + 1e-12) & (np.abs(xs)[None, :] <= r + 1e-12)
         if conv[inside].all():
-            r_ok = r
+            r_ok, n_ok = r, int(inside.sum())
         else:
             break
     W = None
@@ -443,7 +443,9 @@ def convergence_region(scenario: str = "gait", allocator: str = "pinv", extent: 
         W = np.asarray(ellipse, dtype=float).tolist()
     finding = (f"{scenario} + {allocator}: {int(conv.sum())} of {conv.size} initial position "
                f"offsets on a {n} x {n} grid over ±{extent:g} m converge within {duration:g} s "
-               f"(final error < {tol:g} m); every offset with |dx|, |dy| <= {r_ok:g} m does.")
+               f"(final error < {tol:g} m); the {n_ok} grid points with |dx|, |dy| <= "
+               f"{r_ok:g} m all do (grid points only: the offsets between them were not "
+               "run).")
     if level is not None:
         inside = np.asarray(level["value"]) <= 1.0
         cert_note += (f"; {int(inside.sum())} grid starts lie inside it and "
@@ -454,7 +456,8 @@ def convergence_region(scenario: str = "gait", allocator: str = "pinv", extent: 
         finding += f" The certified region{cert_note}."
     data = {"x": xs.tolist(), "y": xs.tolist(), "converged": conv.tolist(),
             "final_error": fe.tolist(), "verdict": rows["verdict"].reshape(n, n).tolist(),
-            "inner_square": r_ok, "ellipse": W, "certified": level}
+            "inner_square": r_ok, "inner_square_points": n_ok, "ellipse": W,
+            "certified": level}
     return Study("convergence_region", f"{scenario} + {allocator}: empirical region of "
                  "convergence", {"duration": duration, "tol": tol, "spec": spec}, data,
                  finding, _plot_roc, (5.6, 4.6))

@@ -3,7 +3,10 @@
 A region is only worth what the loop that runs does with it.  Starts are drawn over the whole
 ellipsoid -- every coordinate, the split included, a share of them on its boundary -- and
 flown in the compiled simulator; a start converges when the tracking error (and, where the
-loop has one, the split) settles.  Four statuses:
+loop has one, the split) settles.  A start whose initial acceleration needs a negative thrust
+(some q = omega^2 <= 0) is not an initial state of the loop: it is drawn again, so what is
+verified is the ellipsoid ∩ {q > 0}; :func:`realisable_fraction` counts its share of the
+ellipsoid and its volume.  Five statuses:
 
 * ``certified``: an LMI on the exact model (the gait loop under the static inversion, whose
   error dynamics are exactly linear plus the plant's clip), and no sampled start diverged;
@@ -13,6 +16,9 @@ loop has one, the split) settles.  Four statuses:
   every sampled start converges, and the shrink factor reported (the earlier construction, a
   Lyapunov ellipsoid kept inside the unsaturated set, is shrunk the same way for comparison
   and is the fallback when the sector LMI gives no region);
+* ``preliminary``: certified or verified as above, but on fewer sampled starts than the
+  definition's 500 (``saturation.N_CERTIFICATE``; the quick report's 150): printed
+  ``preliminary (N samples)``, never CERTIFIED or VERIFIED;
 * ``refuted``: a sampled start inside the claimed region diverged;
 * ``none``: no certificate, with the reason (an orbit that is not asymptotically stable --
   FL3/FL4 + ``pinv``, the drift mode -- or no region survived the shrinking).
@@ -32,25 +38,65 @@ from .frames import Family, rot, to_world
 from .roa import sample_in_ellipsoid
 
 __all__ = ["initial_overrides", "converges", "lowest_speed", "sample_region", "verify_region",
-           "psi_coverage", "outside_scale", "STATUSES", "BOUNDARY_FRACTION"]
+           "psi_coverage", "outside_scale", "realisable", "realisable_fraction",
+           "log_volume", "certificate_heading", "STATUSES", "BOUNDARY_FRACTION", "N_REALISABLE"]
 
-STATUSES = ("certified", "verified", "refuted", "none")
+STATUSES = ("certified", "verified", "preliminary", "refuted", "none")
 BOUNDARY_FRACTION = 0.2  # share of the samples drawn on the ellipsoid's boundary
+N_REALISABLE = 4000  # uniform draws counting the realisable share of a region (no flight)
+
+
+def _padded(sc: Scenario, x: np.ndarray) -> np.ndarray:
+    loop = sc.loop
+    y = np.zeros(2 * loop.order + loop.split_order)
+    y[:len(x)] = x
+    return y
+
+
+def realisable(sc: Scenario, fam: Family, x: np.ndarray) -> bool:
+    """Whether the propellers can produce the initial acceleration of the rotating-frame
+    coordinates x (every q = omega^2 > 0); always for a loop without a split (there the
+    initial state holds no acceleration error)."""
+    loop = sc.loop
+    if not loop.split_order:
+        return True
+    y = _padded(sc, x)
+    b = fam.beta(0.0)[0]
+    a = fam.ref(0.0)[2] + rot(b) @ y[4:6]
+    q = np.linalg.solve(fam.jm, rot(-(b - y[2 * loop.order])) @ a)
+    return bool(np.all(q > 0))
+
+
+def realisable_fraction(sc: Scenario, fam: Family, W: np.ndarray, n: int = N_REALISABLE,
+                        seed: int = 0) -> dict[str, Any]:
+    """Share of the ellipsoid ``x' W^-1 x <= 1`` whose starts are realisable (q > 0): what a
+    verification that redraws the others verifies is the ellipsoid ∩ {q > 0}, of volume
+    ``fraction`` x the ellipsoid's.  Counted over ``n`` uniform draws of a generator of its
+    own (the verification's stream is left as it was), with the binomial standard error."""
+    X = sample_in_ellipsoid(np.asarray(W, dtype=float), n, np.random.default_rng(seed))
+    k = sum(realisable(sc, fam, x) for x in X)
+    f = k / n
+    return {"fraction": f, "n_draws": n, "n_realisable": int(k),
+            "std_error": math.sqrt(max(f * (1.0 - f), 0.0) / n),
+            "log_volume": log_volume(W) + (math.log(f) if f > 0 else -math.inf)}
+
+
+def log_volume(W: np.ndarray) -> float:
+    """log of the volume of ``x' W^-1 x <= 1``: the unit ball's times sqrt(det W)."""
+    W = np.asarray(W, dtype=float)
+    d = W.shape[0]
+    ball = 0.5 * d * math.log(math.pi) - math.lgamma(0.5 * d + 1.0)
+    return ball + 0.5 * float(np.linalg.slogdet(W)[1])
 
 
 def initial_overrides(sc: Scenario, fam: Family, x: np.ndarray) -> dict[str, Any] | None:
     """Scenario initial values that realise the rotating-frame coordinates x at t = 0
     (missing trailing coordinates -- the split -- at the orbit's), or None if none can."""
     loop = sc.loop
-    y = np.zeros(2 * loop.order + loop.split_order)
-    y[:len(x)] = x
-    if loop.split_order:
-        # an acceleration the propellers cannot produce (q < 0) is not an initial state
-        b = fam.beta(0.0)[0]
-        a = fam.ref(0.0)[2] + rot(b) @ y[4:6]
-        q = np.linalg.solve(fam.jm, rot(-(b - y[2 * loop.order])) @ a)
-        if np.any(q <= 0):
-            return None
+    y = _padded(sc, x)
+    # an acceleration the propellers cannot produce (q < 0) is not an initial state
+    if not realisable(sc, fam, x):
+        return None
     s0 = to_world(loop, fam, y, 0.0)
     return {f"initial.{k}": v for k, v in loop.initial_values(s0).items()}
 
@@ -189,3 +235,20 @@ def outside_scale(sc: Scenario, fam: Family, W: np.ndarray, rng: np.random.Gener
             "diverged_median": float(np.median(div)) if len(div) else None,
             "worst_direction": worst,
             "scales": a.tolist(), "limits": limits}
+
+
+def certificate_heading(cert: dict[str, Any]) -> str:
+    """The certificate's status as printed, with what it rests on: ``preliminary (150
+    samples)``; ``VERIFIED (500 samples; on the ellipsoid's part with q > 0, 56 % of it)``;
+    ``NONE``."""
+    st = str(cert.get("status", "none"))
+    n = cert.get("n_samples")
+    if st == "preliminary":
+        return f"preliminary ({n} samples)"
+    if st in ("certified", "verified") and n is not None:
+        real = cert.get("realisable") or {}
+        f = real.get("fraction")
+        where = ("" if f is None or f >= 1 else
+                 f"; on the ellipsoid's part with q > 0, {100 * f:.0f} % of it")
+        return f"{st.upper()} ({n} samples{where})"
+    return st.upper()

@@ -14,6 +14,7 @@ from typing import Any
 
 from tiltalloc.alloc.scenario import load_scenario
 from tiltalloc.analysis import metrics as M
+from tiltalloc.analysis.verify import certificate_heading
 
 __all__ = ["findings", "symbols"]
 
@@ -194,10 +195,14 @@ def _analysis_sentences(analyses: dict[str, Any]) -> list[str]:
                 out.append(f"Saturation analysis of {who}: not applicable ({d.get('reason')}).")
                 continue
             n, c = int(d["n_samples"]), int(d["n_converged"])
-            status = str(d.get("status", "none"))
-            out.append(f"Saturation analysis of {who}: certificate {status.upper()}"
+            cert = d.get("certificate") if isinstance(d.get("certificate"), dict) else {}
+            head = certificate_heading({"status": d.get("status", "none"), **cert})
+            real = (d.get("ellipsoid") or {}).get("realisable") or {}
+            part = (f" (drawn in its part with q > 0, {100 * real['fraction']:.0f} % of it)"
+                    if real.get("fraction") is not None and real["fraction"] < 1 else "")
+            out.append(f"Saturation analysis of {who}: certificate {head}"
                        f" — {d.get('reason', '')}; {c} of {n} sampled starts of the model's "
-                       "ellipsoid converged in the full loop.")
+                       f"ellipsoid{part} converged in the full loop.")
         else:
             nums = {k: _num(d, k) for k in d}
             keys = [k for k, v in nums.items() if v is not None][:5]

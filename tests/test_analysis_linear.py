@@ -241,3 +241,38 @@ def test_fl4_gait_unstable_window_at_ddomega1_is_seen_in_simulation():
     assert grows(0.5 * (a + b))      # inside the window: lost
     assert not grows(1.1 * b)        # above the margin: recovers
     assert not grows(0.5 * a)        # below the window: stable again
+
+
+# --- issue 26: each printed boundary says what it rests on ---------------------------------
+
+def test_orbit_boundaries_and_deviation_gains_say_what_they_rest_on():
+    """The delay, rate and motor-lag boundaries are eigenvalues on the orbit, and the
+    per-actuator gain margins scale the deviation from the orbit's input (u* kept): their
+    lines and JSON say so, and the deviation gain is what the eigenvalues give when only
+    the deviation is scaled."""
+    from tiltalloc.analysis.cli import linear_lines
+    from tiltalloc.analysis.realloop import DEVIATION_GAIN
+
+    la = linear_analysis("fl3", "nullspace")
+    lines = linear_lines(la)
+    sampled = [ln for ln in lines if "largest stable delay" in ln]
+    lag = [ln for ln in lines if "motor lag" in ln]
+    assert len(sampled) == 1 and len(lag) == 1
+    assert "on the orbit" in sampled[0] and "lowest stable rate" in sampled[0]
+    assert "on the orbit" in lag[0] and "tau <" in lag[0]
+    gains = [ln for ln in lines if "lower" in ln and "upper" in ln]
+    assert gains and all("deviation gain (du -> g du, u* kept)" in ln for ln in gains)
+    assert not any("  gain margin lower" in ln for ln in lines)
+    doc = la.to_dict()["real_loop"]
+    assert "on the orbit" in doc["realism_predictions"]["scope"]
+    assert all(m["perturbation"] == DEVIATION_GAIN for m in doc["actuator_margins"]
+               if "note" not in m)
+    # the deviation gain: the control law's row i scaled alone (u* is not in A), checked by
+    # eigenvalues at 0.9 x the lower and 1.1 x the upper margin where they are finite
+    rl = la.real
+    for i, m in enumerate(la.actuator_margins):
+        if "note" in m or m["gain_margin_lower"] <= 0:
+            continue
+        ev = np.linalg.eigvals(rl.A + (0.9 * m["gain_margin_lower"] - 1.0)
+                               * np.outer(rl.B_p[:, i], rl.K[i]))
+        assert np.max(ev.real) > 0

@@ -11,6 +11,8 @@ import pytest
 from tiltalloc.alloc import simulate
 from tiltalloc.alloc.plotting import panel_thrust, thrust_series
 from tiltalloc.analysis import metrics as M
+from tiltalloc.analysis.saturation import N_CERTIFICATE
+from tiltalloc.analysis.verify import certificate_heading
 from tiltalloc.cli import main
 from tiltalloc.reports import findings as FND
 from tiltalloc.reports import pages as PG
@@ -154,7 +156,14 @@ def test_analysis_pages_print_what_analyze_prints(quick_pair, page_texts):
     assert f"{rp['motor_lag_boundary_s']:.4g} s" in text
     assert "peak sensitivity" in text and "disk margin" in text
     sat = next(v for k, v in info.analyses.items() if "Saturation" in k)["data"]
-    assert sat["certificate"]["status"].upper() in text
+    assert certificate_heading(sat["certificate"]) in text
+    # the quick report verifies on 150 samples, fewer than the definition's 500: preliminary,
+    # never CERTIFIED or VERIFIED
+    cert = sat["certificate"]
+    if cert.get("n_samples", 0) < N_CERTIFICATE and cert["status"] not in ("none", "refuted"):
+        assert cert["status"] == "preliminary"
+        assert f"preliminary ({cert['n_samples']} samples)" in text
+        assert "CERTIFIED (" not in text and "VERIFIED (" not in text
 
 
 @pytest.mark.slow  # quick_pair: the quick report built twice, 110 s under load

@@ -132,6 +132,11 @@ def test_convergence_region():
     r = d["inner_square"]
     inside = (np.abs(x)[:, None] <= r) & (np.abs(x)[None, :] <= r)
     assert conv[inside].all()
+    # the square's claim says it rests on the grid points inside it, counted here again
+    assert d["inner_square_points"] == int(inside.sum())
+    assert (f"the {int(inside.sum())} grid points with |dx|, |dy| <= {r:g} m all do (grid "
+            "points only" in st.finding), st.finding
+    assert "every offset" not in st.finding
     st.plot()
 
 
