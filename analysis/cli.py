@@ -286,14 +286,23 @@ def _drift_lines(dr, table: bool = True) -> list[str]:
     slow = ("" if dr.reference_kind == "circle" else
             f", slow flow = period average over {dr.period:.4g} s")
     out += ["", f"drift (from t = {dr.t_start:g} s{slow})"]
+    ref = dr.reference or {}
+    if ref:
+        out.append(f"  compared with      sim = {ref['method']} at dt = {ref['dt']:g} s (the "
+                   f"scenario's sim.dt = {ref['run_dt']:g} s / {ref['refine']:g}, converged); "
+                   f"run err: the scenario's own dt = {ref['run_dt']:g} s run against it")
     if table:
-        out.append("  t [s]     q1 pred     q1 sim      q2 pred     q2 sim      rel err")
+        out.append("  t [s]     q1 pred     q1 sim      q2 pred     q2 sim      rel err   "
+                   "run err")
     for i, t in enumerate(dr.times if table else ()):
         errs = [v for v in (dr.rel_error["q1"][i], dr.rel_error["q2"][i]) if v is not None]
+        runs = [dr.run_error[k][i] for k in ("q1", "q2")
+                if dr.run_error.get(k) and dr.run_error[k][i] is not None]
         pr, sm = dr.predicted, dr.simulated
         out.append(f"  {t:7g}  {_g(pr['q1'][i], '10.2f')}  {_g(sm['q1'][i], '10.2f')}  "
                    f"{_g(pr['q2'][i], '10.2f')}  {_g(sm['q2'][i], '10.2f')}  "
-                   f"{_g(max(errs) if errs else None, '.2e')}")
+                   f"{_g(max(errs) if errs else None, '.2e')}  "
+                   f"{_g(max(runs) if runs else None, '.2e')}")
     if dr.order == 0:
         out.append("  drift rate         none: the tilt is prescribed, no family to drift on")
     else:

@@ -33,10 +33,14 @@ from .frames import Family, is_relative_equilibrium
 from .mismatch_drift import MismatchFamily, MismatchFlow, plant_mismatch
 
 __all__ = ["Family", "DriftAnalysis", "drift_analysis", "drift_rate", "weight_sweep",
-           "SlowFlow", "N_AVERAGE"]
+           "SlowFlow", "N_AVERAGE", "REFERENCE_REFINE"]
 
 # points per period of the average of f(delta, t) (trapezoid: exact for harmonics below this)
 N_AVERAGE = 48
+# the simulation the prediction is compared with: ode3 at the scenario's sim.dt / this.  The
+# scenario's own step (0.01 s) is 0.1-0.3 % from a converged solution on the ellipse over
+# 2000 s; ode3 is third order, so a tenth of the step leaves ~1e-3 of that
+REFERENCE_REFINE = 10
 
 
 class SlowFlow:
@@ -218,7 +222,14 @@ class DriftAnalysis:
         ``delta``, ``q1``, ``q2`` at ``times`` from the reduced flow and from the full
         simulation.
     rel_error : dict
-        ``|pred - sim| / sim`` for ``q1`` and ``q2`` at ``times``.
+        ``|pred - sim| / sim`` for ``q1`` and ``q2`` at ``times``; ``sim`` is the converged
+        reference: the compiled ode3 loop at the scenario's ``sim.dt`` /
+        :data:`REFERENCE_REFINE` (``reference``).
+    run_error : dict
+        The scenario's own run (at its ``sim.dt``) against that reference, ``|run - sim| /
+        sim``: how far the fixed-step run the user gets is from it.
+    reference : dict
+        What ``simulated`` is: ``dt``, the scenario's ``run_dt``, ``method``.
     rate_curve : dict
         The drift rate ``f(delta)`` on a grid over the family (FL3; FL4 at ``delta' = 0``).
     rate_at_start : float
@@ -250,6 +261,8 @@ class DriftAnalysis:
     reference_kind: str = "circle"
     period: float = math.nan
     mismatch_flow: str | None = None
+    run_error: dict[str, list[float | None]] = field(default_factory=dict)
+    reference: dict[str, Any] = field(default_factory=dict)
 
     @property
     def max_rel_error(self) -> float:
@@ -263,6 +276,7 @@ class DriftAnalysis:
             "t_start": self.t_start, "t_end": self.t_end, "order": self.order,
             "times": self.times, "predicted": self.predicted, "simulated": self.simulated,
             "rel_error": self.rel_error, "max_rel_error": self.max_rel_error,
+            "run_error": self.run_error, "reference": self.reference,
             "rate_at_start": self.rate_at_start, "rate_curve": self.rate_curve,
             "end_state": self.end_state, "weights": self.weights,
             "sim_status": self.sim_status,
@@ -363,12 +377,18 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
             sf = SlowFlow(cl, fam)
             flow_kind = "matched (the mismatched slow manifold was not found)"
     sf.tabulate()
-    dt = sc.get("sim.dt")
-    every = max(1, int(round(1.0 / dt)))  # one row per second is plenty for a slow drift
-    res = simulate(sc, duration=t_end, every=every)
+    run_dt = sc.get("sim.dt")
+    every = max(1, int(round(1.0 / run_dt)))  # one row per second is plenty for a slow drift
+    run = simulate(sc, duration=t_end, every=every)
+    # the prediction is compared with a converged run (module constant REFERENCE_REFINE),
+    # not with the fixed-step run at the scenario's own step
+    dt = run_dt / REFERENCE_REFINE
+    res = simulate(sc, duration=t_end, dt=dt, every=every * REFERENCE_REFINE)
     t_sim = res.t
     q1s, q2s = res.q1, res.q2
     d_sim = res["split"]
+    reference = {"method": "ode3 (the compiled loop)", "dt": dt, "run_dt": run_dt,
+                 "refine": REFERENCE_REFINE}
     times = [t for t in (t_start, 200.0, 500.0, 1000.0, 1500.0, t_end)
              if t_start <= t <= t_end]
     times = sorted(set(times))
@@ -430,6 +450,7 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
     pred = {"delta": [], "q1": [], "q2": []}
     simd = {"delta": [], "q1": [], "q2": []}
     rel = {"q1": [], "q2": []}
+    run_err: dict[str, list[float | None]] = {"q1": [], "q2": []}
     for t in times:
         j = int(np.argmin(np.abs(t_sim - t)))
         have_sim = abs(t_sim[j] - t) <= 0.5 * every * dt + 1e-9
@@ -441,11 +462,16 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
         simd["delta"].append(float(d_sim[j]) if have_sim else None)
         simd["q1"].append(float(q1s[j]) if have_sim else None)
         simd["q2"].append(float(q2s[j]) if have_sim else None)
+        jr = int(np.argmin(np.abs(run.t - t_sim[j]))) if len(run.t) else 0
+        have_run = have_sim and len(run.t) and abs(run.t[jr] - t_sim[j]) < 1e-6
         for k, qi, qs in (("q1", 0, q1s), ("q2", 1, q2s)):
             if qp is None or not have_sim or qs[j] == 0:
                 rel[k].append(None)
             else:
                 rel[k].append(float(abs(qp[qi] - qs[j]) / abs(qs[j])))
+            rq = run.q1 if k == "q1" else run.q2
+            run_err[k].append(float(abs(rq[jr] - qs[j]) / abs(qs[j]))
+                              if have_run and qs[j] != 0 else None)
 
     grid = np.linspace(-th, th, 61)[1:-1]
     if order == 0:
@@ -471,7 +497,8 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
                          {"delta": grid.tolist(), "rate": rates.tolist(),
                           "equilibria": equilibria}, end, weights,
                          res.status.name.lower(), valid_until, drifts, series,
-                         sc.get("reference.kind"), float(fam.period), flow_kind)
+                         sc.get("reference.kind"), float(fam.period), flow_kind,
+                         run_err, reference)
 
 
 def _equilibria(sf: SlowFlow, grid: np.ndarray, rates: np.ndarray

@@ -183,9 +183,13 @@ def _analysis_sentences(analyses: dict[str, Any]) -> list[str]:
                           if ms is not None else "") + ".")
         elif rel is not None:
             drifts = d.get("drifts")
+            ref = d.get("reference") if isinstance(d.get("reference"), dict) else {}
+            against = (f"a converged simulation's (ode3 at dt = {ref['dt']:g} s, a "
+                       f"{ref['refine']:g}th of the scenario's step)" if ref.get("dt")
+                       else "the simulated ones")
             out.append(f"Drift analysis of {who} over {d.get('t_start', 0):g}-"
                        f"{d.get('t_end', 0):g} s: the predicted omega^2 stay within "
-                       f"{100 * rel:.2g} % of the simulated ones"
+                       f"{100 * rel:.2g} % of {against}"
                        + (f", drift rate at the start {rate:.2g}" if rate is not None else "")
                        + ({True: "; the theory says the split drifts",
                            False: "; the theory says the split holds"}.get(drifts, ""))

@@ -449,6 +449,10 @@ def analysis_plan(quick: bool = False) -> list[tuple[str, str, str, dict[str, An
     if quick:
         fast.update(df_points=(75, 500), n_directions=8)
     t_end = 300.0 if quick else 2000.0
+    # fewer samples than the certificate's definition: preliminary, never certified/verified
+    certified = f"preliminary ({n_cert} samples)" if quick else "certified"
+    verified = f"preliminary ({n_cert} samples)" if quick else "verified"
+    checked = f"checked (preliminary: {n_cert} samples)" if quick else "verified"
     lin = ("Left: poles in the s-plane [rad/s] -- the designed ones, the same shifted by "
            "± iΩ as they must appear in the frame rotating with the reference, and the "
            "eigenvalues of the real loop linearised on the orbit. Right: sensitivity |S| and "
@@ -463,15 +467,16 @@ def analysis_plan(quick: bool = False) -> list[tuple[str, str, str, dict[str, An
         (f"Saturation: gait plan, describing function and region of attraction "
          f"({n_sat} initial errors)", "tiltalloc.analysis.saturation", "saturation_analysis",
          {"scenario": "gait", "n_samples": n_sat, "seed": 0, **fast},
-         "Left: the certified ellipsoid (LMI, generalised sector condition) projected on the "
+         f"Left: the {certified} ellipsoid (LMI, generalised sector condition) projected on the "
          "position error, with the sampled initial errors flown in the full loop. Right: each "
          "saturated channel's loop H(jω) and the locus −1/N(A) of its describing function."),
-        (f"Saturation: FL3 + nullspace, a verified region ({n_sat} initial errors)",
+        (f"Saturation: FL3 + nullspace, a {verified} region ({n_sat} initial errors)",
          "tiltalloc.analysis.saturation", "saturation_analysis",
          {"scenario": "fl3", "allocator": "nullspace", "n_samples": n_sat, "seed": 0, **fast},
-         "Left: the region verified in the full loop (the sector-condition LMI ellipsoid of "
-         "the full linearised loop, split mode included, shrunk until every sampled start "
-         "converges) projected on the position error, with the sampled initial errors. "
+         f"Left: the region {checked} in the full loop (the larger verified of the "
+         "sector-condition LMI ellipsoid of the full linearised loop, split mode included, and "
+         "the Lyapunov one, shrunk until every sampled start with q > 0 converges) projected "
+         "on the position error, with the sampled initial errors. "
          "Right: each saturated channel's loop H(jω) and the locus −1/N(A)."),
         (f"State drift: FL3 + pinv, predicted against simulated ({100:g}–{t_end:g} s)",
          "tiltalloc.analysis.drift", "drift_analysis",
@@ -506,8 +511,11 @@ def _analysis_body(job_label: str) -> Callable[[PageData], str]:
                 rows.append({"name": f"{t:g}", "q1p": pr["q1"][i], "q1s": sm["q1"][i],
                              "q2p": pr["q2"][i], "q2s": sm["q2"][i],
                              "err": max(errs) if errs else None})
-            src, _ = T.table(cols, rows, first="t [s]", caption="The drift theory's ω² "
-                             "against the simulation's.", font_size="7pt")
+            ref = d.get("reference") or {}
+            what = (f"a converged simulation (ode3 at dt = {ref['dt']:g} s, the scenario's "
+                    f"sim.dt / {ref['refine']:g})" if ref else "the simulation's")
+            src, _ = T.table(cols, rows, first="t [s]", caption=f"The drift theory's ω² "
+                             f"against {what}.", font_size="7pt")
             out += "\n" + src
         return out
     return body

@@ -18,7 +18,14 @@ from tiltalloc.analysis.frames import Family, from_world, rotating_field
 from tiltalloc.analysis.linear import linear_analysis, rotating_jacobian
 from tiltalloc.analysis.realloop import real_loop
 from tiltalloc.analysis.saturation import saturation_analysis
-from tiltalloc.analysis.verify import converges, initial_overrides, verify_region
+from tiltalloc.analysis.verify import (
+    certificate_heading,
+    converges,
+    initial_overrides,
+    log_volume,
+    realisable_fraction,
+    verify_region,
+)
 
 
 def test_gait_certificate_holds_on_500_samples_and_a_tripled_one_is_refuted():
@@ -28,6 +35,7 @@ def test_gait_certificate_holds_on_500_samples_and_a_tripled_one_is_refuted():
     assert c["n_samples"] >= 500 and c["n_boundary"] >= 50
     assert c["n_converged"] == c["n_samples"]
     assert sa.to_dict()["status"] == "certified"
+    assert certificate_heading(c) == f"CERTIFIED ({c['n_samples']} samples)"  # no split: q > 0
     sc = resolve_scenario("gait")
     v = verify_region(sc, Family.of(sc), 9.0 * np.asarray(c["W"]), 500,
                       np.random.default_rng(3), 40.0, stop_at_first=True)
@@ -73,12 +81,22 @@ def test_each_verified_region_holds_on_500_samples_after_its_shrink(scenario, al
     assert np.linalg.slogdet(c["W"])[1] == pytest.approx(kept["log_det"], abs=1e-9)
     assert kept["log_det"] == pytest.approx(
         kept["lmi_log_det"] + 2 * len(c["W"]) * math.log(c["shrink"]), abs=1e-6)
-    # the comparison with the earlier construction is said when it goes against the sector
-    if c["construction"] == "sector" and cmp_["lyapunov"]["certified"]:
-        smaller = cmp_["sector"]["log_det"] < cmp_["lyapunov"]["log_det"]
-        assert ("SMALLER" in c["reason"]) == smaller
+    # what is verified is the ellipsoid's part with q > 0: its share is said and counted
+    real = c["realisable"]
+    assert 0 < real["fraction"] <= 1 and real == kept["realisable"]
+    assert real["log_volume"] == pytest.approx(
+        log_volume(c["W"]) + math.log(real["fraction"]), abs=1e-9)
+    if real["fraction"] < 1:
+        assert f"realisable fraction {real['fraction']:.3g}" in c["reason"]
+        assert f"{100 * real['fraction']:.0f} % of it" in certificate_heading(c)
+    # both constructions verified: the one kept is the larger on its part with q > 0
+    other = cmp_["lyapunov" if c["construction"] == "sector" else "sector"]
+    if other["certified"]:
+        assert kept["log_volume_realisable"] >= other["log_volume_realisable"]
+        assert "both constructions verified, the larger kept" in c["reason"]
     else:
-        assert "sector LMI gave no region" in c["reason"] or "no shrink" in c["reason"]
+        assert c["construction"] == "sector" or "sector LMI gave no region" in c["reason"] \
+            or "no shrink" in c["reason"]
     first = c["first_divergence"]
     if c["shrink"] < 1:  # a start of a larger region tried before diverged in the full loop
         assert first["scale"] > c["shrink"]
@@ -105,6 +123,55 @@ def test_each_verified_region_holds_on_500_samples_after_its_shrink(scenario, al
         assert first is None
     d = sa.to_dict()
     assert d["status"] == "verified" and d["reason"] == c["reason"]
+
+
+def test_a_certificate_on_fewer_samples_than_its_definition_is_preliminary():
+    """The quick report's 150 samples: ``preliminary (150 samples)`` in the summary, the JSON
+    and the report's findings, never CERTIFIED or VERIFIED."""
+    from tiltalloc.analysis.cli import saturation_lines
+    from tiltalloc.analysis.saturation import N_CERTIFICATE
+    from tiltalloc.reports.findings import findings
+
+    assert N_CERTIFICATE == 500
+    sa = saturation_analysis("gait", None, n_samples=10, seed=0, n_directions=2,
+                             n_certificate=150)
+    c = sa.certificate
+    assert c["status"] == "preliminary" and c["kind"] == "certified"
+    assert c["n_samples"] == 150 and c["n_converged"] == 150 and c["n_required"] == 500
+    text = "\n".join(saturation_lines(sa))
+    assert "  certificate        preliminary (150 samples): " in text
+    assert "CERTIFIED" not in text and "VERIFIED" not in text
+    d = sa.to_dict()
+    assert d["status"] == "preliminary" and d["certificate"]["kind"] == "certified"
+    said = " ".join(findings({}, analyses={"page": d}))
+    assert "certificate preliminary (150 samples)" in said
+    assert "CERTIFIED" not in said and "VERIFIED" not in said
+
+
+def test_realisable_fraction_matches_a_recount_through_the_world_state():
+    """The share of the ellipsoid whose starts need no negative thrust, recounted on other
+    draws by a route of its own: a start is realisable iff the world state built from it
+    (speeds sqrt(max(q, 0))) gives back its coordinates."""
+    from tiltalloc.analysis.frames import to_world
+    from tiltalloc.analysis.roa import roa_ellipsoid, sample_in_ellipsoid
+    from tiltalloc.analysis.satmodel import linearised_model
+
+    sc = resolve_scenario("fl3", "nullspace")
+    fam, loop = Family.of(sc), sc.loop
+    W = np.asarray(roa_ellipsoid(linearised_model(sc, real_loop(sc)))["W"])
+    r = realisable_fraction(sc, fam, W)
+    assert 0 < r["fraction"] < 1 and r["n_draws"] == 4000
+    X = sample_in_ellipsoid(W, 4000, np.random.default_rng(11))
+    back = np.array([from_world(loop, fam, to_world(loop, fam, x, 0.0), 0.0) for x in X])
+    ok = np.all(np.abs(back - X) <= 1e-6 * (1.0 + np.abs(X)), axis=1)
+    assert abs(ok.mean() - r["fraction"]) < 4.0 * math.sqrt(2.0) * r["std_error"]
+    # the volume of that part: the ellipsoid's (unit ball's, closed form for d = 7) times it
+    d = len(W)
+    ball = 16.0 * math.pi ** 3 / 105.0
+    assert d == 7
+    assert r["log_volume"] == pytest.approx(
+        math.log(ball) + 0.5 * np.linalg.slogdet(W)[1] + math.log(r["fraction"]), rel=1e-12)
+    assert log_volume(np.diag([4.0, 9.0])) == pytest.approx(math.log(6.0 * math.pi))
 
 
 def test_sector_lmi_satisfies_its_own_lmis_and_vdot_is_negative_with_the_dead_zone():
@@ -206,12 +273,34 @@ def test_actuator_gain_margin_agrees_with_a_gain_search_in_simulation():
 
 
 def test_ellipse_drift_predicted_within_half_a_percent():
+    """Against the converged reference (ode3 at a tenth of the scenario's step), whose own
+    convergence is checked: a further halving of the step moves q by far less than the
+    prediction's error, and over the first periods it is SciPy's DOP853 at tight tolerance."""
     d = drift_analysis("ellipse", "pinv", t_start=100.0, t_end=2000.0)
+    ref = d.reference
+    sc = resolve_scenario("ellipse", "pinv")
+    assert ref["dt"] == pytest.approx(sc.get("sim.dt") / 10) and ref["run_dt"] == sc.get("sim.dt")
     for t in (500.0, 1000.0, 2000.0):
         i = d.times.index(t)
         for q in ("q1", "q2"):
             assert d.rel_error[q][i] < 5e-3, (t, q, d.rel_error[q][i])
     assert d.drifts and d.reference_kind == "fourier"
+    # the reference is converged: half its step again changes q at 2000 s by < 1e-5 (the
+    # scenario's own step is 0.1-0.3 % off, run_error)
+    half = simulate(sc, duration=2000.0, dt=ref["dt"] / 2, every=2000)
+    i = d.times.index(2000.0)
+    for k, q in (("q1", half.q1[-1]), ("q2", half.q2[-1])):
+        assert abs(q - d.simulated[k][i]) / q < 1e-5, (k, q, d.simulated[k][i])
+    assert max(d.run_error["q1"][i], d.run_error["q2"][i]) > 1e-4  # the fixed-step run's
+    # and over 20 s the reference's ode3 at that step is SciPy's DOP853 at rtol 1e-10
+    cl = ClosedLoop(sc)
+    sol = solve_ivp(cl.field, (0.0, 20.0), sc.initial_state(), method="DOP853", rtol=1e-10,
+                    atol=1e-10)
+    short = simulate(sc, duration=20.0, dt=ref["dt"], every=20)
+    ix = sc.loop.index
+    for name in ("omega1", "omega2"):
+        a, b = float(sol.y[ix[name], -1]), float(short[name][-1])
+        assert abs(a - b) <= 1e-6 * abs(a), (name, a, b)
 
 
 def test_circle_only_analyses_refuse_a_fourier_path():
