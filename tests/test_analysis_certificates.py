@@ -285,13 +285,23 @@ def test_ellipse_drift_predicted_within_half_a_percent():
         for q in ("q1", "q2"):
             assert d.rel_error[q][i] < 5e-3, (t, q, d.rel_error[q][i])
     assert d.drifts and d.reference_kind == "fourier"
-    # the reference is converged: half its step again changes q at 2000 s by < 1e-5 (the
-    # scenario's own step is 0.1-0.3 % off, run_error)
+    # the scenario's own fixed-step run is 0.1-0.3 % off the reference: said beside
+    i = d.times.index(2000.0)
+    assert 1e-4 < max(d.run_error["q1"][i], d.run_error["q2"][i]) < 1e-2
+
+
+@pytest.mark.slow  # the 2000 s ellipse at a twentieth of its step, and SciPy over 20 s
+def test_the_drift_reference_is_converged():
+    """The drift's reference (ode3 at a tenth of the scenario's step): a further halving of
+    the step moves q at 2000 s by < 1e-5, far below the prediction's error, and over the
+    first 20 s it is SciPy's DOP853 at rtol 1e-10."""
+    d = drift_analysis("ellipse", "pinv", t_start=100.0, t_end=2000.0)
+    ref = d.reference
+    sc = resolve_scenario("ellipse", "pinv")
     half = simulate(sc, duration=2000.0, dt=ref["dt"] / 2, every=2000)
     i = d.times.index(2000.0)
     for k, q in (("q1", half.q1[-1]), ("q2", half.q2[-1])):
         assert abs(q - d.simulated[k][i]) / q < 1e-5, (k, q, d.simulated[k][i])
-    assert max(d.run_error["q1"][i], d.run_error["q2"][i]) > 1e-4  # the fixed-step run's
     # and over 20 s the reference's ode3 at that step is SciPy's DOP853 at rtol 1e-10
     cl = ClosedLoop(sc)
     sol = solve_ivp(cl.field, (0.0, 20.0), sc.initial_state(), method="DOP853", rtol=1e-10,
