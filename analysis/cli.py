@@ -290,10 +290,11 @@ def _drift_lines(dr, table: bool = True) -> list[str]:
     if ref:
         out.append(f"  compared with      sim = {ref['method']} at dt = {ref['dt']:g} s (the "
                    f"scenario's sim.dt = {ref['run_dt']:g} s / {ref['refine']:g}, converged); "
-                   f"run err: the scenario's own dt = {ref['run_dt']:g} s run against it")
+                   f"run err: the scenario's own dt = {ref['run_dt']:g} s run against it; "
+                   "rel err: the prediction against it")
     if table:
-        out.append("  t [s]     q1 pred     q1 sim      q2 pred     q2 sim      rel err   "
-                   "run err")
+        out.append("  t [s]     q1 pred     q1 sim      q2 pred     q2 sim      run err   "
+                   "rel err")
     for i, t in enumerate(dr.times if table else ()):
         errs = [v for v in (dr.rel_error["q1"][i], dr.rel_error["q2"][i]) if v is not None]
         runs = [dr.run_error[k][i] for k in ("q1", "q2")
@@ -301,8 +302,8 @@ def _drift_lines(dr, table: bool = True) -> list[str]:
         pr, sm = dr.predicted, dr.simulated
         out.append(f"  {t:7g}  {_g(pr['q1'][i], '10.2f')}  {_g(sm['q1'][i], '10.2f')}  "
                    f"{_g(pr['q2'][i], '10.2f')}  {_g(sm['q2'][i], '10.2f')}  "
-                   f"{_g(max(errs) if errs else None, '.2e')}  "
-                   f"{_g(max(runs) if runs else None, '.2e')}")
+                   f"{_g(max(runs) if runs else None, '.2e')}  "
+                   f"{_g(max(errs) if errs else None, '.2e')}")
     if dr.order == 0:
         out.append("  drift rate         none: the tilt is prescribed, no family to drift on")
     else:
