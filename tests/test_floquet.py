@@ -395,5 +395,8 @@ def test_margins_report_both_gain_forms_labelled(gait):
         assert lo < 1.0 < hi
     text = "\n".join(m["lines"])
     for n in names:
-        assert f"gain on the deviation at {n}:" in text
+        assert f"gain on the deviation (du -> g du, u* kept; on the orbit) at {n}:" in text
         assert f"gain on the whole input (u -> g u, orbit shot at each g) at {n}:" in text
+    # each boundary's line says it is on the orbit (issue 26)
+    assert m["lines"][0].startswith("margins (on the orbit)")
+    assert "motor lag (on the orbit): stable for tau <" in text
