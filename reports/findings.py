@@ -14,6 +14,7 @@ from typing import Any
 
 from tiltalloc.alloc.scenario import load_scenario
 from tiltalloc.analysis import metrics as M
+from tiltalloc.analysis.verify import certificate_heading
 
 __all__ = ["findings", "symbols"]
 
@@ -183,9 +184,13 @@ def _analysis_sentences(analyses: dict[str, Any]) -> list[str]:
                           if ms is not None else "") + ".")
         elif rel is not None:
             drifts = d.get("drifts")
+            ref = d.get("reference") if isinstance(d.get("reference"), dict) else {}
+            against = (f"a converged simulation's (ode3 at dt = {ref['dt']:g} s, a "
+                       f"{ref['refine']:g}th of the scenario's step)" if ref.get("dt")
+                       else "the simulated ones")
             out.append(f"Drift analysis of {who} over {d.get('t_start', 0):g}-"
                        f"{d.get('t_end', 0):g} s: the predicted omega^2 stay within "
-                       f"{100 * rel:.2g} % of the simulated ones"
+                       f"{100 * rel:.2g} % of {against}"
                        + (f", drift rate at the start {rate:.2g}" if rate is not None else "")
                        + ({True: "; the theory says the split drifts",
                            False: "; the theory says the split holds"}.get(drifts, ""))
@@ -195,10 +200,14 @@ def _analysis_sentences(analyses: dict[str, Any]) -> list[str]:
                 out.append(f"Saturation analysis of {who}: not applicable ({d.get('reason')}).")
                 continue
             n, c = int(d["n_samples"]), int(d["n_converged"])
-            status = str(d.get("status", "none"))
-            out.append(f"Saturation analysis of {who}: certificate {status.upper()}"
+            cert = d.get("certificate") if isinstance(d.get("certificate"), dict) else {}
+            head = certificate_heading({"status": d.get("status", "none"), **cert})
+            real = (d.get("ellipsoid") or {}).get("realisable") or {}
+            part = (f" (drawn in its part with q > 0, {100 * real['fraction']:.0f} % of it)"
+                    if real.get("fraction") is not None and real["fraction"] < 1 else "")
+            out.append(f"Saturation analysis of {who}: certificate {head}"
                        f" — {d.get('reason', '')}; {c} of {n} sampled starts of the model's "
-                       "ellipsoid converged in the full loop.")
+                       f"ellipsoid{part} converged in the full loop.")
         else:
             nums = {k: _num(d, k) for k in d}
             keys = [k for k, v in nums.items() if v is not None][:5]
