@@ -106,30 +106,31 @@ class _Field:
 POS = dict(lo=0.0, lo_open=True)
 NONNEG = dict(lo=0.0)
 SCENARIO_KEYS: dict[str, _Field] = {
-    "vehicle.mass": _Field("float", **POS),
-    "vehicle.k_f": _Field("float", **POS),
-    "vehicle.inertia_top": _Field("float", **POS),
-    "vehicle.inertia_bottom": _Field("float", **POS),
-    "vehicle.theta": _Field("float", lo=0.0, lo_open=True, hi=math.pi / 2, hi_open=True),
+    "vehicle.mass": _Field("float", **POS, unit="kg"),
+    "vehicle.k_f": _Field("float", **POS, unit="N s^2"),
+    "vehicle.inertia_top": _Field("float", **POS, unit="kg m^2"),
+    "vehicle.inertia_bottom": _Field("float", **POS, unit="kg m^2"),
+    "vehicle.theta": _Field("float", lo=0.0, lo_open=True, hi=math.pi / 2, hi_open=True,
+                            unit="rad"),
     "reference.kind": _Field("str", choices=("circle", "fourier")),
     "controller.gains": _Field("floats", length=None),
     "controller.effectiveness": _Field("str", choices=("exact", "paper_eq27")),
-    "controller.hold_gain": _Field("float", lo=0.0),
-    "controller.hold_gain2": _Field("float", lo=0.0),
+    "controller.hold_gain": _Field("float", lo=0.0, unit="1/s"),
+    "controller.hold_gain2": _Field("float", lo=0.0, unit="1/s^2"),
     "controller.sampled": _Field("bool"),
     "plant.saturation": _Field("str", choices=tuple(SATURATION_MODELS)),
-    "limits.omega_min": _Field("float", lo=0.0),
-    "limits.omega_max": _Field("float", lo=0.0, lo_open=True, allow_inf=True),
-    "limits.rate_gain": _Field("float", **POS),
-    "limits.tilt_rate": _Field("float", lo=0.0, lo_open=True, allow_inf=True),
-    "initial.position": _Field("floats", length=2),
-    "initial.velocity": _Field("floats", length=2),
-    "initial.omega": _Field("floats", length=2),
-    "initial.alpha": _Field("float"),
-    "initial.domega": _Field("floats", length=2),
-    "initial.dalpha": _Field("float"),
-    "sim.dt": _Field("float", lo=0.0, lo_open=True, hi=1.0),
-    "sim.duration": _Field("float", lo=0.0, lo_open=True),
+    "limits.omega_min": _Field("float", lo=0.0, unit="rad/s"),
+    "limits.omega_max": _Field("float", lo=0.0, lo_open=True, allow_inf=True, unit="rad/s"),
+    "limits.rate_gain": _Field("float", **POS, unit="1/s"),
+    "limits.tilt_rate": _Field("float", lo=0.0, lo_open=True, allow_inf=True, unit="rad/s"),
+    "initial.position": _Field("floats", length=2, unit="m"),
+    "initial.velocity": _Field("floats", length=2, unit="m/s"),
+    "initial.omega": _Field("floats", length=2, unit="rad/s"),
+    "initial.alpha": _Field("float", unit="rad"),
+    "initial.domega": _Field("floats", length=2, unit="rad/s^2"),
+    "initial.dalpha": _Field("float", unit="rad/s"),
+    "sim.dt": _Field("float", lo=0.0, lo_open=True, hi=1.0, unit="s"),
+    "sim.duration": _Field("float", lo=0.0, lo_open=True, unit="s"),
     "sim.every": _Field("int", lo=0, hi=1e18),
     "allocator.name": _Field("str", what="an allocator name (see allocators above)"),
     "allocator.epsilon": _Field("float", lo=0.0, lo_open=True),
@@ -295,6 +296,21 @@ def _check_hurwitz(gains: list[float], key: str = "controller.gains") -> None:
                           "Hurwitz (all positive and, for 3 gains, k1 k2 > k3), e.g. 3,3,1")
 
 
+def check_start_speeds(key: str, omega, limits: dict[str, Any]) -> None:
+    """A start whose propeller speeds lie outside the scenario's own limits is bad input
+    (every run would start at a limit); the bounds are closed, ``omega = omega_min`` is
+    inside.  ``key`` names where the speeds come from."""
+    lo, hi = float(limits["omega_min"]), float(limits["omega_max"])
+    bad = [(i, float(w)) for i, w in enumerate(omega, 1) if not lo <= float(w) <= hi]
+    if bad:
+        i, w = bad[0]
+        side = f"above limits.omega_max={_fmt(hi)}" if w > hi else \
+            f"below limits.omega_min={_fmt(lo)}"
+        raise ConfigError(f"{key}={','.join(f'{float(x):.6g}' for x in omega)} is not valid: "
+                          f"omega{i} = {w:.6g} rad/s is {side}; expected each in "
+                          f"[{_fmt(lo)}, {_fmt(hi)}] rad/s, the scenario's own limits")
+
+
 def builtin_scenarios() -> dict[str, Path]:
     """Names and files of the scenarios shipped with the package."""
     root = resources.files("tiltalloc.alloc.scenarios")
@@ -422,6 +438,8 @@ class Scenario:
         if lim["omega_max"] <= lim["omega_min"]:
             raise ConfigError(f"limits.omega_max={lim['omega_max']:g} must exceed "
                               f"limits.omega_min={lim['omega_min']:g}")
+        if "omega" in loop.initial_keys or self.data["motor"]["time_constant"] > 0:
+            check_start_speeds("initial.omega", self.data["initial"]["omega"], lim)
         v = self.data["vehicle"]
         if math.isclose(v["inertia_top"], v["inertia_bottom"]):
             raise ConfigError("vehicle.inertia_top must differ from vehicle.inertia_bottom "

@@ -297,6 +297,13 @@ def _drift_lines(dr, table: bool = True) -> list[str]:
     out.append(f"  end state          {es['kind']}: delta = {es['delta']:+.4g} rad, "
                f"q = ({es['q1']:.6g}, {es['q2']:.6g})"
                + (f" at t = {es['time']:.5g} s" if "time" in es else ""))
+    lim = getattr(dr, "limits", None) or {}
+    if lim.get("end_outside") or lim.get("first_outside"):
+        out.append(f"  outside the limits predicted: {lim.get('end_outside') or 'end state inside'}"
+                   " at the end state"
+                   + (f"; first at t = {lim['first_outside_time']:.5g} s "
+                      f"({lim['first_outside']})" if lim.get("first_outside") else "")
+                   + ": the loop meets a limit there instead (the drift flow knows none)")
     if dr.weights:
         out.append("  wpinv tilt weight  " + ", ".join(
             f"{w:g}: {r:.3g}" for w, r in zip(dr.weights["tilt_weight"], dr.weights["rate"],

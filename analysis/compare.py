@@ -264,8 +264,10 @@ class Comparison:
                  + f"; {len(self.rows)} runs "
                  + (f"on {self.workers} worker processes" if self.workers != 1
                     else "in one process"))
-        notes = [f"tail = t >= {M._tail_start(self.duration):g} s; split = angle of the net "
-                 "thrust from the mid line; at limit = time with a propeller at a limit"]
+        notes = [f"tail = t >= {M._tail_start(self.duration):g} s (after the transient: "
+                 "min(10 s, half the run)); effort = time mean over the whole run, and "
+                 "over the tail; split = angle of the net thrust from the mid line; at "
+                 "limit = time with a propeller at a limit"]
         if timings:
             notes.append(f"alloc med/worst = Python allocate() timed on {M.TIMING_SAMPLES} "
                          "states sampled from the run, best of "

@@ -33,7 +33,7 @@ from .frames import Family, is_relative_equilibrium
 from .mismatch_drift import MismatchFamily, MismatchFlow, plant_mismatch
 
 __all__ = ["Family", "DriftAnalysis", "drift_analysis", "drift_rate", "weight_sweep",
-           "SlowFlow", "N_AVERAGE"]
+           "SlowFlow", "N_AVERAGE", "limit_check"]
 
 # points per period of the average of f(delta, t) (trapezoid: exact for harmonics below this)
 N_AVERAGE = 48
@@ -250,6 +250,8 @@ class DriftAnalysis:
     reference_kind: str = "circle"
     period: float = math.nan
     mismatch_flow: str | None = None
+    #: the prediction against the scenario's own omega limits (:func:`limit_check`)
+    limits: dict[str, Any] = field(default_factory=dict)
 
     @property
     def max_rel_error(self) -> float:
@@ -268,6 +270,7 @@ class DriftAnalysis:
             "sim_status": self.sim_status,
             "prediction_valid_until": self.prediction_valid_until, "drifts": self.drifts,
             "reference_kind": self.reference_kind, "period": self.period,
+            "limits": self.limits,
             "slow_flow": ("the period average of f(delta, t) over the reference's period"
                           if self.reference_kind != "circle" else "f(delta), exact (the "
                           "circle's flow does not depend on t)") + (
@@ -471,7 +474,46 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
                          {"delta": grid.tolist(), "rate": rates.tolist(),
                           "equilibria": equilibria}, end, weights,
                          res.status.name.lower(), valid_until, drifts, series,
-                         sc.get("reference.kind"), float(fam.period), flow_kind)
+                         sc.get("reference.kind"), float(fam.period), flow_kind,
+                         limit_check(sc, end, t_pred, qs_pred))
+
+
+def limit_check(sc, end: dict[str, Any], t_pred: np.ndarray, q_pred: np.ndarray
+                ) -> dict[str, Any]:
+    """Where the predicted drift runs outside the scenario's own limits
+    ``limits.omega_min <= omega <= limits.omega_max``: the end state, and the first time
+    on the predicted path.  The reduced flow itself knows no limits (it is the family of
+    exact tracking), so such a prediction is one the loop cannot follow: it meets a limit
+    there instead.
+
+    Returns
+    -------
+    dict
+        ``omega_min``, ``omega_max``; ``end_outside`` (the sentence, or None),
+        ``first_outside_time`` (s, or None) and ``first_outside`` (the sentence, or None).
+    """
+    lo, hi = float(sc.get("limits.omega_min")), float(sc.get("limits.omega_max"))
+
+    def outside(q1: float, q2: float) -> str | None:
+        for i, q in ((1, q1), (2, q2)):
+            w = math.sqrt(max(float(q), 0.0))
+            if w > hi * (1.0 + 1e-9):
+                return f"omega{i} = {w:.4g} rad/s > limits.omega_max = {hi:g}"
+            if w < lo * (1.0 - 1e-9):
+                return f"omega{i} = {w:.4g} rad/s < limits.omega_min = {lo:g}"
+        return None
+
+    end_txt = outside(end["q1"], end["q2"])
+    first_t, first_txt = None, None
+    q_pred = np.asarray(q_pred, dtype=float)
+    if q_pred.ndim == 2 and q_pred.shape[-1] == len(t_pred):
+        for j in range(len(t_pred)):
+            txt = outside(q_pred[0, j], q_pred[1, j])
+            if txt is not None:
+                first_t, first_txt = float(t_pred[j]), txt
+                break
+    return {"omega_min": lo, "omega_max": hi, "end_outside": end_txt,
+            "first_outside_time": first_t, "first_outside": first_txt}
 
 
 def _equilibria(sf: SlowFlow, grid: np.ndarray, rates: np.ndarray

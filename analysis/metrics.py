@@ -43,8 +43,12 @@ its reason says "still converging".
 
 The tail starts at ``t_tr = min(TRANSIENT_TIME, TRANSIENT_FRACTION * T)`` (10 s, or half
 of a shorter run): "RMS after the transient" is the RMS of the recorded error over
-``t >= t_tr``.  The split angle delta is the angle of the net thrust from the mid line of
-the two propellers (``split`` column; 0 when omega1 = omega2, +-theta when one propeller
+``t >= t_tr``.  The effort (omega1^2 + omega2^2, in 3-D the sum over the rotors) is given
+twice: ``mean_effort``, its time average over the whole run (start-up transient included),
+and ``tail_effort``, its time average over the same tail ``t >= t_tr``: what keeping up
+costs once the start-up is over (two allocators that differ only during the transient
+differ in the first, not in the second).  The split angle delta is the angle of the net
+thrust from the mid line of the two propellers (``split`` column; 0 when omega1 = omega2, +-theta when one propeller
 carries everything).
 
 Allocation time per call is measured outside the compiled loop (which does not time its
@@ -141,8 +145,10 @@ class RunMetrics:
     first_limit_time: float | None = None
     time_at_limit: float = math.nan
     min_omega: float = math.nan
-    # effort
+    # effort: sum of the squared propeller speeds, averaged in time over the whole run and
+    # over the tail (t >= tail_start, after the transient: what the loop costs to keep up)
     mean_effort: float = math.nan
+    tail_effort: float = math.nan
     # a propeller fault (fault.time): None without one
     fault_time: float | None = None
     fault_recovered: bool | None = None
@@ -204,8 +210,8 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         rate = math.nan
     with np.errstate(invalid="ignore", over="ignore"):
         effort = result.effort_series()
-        mean_effort = (float(np.trapezoid(effort, t) / (t[-1] - t[0])) if t[-1] > t[0]
-                       else float(effort[-1]))
+        mean_effort = _time_mean(effort, t)
+        tail_effort = _time_mean(effort[tail], t[tail])
     tt = t[tail]
     mid = 0.5 * (tt[0] + tt[-1])
     first, second = err[tail][tt <= mid], err[tail][tt > mid]
@@ -226,7 +232,7 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         final_dq=float(result.imbalance_series()[-1]),
         final_q1=float(q1[-1]), final_q2=float(q2[-1]),
         first_limit_time=s["first_limit_time"], time_at_limit=float(s["time_at_limit"]),
-        min_omega=_num(s["min_omega"]), mean_effort=mean_effort,
+        min_omega=_num(s["min_omega"]), mean_effort=mean_effort, tail_effort=tail_effort,
         steps_per_second=_num(s["steps_per_second"]), fallbacks=int(s["fallbacks"]),
         compiled=bool(s["compiled"]),
         extra={"drift_name": result.drift_name, "drift_labels": result.drift_labels},
@@ -242,6 +248,13 @@ def compute_metrics(result, timing: tuple[float, float] | None = None) -> RunMet
         m.alloc_median_us, m.alloc_worst_us = timing[0] * 1e6, timing[1] * 1e6
     m.verdict, m.reason = verdict(m)
     return m
+
+
+def _time_mean(y: np.ndarray, t: np.ndarray) -> float:
+    """The time average of a recorded series (trapezoid rule; one sample: its value)."""
+    if t.size < 2 or not t[-1] > t[0]:
+        return float(y[-1])
+    return float(np.trapezoid(y, t) / (t[-1] - t[0]))
 
 
 def integral_squared_error(result) -> float:
@@ -415,6 +428,7 @@ TABLE_COLUMNS: tuple[tuple[str, str, str, str, Any, bool], ...] = (
     ("limits", "at limit", "s", "time_at_limit", _g, False),
     ("limits", "min ω", "rad/s", "min_omega", lambda v: _g(v, 4), False),
     ("effort", "mean ω1²+ω2²", "rad²/s²", "mean_effort", lambda v: _g(v, 4), False),
+    ("effort", "tail mean", "rad²/s²", "tail_effort", lambda v: _g(v, 4), False),
     ("numerics", "alloc med", "us", "alloc_median_us", lambda v: _g(v, 2), True),
     ("numerics", "alloc worst", "us", "alloc_worst_us", lambda v: _g(v, 2), True),
     ("numerics", "speed", "M steps/s", "steps_per_second",

@@ -46,6 +46,8 @@ _API = {
     "compare": "tiltalloc.analysis.compare",
     "sweep": "tiltalloc.analysis.sweep",
     "analyze": "tiltalloc.analysis.cli",
+    "advise": "tiltalloc.analysis.advise",
+    "Advice": "tiltalloc.analysis.advise",
     "report": "tiltalloc.reports.report",
 }
 

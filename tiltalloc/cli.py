@@ -84,8 +84,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="print a scenario (built-in or file), fully resolved, as TOML that "
                     "loads back unchanged")
 
+    from .alloc.scenarios import names as _builtins  # the registry: file names only, cheap
+
+    scenario_help = ("a built-in (" + ", ".join(_builtins()) + ") or a path to a scenario "
+                     ".toml")
+
     def common(sp, allocator=True):
-        sp.add_argument("scenario", type=_path, help="fl3, gait, fl4 or a path to a scenario .toml")
+        sp.add_argument("scenario", type=_path, help=scenario_help)
         if allocator:
             sp.add_argument("--allocator", help="allocation method (see `tiltalloc scenarios`)")
         sp.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
@@ -118,6 +123,22 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--no-gain-scan", action="store_true",
                    help="skip the whole-input gain margins (u -> g u per actuator, the orbit "
                         "shot again at each g: most of the analysis's time)")
+
+    ad = sub.add_parser("advise", help="which allocator to use: every applicable one run "
+                        "from a few starts and analysed on its orbit, ranked")
+    common(ad, allocator=False)
+    ad.add_argument("--allocators", help="comma list (default: every applicable one)")
+    ad.add_argument("--starts", type=_positive_int, default=8, help="starts per allocator: "
+                    "the scenario's own and N-1 with the position moved 1 m (default 8)")
+    ad.add_argument("--duration", type=_positive_float, default=20.0,
+                    help="simulated time of each run [s] (default 20)")
+    ad.add_argument("--no-stability", action="store_true", help="skip the orbit analyses")
+    ad.add_argument("--stability-budget", type=_positive_float, default=30.0, metavar="S",
+                    help="seconds each orbit analysis may take (default 30)")
+    ad.add_argument("--json", metavar="FILE", type=_path, help="write the answer as JSON "
+                    "(- for stdout)")
+    ad.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ad.add_argument("--quiet", action="store_true", help="print only errors")
 
     w = sub.add_parser("sweep", help="a grid / Monte Carlo sweep on Dask, rows to Parquet")
     w.add_argument("spec", metavar="SPEC.toml", type=_path, help="the sweep spec (see the README)")
@@ -524,6 +545,9 @@ def _dispatch(args) -> int:
             return _cmd_allocate(args)
         if args.command == "compare":
             from .analysis.compare import run_cli  # deferred: numba
+            return int(run_cli(args) or 0)
+        if args.command == "advise":
+            from .analysis.advise import run_cli  # deferred: numba, SciPy
             return int(run_cli(args) or 0)
         if args.command == "sweep":
             from .analysis.sweep import run_cli  # deferred: numba

@@ -194,7 +194,23 @@ def check(data: dict[str, Any]) -> None:
     if lim["omega_max"] <= lim["omega_min"]:
         raise ConfigError(f"limits.omega_max={lim['omega_max']:g} must exceed "
                           f"limits.omega_min={lim['omega_min']:g}")
+    _check_start(geo.hover(), lim)
     _check_realism(data, geo)
+
+
+def _check_start(w_hover, lim: dict[str, Any]) -> None:
+    """The run starts at hover (w = omega^2 of :meth:`.geometry.Geometry.hover`, zero
+    tilt): a hover speed outside the limits is bad input, as the planar initial.omega is
+    (closed bounds; the tilt 0 is inside any limits.tilt_max > 0)."""
+    lo, hi = float(lim["omega_min"]), float(lim["omega_max"])
+    omega = [math.sqrt(max(float(w), 0.0)) for w in w_hover]
+    for i, w in enumerate(omega, 1):
+        if not lo <= w <= hi:
+            side = (f"above limits.omega_max={hi:g}" if w > hi
+                    else f"below limits.omega_min={lo:g}")
+            raise ConfigError(f"the start (hover) needs omega{i} = {w:.6g} rad/s, {side}; "
+                              f"expected limits that contain the hover speeds "
+                              f"({', '.join(f'{x:.6g}' for x in omega)} rad/s)")
 
 
 def _check_realism(data: dict[str, Any], geo) -> None:
