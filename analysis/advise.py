@@ -54,7 +54,7 @@ __all__ = ["Advice", "AdviceRow", "advise", "applicable_allocators", "start_offs
 STARTS = 8        # the scenario's own start and 7 with the position moved
 DURATION = 20.0   # s per run: a transient of 10 s (the tail's start) and 10 s of tail
 OFFSET = 1.0      # m: how far the other starts' position is moved
-BUDGET = 30.0     # s each orbit analysis may take (the circle's take a few)
+BUDGET = 30.0     # s of CPU each orbit analysis may take (the circle's take a few)
 
 
 def applicable_allocators(scenario) -> list[str]:
@@ -325,11 +325,24 @@ def _child(conn, sc, name) -> None:  # pragma: no cover - runs in the forked chi
         conn.close()
 
 
+def _spent(pid: int, wall: float) -> float:
+    """Seconds of CPU a child has used (its budget's clock: on a loaded machine wall time
+    says little), or a tenth of the wall time where /proc cannot tell (not Linux)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        import os
+
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return wall / 10.0
+
+
 def stabilities(sc, names: list[str], budget: float = BUDGET, workers: int | None = None,
                 progress: bool = False) -> dict[str, dict[str, Any]]:
     """:func:`stability` of each allocator, each in a child process of its own (at most
-    ``workers`` at once) given ``budget`` seconds: one that has not finished by then is
-    ended (by its pid) and its cell says so.  An orbit analysis off the circle can take
+    ``workers`` at once) given ``budget`` seconds of CPU: one that has not finished by then
+    is ended (by its pid) and its cell says so.  An orbit analysis off the circle can take
     minutes (the Magnus steps of a non-autonomous loop); the budget keeps ``advise`` short
     and says what it did not decide."""
     import multiprocessing as mp  # deferred: only the analyses use it
@@ -370,10 +383,10 @@ def stabilities(sc, names: list[str], budget: float = BUDGET, workers: int | Non
                     res = {"stable": None, "cell": "failed",
                            "line": f"the orbit analysis ended without a result (exit "
                                    f"{p.exitcode})"}
-                elif time.monotonic() - t0 > budget:
+                elif _spent(p.pid, time.monotonic() - t0) > budget:
                     p.terminate()
                     res = {"stable": None, "cell": f"not decided in {budget:g} s",
-                           "line": f"not decided within its budget of {budget:g} s (the "
+                           "line": f"not decided within its budget of {budget:g} s of CPU (the "
                                    "Floquet analysis of this orbit takes longer: run "
                                    "`tiltalloc analyze` on it, or give --stability-budget)",
                            "timed_out": True}

@@ -48,8 +48,8 @@ twice: ``mean_effort``, its time average over the whole run (start-up transient 
 and ``tail_effort``, its time average over the same tail ``t >= t_tr``: what keeping up
 costs once the start-up is over (two allocators that differ only during the transient
 differ in the first, not in the second).  The split angle delta is the angle of the net
-thrust from the mid line of the two propellers (``split`` column; 0 when omega1 = omega2, +-theta when one propeller
-carries everything).
+thrust from the mid line of the two propellers (``split`` column; 0 when omega1 = omega2,
++-theta when one propeller carries everything).
 
 Allocation time per call is measured outside the compiled loop (which does not time its
 calls): the allocator's Python ``allocate()`` is timed on ``TIMING_SAMPLES`` problems

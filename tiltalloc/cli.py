@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="simulated time of each run [s] (default 20)")
     ad.add_argument("--no-stability", action="store_true", help="skip the orbit analyses")
     ad.add_argument("--stability-budget", type=_positive_float, default=30.0, metavar="S",
-                    help="seconds each orbit analysis may take (default 30)")
+                    help="CPU seconds each orbit analysis may take (default 30)")
     ad.add_argument("--json", metavar="FILE", type=_path, help="write the answer as JSON "
                     "(- for stdout)")
     ad.add_argument("--no-progress", action="store_true", help="no progress bar")
