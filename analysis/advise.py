@@ -262,6 +262,10 @@ def _combination(sc) -> str:
 def stability(sc, allocator: str) -> dict[str, Any]:
     """The orbit's stability and margins, judged at the scenario's own delay and motor lag.
 
+    ``stable`` is the tracking error's: every tracking multiplier inside the unit circle and
+    the scenario's delay and lag inside their margins; a null space that grows (pinv's
+    drift) is said beside it (``null_space_grows``), the drift column measures it.
+
     Rests on :func:`tiltalloc.analysis.floquet_margins.floquet_with_margins` (without the
     whole-input gain scan).  Returns a plain dict: ``stable`` (bool, or None when the
     analysis failed), ``cell`` (the table's short text), ``line`` (the sentence), and the
@@ -297,7 +301,10 @@ def stability(sc, allocator: str) -> dict[str, Any]:
                simulated_from_start=m.get("simulated_from_start"))
     out["stable"] = bool(orbit_ok and delay_ok and lag_ok)
     ktxt = "> 64" if k is None else ("none" if k < 0 else f"<= {k}")
-    cell = (f"{'yes' if out['stable'] else 'no'} (delay {d} of {ktxt}, "
+    nl = np.abs(res.null)
+    out["null_space_grows"] = bool(len(nl) and np.any(nl > 1.0 + 1e-6))  # floquet.NEUTRAL
+    grows = ", null space grows" if out["null_space_grows"] else ""
+    cell = (f"{'yes' if out['stable'] else 'no'}{grows} (delay {d} of {ktxt}, "
             f"tau {tau:g} of < {tau_b:.3g} s)")
     out["cell"] = cell
     out["line"] = (f"{res.verdict()}; at {rate:g} Hz ({m.get('rate_source')}) stable up to "

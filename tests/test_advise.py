@@ -119,6 +119,20 @@ def test_limit_check_flags_an_end_state_above_omega_max():
     assert low["end_outside"] == "omega2 = 29 rad/s < limits.omega_min = 30"
 
 
+@pytest.mark.slow
+def test_drift_analysis_says_when_its_end_state_is_outside_the_limits():
+    """fl3 + pinv drifts to one thrust alone (design section 7): omega2 -> 0, below an
+    omega_min of 30 that pinv ignores."""
+    from tiltalloc.analysis.cli import _drift_lines
+    from tiltalloc.analysis.drift import drift_analysis
+
+    dr = drift_analysis(load_scenario("fl3", ["limits.omega_min=30"]), "pinv")
+    assert dr.end_state["kind"] == "one thrust alone"
+    assert dr.limits["end_outside"] == "omega2 = 0 rad/s < limits.omega_min = 30"
+    assert dr.to_dict()["limits"]["end_outside"] == dr.limits["end_outside"]
+    assert any("outside the limits predicted: omega2 = 0 rad/s" in ln for ln in _drift_lines(dr))
+
+
 # --- the gait allocator's limits: exact without a motor lag, passed with one ---------------
 
 def test_gait_allocator_keeps_omega_min_without_a_motor_lag_only():
