@@ -54,7 +54,7 @@ __all__ = ["Advice", "AdviceRow", "advise", "applicable_allocators", "start_offs
 STARTS = 8        # the scenario's own start and 7 with the position moved
 DURATION = 20.0   # s per run: a transient of 10 s (the tail's start) and 10 s of tail
 OFFSET = 1.0      # m: how far the other starts' position is moved
-BUDGET = 30.0     # s of CPU each orbit analysis may take (the circle's take a few)
+BUDGET = 200.0    # s of CPU each orbit analysis may take (the ellipse with lag: ~100)
 
 
 def applicable_allocators(scenario) -> list[str]:
@@ -411,6 +411,13 @@ def stabilities(sc, names: list[str], budget: float = BUDGET, workers: int | Non
     return out
 
 
+def _period(sc) -> float:
+    """The reference's period [s] (the 3-D loop gives it as a key; a planar path's object)."""
+    if sc.loop.keys:
+        return float(sc.get("reference.period"))
+    return float(sc.reference.period)
+
+
 def _drift_per_period(m: M.RunMetrics, period: float) -> float:
     if m.null_drift is not None:  # the 3-D loop: already per period
         return float(m.null_drift)
@@ -519,7 +526,7 @@ def advise(scenario, allocators: list[str] | None = None, *, starts: int = START
               progress=progress, desc=f"advise {sc.name}")
     stab = (stabilities(sc, names, budget, workers, progress) if stability_analysis
             else {})
-    period = float(sc.reference.period)
+    period = _period(sc)
     rows = []
     for n in names:
         ms = results[n]

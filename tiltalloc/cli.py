@@ -133,8 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     ad.add_argument("--duration", type=_positive_float, default=20.0,
                     help="simulated time of each run [s] (default 20)")
     ad.add_argument("--no-stability", action="store_true", help="skip the orbit analyses")
-    ad.add_argument("--stability-budget", type=_positive_float, default=30.0, metavar="S",
-                    help="CPU seconds each orbit analysis may take (default 30)")
+    ad.add_argument("--stability-budget", type=_positive_float, default=200.0, metavar="S",
+                    help="CPU seconds each orbit analysis may take (default 200)")
     ad.add_argument("--json", metavar="FILE", type=_path, help="write the answer as JSON "
                     "(- for stdout)")
     ad.add_argument("--no-progress", action="store_true", help="no progress bar")
