@@ -142,6 +142,7 @@ class Advice:
     combination: str
     period: float
     where: str = ""
+    budget: float | None = None   # CPU s per orbit analysis; None: not analysed
 
     @property
     def best(self) -> str | None:
@@ -156,8 +157,10 @@ class Advice:
         n = len(self.positions)
         return (f"{n} starts (the scenario's own and {n - 1} with initial.position moved "
                 f"{self.offset:g} m), {self.duration:g} s each at dt = {self.dt:g} s; tail t >= "
-                f"{self.tail_start:g} s; stability on the periodic orbit (Floquet), each "
-                "margin with the other effects off")
+                f"{self.tail_start:g} s; "
+                + ("stability not analysed" if self.budget is None else
+                   "stability on the periodic orbit (Floquet), each margin with the other "
+                   f"effects off, at most {self.budget:g} s of CPU each"))
 
     def table(self) -> str:
         """The ranked table as text (what ``tiltalloc advise`` prints)."""
@@ -540,7 +543,8 @@ def advise(scenario, allocators: list[str] | None = None, *, starts: int = START
     return Advice(sc.name, list(sc.overrides), float(duration), float(sc.get("sim.dt")),
                   M._tail_start(float(duration)), positions, float(offset), rows,
                   _combination(sc), period,
-                  where="in this process" if where == E.INPROCESS else f"on {where} workers")
+                  where="in this process" if where == E.INPROCESS else f"on {where} workers",
+                  budget=float(budget) if stability_analysis else None)
 
 
 def run_cli(args) -> int:
