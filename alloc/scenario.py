@@ -302,6 +302,21 @@ def _check_hurwitz(gains: list[float], key: str = "controller.gains") -> None:
                           "Hurwitz (all positive and, for 3 gains, k1 k2 > k3), e.g. 3,3,1")
 
 
+def check_start_speeds(key: str, omega, limits: dict[str, Any]) -> None:
+    """A start whose propeller speeds lie outside the scenario's own limits is bad input
+    (every run would start at a limit); the bounds are closed, ``omega = omega_min`` is
+    inside.  ``key`` names where the speeds come from."""
+    lo, hi = float(limits["omega_min"]), float(limits["omega_max"])
+    bad = [(i, float(w)) for i, w in enumerate(omega, 1) if not lo <= float(w) <= hi]
+    if bad:
+        i, w = bad[0]
+        side = f"above limits.omega_max={_fmt(hi)}" if w > hi else \
+            f"below limits.omega_min={_fmt(lo)}"
+        raise ConfigError(f"{key}={','.join(f'{float(x):.6g}' for x in omega)} is not valid: "
+                          f"omega{i} = {w:.6g} rad/s is {side}; expected each in "
+                          f"[{_fmt(lo)}, {_fmt(hi)}] rad/s, the scenario's own limits")
+
+
 def builtin_scenarios() -> dict[str, Path]:
     """Names and files of the scenarios shipped with the package."""
     root = resources.files("tiltalloc.alloc.scenarios")
@@ -429,6 +444,8 @@ class Scenario:
         if lim["omega_max"] <= lim["omega_min"]:
             raise ConfigError(f"limits.omega_max={lim['omega_max']:g} must exceed "
                               f"limits.omega_min={lim['omega_min']:g}")
+        if "omega" in loop.initial_keys or self.data["motor"]["time_constant"] > 0:
+            check_start_speeds("initial.omega", self.data["initial"]["omega"], lim)
         v = self.data["vehicle"]
         if math.isclose(v["inertia_top"], v["inertia_bottom"]):
             raise ConfigError("vehicle.inertia_top must differ from vehicle.inertia_bottom "

@@ -47,6 +47,8 @@ _API = {
     "sweep": "tiltalloc.analysis.sweep",
     "analyze": "tiltalloc.analysis.cli",
     "invertibility_map": "tiltalloc.analysis.invertibility",
+    "advise": "tiltalloc.analysis.advise",
+    "Advice": "tiltalloc.analysis.advise",
     "report": "tiltalloc.reports.report",
 }
 
