@@ -31,11 +31,16 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing as mp
+import os
+import signal
 import sys
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from tiltalloc.alloc import engine as E
 from tiltalloc.alloc.allocators import available_allocators, make_allocator
@@ -323,8 +328,6 @@ def _runs(specs: tuple) -> list[M.RunMetrics]:
 
 
 def _child(conn, sc, name) -> None:  # pragma: no cover - runs in the forked child
-    import signal
-
     # the parent's handlers (the CLI's: SIGTERM as KeyboardInterrupt) are not the child's:
     # the parent ends it with SIGTERM when its budget is spent, and handles Ctrl-C itself
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -341,8 +344,6 @@ def _spent(pid: int, wall: float) -> float:
     try:
         with open(f"/proc/{pid}/stat") as f:
             fields = f.read().rsplit(")", 1)[1].split()
-        import os
-
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     except (OSError, ValueError, IndexError):
         return wall / 10.0
@@ -355,11 +356,6 @@ def stabilities(sc, names: list[str], budget: float = BUDGET, workers: int | Non
     is ended (by its pid) and its cell says so.  An orbit analysis off the circle can take
     minutes (the Magnus steps of a non-autonomous loop); the budget keeps ``advise`` short
     and says what it did not decide."""
-    import multiprocessing as mp  # deferred: only the analyses use it
-    import time
-
-    from tqdm import tqdm
-
     from . import floquet_margins, linear  # noqa: F401 - imported once, here: the children
     # inherit them (python-control and SciPy took 20 s of a child's budget to import)
 

@@ -32,10 +32,17 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import contourpy  # matplotlib's own contouring
 import numpy as np
 
+from tiltalloc.alloc.allocators import kernel as K
 from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
+from tiltalloc.alloc.simulator import ClosedLoop
+from tiltalloc.alloc.tilt3d import gait as GS
+from tiltalloc.alloc.tilt3d import loop as LP
+from tiltalloc.alloc.tilt3d import model as M
+from tiltalloc.alloc.tilt3d.geometry import geometry_from_section
 
 __all__ = ["InvertibilityMap", "invertibility_map", "map_coordinates", "default_coordinates",
            "parse_map_spec", "GRID_MAX"]
@@ -153,8 +160,6 @@ def _is_3d(sc: Scenario) -> bool:
 def map_coordinates(sc: Scenario) -> dict[str, str]:
     """The coordinates a map of this scenario's loop accepts, with their units."""
     if _is_3d(sc):
-        from tiltalloc.alloc.tilt3d.geometry import geometry_from_section
-
         geo = geometry_from_section(sc.data["vehicle"])
         out = {a: "rad" for a in _ANGLES_3D}
         out.update({f"omega{i + 1}": "rad/s" for i in range(geo.n_rotors)})
@@ -176,8 +181,6 @@ def default_coordinates(sc: Scenario) -> tuple[str, str]:
     if _is_3d(sc):
         if sc.allocator_name == "gait":
             return ("alpha1", "alpha2")
-        from tiltalloc.alloc.tilt3d.geometry import geometry_from_section
-
         geo = geometry_from_section(sc.data["vehicle"])
         return ("omega1", f"omega{geo.n_rotors // 2 + 1}")
     if "omega1" in sc.loop.state_names:
@@ -188,8 +191,6 @@ def default_coordinates(sc: Scenario) -> tuple[str, str]:
 def _start_scale(sc: Scenario, name: str, s0: np.ndarray, index: dict[str, int]) -> float:
     if name.startswith("omega"):
         if _is_3d(sc):
-            from tiltalloc.alloc.tilt3d import model as M
-
             n_rot = sum(1 for k in index if k.startswith("omega"))
             w = s0[M.S_W:M.S_W + n_rot]
             return float(max(np.max(np.sqrt(np.abs(w))), 1.0))
@@ -241,9 +242,6 @@ def parse_map_spec(text: str, accepted: dict[str, str]) -> tuple[list[str], dict
 
 class _Planar:
     def __init__(self, sc: Scenario):
-        from tiltalloc.alloc.allocators import kernel as K
-        from tiltalloc.alloc.simulator import ClosedLoop
-
         self.cl = ClosedLoop(sc)
         self.s0 = np.asarray(sc.initial_state(), dtype=float)
         self.index = dict(sc.loop.index)
@@ -271,12 +269,6 @@ class _Planar:
 
 class _Loop3D:
     def __init__(self, sc: Scenario):
-        from tiltalloc.alloc.tilt3d import gait as GS
-        from tiltalloc.alloc.tilt3d import loop as LP
-        from tiltalloc.alloc.tilt3d import model as M
-        from tiltalloc.alloc.tilt3d.geometry import geometry_from_section
-
-        self.M = M
         self.geo = geo = geometry_from_section(sc.data["vehicle"])
         self.P = LP.pack(sc)
         d = sc.data
@@ -305,12 +297,12 @@ class _Loop3D:
             else:
                 s[self.index[k]] = v
         if any(rpy):
-            s[self.M.S_Q:self.M.S_Q + 4] = _quaternion_zyx(*rpy)
+            s[M.S_Q:M.S_Q + 4] = _quaternion_zyx(*rpy)
         return 0.0, s
 
     def matrix(self, values: dict[str, float]) -> np.ndarray:
         _, s = self.state(values)
-        return self.M.affine_terms(self.P, s)[1]
+        return M.affine_terms(self.P, s)[1]
 
     def pinned_rows(self) -> np.ndarray | None:
         """The gait's rows C (k x n) on the inputs, or None."""
@@ -433,8 +425,6 @@ def _contours(x, y, z, level: float, noise: float = 1e-9) -> list[np.ndarray]:
     without crossing it (a double zero), rounding flips its sign at a grid point and the
     contouring draws a small loop there.  A line is kept only if it crosses at least one
     grid cell whose corners lie beyond ``noise`` on both sides."""
-    import contourpy  # matplotlib's own contouring (a dependency of matplotlib)
-
     d = z - level
     d = np.where(np.abs(d) <= noise, 0.0, d)
     lo = np.minimum.reduce([d[:-1, :-1], d[1:, :-1], d[:-1, 1:], d[1:, 1:]])

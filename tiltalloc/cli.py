@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 from ._version import __version__
 from .alloc.errors import ConfigError, TiltallocError, shorten
+from .alloc.scenarios import names as _builtins  # the registry: file names only, cheap
 from .alloc.status import Status
 
 __all__ = ["main", "run", "build_parser"]
@@ -83,8 +84,6 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--show", metavar="NAME", type=_path,
                     help="print a scenario (built-in or file), fully resolved, as TOML that "
                     "loads back unchanged")
-
-    from .alloc.scenarios import names as _builtins  # the registry: file names only, cheap
 
     scenario_help = ("a built-in (" + ", ".join(_builtins()) + ") or a path to a scenario "
                      ".toml")

@@ -13,6 +13,7 @@ import numpy as np
 from tiltalloc.alloc.io import json_safe
 
 from .. import metrics as M
+from .plot import plot_sweep
 from .spec import SweepSpec
 
 __all__ = ["Sweep"]
@@ -124,6 +125,4 @@ class Sweep:
         """The metric against the grid, one panel per allocator on shared scales, with
         units and a title (:func:`.plot.plot_sweep`): a heat map over a 2-D grid, a line
         with the runs and their spread over a 1-D grid, distributions without a grid."""
-        from .plot import plot_sweep
-
         return plot_sweep(self, metric, fig)
