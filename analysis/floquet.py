@@ -192,6 +192,8 @@ class FloquetResult:
             "transient_periods": self.transient_periods,
             "tracking_null_coupling": self.coupling,
             "margins": self.margins, "notes": self.notes,
+            # stable or not at the scenario's own rate, delay and motor lag (on the orbit)
+            "scenario_verdict": self.margins.get("verdict"),
             "how": "orbit by shooting (solve_ivp DOP853, rtol 1e-11) from the run from the "
                    "scenario's start; monodromy from the variational equations along it "
                    "(the field's Jacobian by central differences); multipliers on the "

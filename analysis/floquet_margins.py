@@ -2,10 +2,10 @@
 
 All are small-perturbation statements about the orbit of
 :func:`tiltalloc.analysis.floquet.floquet_analysis`, made from the loop linearised along it
-and split at the actuators (planar loops, rotating-frame chart of :mod:`.frames`): the plant
+and split at the actuators (:mod:`.floquet_orbitlin`, planar and 3-D): the plant
 ``y' = A_p(t) y + B_p(t) du`` with the inputs held at the orbit's, and the control law
-``du = K(t) y``, each by central differences of the field at the Gauss nodes of the Magnus
-steps.  Each boundary is where a multiplier of the perturbed periodic loop leaves the unit
+``du = K(t) y``, at the Gauss nodes of the Magnus steps.
+Each boundary is where a multiplier of the perturbed periodic loop leaves the unit
 circle; the null-space multipliers of a neutral or drifting orbit (pinv) are set aside by
 matching them to the unperturbed orbit's (they are what a perturbation does not destabilise).
 
@@ -16,7 +16,8 @@ matching them to the unperturbed orbit's (they are what a perturbation does not 
   per period (the sampled loop is periodic only then), except on the circle, where the loop
   is autonomous in the rotating frame and every sample's map is the same: there the exact
   ``1/rate``, as :mod:`.sampled` does.
-- **motor lag**: ``1/(tau s + 1)`` on each propeller input, the tilt unlagged.
+- **motor lag**: ``1/(tau s + 1)`` on each propeller input (3-D: each rotor's w'), the tilt
+  unlagged.
 - **gain margins**, form 1 (today's): the deviation from the orbit's input scaled by g on one
   actuator (``du_i -> g du_i``); the interval of g around 1 with the loop stable.  Form 2
   (``u_i -> g u_i``, a real actuator gain error, which moves the orbit):
@@ -24,9 +25,14 @@ matching them to the unperturbed orbit's (they are what a perturbation does not 
   stable g's orbit, with coarse tolerances (a verdict, not a multiplier): each side is
   scanned at 2 and 4 (1/2, 1/4), the first loss refined by 3 bisections in log g.
 
-Each boundary is also simulated from the scenario's start (compiled simulator), and both
-results are printed: from the paper's start the loop can diverge well inside the orbit's
-boundary.
+Each boundary is also simulated from the scenario's start, its two sides, and both results
+are printed: from the paper's start the loop can diverge well inside the orbit's boundary.
+The delay, rate and motor lag by the compiled simulator with those keys; the whole input by
+solve_ivp on the loop's own field with ``u_i -> g u_i`` (no scenario key scales an input).
+
+:func:`stability_verdict`: stable or not on the orbit at the scenario's own
+``controller.rate``, ``controller.delay`` and ``motor.time_constant`` together, with the
+margin to each boundary (the sampled loop with the lag's states in its ZOH).
 """
 
 from __future__ import annotations
@@ -36,234 +42,77 @@ from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.optimize import linear_sum_assignment
 
 from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.simulator import simulate
 
+from .boundary import first_loss, lowest_stable
 from .floquet import _integrate, _labelled, floquet_analysis, monodromy_along
 from .floquet import propagate as _propagate
-from .floquet_numerics import GAUSS, expm_taylor, field_jacobian, magnus_omega
-from .frames import from_world, is_relative_equilibrium, rotating_field, to_world
+from .floquet_orbitlin import MARGINAL, OrbitLinearisation, linearise
 
 __all__ = ["OrbitLinearisation", "orbit_margins", "largest_stable_delay", "lowest_stable_rate",
-           "motor_lag_boundary", "gain_interval", "whole_input_gain_interval",
-           "floquet_with_margins", "whole_input_gains", "MARGINAL"]
+           "motor_lag_boundary", "sampled_lag_boundary", "gain_interval",
+           "whole_input_gain_interval", "floquet_with_margins", "whole_input_gains",
+           "whole_input_from_start", "stability_verdict", "combination", "input_names",
+           "MARGINAL"]
 
-MARGINAL = 1e-7      # as analysis.sampled: a rate below this per second is not growth
-MARGIN_STEPS = 40    # Magnus steps of the margins' periodic systems
+def largest_stable_delay(lin: OrbitLinearisation, rate: float, k_max: int = 64,
+                         tau: float = 0.0) -> int | None:
+    """Largest delay [samples] at ``rate`` (motor lag ``tau``) with the sampled loop stable
+    (-1: unstable with none; None: stable up to ``k_max``).  Doubling, then bisection
+    (stability assumed to be lost once, as a delay does)."""
+    def ok(k):
+        return lin.sampled_stable(rate, k, tau)
 
-
-class OrbitLinearisation:
-    """The loop along its orbit split at the actuators: ``A_p, B_p, K`` at the nodes."""
-
-    def __init__(self, res, steps: int = MARGIN_STEPS):
-        sysm = res.system
-        self.res = res
-        cl, fam, loop = sysm.cl, sysm.fam, sysm.loop
-        self.T = T = res.period
-        self.steps = steps
-        self.autonomous = is_relative_equilibrium(sysm.sc.reference)
-        f = sysm.frozen_field if res.frozen else sysm.field
-        sol = solve_ivp(f, (0.0, T), res.orbit_start, method="DOP853", rtol=1e-11,
-                        atol=1e-11 * sysm.scale, dense_output=True)
-        h = T / steps
-        self.times = np.array([(k + c) * h for k in range(steps) for c in GAUSS])
-        m = loop.n_input
-        Ap, Bp, K = [], [], []
-        for t in self.times:
-            x = sol.sol(t)
-            y = from_world(loop, fam, x, t)
-            u0 = cl.control(t, x)[0]
-            one = np.ones(len(y))
-            Ap.append(field_jacobian(
-                lambda tt, yy, u0=u0: rotating_field(cl, fam, yy, tt, u=u0), t, y, one))
-            Bp.append(field_jacobian(
-                lambda tt, du, u0=u0, y=y: rotating_field(cl, fam, y, tt, u=u0 + du), t,
-                np.zeros(m), np.maximum(1.0, np.abs(u0))))
-            K.append(field_jacobian(
-                lambda tt, yy: cl.control(tt, to_world(loop, fam, yy, tt))[0], t, y, one))
-        self.A_p, self.B_p, self.K = np.array(Ap), np.array(Bp), np.array(K)
-        self.n, self.m = self.A_p.shape[1], m
-        self.lagged = [i for i in range(m) if i != loop.tilt_input]
-        self.input_names = list(loop.input_names)
-        self.base_null = res.null
-        self.n_null = len(res.null)
-
-    # --- periodic systems ------------------------------------------------------------------
-    def monodromy(self, mats: np.ndarray) -> np.ndarray:
-        """Sixth-order Magnus over one period of the node matrices ``mats`` (3 per step)."""
-        h = self.T / self.steps
-        Phi = np.eye(mats.shape[1])
-        for k in range(self.steps):
-            A1, A2, A3 = mats[3 * k], mats[3 * k + 1], mats[3 * k + 2]
-            a1 = h * A2
-            if np.max(np.abs(a1)) > 1.0:
-                # stiff (a short motor lag): Magnus's series diverges there; the exponential
-                # midpoint rule (second order) stays exact for the constant stiff part
-                Phi = expm_taylor(a1) @ Phi
-                continue
-            Phi = expm_taylor(magnus_omega(h, A1, A2, A3)) @ Phi
-        return Phi
-
-    def radius(self, M: np.ndarray, per: float) -> float:
-        """Largest |mu| of M leaving out the multipliers matched to the orbit's null-space
-        ones; ``per`` the time M spans (for the marginal tolerance)."""
-        if not np.all(np.isfinite(M)):
-            return math.inf
-        mu = np.linalg.eigvals(M)
-        if self.n_null and np.min(np.abs(self.base_null)) > 1.0 - 1e-3:
-            ref = self.base_null ** (per / self.T)
-            cost = np.abs(mu[:, None] - ref[None, :])
-            r, _ = linear_sum_assignment(cost)
-            mu = np.delete(mu, r)
-        return float(np.max(np.abs(mu))) if len(mu) else 0.0
-
-    def stable(self, M: np.ndarray, per: float) -> bool:
-        return self.radius(M, per) < math.exp(MARGINAL * per)
-
-    def closed(self, gain: np.ndarray | None = None) -> np.ndarray:
-        G = np.ones(self.m) if gain is None else gain
-        return self.A_p + np.einsum("tij,j,tjk->tik", self.B_p, G, self.K)
-
-    def lag_stable(self, tau: float) -> bool:
-        n, lg = self.n, self.lagged
-        k = len(lg)
-        free = [i for i in range(self.m) if i not in lg]
-        N = len(self.times)
-        A = np.zeros((N, n + k, n + k))
-        A[:, :n, :n] = self.A_p + self.B_p[:, :, free] @ self.K[:, free, :]
-        A[:, :n, n:] = self.B_p[:, :, lg]
-        A[:, n:, :n] = self.K[:, lg, :] / tau
-        A[:, n:, n:] = -np.eye(k) / tau
-        return self.stable(self.monodromy(A), self.T)
-
-    def gain_stable(self, i: int, g: float) -> bool:
-        G = np.ones(self.m)
-        G[i] = g
-        return self.stable(self.monodromy(self.closed(G)), self.T)
-
-    # --- the sampled loop ------------------------------------------------------------------
-    def _interp(self, arr: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """Periodic linear interpolation of node matrices at times t."""
-        tt = np.concatenate([self.times - self.T, self.times, self.times + self.T])
-        flat = np.concatenate([arr, arr, arr]).reshape(len(tt), -1)
-        out = np.array([np.interp(t, tt, flat[:, j]) for j in range(flat.shape[1])]).T
-        return out.reshape((len(t),) + arr.shape[1:])
-
-    def samples(self, rate: float) -> tuple[float, int]:
-        """(sample period, samples in the product)."""
-        if self.autonomous:
-            return 1.0 / rate, 1
-        n_s = max(1, round(rate * self.T))
-        return self.T / n_s, n_s
-
-    def sampled_stable(self, rate: float, delay: int = 0) -> bool:
-        h, n_s = self.samples(rate)
-        n, m = self.n, self.m
-        ts = np.arange(n_s) * h
-        Ap = self._interp(self.A_p, ts + 0.5 * h)
-        Bp = self._interp(self.B_p, ts + 0.5 * h)
-        Ks = self._interp(self.K, ts)
-        N = n + delay * m
-        P = np.eye(N)
-        with np.errstate(all="ignore"):
-            for j in range(n_s):
-                E = np.zeros((n + m, n + m))
-                E[:n, :n] = Ap[j] * h
-                E[:n, n:] = Bp[j] * h
-                Z = expm_taylor(E)
-                Phi, Gam = Z[:n, :n], Z[:n, n:]
-                S = np.zeros((N, N))
-                if delay == 0:
-                    S[:n, :n] = Phi + Gam @ Ks[j]
-                else:
-                    S[:n, :n] = Phi
-                    S[:n, n + (delay - 1) * m:] = Gam
-                    S[n:n + m, :n] = Ks[j]
-                    for q in range(1, delay):
-                        S[n + q * m:n + (q + 1) * m, n + (q - 1) * m:n + q * m] = np.eye(m)
-                P = S @ P
-        if not np.all(np.isfinite(P)):
-            return False
-        return self.stable(P, n_s * h)
-
-
-def _first_change(stable, grid, rel: float, up: bool = True) -> float:
-    """Bisection (in log) at the first grid point where ``stable`` turns false; inf when it
-    never does, 0 when it is false at the start."""
-    if not stable(grid[0]):
-        return 0.0
-    prev = grid[0]
-    for v in grid[1:]:
-        if not stable(v):
-            a, b = float(prev), float(v)
-            while abs(b / a - 1) > rel:
-                mid = math.sqrt(a * b)
-                if stable(mid):
-                    a = mid
-                else:
-                    b = mid
-            return a
-        prev = v
-    return math.inf
-
-
-def largest_stable_delay(lin: OrbitLinearisation, rate: float, k_max: int = 64) -> int | None:
-    """Largest delay [samples] at ``rate`` with the sampled loop stable (-1: unstable with
-    none; None: stable up to ``k_max``).  Doubling, then bisection (stability assumed to be
-    lost once, as a delay does)."""
-    if not lin.sampled_stable(rate, 0):
+    if not ok(0):
         return -1
     k = 1
-    while k <= k_max and lin.sampled_stable(rate, k):
+    while k <= k_max and ok(k):
         k *= 2
     if k > k_max:
-        return None if lin.sampled_stable(rate, k_max) else _bisect_int(lin, rate, k // 2,
-                                                                          k_max)
-    return _bisect_int(lin, rate, k // 2, k)
-
-
-def _bisect_int(lin, rate, good: int, bad: int) -> int:
+        if ok(k_max):
+            return None
+        k = k_max
+    good, bad = k // 2, k
     while bad - good > 1:
         mid = (good + bad) // 2
-        if lin.sampled_stable(rate, mid):
+        if ok(mid):
             good = mid
         else:
             bad = mid
     return good
 
 
-def lowest_stable_rate(lin: OrbitLinearisation, rel: float = 1e-3) -> float:
-    """Lowest rate [Hz] (no delay) with the sampled loop stable, as :mod:`.sampled` scans
-    it (off the circle up to 500 Hz: a product of rate x period samples per evaluation)."""
+def lowest_stable_rate(lin: OrbitLinearisation, rel: float = 1e-3, delay: int = 0,
+                       tau: float = 0.0) -> float:
+    """Lowest rate [Hz] with the sampled loop stable (``delay`` samples late, motor lag
+    ``tau``), as :mod:`.sampled` scans it (off the circle up to 500 Hz: a product of
+    rate x period samples per evaluation)."""
     grid = np.geomspace(0.01, 1e4 if lin.autonomous else 500.0, 40)
-    ok = np.array([lin.sampled_stable(f) for f in grid])
-    if not ok[-1]:
-        return math.inf
-    bad = np.nonzero(~ok)[0]
-    if len(bad) == 0:
-        return float(grid[0])
-    a, b = float(grid[bad[-1]]), float(grid[bad[-1] + 1])
-    while b / a > 1 + rel:
-        mid = math.sqrt(a * b)
-        if lin.sampled_stable(mid):
-            b = mid
-        else:
-            a = mid
-    return b
+    return lowest_stable(lambda f: lin.sampled_stable(f, delay, tau), grid, rel)
 
 
 def motor_lag_boundary(lin: OrbitLinearisation, rel: float = 1e-4) -> float:
-    return _first_change(lin.lag_stable, np.geomspace(1e-4, 10.0, 60), rel)
+    """The smallest motor time constant [s] at which the continuous loop loses stability
+    on the orbit (inf: none below 10 s)."""
+    return first_loss(lin.lag_stable, np.geomspace(1e-4, 10.0, 60), rel)
+
+
+def sampled_lag_boundary(lin: OrbitLinearisation, rate: float, delay: int = 0,
+                         rel: float = 1e-2) -> float:
+    """The same at ``rate`` [Hz] with ``delay`` samples (coarser: each evaluation is a
+    product of rate x period samples)."""
+    return first_loss(lambda tau: lin.sampled_stable(rate, delay, tau),
+                      np.geomspace(1e-3, 10.0, 13), rel)
 
 
 def gain_interval(lin: OrbitLinearisation, i: int, rel: float = 1e-4) -> tuple[float, float]:
     """(lower, upper) gain on the deviation of input i with the loop stable around g = 1."""
     if not lin.gain_stable(i, 1.0):
         return (math.nan, math.nan)
-    up = _first_change(lambda g: lin.gain_stable(i, g), np.geomspace(1.0, 1e3, 25), rel)
-    lo = _first_change(lambda g: lin.gain_stable(i, 1.0 / g), np.geomspace(1.0, 1e3, 25), rel)
+    up = first_loss(lambda g: lin.gain_stable(i, g), np.geomspace(1.0, 1e3, 25), rel)
+    lo = first_loss(lambda g: lin.gain_stable(i, 1.0 / g), np.geomspace(1.0, 1e3, 25), rel)
     return (0.0 if math.isinf(lo) else 1.0 / lo, up)
 
 
@@ -291,12 +140,13 @@ def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated
     # a loop driven into a singularity stalls solve_ivp on ever smaller steps (minutes):
     # an evaluation budget per period ends that run as a loss instead
     calls = [0]
+    budget_evals = getattr(system, "whole_evals", WHOLE_EVALS)
 
     def budget(f):
         def counted(t, x):
             calls[0] += 1
-            if calls[0] > WHOLE_EVALS:
-                raise _Lost(f"no periodic orbit (the integration stalled: over {WHOLE_EVALS} "
+            if calls[0] > budget_evals:
+                raise _Lost(f"no periodic orbit (the integration stalled: over {budget_evals} "
                             "field evaluations in one period)")
             return f(t, x)
         return counted
@@ -336,7 +186,8 @@ def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated
                 raise _Lost(f"no periodic orbit (shooting residual {res:.3g})")
             calls[0] = 0
             sol = _integrate(system, x, 0.0, T, not isolated, WHOLE_RTOL, True)
-            M = monodromy_along(system, sol, 0.0, T, WHOLE_STEPS)
+            M = monodromy_along(system, sol, 0.0, T,
+                                getattr(system, "whole_steps", WHOLE_STEPS))
             if not np.all(np.isfinite(M)):
                 raise _Lost("the linearisation along the orbit overflowed")
             mu, lab, _, Mt2, _ = _labelled(system, M, x)
@@ -355,10 +206,10 @@ def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated
 def whole_input_gains(res, i: int, g_max: float | None = None, scan: int = 2,
                       halvings: int = 3
                       ) -> dict[str, Any]:
-    """The whole-input gain margin of actuator ``i`` on the orbit of ``res`` (a planar
-    :class:`~.floquet.FloquetResult`): ``u_i -> g u_i`` between the allocator and the plant,
-    which moves the orbit, so it is shot again at each g, warm-started from the nearest
-    stable g's orbit (a few periods each; coarse tolerances, WHOLE_*).
+    """The whole-input gain margin of actuator ``i`` on the orbit of ``res`` (a
+    :class:`~.floquet.FloquetResult`, planar or 3-D): ``u_i -> g u_i`` between the
+    allocator and the plant, which moves the orbit, so it is shot again at each g,
+    warm-started from the nearest stable g's orbit (a few periods each; coarse tolerances, WHOLE_*).
 
     Stable at g: the orbit is found and every tracking multiplier (and, where the orbit is
     isolated, every null-space one) is inside the unit circle.  Each side scanned outwards
@@ -376,10 +227,11 @@ def whole_input_gains(res, i: int, g_max: float | None = None, scan: int = 2,
     """
     g_max = WHOLE_G_MAX if g_max is None else g_max
     system = res.system
-    m = system.loop.n_input
+    names = input_names(system)
+    m = len(names)
     isolated = not res.frozen
     base = (res.orbit_start, res.monodromy)
-    out: dict[str, Any] = {"input": system.loop.input_names[i], "shootings": 0}
+    out: dict[str, Any] = {"input": names[i], "shootings": 0}
     for side, sign in (("upper", 1.0), ("lower", -1.0)):
         grid = np.geomspace(1.0, g_max, scan + 1)[1:] ** sign
         good, warm, bad, why = 1.0, base, None, ""
@@ -428,6 +280,88 @@ def _edge(w: dict[str, Any], side: str) -> str:
     return f"{w[side]:.4g} (lost at {w[side + '_unstable_at']:.4g}: {w[side + '_why']})"
 
 
+def input_names(system) -> list[str]:
+    """The loop's inputs, in the allocator's order (3-D: w' per rotor, then alpha')."""
+    names = getattr(system, "input_names", None)
+    return list(system.loop.input_names if names is None else names)
+
+
+def combination(rate: float, delay: int, tau: float) -> str:
+    """The realism a scenario runs with, in words: ``50 Hz, 1 sample delay, 50 ms motors``."""
+    r = f"{rate:g} Hz" if rate > 0 else "continuous controller"
+    d = ("no delay" if delay == 0 else f"{delay} sample delay" if delay == 1
+         else f"{delay} samples delay")
+    m = f"{1000 * tau:g} ms motors" if tau > 0 else "ideal motors"
+    return f"{r}, {d}, {m}"
+
+
+def stability_verdict(res, lin: OrbitLinearisation | None = None) -> dict[str, Any]:
+    """Stable or not on the orbit at the scenario's own ``controller.rate``,
+    ``controller.delay`` and ``motor.time_constant``, with the margin to each boundary
+    taken with the other two held at the scenario's values.
+
+    Parameters
+    ----------
+    res : FloquetResult
+        The orbit (:func:`.floquet.floquet_analysis`), planar or 3-D.
+    lin : OrbitLinearisation, optional
+        Its linearisation (:func:`.floquet_orbitlin.linearise`), made when not given.
+
+    Returns
+    -------
+    dict
+        ``combination`` (the words), ``rate_Hz``, ``delay_samples``, ``motor_time_constant_s``,
+        ``stable`` (bool, on the orbit), the boundaries at the combination
+        (``largest_stable_delay_samples``, ``lowest_stable_rate_Hz``,
+        ``motor_lag_boundary_s``; None where they do not apply: a continuous controller has
+        no samples), the margins (``delay_margin_samples``: boundary less the scenario's;
+        ``rate_margin_factor``: rate / lowest rate; ``motor_lag_margin_factor``: boundary /
+        tau, inf without a lag) and ``line``, the one line analyze prints.
+    """
+    orig = res.system.original
+    rate = float(orig.get("controller.rate"))
+    delay = int(orig.get("controller.delay"))
+    tau = float(orig.get("motor.time_constant"))
+    lin = linearise(res) if lin is None else lin
+    out: dict[str, Any] = {"combination": combination(rate, delay, tau), "rate_Hz": rate,
+                           "delay_samples": delay, "motor_time_constant_s": tau,
+                           "largest_stable_delay_samples": None,
+                           "lowest_stable_rate_Hz": None}
+    if rate > 0:
+        stable = lin.sampled_stable(rate, delay, tau)
+        k = largest_stable_delay(lin, rate, k_max=max(64, 2 * delay), tau=tau)
+        f = lowest_stable_rate(lin, rel=1e-2, delay=delay, tau=tau)
+        t = sampled_lag_boundary(lin, rate, delay)
+        out.update(largest_stable_delay_samples=k, lowest_stable_rate_Hz=f)
+        out["delay_margin_samples"] = (None if k is None else k - delay)
+        out["rate_margin_factor"] = rate / f if f > 0 else math.inf
+    else:
+        stable = lin.lag_stable(tau) if tau > 0 else lin.stable(
+            lin.monodromy(lin.closed()), lin.T)
+        t = motor_lag_boundary(lin, rel=1e-3)
+    out["stable"] = bool(stable)
+    out["motor_lag_boundary_s"] = t
+    out["motor_lag_margin_factor"] = t / tau if tau > 0 else math.inf
+    parts = []
+    if rate > 0:
+        k = out["largest_stable_delay_samples"]
+        parts.append("delay " + ("beyond 64 samples" if k is None else
+                                 f"{k - delay:+d} samples (boundary {k})" if k >= 0 else
+                                 "unstable at any delay"))
+        f = out["lowest_stable_rate_Hz"]
+        parts.append(f"rate x{rate / f:.3g} (lowest {f:.4g} Hz)" if math.isfinite(f) and f > 0
+                     else "rate: unstable at every rate" if math.isinf(f)
+                     else "rate: stable down to 0.01 Hz")
+    tt = ("no lag boundary below 10 s" if math.isinf(t) else f"tau boundary {t:.4g} s"
+          + (f" (x{t / tau:.3g})" if tau > 0 else ""))
+    parts.append("motor lag " + tt)
+    out["line"] = (f"on the orbit at {out['combination']}: "
+                   f"{'stable' if stable else 'UNSTABLE'}; margins: {', '.join(parts)}")
+    out["scope"] = ("on the orbit, a small-perturbation statement; each margin with the "
+                    "other two held at the scenario's values")
+    return out
+
+
 def _simulate_from_start(sc, sets: dict[str, Any], duration: float) -> dict[str, Any]:
     try:
         r = simulate(sc.with_overrides({**sets, "sim.duration": duration}))
@@ -438,17 +372,89 @@ def _simulate_from_start(sc, sets: dict[str, Any], duration: float) -> dict[str,
         return {"set": sets, "error": str(exc)}
 
 
+def _rate_dt(rate: float) -> float:
+    """An output step that divides the sample period (at most 1 ms)."""
+    return (1.0 / rate) / math.ceil((1.0 / rate) / 0.001 - 1e-9)
+
+
+def whole_input_from_start(system, i: int, g: float, periods: int | None = None
+                           ) -> dict[str, Any]:
+    """The loop with ``u_i -> g u_i`` run from the scenario's start (solve_ivp, DOP853,
+    rtol 1e-8, on the loop's own field: no scenario key scales an input yet) for the
+    transient's periods and 4 more; ``settles`` when the state's change over the last
+    period is below 1e-3 (system.norm) and below the one before it."""
+    n_per = (system.transient_periods() + 4) if periods is None else periods
+    G = np.ones(len(input_names(system)))
+    G[i] = g
+    T = system.period
+    x = system.start()
+    steps: list[float] = []
+    system.gain = G
+    try:
+        with np.errstate(all="ignore"):
+            for _ in range(n_per):
+                sol = solve_ivp(system.field, (0.0, T), x, method="DOP853", rtol=1e-8,
+                                atol=1e-8 * system.scale)
+                xT = sol.y[:, -1]
+                if sol.status != 0 or not np.all(np.isfinite(xT)):
+                    return {"g": g, "settles": False, "why": "the run diverged",
+                            "periods": len(steps)}
+                r = system.norm(system.residual(xT, x))
+                steps.append(r)
+                if r > 1e6:
+                    return {"g": g, "settles": False, "why": "the run diverged",
+                            "periods": len(steps)}
+                x = system.wrap(system.fold(xT))
+    finally:
+        system.gain = None
+    ok = steps[-1] < 1e-3 and steps[-1] <= steps[-2]
+    return {"g": g, "settles": bool(ok), "periods": len(steps),
+            "last_period_change": steps[-1],
+            "why": "settles onto a periodic motion" if ok else "does not settle"}
+
+
+def _from_start(res, rate, k, f_lo, tau, whole) -> dict[str, Any]:
+    """Each boundary's two sides simulated from the scenario's start."""
+    orig = res.system.original
+    sim: dict[str, Any] = {}
+    dur = max(60.0, 10 * res.period)
+    if k is not None and k >= 0:
+        sim["delay"] = [_simulate_from_start(orig, {"sim.dt": _rate_dt(rate),
+                                                    "controller.rate": rate,
+                                                    "controller.delay": kk}, dur)
+                        for kk in (k, k + 1)]
+    if math.isfinite(f_lo) and f_lo > 0.01:
+        sim["rate"] = [_simulate_from_start(orig, {"sim.dt": _rate_dt(ff),
+                                                   "controller.rate": ff}, dur)
+                       for ff in (1.1 * f_lo, f_lo / 1.1)]
+    if math.isfinite(tau) and tau > 0:
+        sim["motor_lag"] = [_simulate_from_start(orig, {"motor.time_constant": tt}, dur)
+                            for tt in (0.9 * tau, 1.1 * tau)]
+    for w in whole or []:
+        i = w["index"]
+        for side in ("lower", "upper"):
+            if w.get(side) is not None:
+                sim[f"whole_input {w['input']} {side}"] = [
+                    whole_input_from_start(res.system, i, g)
+                    for g in (w[side], w[side + "_unstable_at"])]
+    return sim
+
+
+def _sim_text(r: dict[str, Any]) -> str:
+    if "g" in r:
+        return f"g={r['g']:.4g}: {r['why']}"
+    what = ", ".join(f"{a}={b:g}" for a, b in r["set"].items() if a != "sim.dt")
+    return f"{what}: {r.get('status', r.get('error'))}"
+
+
 def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
                   ) -> dict[str, Any]:
-    """The margins on the orbit of a :class:`~.floquet.FloquetResult` (module docstring)."""
-    if res.system is None or not hasattr(res.system, "cl"):
-        return {"lines": ["margins                    planar loops only so far: the delay / "
-                          "rate, motor-lag and both gain margins are not computed for the "
-                          "3-D loop (its plant/control split is not exposed to Python)"],
-                "note": "planar loops only so far: not computed for the 3-D loop"}
+    """The margins on the orbit of a :class:`~.floquet.FloquetResult` (module docstring),
+    planar or 3-D, with the verdict at the scenario's own combination
+    (:func:`stability_verdict`) and each boundary simulated from the scenario's start."""
     sysm = res.system
     orig = sysm.original
-    lin = OrbitLinearisation(res)
+    lin = linearise(res)
     rate = float(orig.get("controller.rate")) or 100.0
     rate_src = "controller.rate" if orig.get("controller.rate") else "default 100 Hz"
     k = largest_stable_delay(lin, rate)
@@ -457,7 +463,10 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
     tau = motor_lag_boundary(lin)
     gains = [dict(zip(("lower", "upper"), gain_interval(lin, i), strict=True),
                   input=lin.input_names[i]) for i in range(lin.m)]
-    whole = [whole_input_gains(res, i) for i in range(lin.m)] if whole_input else None
+    whole = None
+    if whole_input:
+        whole = [{**whole_input_gains(res, i), "index": i} for i in range(lin.m)]
+    verdict = stability_verdict(res, lin)
     out: dict[str, Any] = {
         "rate_Hz": rate, "rate_source": rate_src, "sample_period_s": h,
         "samples_per_period": n_s if not lin.autonomous else None,
@@ -469,8 +478,9 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
         "scenario_motor_time_constant_s": float(orig.get("motor.time_constant")),
         "gain_margins_deviation": gains,
         "gain_margins_whole_input": whole,
-        "how": "the loop linearised along the orbit (rotating-frame chart), split at the "
-               "actuators; multipliers of the sampled (ZOH, z^-k delay chain), lagged or "
+        "how": "the loop linearised along the orbit (planar: rotating-frame chart; 3-D: "
+               "the scaled state, taken to the tangent space at the orbit's start), split at "
+               "the actuators; multipliers of the sampled (ZOH, z^-k delay chain), lagged or "
                "gain-scaled periodic loop; the orbit's neutral null-space multipliers left "
                "out",
         "scope": {
@@ -480,38 +490,40 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
             "gain_whole_input": "u -> g u on one actuator (moves the orbit: shot again at "
                                 "each g, warm-started from the nearest stable g's orbit), "
                                 f"scanned to {WHOLE_G_MAX:g} and 1/{WHOLE_G_MAX:g}, edges to "
-                                "a factor of about 1.1"}}
-    sim: dict[str, Any] = {}
-    if simulate_checks:
-        base = {"sim.dt": min(0.001, 0.1 / rate)}
-        if k is not None and k >= 0:
-            sim["delay"] = [_simulate_from_start(orig, {**base, "controller.rate": rate,
-                                                        "controller.delay": kk}, 60.0)
-                            for kk in (k, k + 1)]
-        if math.isfinite(tau) and tau > 0:
-            sim["motor_lag"] = [_simulate_from_start(orig, {"motor.time_constant": tt},
-                                                     60.0) for tt in (0.9 * tau, 1.1 * tau)]
+                                "a factor of about 1.1",
+            "simulated_from_start": "each boundary's two sides run from the scenario's "
+                                    "start: the compiled simulator with the realism keys "
+                                    "(delay, rate, motor lag); the whole input by solve_ivp "
+                                    "on the loop's field with u_i -> g u_i"}}
+    out["verdict"] = verdict
+    sim = _from_start(res, rate, k, f_lo, tau, whole) if simulate_checks else {}
     out["simulated_from_start"] = sim
     ktxt = ("unstable without delay" if k == -1 else "beyond 64" if k is None
             else f"{k} samples ({1000 * k * h:.1f} ms)")
-    lines = [f"margins (on the orbit)     largest stable delay at {rate:g} Hz ({rate_src}): "
+    pad = " " * 27
+    lines = [f"scenario's combination     {verdict['line']}",
+             f"margins (on the orbit)     largest stable delay at {rate:g} Hz ({rate_src}): "
              f"{ktxt}; lowest stable rate, no delay: {f_lo:.4g} Hz",
-             f"                           motor lag: stable for tau < {tau:.4g} s (lag on "
+             f"{pad}motor lag: stable for tau < {tau:.4g} s (lag on "
              f"{', '.join(out['lagged_inputs'])})"]
     for g in gains:
-        lines.append(f"                           gain on the deviation at {g['input']}: "
+        lines.append(f"{pad}gain on the deviation at {g['input']}: "
                      f"{g['lower']:.4g} .. {g['upper']:.4g}")
     for w in whole or []:
-        lines.append(f"                           gain on the whole input (u -> g u, orbit "
-                     f"shot at each g) at {w['input']}: {_edge(w, 'lower')} .. "
-                     f"{_edge(w, 'upper')}")
+        lines.append(f"{pad}gain on the whole input (u -> g u, orbit shot at each g) at "
+                     f"{w['input']}: {_edge(w, 'lower')} .. {_edge(w, 'upper')}")
     if whole is None:
-        lines.append("                           gain on the whole input (u -> g u): not run "
+        lines.append(f"{pad}gain on the whole input (u -> g u): not run "
                      "(analyze --no-gain-scan)")
+    onorbit = {"delay": ktxt, "rate": f"{f_lo:.4g} Hz", "motor_lag": f"tau {tau:.4g} s"}
     for kind, runs in sim.items():
-        txt = "; ".join(f"{', '.join(f'{a}={b:g}' for a, b in r['set'].items() if a != 'sim.dt')}"
-                        f": {r.get('status', r.get('error'))}" for r in runs)
-        lines.append(f"simulated from the start   {kind}: {txt}")
+        txt = "; ".join(_sim_text(r) for r in runs)
+        if kind.startswith("whole_input"):
+            w = next(x for x in whole if kind.split()[1] == x["input"])
+            orb = f"g {w[kind.split()[2]]:.4g}"
+        else:
+            orb = onorbit[kind]
+        lines.append(f"simulated from the start   {kind} (on the orbit: {orb}): {txt}")
     out["lines"] = lines
     return out
 
@@ -535,6 +547,6 @@ def floquet_with_margins(scenario, allocator: str | None = None, whole_input: bo
 def whole_input_gain_interval(scenario, allocator: str | None = None, i: int = 0,
                               g_max: float | None = None, halvings: int = 3) -> dict[str, Any]:
     """:func:`whole_input_gains` of actuator ``i`` of a scenario (its orbit shot first;
-    planar loops)."""
+    planar and 3-D)."""
     return whole_input_gains(floquet_analysis(scenario, allocator), i, g_max=g_max,
                              halvings=halvings)

@@ -245,6 +245,14 @@ class System3D(_Base):
 
     def __init__(self, sc: Scenario):
         self.notes = []
+        if sc.get("controller.rate") or sc.get("motor.time_constant"):
+            self.notes.append("the orbit is the continuous loop's; the scenario's sampling, "
+                              "delay and motor lag are in the margins")
+        self.original = sc
+        # the continuous loop (its compiled field takes no realism; the realism's own run
+        # need not be built, nor compiled)
+        sc = sc.with_overrides({k: v for k, v in CONTINUOUS.items()
+                                if k.partition(".")[2] in sc.data.get(k.partition(".")[0], {})})
         self.M = M
         self.sc = sc
         d = sc.data
@@ -295,6 +303,12 @@ class System3D(_Base):
         self.magnus_steps = 60
         self.linearise_on_true_run = True
 
+    # an actuator gain error on the rates a' = u (the whole-input gain margin); None: none
+    gain: np.ndarray | None = None
+    var_order: int = 2
+    # the moved orbits' Magnus steps (floquet_margins.whole_input_gains)
+    whole_steps: int = 30
+
     def field(self, t: float, x: np.ndarray) -> np.ndarray:
         """:meth:`Run3D.field` without its per-call allocations (the Jacobians call it
         tens of thousands of times)."""
@@ -303,6 +317,8 @@ class System3D(_Base):
         IN._stage(run.method, run.need_pref, float(t), np.ascontiguousarray(x, float), run.P,
                   run.RP, run.AT, self._AW, run.wu, run.wv, self._info, False, *w[:5],
                   *w[5:12], self._iw, *w[13:21], ds)
+        if self.gain is not None:  # u -> gain * u between the allocator and the plant
+            ds[self.M.S_W:] *= self.gain
         return ds
 
     def frozen_field(self, t: float, x: np.ndarray) -> np.ndarray:
@@ -321,6 +337,12 @@ class System3D(_Base):
         u = ds[M.S_W:]
         ds[M.S_W:] = u - Z @ np.linalg.solve(self.N.T @ Z, self.N.T @ u)
         return ds
+
+    @property
+    def input_names(self) -> list[str]:
+        """The allocator's inputs: w' of each rotor, then alpha' of each tilt."""
+        return ([f"dw{i + 1}" for i in range(self.nr)]
+                + [f"dalpha{i + 1}" for i in range(self.na - self.nr)])
 
     def start(self) -> np.ndarray:
         return self.run.s0.copy()

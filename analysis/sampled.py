@@ -25,6 +25,7 @@ from typing import Any
 import control
 import numpy as np
 
+from .boundary import first_loss, lowest_stable
 from .realloop import RealLoop
 
 __all__ = ["sampled_closed_loop", "sampled_stable", "largest_stable_delay",
@@ -99,21 +100,7 @@ def lowest_stable_rate(rl: RealLoop, lo: float = 0.01, hi: float = 1e4,
     """Lowest controller rate [Hz] (no delay) with the sampled loop stable: bisection in log
     rate between an unstable and a stable rate (scanned first, so a stable window below an
     unstable one is not missed silently: the highest unstable rate found bounds it)."""
-    grid = np.geomspace(lo, hi, 40)
-    ok = np.array([sampled_stable(rl, f) for f in grid])
-    if not ok[-1]:
-        return math.inf
-    bad = np.nonzero(~ok)[0]
-    if len(bad) == 0:
-        return float(grid[0])
-    a, b = float(grid[bad[-1]]), float(grid[bad[-1] + 1])
-    while b / a > 1 + rel:
-        mid = math.sqrt(a * b)
-        if sampled_stable(rl, mid):
-            b = mid
-        else:
-            a = mid
-    return b
+    return lowest_stable(lambda f: sampled_stable(rl, f), np.geomspace(lo, hi, 40), rel)
 
 
 def motor_lag_closed_loop(rl: RealLoop, tau: float, lagged: list[int]) -> np.ndarray:
@@ -141,22 +128,7 @@ def motor_lag_boundary(rl: RealLoop, lagged: list[int], lo: float = 1e-4, hi: fl
         return bool(np.max(np.linalg.eigvals(motor_lag_closed_loop(rl, tau, lagged)).real)
                     < MARGINAL)
 
-    grid = np.geomspace(lo, hi, 300)
-    if not stable(grid[0]):
-        return 0.0
-    prev = grid[0]
-    for tau in grid[1:]:
-        if not stable(tau):
-            a, b = float(prev), float(tau)
-            while b / a > 1 + rel:
-                mid = math.sqrt(a * b)
-                if stable(mid):
-                    a = mid
-                else:
-                    b = mid
-            return a
-        prev = tau
-    return math.inf
+    return first_loss(stable, np.geomspace(lo, hi, 300), rel)
 
 
 def realism_predictions(rl: RealLoop, lagged: list[int], rate: float = 100.0
