@@ -15,11 +15,12 @@ dispatched), each run times, interleaved on this shared machine:
 
 Printed: the median wall time over ``N`` runs (min-max), and the ratios.
 
-``--whole-gain SCENARIO`` (a planar one, e.g. ``fl3``) times instead, interleaved: the
-whole-input gain margins of every actuator (``whole_input_gains``: moved orbits warm-started,
-coarse), the rest of ``orbit_margins`` without them (no simulations), and one cold
-``floquet_analysis`` (the shooting from the scenario's start that the first version of the
-whole-input margin repeated at every g); per warm moved orbit against one cold shooting.
+``--whole-gain SCENARIO`` (planar, e.g. ``fl3``, or 3-D, e.g. ``tiltrotor``) times instead,
+interleaved: the whole-input gain margins of every actuator (``whole_input_gains``: moved
+orbits warm-started, coarse), the rest of ``orbit_margins`` without them (no simulations),
+and one cold ``floquet_analysis`` (the shooting from the scenario's start that the first
+version of the whole-input margin repeated at every g); per warm moved orbit against one
+cold shooting.
 """
 
 from __future__ import annotations
@@ -88,10 +89,10 @@ def main() -> None:
 
 def _whole_gain(name: str, allocator: str, runs: int) -> None:
     from tiltalloc.analysis.floquet import floquet_analysis
-    from tiltalloc.analysis.floquet_margins import orbit_margins, whole_input_gains
+    from tiltalloc.analysis.floquet_margins import input_names, orbit_margins, whole_input_gains
 
     res = floquet_analysis(name, allocator)  # warm-up, untimed
-    m = res.system.loop.n_input
+    m = len(input_names(res.system))
     shootings = []
     wh, rest, cold = [], [], []
     for _ in range(runs):

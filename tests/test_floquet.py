@@ -330,7 +330,7 @@ def test_analyze_writes_the_floquet_keys_for_a_3d_scenario(run_cli, tmp_path):
     import json
 
     out = tmp_path / "a.json"
-    rc, text, err = run_cli("analyze", "tiltrotor", "--json", out)
+    rc, text, err = run_cli("analyze", "tiltrotor", "--no-gain-scan", "--json", out)
     assert rc == 0, err
     fl = json.loads(out.read_text())["floquet"]
     assert fl["period"] == pytest.approx(T)
@@ -339,7 +339,12 @@ def test_analyze_writes_the_floquet_keys_for_a_3d_scenario(run_cli, tmp_path):
     assert {m["label"] for m in fl["multipliers"]} == {"tracking", "null space"}
     assert "margins" in fl
     assert "null space multipliers" in text and "verdict" in text
-    assert "planar loops only so far" in text and "planar loops only" in fl["margins"]["note"]
+    # the margins of the 3-D loop (no longer "planar loops only so far") and the verdict
+    m = fl["margins"]
+    assert "note" not in m and m["largest_stable_delay_samples"] >= 1
+    assert len(m["gain_margins_deviation"]) == 8
+    assert fl["scenario_verdict"]["stable"] is True
+    assert "largest stable delay at 100 Hz" in text and "simulated from the start" in text
 
 
 def _period_steps(cl, G, x, period, n, scale):
