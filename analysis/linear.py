@@ -265,6 +265,10 @@ class LinearAnalysis:
         return fig
 
 
+CONTINUOUS_LOOP = {"motor.time_constant": 0.0, "controller.rate": 0.0, "controller.delay": 0,
+                   "controller.sampled": False}
+
+
 def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
                     delta: float = 0.0) -> LinearAnalysis:
     """Designed error dynamics and the linearisation of the full loop on the orbit.
@@ -284,6 +288,9 @@ def linear_analysis(scenario: str | Scenario, allocator: str | None = None, *,
     """
     sc = resolve_scenario(scenario, allocator)
     require_relative_equilibria(sc, "the linear analysis")
+    # the continuous loop with ideal motors: the lag's states (and a sampled controller)
+    # are not part of the loop linearised here; their boundaries are its realism predictions
+    sc = sc.with_overrides(CONTINUOUS_LOOP)
     loop = sc.loop
     gains = check_gains(sc)
     sys = designed_system(gains)
