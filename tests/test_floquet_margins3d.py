@@ -239,3 +239,37 @@ def test_analyze_with_a_motor_lag_names_the_combination(run_cli, tmp_path):
     v = json.loads(out.read_text())["floquet"]["scenario_verdict"]
     assert v["combination"] == "50 Hz, 1 sample delay, 50 ms motors"
     assert isinstance(v["stable"], bool)
+
+
+@pytest.mark.slow  # the orbit of fl3 + nullspace (~40 s)
+def test_verdict_at_the_combination_against_todays_boundaries():
+    """The verdict at the scenario's own combination on the circle against today's
+    rotating-frame boundaries (analysis.sampled on the RealLoop): stable at k samples of
+    delay at 100 Hz, not at k + 1; with a continuous controller, stable at 0.9 tau0 and not
+    at 1.1 tau0."""
+    from tiltalloc.alloc.scenario import load_scenario
+    from tiltalloc.analysis import sampled as S
+    from tiltalloc.analysis.floquet import floquet_analysis
+    from tiltalloc.analysis.floquet_margins import stability_verdict
+    from tiltalloc.analysis.floquet_orbitlin import linearise
+    from tiltalloc.analysis.realloop import real_loop
+
+    res = floquet_analysis("fl3", "nullspace")
+    lin = linearise(res)
+    rl = real_loop("fl3", "nullspace", delta=res.drift["at_orbit_start"][0])
+    k = S.largest_stable_delay(rl, 100.0)
+    tau0 = S.motor_lag_boundary(rl, [0, 1])
+    base = ["allocator.name=nullspace", "sim.dt=0.001"]
+    for d, want in ((k, True), (k + 1, False)):
+        res.system.original = load_scenario("fl3", base + ["controller.rate=100",
+                                                           f"controller.delay={d}"])
+        v = stability_verdict(res, lin)
+        assert v["stable"] is want
+        assert v["combination"] == f"100 Hz, {d} samples delay, ideal motors"
+        assert v["delay_margin_samples"] == k - d
+    for f, want in ((0.9, True), (1.1, False)):
+        res.system.original = load_scenario("fl3", base + [f"motor.time_constant={f * tau0!r}"])
+        v = stability_verdict(res, lin)
+        assert v["stable"] is want
+        assert v["combination"].startswith("continuous controller, no delay, ")
+        assert abs(v["motor_lag_boundary_s"] / tau0 - 1) < 1e-2
