@@ -312,6 +312,10 @@ class DriftAnalysis:
         return fig
 
 
+CONTINUOUS_LOOP = {"motor.time_constant": 0.0, "controller.rate": 0.0, "controller.delay": 0,
+                   "controller.sampled": False}
+
+
 def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
                    t_start: float = 100.0, t_end: float = 2000.0) -> DriftAnalysis:
     """Predict the state drift from the slow flow and check it against a simulation.
@@ -341,7 +345,10 @@ def drift_analysis(scenario: str | Scenario, allocator: str | None = None,
         raise ConfigError(f"drift analysis needs 0 < t_start < t_end, got {t_start}, {t_end}")
     sc = resolve_scenario(scenario, allocator)
     loop = sc.loop
-    cl, fam = ClosedLoop(sc), Family.of(sc)
+    # the flow of the loop with ideal motors and a continuous controller: the family's
+    # state has no motor states (a lagged loop's control read the lag's layout as the
+    # loop's: a drift of 2 rad/s predicted where nullspace holds, and a stiff integration)
+    cl, fam = ClosedLoop(sc.with_overrides(CONTINUOUS_LOOP)), Family.of(sc)
     sf = SlowFlow(cl, fam)
     flow_kind = None
     if plant_mismatch(sc) and loop.split_order == 2:
