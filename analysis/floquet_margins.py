@@ -355,7 +355,11 @@ def stability_verdict(res, lin: OrbitLinearisation | None = None) -> dict[str, A
     tt = ("no lag boundary below 10 s" if math.isinf(t) else f"tau boundary {t:.4g} s"
           + (f" (x{t / tau:.3g})" if tau > 0 else ""))
     parts.append("motor lag " + tt)
-    out["line"] = (f"on the orbit at {out['combination']}: "
+    # with drifting null-space coordinates the margins are the frozen orbit's: say so, the
+    # drift itself is the Floquet verdict's (an fl3 + pinv read "stable" unqualified)
+    frozen = " with its null-space coordinates frozen (they drift)" if getattr(
+        res, "drifts", False) else ""
+    out["line"] = (f"on the orbit at {out['combination']}{frozen}: "
                    f"{'stable' if stable else 'UNSTABLE'}; margins: {', '.join(parts)}")
     out["scope"] = ("on the orbit, a small-perturbation statement; each margin with the "
                     "other two held at the scenario's values")
