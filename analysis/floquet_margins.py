@@ -528,6 +528,13 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
         else:
             orb = onorbit[kind]
         lines.append(f"simulated from the start   {kind} (on the orbit: {orb}): {txt}")
+    if sysm.loop_name == "fl3d":
+        # their checks against simulation fail today (tests/test_floquet_margins3d.py, marked
+        # xfail: issue 23): say so wherever they are printed
+        out["confirmed"] = False
+        out["note"] = ("3-D margins unconfirmed: their checks against simulation from near "
+                       "the orbit do not pass yet (issue 23)")
+        lines.append(f"note                       {out['note']}")
     out["lines"] = lines
     return out
 

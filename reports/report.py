@@ -175,7 +175,9 @@ def _title_page(info: dict[str, Any], pages: list[Page]) -> str:
                       ("software", ", ".join(info["versions"])),
                       ("typesetting", "Typst (typst package), figures by matplotlib (SVG)"))],
                   first="", caption="")[0]
-        + "\n*Scenario set* (the built-in scenarios; their parameters in @scenarios):\n"
+        # a report of some pages only (the tests' 3-D section) has no Table 1 to refer to
+        + "\n*Scenario set* (the built-in scenarios; their parameters in #context if "
+        "query(<scenarios>).len() > 0 { ref(<scenarios>) } else [`tiltalloc scenarios`]):\n"
         + T.bullets(scen_lines, raw=True)
         # the provenance table above is not one of the report's numbered tables
         + "\n#counter(figure.where(kind: table)).update(0)"

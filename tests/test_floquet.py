@@ -403,5 +403,7 @@ def test_margins_report_both_gain_forms_labelled(gait):
         assert f"gain on the deviation (du -> g du, u* kept; on the orbit) at {n}:" in text
         assert f"gain on the whole input (u -> g u, orbit shot at each g) at {n}:" in text
     # each boundary's line says it is on the orbit (issue 26)
-    assert m["lines"][0].startswith("margins (on the orbit)")
+    # (the first line is the verdict at the scenario's own combination, itself on the orbit)
+    assert m["lines"][0].startswith("scenario's combination     on the orbit at ")
+    assert m["lines"][1].startswith("margins (on the orbit)")
     assert "motor lag (on the orbit): stable for tau <" in text
