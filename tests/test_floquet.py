@@ -341,7 +341,8 @@ def test_analyze_writes_the_floquet_keys_for_a_3d_scenario(run_cli, tmp_path):
     assert "null space multipliers" in text and "verdict" in text
     # the margins of the 3-D loop (no longer "planar loops only so far") and the verdict
     m = fl["margins"]
-    assert "note" not in m and m["largest_stable_delay_samples"] >= 1
+    # computed, and said to be unconfirmed until tests/test_floquet_margins3d.py's xfails pass
+    assert m["confirmed"] is False and m["largest_stable_delay_samples"] >= 1
     assert len(m["gain_margins_deviation"]) == 8
     assert fl["scenario_verdict"]["stable"] is True
     assert "largest stable delay at 100 Hz" in text and "simulated from the start" in text
