@@ -92,6 +92,30 @@ def _leftovers(d: Path) -> list[str]:
 
 
 @pytest.mark.slow
+def _signal_and_wait(p, sig: int, group: bool) -> tuple[str, float, bool]:
+    """Send ``sig`` (to the process group: a terminal's Ctrl-C or ``kill -TERM -PGID``; else
+    ``kill -TERM PID``), wait for the exit: (stderr, seconds to exit, group gone within
+    ``BUDGET`` s)."""
+    t0 = time.monotonic()
+    if group:
+        os.killpg(p.pid, sig)
+    else:
+        os.kill(p.pid, sig)
+    err = p.communicate(timeout=60)[1]
+    exited = time.monotonic() - t0
+    while _group_alive(p.pid) and time.monotonic() - t0 < BUDGET:
+        time.sleep(0.01)
+    return err, exited, not _group_alive(p.pid)
+
+
+def _reap(p) -> None:
+    """Whatever the test did: nothing of the command's group is left running."""
+    if p.poll() is None or _group_alive(p.pid):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("cmd", list(COMMANDS))
 def test_a_signal_ends_the_command_within_2_s_leaving_nothing(tmp_path, busy_loop, cmd, sig):
@@ -111,21 +135,10 @@ def test_a_signal_ends_the_command_within_2_s_leaving_nothing(tmp_path, busy_loo
                 break
             time.sleep(0.1)
         assert p.poll() is None, f"{cmd} ended before it was signalled: {p.communicate()}"
-        t0 = time.monotonic()
-        if sig == signal.SIGINT:
-            os.killpg(p.pid, sig)  # a terminal's Ctrl-C: the workers get it too
-        else:
-            os.kill(p.pid, sig)
-        err = p.communicate(timeout=60)[1]
-        exited = time.monotonic() - t0
-        while _group_alive(p.pid) and time.monotonic() - t0 < BUDGET:
-            time.sleep(0.01)
-        gone = not _group_alive(p.pid)
+        # SIGINT as a terminal's Ctrl-C: to the group, the workers get it too
+        err, exited, gone = _signal_and_wait(p, sig, group=sig == signal.SIGINT)
     finally:
-        if p.poll() is None or _group_alive(p.pid):
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+        _reap(p)
     assert p.returncode == 128 + sig, err
     assert exited <= BUDGET, f"{cmd} took {exited:.2f} s to exit after {sig!r}"
     assert gone, f"{cmd} left processes in its group {BUDGET} s after {sig!r}"
@@ -265,20 +278,9 @@ def _signal_at_phase(tmp_path: Path, args: list[str], phase: str, sig: int, grou
         assert p.poll() is None and marker.exists(), \
             f"never reached {phase}: {p.poll()}, {p.stderr.read() if p.poll() is not None else ''}"
         time.sleep(0.2)
-        if group:
-            os.killpg(p.pid, sig)  # a terminal's Ctrl-C, or `kill -TERM -PGID`
-        else:
-            os.kill(p.pid, sig)  # `kill -TERM PID`
-        t0 = time.monotonic()
-        err = p.communicate(timeout=60)[1]
-        while _group_alive(p.pid) and time.monotonic() - t0 < BUDGET:
-            time.sleep(0.01)
-        gone = not _group_alive(p.pid)
+        err, _, gone = _signal_and_wait(p, sig, group)
     finally:
-        if p.poll() is None or _group_alive(p.pid):
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+        _reap(p)
     return p.returncode, err, gone
 
 
