@@ -31,16 +31,12 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
-import os
 import signal
 import sys
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from tiltalloc.alloc import engine as E
 from tiltalloc.alloc.allocators import available_allocators, make_allocator
@@ -53,8 +49,8 @@ from . import metrics as M
 from .compare import STEP_SECONDS, RunSpec, _run_one, _warm, check_allocators
 
 __all__ = ["Advice", "AdviceRow", "advise", "applicable_allocators", "start_offsets",
-           "stability", "stabilities", "run_cli", "STARTS", "DURATION", "OFFSET", "BUDGET",
-           "EFFORT_TIE"]
+           "stability", "stabilities", "stability_task", "run_cli", "STARTS", "DURATION",
+           "OFFSET", "BUDGET", "EFFORT_TIE"]
 
 STARTS = 8        # the scenario's own start and 7 with the position moved
 DURATION = 20.0   # s per run: a transient of 10 s (the tail's start) and 10 s of tail
@@ -327,86 +323,67 @@ def _runs(specs: tuple) -> list[M.RunMetrics]:
     return [_run_one(sp).metrics for sp in specs]
 
 
-def _child(conn, sc, name) -> None:  # pragma: no cover - runs in the forked child
-    # the parent's handlers (the CLI's: SIGTERM as KeyboardInterrupt) are not the child's:
-    # the parent ends it with SIGTERM when its budget is spent, and handles Ctrl-C itself
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+class _OverBudget(BaseException):
+    """The task's CPU budget is spent (a BaseException: no ``except Exception`` of the
+    analysis may swallow it)."""
+
+
+def _over_budget(signum, frame):  # pragma: no cover - runs on SIGPROF
+    raise _OverBudget
+
+
+def stability_task(sc, name: str, budget: float) -> dict[str, Any]:
+    """One engine task: :func:`stability` of one allocator within ``budget`` seconds of
+    CPU.  The budget is the process's profiling timer (``ITIMER_PROF``: CPU, not wall time,
+    which on a loaded machine says little); when it fires the analysis is abandoned and
+    the cell says so.  Without the timer (not POSIX) the analysis runs unbounded."""
+    timer = hasattr(signal, "setitimer") and hasattr(signal, "SIGPROF")
+    old = None
     try:
-        conn.send(stability(sc, name))
+        if timer:
+            old = signal.signal(signal.SIGPROF, _over_budget)
+            signal.setitimer(signal.ITIMER_PROF, float(budget))
+        return stability(sc, name)
+    except _OverBudget:
+        return {"stable": None, "cell": f"not decided in {budget:g} s",
+                "line": f"not decided within its budget of {budget:g} s of CPU (the Floquet "
+                        "analysis of this orbit takes longer: run `tiltalloc analyze` on it, "
+                        "or give --stability-budget)",
+                "timed_out": True}
     finally:
-        conn.close()
-
-
-def _spent(pid: int, wall: float) -> float:
-    """Seconds of CPU a child has used (its budget's clock: on a loaded machine wall time
-    says little), or a tenth of the wall time where /proc cannot tell (not Linux)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
-        return wall / 10.0
+        if timer:
+            signal.setitimer(signal.ITIMER_PROF, 0.0)
+            signal.signal(signal.SIGPROF, old if old is not None else signal.SIG_DFL)
 
 
 def stabilities(sc, names: list[str], budget: float = BUDGET, workers: int | None = None,
                 progress: bool = False) -> dict[str, dict[str, Any]]:
-    """:func:`stability` of each allocator, each in a child process of its own (at most
-    ``workers`` at once) given ``budget`` seconds of CPU: one that has not finished by then
-    is ended (by its pid) and its cell says so.  An orbit analysis off the circle can take
-    minutes (the Magnus steps of a non-autonomous loop); the budget keeps ``advise`` short
-    and says what it did not decide."""
-    from . import floquet_margins, linear  # noqa: F401 - imported once, here: the children
-    # inherit them (python-control and SciPy took 20 s of a child's budget to import)
+    """:func:`stability` of each allocator, one engine task each (:func:`stability_task`,
+    forked workers: they inherit the analyses' imports and compiled kernels), each given
+    ``budget`` seconds of CPU: one that has not finished by then is abandoned and its cell
+    says so.  An orbit analysis off the circle can take minutes (the Magnus steps of a
+    non-autonomous loop); the budget keeps ``advise`` short and says what it did not
+    decide."""
+    from . import floquet_margins, linear  # noqa: F401 - imported once, here: the forked
+    # workers inherit them (python-control and SciPy took 20 s of a worker's budget)
 
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    todo = list(names)
     out: dict[str, dict[str, Any]] = {}
-    live: dict[str, tuple[Any, Any, float]] = {}
+
+    def done(task, res):
+        out[task[1]] = res
+        return 1
+
+    def failed(task, exc):
+        out[task[1]] = {"stable": None, "cell": "failed",
+                        "line": f"the orbit analysis ended without a result "
+                                f"({type(exc).__name__}: {shorten(str(exc), 120)})"}
+        return 1
+
     slots = max(1, workers or E.default_workers(len(names)))
-    bar = tqdm(total=len(names), desc="orbit analyses", unit="allocator", leave=False,
-               disable=not progress)
-    try:
-        while todo or live:
-            while todo and len(live) < slots:
-                name = todo.pop(0)
-                here, there = ctx.Pipe(duplex=False)
-                p = ctx.Process(target=_child, args=(there, sc, name), daemon=True)
-                p.start()
-                there.close()
-                live[name] = (p, here, time.monotonic())
-            time.sleep(0.05)
-            for name, (p, conn, t0) in list(live.items()):
-                res = None
-                if conn.poll():
-                    try:
-                        res = conn.recv()
-                    except EOFError:
-                        res = {"stable": None, "cell": "failed",
-                               "line": f"the orbit analysis ended without a result (exit "
-                                       f"{p.exitcode})"}
-                elif not p.is_alive():
-                    res = {"stable": None, "cell": "failed",
-                           "line": f"the orbit analysis ended without a result (exit "
-                                   f"{p.exitcode})"}
-                elif _spent(p.pid, time.monotonic() - t0) > budget:
-                    p.terminate()
-                    res = {"stable": None, "cell": f"not decided in {budget:g} s",
-                           "line": f"not decided within its budget of {budget:g} s of CPU (the "
-                                   "Floquet analysis of this orbit takes longer: run "
-                                   "`tiltalloc analyze` on it, or give --stability-budget)",
-                           "timed_out": True}
-                if res is not None:
-                    p.join(5.0)
-                    conn.close()
-                    del live[name]
-                    out[name] = res
-                    bar.update(1)
-    finally:
-        for p, _conn, _ in live.values():  # interrupted: end the children this call started
-            p.terminate()
-            p.join(5.0)
-        bar.close()
+    where = E.PROCESSES if slots > 1 and len(names) > 1 else E.INPROCESS
+    E.execute(stability_task, [(sc, n, float(budget)) for n in names], done,
+              scheduler=where, workers=slots, on_error=failed, progress=progress,
+              desc="orbit analyses")
     return out
 
 

@@ -248,3 +248,25 @@ def test_advise_with_the_orbit_analyses_on_the_circle(run_cli, tmp_path):
         assert st["stable"] in (True, False), st
         assert st["delay_samples"] == 0 and st["motor_time_constant_s"] == 0.0
         assert "largest_stable_delay_samples" in st and "motor_lag_boundary_s" in st
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_an_orbit_analysis_over_its_cpu_budget_is_abandoned_and_said(workers):
+    """advise's stability column runs on the engine (issue 19: one engine), each analysis
+    within a CPU budget: one that overruns it is a 'not decided' cell, the profiling timer
+    and its handler are restored, and no worker process is left."""
+    import multiprocessing
+    import signal
+
+    from tiltalloc.analysis.advise import stabilities
+
+    before = signal.getsignal(signal.SIGPROF)
+    out = stabilities(load_scenario("ellipse"), ["pinv", "nullspace"], budget=0.02,
+                      workers=workers)
+    assert set(out) == {"pinv", "nullspace"}
+    for st in out.values():
+        assert st.get("timed_out") is True and st["stable"] is None, st
+        assert st["cell"] == "not decided in 0.02 s"
+    assert signal.getitimer(signal.ITIMER_PROF) == (0.0, 0.0)
+    assert signal.getsignal(signal.SIGPROF) == before
+    assert multiprocessing.active_children() == []

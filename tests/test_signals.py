@@ -47,6 +47,9 @@ COMMANDS = {
                "--no-progress"], "workers"),
     "analyze": (["analyze", "fl3", "--json", "out.json", "--quiet", "--no-gain-scan"], 3.0),
     "report": (["report", "--quick", "--out", "out.pdf", "--no-progress"], "workers"),
+    # busy in its orbit analyses: the engine's forked workers, each on its CPU budget
+    "advise": (["advise", "ellipse", "--allocators", "pinv,nullspace", "--starts", "1",
+                "--duration", "5", "--stability-budget", "600", "--no-progress"], "workers"),
 }
 
 
