@@ -34,6 +34,8 @@ KEYS: dict[str, dict[str, Any]] = {
     **{f"reference.{c}": dict(kind="floats", length=_ANY, unit="m", default=[0.0],
                               help=f"{c.replace('_', '(k Omega t) coefficients of ')}")
        for c in ("cos_x", "sin_x", "cos_y", "sin_y", "cos_z", "sin_z")},
+    "reference.rotation": dict(kind="float", lo=-360.0, hi=360.0, unit="deg", default=0.0,
+                               help="turns the path about the vertical through its start"),
     "attitude.kind": dict(kind="str", choices=("level", "fourier"), default="level",
                           help="level: R_d = I; fourier: rotation by phi(t) about axis"),
     "attitude.axis": dict(kind="floats", length=3, default=[0.0, 0.0, 1.0],

@@ -4,6 +4,9 @@ Position (``[reference]``, kind ``fourier``; Omega = 2 pi / period)::
 
     p_d(t) = centre + sum_k cos_c[k] cos(k Omega t) + sin_c[k] sin(k Omega t),   c = x, y, z
 
+``reference.rotation`` (deg) turns the whole path about the vertical through its start
+p_d(0) (:func:`pack_path`), e.g. to sweep an ellipse's orientation with one key.
+
 Attitude (``[attitude]``): ``level`` (R_d = I) or ``fourier``, R_d = Rot(a, phi(t)) about the
 fixed unit axis a, phi a Fourier series (``attitude.cos``, ``attitude.sin``).  About a fixed
 axis the body rate is w_d = phi' a, so w_d' = phi'' a and w_d'' = phi''' a exactly.
@@ -36,7 +39,22 @@ def pack_path(section: dict[str, Any]) -> np.ndarray:
     for j, c in enumerate(_COEF):
         v = list(section[c]) + [0.0] * (K - len(section[c]))  # a shorter list: low harmonics
         RP[P_HEAD + j:P_HEAD + 6 * K:6] = v
+    rot = float(section.get("rotation", 0.0))
+    if rot:
+        _rotate_about_start(RP, K, math.radians(rot))
     return RP
+
+
+def _rotate_about_start(RP: np.ndarray, K: int, th: float) -> None:
+    """Turn the path by ``th`` about the vertical through its start p_d(0) (in place):
+    every harmonic's cos and sin vectors turn by R_z(th), and the centre moves so that
+    p_d(0) = centre + sum cos stays (``reference.rotation``: a path family's angle)."""
+    c, s = math.cos(th), math.sin(th)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    coef = RP[P_HEAD:P_HEAD + 6 * K].reshape(K, 3, 2)   # [k, (x, y, z), (cos, sin)]
+    p0 = RP[2:5] + coef[:, :, 0].sum(axis=0)
+    coef[:] = np.einsum("ij,kjl->kil", R, coef)
+    RP[2:5] = p0 - coef[:, :, 0].sum(axis=0)
 
 
 def pack_attitude(section: dict[str, Any]) -> np.ndarray:
