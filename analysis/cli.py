@@ -28,6 +28,7 @@ from .frames import is_relative_equilibrium
 from .invertibility import InvertibilityMap, invertibility_map
 from .linear import LinearAnalysis, check_gains, linear_analysis
 from .mismatch_drift import mismatch_drift, plant_mismatch
+from .null_drift import null_drift
 from .saturation import SaturationAnalysis, certificate_heading, saturation_analysis
 
 __all__ = ["run_cli", "analyze", "format_summary", "section_lines", "linear_lines",
@@ -58,10 +59,16 @@ def analyze(scenario, allocator: str | None = None, n_samples: int = 200, seed: 
                        else ""))
     if sc.loop.runner:  # the 3-D loop: its Floquet analysis (the others are planar)
         say(floquet_what)
-        return {"floquet": _floquet(sc, gain_scan), "invertibility": inv}
+        out3 = {"floquet": _floquet(sc, gain_scan), "invertibility": inv}
+        say("the null-space drift: the slow flow against 30 simulated periods")
+        out3["null_drift"] = _null_drift(sc)
+        return out3
     check_gains(sc)
     say(floquet_what)
     out: dict[str, Any] = {"floquet": _floquet(sc, gain_scan), "invertibility": inv}
+    if sc.loop.split_order:
+        say("the null-space drift: the slow flow against 30 simulated periods")
+        out["null_drift"] = _null_drift(sc)
     if is_relative_equilibrium(sc.reference):
         say("the linear analysis")
         out["linear"] = linear_analysis(sc)
@@ -102,6 +109,28 @@ def _floquet(sc, gain_scan: bool = True):
         return SimulationError(f"the Floquet analysis failed: {type(exc).__name__}: {exc}")
 
 
+def _null_drift(sc):
+    """The null-space drift predicted against simulated (:func:`.null_drift.null_drift`);
+    a numerical failure is the section's one line, bad input raises (exit 2)."""
+    try:
+        return null_drift(sc)
+    except ConfigError:
+        raise
+    except (SimulationError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        return SimulationError(f"the null-space drift failed: {type(exc).__name__}: {exc}")
+
+
+def null_drift_lines(nd) -> list[str]:
+    """The printed lines of the null-space drift (predicted against simulated rate)."""
+    if isinstance(nd, Exception):
+        return ["", "null-space drift", f"  {nd}"]
+    if not nd.coordinates:
+        return []
+    return (["", "null-space drift (slow flow at the orbit the start reaches, against the "
+                 f"slope of periods 4-30 simulated)"]
+            + [f"  {line}" for line in nd.lines()])
+
+
 class NotApplicable(str):
     """An analysis that does not apply to the scenario, with the one-line reason."""
 
@@ -125,6 +154,9 @@ def _g(x, fmt: str = ".4g") -> str:
 def format_summary(results: dict[str, Any]) -> str:
     """The human-readable summary ``tiltalloc analyze`` prints."""
     fl = floquet_lines(results["floquet"]) if "floquet" in results else []
+    nd = results.get("null_drift")
+    if nd is not None:
+        fl += null_drift_lines(nd)
     inv = results.get("invertibility")
     if isinstance(inv, InvertibilityMap):
         fl += ["", "invertibility (where the allocation problem loses rank)"] + inv.lines()
@@ -400,6 +432,23 @@ def _map_options(args) -> dict[str, Any]:
     return opts
 
 
+def _merge_null_drift(doc: dict[str, Any], nd) -> None:
+    """``drift.coordinates``, ``drift.predicted_rate``, ``drift.simulated_rate`` (fixed
+    names; the rest of the null-space drift under ``drift.null_space``), also beside
+    ``floquet.drift.per_period``."""
+    part = ({"null_space": {"error": str(nd)}} if isinstance(nd, Exception) else
+            {k: v for k, v in nd.to_dict().items()
+             if k in ("coordinates", "predicted_rate", "simulated_rate")}
+            | {"null_space": nd.to_dict()})
+    dr = doc.get("drift")
+    if not isinstance(dr, dict) or "error" in dr:
+        dr = doc["drift"] = {} if not isinstance(dr, dict) else dr
+    dr.update(part)
+    fd = doc.get("floquet", {}).get("drift") if isinstance(doc.get("floquet"), dict) else None
+    if isinstance(fd, dict):
+        fd.update({k: v for k, v in part.items() if k != "null_space"})
+
+
 def _stage_printer() -> Callable[[str], None] | None:
     """On a terminal, one line on stderr as each analysis starts, with the time so far (a
     Fourier path with motor lag takes minutes, and said nothing for all of them); nothing
@@ -430,6 +479,7 @@ def run_cli(args) -> int:
     failed = isinstance(results.get("drift"), Exception)
     if path:
         mm = results.pop("mismatch", None)
+        nd = results.pop("null_drift", None)
         doc = {"scenario": sc.name, "allocator": sc.allocator_name,
                "overrides": sc.overrides,
                **{k: ({"error": str(v)} if isinstance(v, Exception) else v.to_dict())
@@ -437,6 +487,8 @@ def run_cli(args) -> int:
         if mm is not None:  # under the drift section
             doc["drift"]["mismatch"] = ({"error": str(mm)} if isinstance(mm, Exception)
                                         else mm.to_dict())
+        if nd is not None:
+            _merge_null_drift(doc, nd)
         write_text(path, json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n")
         if not quiet:
             print(f"\nwrote {path}")

@@ -89,7 +89,8 @@ class NullSlowFlow:
         self.x0 = np.asarray(x0, dtype=float).copy()
         self.names = list(s.null_names)
         # the scale each coordinate's "no drift" is relative to (1 rad; the hover w)
-        self.scale = np.array([1.0 if u == "rad" else float(s.D[0]) for u in s.null_units])
+        self.scale = np.array([float(s.D[0]) if u == "rad^2/s^2" else 1.0
+                               for u in s.null_units])
         self.n_avg = samples
         self._orbit = None
         self._chord: dict[float, np.ndarray] = {}
@@ -249,6 +250,10 @@ def simulated_rate(scenario: str | Scenario, allocator: str | None = None,
                               f"before period {k1} ({res.message})", res)
     if sc.loop.runner:
         ser = res.null_space_series()
+        if set(names) - set(ser):
+            raise ConfigError(f"the simulated drift of {sc.name}: the run's null-space series "
+                              f"({', '.join(ser)}) are not the loop's coordinates "
+                              f"({', '.join(names)}); accepted: the tilt-rotor layout")
     else:
         ser = {"split": np.asarray(res["split"])}
     ks = np.arange(k0, k1 + 1)
