@@ -127,7 +127,7 @@ def null_drift_lines(nd) -> list[str]:
     if not nd.coordinates:
         return []
     return (["", "null-space drift (slow flow at the orbit the start reaches, against the "
-                 f"slope of periods 4-30 simulated)"]
+                 "slope of periods 4-30 simulated)"]
             + [f"  {line}" for line in nd.lines()])
 
 

@@ -295,43 +295,73 @@ def predicted_rate(scenario: str | Scenario, allocator: str | None = None,
 
 
 def _planar_prediction(sc: Scenario) -> tuple[dict[str, float], dict[str, Any]]:
-    """The split's slow flow (:class:`.drift.SlowFlow`, second-order averaging) at the
-    averaged split the converged simulation reaches after the transient."""
+    """The split's slow flow at the averaged split the converged simulation reaches after
+    the transient: FL3 the stroboscopic flow on the family (:class:`_PlanarFlow`); FL4
+    (a second-order family, psi' neutral under pinv) the split's rate the transient left
+    plus :class:`.drift.SlowFlow`'s acceleration at it times the time to mid-window."""
+    from tiltalloc.alloc.simulator import ClosedLoop
+
     from .drift import CONTINUOUS_LOOP, REFERENCE_REFINE, SlowFlow
     from .frames import Family
-    from tiltalloc.alloc.simulator import ClosedLoop
 
     if not sc.loop.split_order:
         return {}, {"at": {}, "note": "no split: the tilt is prescribed"}
     fam = Family.of(sc)
-    sf = SlowFlow(ClosedLoop(sc.with_overrides(CONTINUOUS_LOOP)), fam)
+    cl = ClosedLoop(sc.with_overrides(CONTINUOUS_LOOP))
+    sf = SlowFlow(cl, fam)
     T = float(sc.reference.period)
     t0 = (FIT_PERIODS[0] - 1) * T
     dt0 = float(sc.get("sim.dt"))
     dt = T / max(1, round(REFERENCE_REFINE * T / dt0))
     res = simulate(sc, duration=t0 + 0.5 * dt, dt=dt)
-    d_run = float(np.asarray(res["split"])[-1])
-    d0 = d_run - (sf.oscillation(d_run, t0) if sc.loop.split_order == 1 else 0.0)
-    flow = _PlanarFlow(sf, T, sc.name)
-    rate = flow(np.array([d0]))[0]
-    return {"split": float(rate)}, {"at": {"split": d0}, "t": t0, "flow": flow,
-                                    "units": ["rad"], "period": T, "scale": {"split": 1.0}}
+    split = np.asarray(res["split"])
+    d_run = float(split[-1])
+    info = {"t": t0, "units": ["rad"], "period": T, "scale": {"split": 1.0}}
+    if sc.loop.split_order == 2:
+        n = round(T / dt)
+        d1 = (d_run - float(split[-1 - n])) / T   # the averaged rate over the last period
+        acc, _ = sf(d_run, d1)
+        mid = 0.5 * (FIT_PERIODS[0] + FIT_PERIODS[1]) * T
+        flow = _PlanarFlow(sf, T, sc.name, cl=None, fam=fam)
+        flow.rate2 = (d1, acc, t0, mid)
+        return {"split": d1}, {**info, "at": {"split": d_run}, "flow": flow}
+    d0 = d_run - sf.oscillation(d_run, t0)
+    flow = _PlanarFlow(sf, T, sc.name, cl=cl, fam=fam, t0=t0)
+    rate = flow(np.array([d_run]))[0]
+    return {"split": float(rate)}, {**info, "at": {"split": d_run, "averaged": d0},
+                                    "flow": flow}
 
 
 class _PlanarFlow:
-    """:class:`.drift.SlowFlow` as a flow of the coordinate vector ``(split,)``."""
+    """The split's stroboscopic slow flow (FL3): one period of the loop from the family's
+    state at ``delta`` (exact tracking), ``(delta(t0 + T) - delta) / T``.  The averaged
+    :class:`.drift.SlowFlow` (second order) is 8 % from it on the ellipse."""
 
-    def __init__(self, sf, T: float, name: str):
-        self.sf, self.T, self.name = sf, T, name
+    def __init__(self, sf, T: float, name: str, cl=None, fam=None, t0: float = 0.0):
+        self.sf, self.T, self.name, self.cl, self.fam, self.t0 = sf, T, name, cl, fam, t0
         self.scale = np.ones(1)
         self.names = ["split"]
 
+    def _split(self, x: np.ndarray) -> float:
+        ix = self.cl.loop.index
+        w1, w2 = x[ix["omega1"]], x[ix["omega2"]]
+        return float(self.fam.delta_of_q(w1 * abs(w1), w2 * abs(w2)))
+
     def __call__(self, c) -> np.ndarray:
-        rate, st = self.sf(float(np.atleast_1d(c)[0]))
-        if st >= Status.SINGULAR:
-            raise SimulationError(f"the split's slow flow of {self.name} is singular at "
-                                  f"{float(np.atleast_1d(c)[0]):.4g}")
-        return np.array([rate])
+        d = float(np.atleast_1d(c)[0])
+        if self.cl is None:  # FL4: the rate is a state; the flow moves it by the acceleration
+            d1, acc, _, _ = self.rate2
+            return np.array([d1])
+        try:
+            x = self.fam.state(self.cl.loop, d, self.t0)
+        except ValueError as exc:
+            raise SimulationError(f"the split's slow flow of {self.name}: {exc}") from None
+        sol = solve_ivp(self.cl.field, (self.t0, self.t0 + self.T), x, method="DOP853",
+                        rtol=RTOL, atol=RTOL * np.maximum(1.0, np.abs(x)))
+        if sol.status != 0 or not np.all(np.isfinite(sol.y[:, -1])):
+            raise SimulationError(f"the split's slow flow of {self.name} at {d:.4g}: "
+                                  f"{sol.message}")
+        return np.array([(self._split(sol.y[:, -1]) - d) / self.T])
 
 
 @dataclass
@@ -387,7 +417,8 @@ class NullDrift:
     def lines(self) -> list[str]:
         """One line per coordinate: predicted (at the start's orbit, and the slope of the
         integrated flow over the fitted periods) against simulated."""
-        rel, rels = self.relative_difference(), self.relative_difference("predicted_slope")
+        rel = self.relative_difference()
+        rels = self.relative_difference("predicted_slope") if self.predicted_slope else {}
         dr = self.drifts()
         out = []
         for nm, u in zip(self.coordinates, self.units, strict=True):
@@ -450,7 +481,11 @@ def null_drift(scenario: str | Scenario, allocator: str | None = None,
     names = list(pred)
     sim = simulated_rate(sc) if names else {}
     slope = {}
-    if names:
+    if names and getattr(info["flow"], "rate2", None) is not None:
+        d1, acc, t0, mid = info["flow"].rate2
+        slope = {"split": d1 + acc * (mid - t0)}
+    elif names and not all(abs(pred[n]) * info["period"] <= NO_DRIFT * info["scale"][n]
+                           for n in names):
         fl = info["flow"]
         c0 = np.array([info["at"][n] for n in names])
         tk, ck = slow_flow_trajectory(fl, c0, info["t"], FIT_PERIODS[1] * fl.T)
