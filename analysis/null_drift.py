@@ -40,7 +40,8 @@ from tiltalloc.alloc.simulator import simulate
 from tiltalloc.alloc.status import Status
 
 __all__ = ["NullSlowFlow", "NullDrift", "null_drift", "simulated_rate", "predicted_rate",
-           "slow_flow_trajectory", "generator", "coordinates_of", "FIT_PERIODS", "NO_DRIFT", "RTOL"]
+           "slow_flow_trajectory", "generator", "long_run_check", "coordinates_of",
+           "FIT_PERIODS", "NO_DRIFT", "RTOL"]
 
 # the periods whose once-per-period samples the simulated slope is fitted to (4..30)
 FIT_PERIODS = (4, 30)
@@ -453,7 +454,8 @@ class NullDrift:
 
 
 def null_drift(scenario: str | Scenario, allocator: str | None = None,
-               overrides: dict | None = None, averages: bool = False) -> NullDrift:
+               overrides: dict | None = None, averages: bool = False,
+               coordinates: list[str] | None = None) -> NullDrift:
     """Predicted and simulated drift rates of a scenario's null-space coordinates.
 
     Parameters
@@ -466,6 +468,9 @@ def null_drift(scenario: str | Scenario, allocator: str | None = None,
         ``--set`` keys.
     averages : bool
         Also the first- and second-order averages (3-D; a few seconds more).
+    coordinates : list of str, optional
+        Only these null-space coordinates (default all; ConfigError for one the loop has
+        not).
 
     Returns
     -------
@@ -477,6 +482,12 @@ def null_drift(scenario: str | Scenario, allocator: str | None = None,
         An unknown scenario, allocator or key, or a loop whose tracking diverges.
     """
     sc = resolve_scenario(scenario, allocator, overrides)
+    if coordinates is not None:
+        have = coordinates_of(sc)
+        bad = [c for c in coordinates if c not in have]
+        if bad:
+            raise ConfigError(f"null-space coordinate {bad[0]!r} is not one of {sc.name}'s: "
+                              f"accepted {', '.join(have) or 'none (no null space)'}")
     pred, info = predicted_rate(sc)
     names = list(pred)
     sim = simulated_rate(sc) if names else {}
@@ -498,6 +509,11 @@ def null_drift(scenario: str | Scenario, allocator: str | None = None,
         avg = {f"order_{k}": dict(zip(names, fl.averaged(c0, k).tolist(), strict=True))
                for k in (1, 2)}
     T = info.get("period", _period(sc))
+    if coordinates is not None:
+        keep = [i for i, n in enumerate(names) if n in coordinates]
+        names = [names[i] for i in keep]
+        info["units"] = [info["units"][i] for i in keep]
+        pred, sim, slope = ({n: d[n] for n in names if n in d} for d in (pred, sim, slope))
     return NullDrift(sc.name, sc.allocator_name, names, list(info.get("units", [])), T,
                      pred, sim, info["at"], info.get("scale", {}), slope, avg)
 
@@ -528,3 +544,30 @@ def slow_flow_trajectory(flow, c0, t0: float, t1: float, rtol: float = 1e-6
     if sol.status != 0:
         raise SimulationError(f"the slow flow's integration stopped: {sol.message}")
     return sol.t, sol.y.T
+
+
+def long_run_check(scenario: str | Scenario, allocator: str | None = None,
+                   t_end: float = 2000.0) -> dict[str, Any]:
+    """The slow flow integrated from the orbit the start reaches (:func:`slow_flow_trajectory`)
+    against the once-per-period samples of the project's simulation to ``t_end``.
+
+    Returns ``t``, ``simulated`` and ``predicted`` ({coordinate: array}), and per coordinate
+    ``worst``: the largest ``|pred - sim|`` over the total simulated drift ``|c(end) -
+    c(start)|``."""
+    sc = resolve_scenario(scenario, allocator)
+    pred, info = predicted_rate(sc)
+    names = list(pred)
+    fl = info["flow"]
+    T = fl.T
+    k1 = int(math.floor(t_end / T + 1e-9))
+    _, tk, cs = simulated_rate(sc, periods=(FIT_PERIODS[0] - 1, k1), samples=True)
+    c0 = np.array([info["at"][n] for n in names])
+    tp, cp = slow_flow_trajectory(fl, c0, info["t"], k1 * T)
+    out: dict[str, Any] = {"t": tk, "simulated": cs, "predicted": {}, "worst": {}}
+    for j, nm in enumerate(names):
+        p = np.interp(tk, tp, cp[:, j])
+        total = abs(float(cs[nm][-1] - cs[nm][0]))
+        out["predicted"][nm] = p
+        out["worst"][nm] = float(np.max(np.abs(p - cs[nm]))) / max(total, 1e-300)
+        out.setdefault("total_drift", {})[nm] = total
+    return out
