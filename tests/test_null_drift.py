@@ -168,3 +168,22 @@ def test_bad_rotation_exits_2_with_one_line(run_cli):
     assert rc == 2
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and "nosuch" in lines[0]
+
+
+@pytest.mark.slow  # the whole analyze of the 3-D loop (its Floquet analysis)
+def test_analyze_writes_the_drift_keys(run_cli, tmp_path):
+    """drift.coordinates, drift.predicted_rate, drift.simulated_rate (fixed names), beside
+    the Floquet section's drift.per_period, and the printed lines."""
+    import json
+
+    out = tmp_path / "a.json"
+    rc, text, err = run_cli("analyze", "tiltrotor", "--no-gain-scan", "--map-points", "5",
+                            "--json", out)
+    assert rc == 0, err
+    doc = json.loads(out.read_text())
+    dr = doc["drift"]
+    assert dr["coordinates"] == ["alternating_tilt", "alternating_thrust"]
+    assert set(dr["predicted_rate"]) == set(dr["simulated_rate"]) == set(dr["coordinates"])
+    assert "per_period" in doc["floquet"]["drift"]
+    assert doc["floquet"]["drift"]["predicted_rate"] == dr["predicted_rate"]
+    assert "alternating_thrust no drift" in text and "null-space drift (" in text
