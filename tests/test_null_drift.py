@@ -187,3 +187,14 @@ def test_analyze_writes_the_drift_keys(run_cli, tmp_path):
     assert "per_period" in doc["floquet"]["drift"]
     assert doc["floquet"]["drift"]["predicted_rate"] == dr["predicted_rate"]
     assert "alternating_thrust no drift" in text and "null-space drift (" in text
+
+
+@pytest.mark.slow
+def test_the_slow_flow_predicts_2000_s_of_once_per_period_samples():
+    """The rate is not constant (the tilt's grows threefold over the run): the slow flow
+    integrated from the orbit the start reaches follows the simulation's samples."""
+    r = ND.long_run_check("tiltrotor-ellipse", "pinv", t_end=2000.0)
+    assert r["t"][-1] > 1990.0 and len(r["t"]) > 300
+    for nm, worst in r["worst"].items():
+        assert worst < 1e-3, (nm, worst)
+    assert r["total_drift"]["alternating_thrust"] > 1e3
