@@ -198,3 +198,38 @@ def test_the_slow_flow_predicts_2000_s_of_once_per_period_samples():
     for nm, worst in r["worst"].items():
         assert worst < 1e-3, (nm, worst)
     assert r["total_drift"]["alternating_thrust"] > 1e3
+
+
+def _spin_reversed(tmp_path):
+    """tiltrotor-ellipse with every rotor's spin reversed (the tiltrotor file, spins
+    flipped, the ellipse's [reference] as --set keys)."""
+    from pathlib import Path
+
+    import tiltalloc.alloc.scenarios as S
+    from tiltalloc.alloc.scenario import load_scenario, resolve_scenario
+
+    base = (Path(S.__file__).parent / "tiltrotor.toml").read_text()
+    flipped = (base.replace("spin = -1", "spin = X").replace("spin = 1", "spin = -1")
+               .replace("spin = X", "spin = 1").replace('name = "tiltrotor"',
+                                                        'name = "tiltrotor-spun"'))
+    assert flipped.count("spin = 1") == 2 and flipped.count("spin = -1") == 2
+    path = tmp_path / "spun.toml"
+    path.write_text(flipped)
+    ref = resolve_scenario("tiltrotor-ellipse").data["reference"]
+    sets = [f"reference.{k}={','.join(map(repr, ref[k]))}"
+            for k in ("centre", "cos_x", "sin_x", "cos_y", "sin_y")]
+    return load_scenario(str(path), sets)
+
+
+@pytest.mark.slow
+def test_spin_reversal_flips_the_tilt_alone(tmp_path):
+    """The premise of the theory's zero at 0 degrees (docs/theory/null-drift.md): reversing
+    every spin maps (tilt, thrust) and their flow by diag(-1, +1)."""
+    p, info = ND.predicted_rate("tiltrotor-ellipse", "pinv")
+    q, jnfo = ND.predicted_rate(_spin_reversed(tmp_path), "pinv")
+    assert jnfo["at"]["alternating_tilt"] == pytest.approx(-info["at"]["alternating_tilt"],
+                                                           rel=1e-8)
+    assert jnfo["at"]["alternating_thrust"] == pytest.approx(
+        info["at"]["alternating_thrust"], rel=1e-8)
+    assert q["alternating_tilt"] == pytest.approx(-p["alternating_tilt"], rel=1e-6)
+    assert q["alternating_thrust"] == pytest.approx(p["alternating_thrust"], rel=1e-6)
