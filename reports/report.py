@@ -43,6 +43,7 @@ from tiltalloc.alloc.scenario import load_scenario
 from tiltalloc.analysis.compare import RunOutcome
 
 from . import typeset as TS
+from .analysis3d import analysis3d_pages  # noqa: F401 - registers the 3-D analysis pages
 from .dates import source_date
 from .figures import font_paths
 from .pages import (
@@ -188,8 +189,8 @@ def _page_markup(page: Page, data: PageData, fig_path: str | None, first_in: Any
     parts = []
     if first_in is not None:
         parts.append(TS.heading(first_in.title, 1))
-        if first_in.intro:
-            parts.append(f"\n{first_in.intro}\n")
+        if first_in.intro:  # sticky: never left alone at the foot of a sheet
+            parts.append(f"\n#block(sticky: true)[{first_in.intro}]\n")
     parts.append(TS.heading(page.title, 2))
     if fig_path is not None:
         cap = page.caption(data) if callable(page.caption) else page.caption

@@ -14,6 +14,7 @@ from tiltalloc.analysis import metrics as M
 from tiltalloc.analysis.saturation import N_CERTIFICATE
 from tiltalloc.analysis.verify import certificate_heading
 from tiltalloc.cli import main
+from tiltalloc.reports import analysis3d as A3
 from tiltalloc.reports import findings as FND
 from tiltalloc.reports import pages as PG
 from tiltalloc.reports import report as R
@@ -320,6 +321,9 @@ def _small_plan(monkeypatch, analyses):
     monkeypatch.setattr(PG, "analysis_plan", lambda quick=False: analyses)
     monkeypatch.setattr(PG, "sweep_plan", lambda quick=False: [])
     monkeypatch.setattr(V3, "vehicle3d_plan", lambda quick=False: [])  # no 3-D section
+    monkeypatch.setattr(A3, "floquet_plan", lambda quick=False: [])  # nor 3-D analysis
+    monkeypatch.setattr(A3, "map_plan", lambda quick=False: [])
+    monkeypatch.setattr(A3, "DRIFT_ANGLE_PAGE", False)
     monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)  # no speed measurement
 
 

@@ -4,6 +4,8 @@ replaced matplotlib's measuring layouts); on every figure of the report no empty
 legend on the data."""
 
 import importlib
+import importlib.util
+import math
 
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ from matplotlib.collections import QuadMesh
 from matplotlib.figure import Figure
 
 from tiltalloc.alloc.engine import default_workers
+from tiltalloc.reports import analysis3d as A3
 from tiltalloc.reports import figures as F
 from tiltalloc.reports import layout as LY
 from tiltalloc.reports import pages as PG
@@ -225,3 +228,93 @@ def test_the_checks_see_an_empty_axes_and_a_legend_on_the_data():
     with F.report_style():
         F.row_legends(np.array([[a1]]))  # the report's placement: right of the row
     assert not legends_on_data(fig)
+
+
+# --- the analysis section's 3-D pages ---------------------------------------------------------
+
+def _analytic_angle_sweep() -> dict:
+    """A TEST INPUT shaped like ``AngleSweep.to_dict()``, built from sin 4θ (zeros at 0°, 45°,
+    90°), the "simulated" rates 1 % (tilt) and 2 % (thrust) off the "predicted": made up here,
+    not results of the toolkit."""
+    ang = np.linspace(0.0, 90.0, 19)
+    s = np.sin(np.radians(4.0 * ang))
+    return {"scenario": "tiltrotor-ellipse", "allocator": "pinv", "angles_deg": ang.tolist(),
+            "predicted": {"alternating_tilt": (1e-6 * s).tolist(),
+                          "alternating_thrust": (-2.5 * s).tolist()},
+            "simulated": {"alternating_tilt": (1.01e-6 * s).tolist(),
+                          "alternating_thrust": (-2.45 * s).tolist()}}
+
+
+def test_the_drift_angle_page_draws_and_reads_an_angle_sweep():
+    d = _analytic_angle_sweep()
+    with F.report_style():
+        fig = A3.drift_angle_figure(d)
+    assert len(_axes_of(fig)) == 2
+    assert not empty_axes(fig) and not legends_on_data(fig) and not _misplaced(fig)
+    # the tilt's ~1e-6 goes into the unit, not into an offset text over the title
+    assert "[10⁻⁷ rad/s]" in _axes_of(fig)[0].get_ylabel()
+    assert not _axes_of(fig)[0].yaxis.get_offset_text().get_text()
+    body = A3.drift_angle_body(d)
+    # max |p - s| / max |s|: 0.01e-6 / 1.01e-6 = 0.99 % and 0.05 / 2.45 = 2.0 %
+    assert "within 0.99 %" in body and "within 2 %" in body
+    assert body.count("vanishes at 0°, 45°, 90°") == 2
+    assert body.count("], [") >= 19 * 5 - 1  # a row per angle, five cells each
+
+
+def test_the_drift_angle_page_waits_for_its_module_and_runs_on_the_engine(monkeypatch):
+    cfg = PG.ReportConfig(quick=True)
+    found = importlib.util.find_spec("tiltalloc.analysis.null_drift") is not None
+    assert A3.DRIFT_ANGLE_PAGE == found
+    assert ("analysis-drift-angle" in {p.key for p in A3.analysis3d_pages(cfg)}) == found
+    monkeypatch.setattr(A3, "DRIFT_ANGLE_PAGE", True)
+    page = {p.key: p for p in A3.analysis3d_pages(cfg)}["analysis-drift-angle"]
+    (job,) = page.jobs
+    assert job.func is A3.drift_angle_job
+    assert dict(job.kwargs)["angles_deg"] == A3.drift_angles(True)
+    assert len(A3.drift_angles(True)) == 7 and len(A3.drift_angles(False)) == 19
+    assert [t.kind for t in RT.tasks_of([page]).values()] == ["job", "figure"]
+    if not found:  # without the module the job is a failure the page says, not a crash
+        d = A3.drift_angle_job(**dict(job.kwargs))
+        assert not d["ok"] and "null_drift" in d["error"]
+        data = PG.PageData(page, cfg, {}, {job.label: d})
+        assert page.figure(data) is None and "failed" in page.body(data)
+
+
+@pytest.fixture(scope="module")
+def analysis3d_data():
+    """The quick report's Floquet and map jobs, done here (in this process)."""
+    fl = {A3._key(sc, al): A3.floquet_job(sc, al) for sc, al in A3.floquet_plan(True)}
+    maps = [A3.invertibility_job(**m) for m in A3.map_plan(True)]
+    return fl, maps
+
+
+@pytest.mark.slow  # six Floquet analyses of the 3-D loop (its compile when cold)
+def test_the_3d_analysis_figures_have_no_empty_axes_nor_legends_on_data(analysis3d_data):
+    fl, maps = analysis3d_data
+    assert all(d["ok"] for d in fl.values()) and all(m["ok"] for m in maps)
+    with F.report_style():
+        figs = {"floquet": A3.floquet_figure(fl), "maps": A3.invertibility_figure(maps)}
+    bad = {k: empty_axes(f) + legends_on_data(f) + _misplaced(f) for k, f in figs.items()}
+    assert not any(bad.values()), bad
+    labels = {ln.get_label() for ax in figs["floquet"].axes for ln in ax.lines}
+    assert {"pinv: tracking", "pinv: null space", "nullspace: null space"} <= labels
+    # the pinv map over two stopped opposite rotors' tilts: its singular curves are the
+    # analytic lines alpha1 = alpha3 (mod pi) (docs/theory/invertibility.md)
+    pinv_map = next(m for m in maps if m["allocator"] == "pinv")
+    assert pinv_map["contours"] and A3._lines_mod_pi(pinv_map) < 1e-6
+    gait_map = next(m for m in maps if m["allocator"] == "gait")
+    pts = np.vstack([np.asarray(c) for c in gait_map["contours"]])
+    assert np.max(np.hypot(pts[:, 0] - math.pi, pts[:, 1] - math.pi)) < 0.8
+
+
+@pytest.mark.slow  # analysis3d_data, as above
+def test_the_3d_analysis_text_says_which_paths_drift(analysis3d_data):
+    fl, maps = analysis3d_data
+    rows = {r["name"]: r for r in A3.floquet_rows(fl)}
+    assert rows["tiltrotor-ellipse + pinv"]["verdict"] == "drifts"
+    assert rows["tiltrotor + pinv"]["verdict"] != "drifts"  # the level circle: no drift
+    assert all(rows[f"{sc} + nullspace"]["verdict"] == "contracts"
+               for sc in A3.FLOQUET_SCENARIOS)
+    body = A3.floquet_body(fl)
+    assert "`tiltrotor-ellipse`" in body and "#table(" in body
+    assert "α₁ = α₃ mod π" in A3.invertibility_body(maps)
