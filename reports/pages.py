@@ -753,7 +753,7 @@ def speed_pages(cfg: ReportConfig) -> list[Page]:
     jobs = [] if cfg.deterministic else [
         Job("speed", measure_speed, (("duration", 50.0 if cfg.quick else 200.0),), 2.0)]
     return [Page("speed", "speed", "Speed of the allocators in the compiled loop", jobs=jobs,
-                 body=_speed_body)]
+                 body=_speed_body, new_sheet=False)]
 
 
 # --- findings -----------------------------------------------------------------------------
@@ -782,4 +782,4 @@ def _findings_body(data: PageData) -> str:
 @register_pages
 def findings_pages(cfg: ReportConfig) -> list[Page]:
     return [Page("findings", "findings", "Findings from the measured numbers",
-                 body=_findings_body)]
+                 body=_findings_body, new_sheet=False)]

@@ -103,7 +103,9 @@ def scenario_table() -> str:
     names, rows, quiet = scenario_rows()
     cols = [T.Column("unit", "", "unit", str, align="left")]
     cols += [T.Column(n, "", n, str, align="left") for n in names]
-    src, _ = T.table(cols, rows, first="key", font_size="6pt", caption=(
+    # tight rows: the table and its note fit one landscape sheet (no sheet of a few rows)
+    src, _ = T.table(cols, rows, first="key", font_size="6pt", inset="(x: 3pt, y: 1.7pt)",
+                     caption=(
         f"The {len(names)} built-in scenarios (`tiltalloc scenarios --show NAME`) and every key "
         "one of them sets, from the loops' key tables. Blank: not a key of that scenario's "
         "loop; model's: the plant uses the controller's value."), label="scenarios")

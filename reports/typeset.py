@@ -144,8 +144,9 @@ class Column:
 
 def table(columns: Sequence[Column], rows: Sequence[dict[str, Any]], first: str = "",
           first_key: str = "name", caption: str = "", label: str | None = None,
-          font_size: str = "8pt") -> tuple[str, list[list[str]]]:
-    """A typeset table and its formatted cells.
+          font_size: str = "8pt", inset: str = "(x: 4pt, y: 3pt)"
+          ) -> tuple[str, list[list[str]]]:
+    """A typeset table and its formatted cells (``inset``: the cells' padding, Typst).
 
     Returns the markup and the cells as printed (first column included), so callers can
     record what the page shows beside the numbers it came from.
@@ -171,7 +172,7 @@ def table(columns: Sequence[Column], rows: Sequence[dict[str, Any]], first: str 
         head.append(f"[{strong(c.header)}{unit}]")
     body = [f"[{text(v)}]" for row in cells for v in row]
     src = (f"#figure(text(size: {font_size})[#table(columns: {ncol}, "
-           f"align: ({', '.join(aligns)}), stroke: none, inset: (x: 4pt, y: 3pt),\n"
+           f"align: ({', '.join(aligns)}), stroke: none, inset: {inset},\n"
            "  table.hline(stroke: 0.8pt),\n"
            f"  table.header({', '.join(head)}),\n  table.hline(stroke: 0.5pt),\n  "
            + ", ".join(body) + ",\n  table.hline(stroke: 0.8pt))]"
