@@ -138,7 +138,7 @@ def floquet_figure(results: dict[str, dict[str, Any]]):
     from matplotlib.figure import Figure  # deferred: matplotlib, only when a figure is drawn
 
     scen = [s for s in FLOQUET_SCENARIOS if any(k.startswith(s + " + ") for k in results)]
-    size = (PORTRAIT_FIGURE[0], 4.6)
+    size = (PORTRAIT_FIGURE[0], 4.3)
     fig = Figure(figsize=size)
     gs = fig.add_gridspec(2, len(scen), left=0.62 / size[0],
                           right=1.0 - LEGEND_MARGIN / size[0], top=1.0 - 0.3 / size[1],
@@ -166,7 +166,7 @@ def floquet_figure(results: dict[str, dict[str, Any]]):
                           label=f"{al}: {lab}")
                 top.plot(z.real, z.imag, **kw)
                 low.plot(np.angle(z), np.maximum(np.abs(z), _MU_FLOOR), **kw)
-        top.set_aspect("equal", adjustable="datalim")
+        top.set_aspect("equal", adjustable="box")  # shared axes: the box, not the limits
         top.set_title(sc, loc="left")
         top.set_xlabel("Re μ")
         low.set_yscale("log")
@@ -557,7 +557,18 @@ def analysis3d_pages(cfg: ReportConfig) -> list[Page]:
           for sc, al in floquet_plan(cfg.quick)]
     maps = [Job(f"map {m['scenario']} + {m['allocator']}", invertibility_job,
                 tuple(sorted(m.items())), 0.5) for m in map_plan(cfg.quick)]
-    out = [] if not fl else [
+    # the maps first: their shorter figure fits under the planar drift page
+    out = [] if not maps else [
+        Page("analysis-invertibility3d", "analysis",
+             "Invertibility maps of the tilt-rotor and of its gait", jobs=maps,
+             figure=_map_page_figure, body=_map_page_body,
+             params={"jobs": [j.label for j in maps]}, new_sheet=False,
+             caption="σ#sub[min] / σ#sub[max] of the scaled decoupling matrix (colour, log "
+                     "scale) over two tilts; red: the singular set σ#sub[min] = 0. Left: `J` "
+                     "of the tilt-rotor with rotors 1 and 3 stopped. Right: the `gait`'s "
+                     "square pinned system \\[J; C\\] at the scenario's start."),
+    ]
+    out += [] if not fl else [
         Page("analysis-floquet3d", "analysis",
              "Floquet multipliers of the tilt-rotor loops", jobs=fl,
              figure=_floquet_page_figure, body=_floquet_page_body,
@@ -568,16 +579,6 @@ def analysis3d_pages(cfg: ReportConfig) -> list[Page]:
                      "all sit at the origin; where a cross is not seen it lies under a "
                      "circle). Bottom: |μ| (log scale) against arg μ; the grey "
                      "line is the unit circle, |μ| = 1.")]
-    out += [] if not maps else [
-        Page("analysis-invertibility3d", "analysis",
-             "Invertibility maps of the tilt-rotor and of its gait", jobs=maps,
-             figure=_map_page_figure, body=_map_page_body,
-             params={"jobs": [j.label for j in maps]}, new_sheet=False,
-             caption="σ#sub[min] / σ#sub[max] of the scaled decoupling matrix (colour, log "
-                     "scale) over two tilts; red: the singular set σ#sub[min] = 0. Left: `J` "
-                     "of the tilt-rotor with rotors 1 and 3 stopped. Right: the `gait`'s "
-                     "square pinned system \\[J; C\\] at the scenario's start."),
-    ]
     if DRIFT_ANGLE_PAGE:
         job = Job("drift against the ellipse angle", drift_angle_job,
                   (("allocator", "pinv"), ("angles_deg", drift_angles(cfg.quick)),

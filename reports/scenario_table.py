@@ -104,10 +104,11 @@ def scenario_table() -> str:
     cols = [T.Column("unit", "", "unit", str, align="left")]
     cols += [T.Column(n, "", n, str, align="left") for n in names]
     # tight rows: the table and its note fit one landscape sheet (no sheet of a few rows)
-    src, _ = T.table(cols, rows, first="key", font_size="6pt", inset="(x: 3pt, y: 1.7pt)",
+    src, _ = T.table(cols, rows, first="key", font_size="6pt", inset="(x: 3pt, y: 1.4pt)",
                      caption=(
         f"The {len(names)} built-in scenarios (`tiltalloc scenarios --show NAME`) and every key "
         "one of them sets, from the loops' key tables. Blank: not a key of that scenario's "
         "loop; model's: the plant uses the controller's value."), label="scenarios")
-    return (src + "\n#note[At their default in every built-in scenario that has them: "
-            + ", ".join(f"`{k}`" for k in quiet) + ".]\n")
+    # the note in the table's size: at the note's own, its list of keys ran onto a sheet alone
+    return (src + "\n#note[#show raw: set text(size: 6pt)\nAt their default in every "
+            "built-in scenario that has them: " + ", ".join(f"`{k}`" for k in quiet) + ".]\n")

@@ -40,7 +40,7 @@ __all__ = ["SCENARIOS_3D", "ALLOCATORS_3D", "ROWS_3D", "long_duration", "vehicle
 SCENARIOS_3D = ("tiltrotor", "tiltrotor-ellipse", "tiltrotor-wobble")
 ALLOCATORS_3D = ("pinv", "nullspace", "qp", "gait")
 ROWS_3D = ("path", "error", "omega", "alpha", "tilt", "thrust")
-_ROW_TITLES = {"path": "3-D path (dashed: reference)", "error": "tracking errors",
+_ROW_TITLES = {"path": "3-D path", "error": "tracking errors",
                "omega": r"propeller speeds $\omega_i$", "alpha": r"tilts $\alpha_i$",
                "tilt": r"alternating tilt $(\alpha_1-\alpha_2+\alpha_3-\alpha_4)/4$",
                "thrust": r"alternating thrust $(w_1-w_2+w_3-w_4)/4$"}
@@ -65,13 +65,33 @@ def _runs(scenario: str, duration: float, cfg: ReportConfig):
     return experiment_runs(scenario, duration, ALLOCATORS_3D, keep=keep)
 
 
+#: the long runs' speed and tilt panels show the last periods: 2000 s of a 2π-s oscillation is
+#: a solid band
+_WINDOW_PERIODS = 2
+
+
+def _window(res) -> tuple[float, float] | None:
+    """(t0, t1) of the last :data:`_WINDOW_PERIODS` reference periods of a long run, else
+    None (the whole run)."""
+    period = float(res.scenario.data["reference"].get("period", 0.0) or 0.0)
+    t1 = float(res.t[-1])
+    if period <= 0 or t1 < 6 * _WINDOW_PERIODS * period:
+        return None
+    return (t1 - _WINDOW_PERIODS * period, t1)
+
+
+def _in(res, window):
+    return slice(None) if window is None else res.t >= window[0]
+
+
 def _panel_path(ax, res) -> None:
     ax.plot(res["x"], res["y"], res["z"], lw=0.8)
     ax.plot(res["x_ref"], res["y_ref"], res["z_ref"], "--", lw=0.6, color="0.5")
-    ax.set_xlabel("x [m]", labelpad=-8)
-    ax.set_ylabel("y [m]", labelpad=-8)
-    ax.set_zlabel("z [m]", labelpad=-8)
-    ax.tick_params(pad=-3)
+    ax.set_xlabel("x [m]", labelpad=-9, fontsize=6)
+    ax.set_ylabel("y [m]", labelpad=-9, fontsize=6)
+    ax.set_zlabel("z [m]", labelpad=-9, fontsize=6)
+    ax.locator_params(nbins=3)  # a small panel: three ticks per axis stay legible
+    ax.tick_params(pad=-3, labelsize=5.5)
     zr = np.ptp(np.concatenate([res["z"], res["z_ref"]]))
     if zr < 1e-3:  # a level path: a flat box, not the rounding of z blown up
         z0 = float(np.mean(res["z_ref"]))
@@ -90,16 +110,18 @@ def _panel_error(ax, res) -> None:
 
 def _panel_omega(ax, res) -> None:
     om = res.omegas()
+    k = _in(res, _window(res))
     for i in range(om.shape[1]):
-        ax.plot(res.t, om[:, i], label=rf"$\omega_{i + 1}$")
+        ax.plot(res.t[k], om[k, i], label=rf"$\omega_{i + 1}$")
     ax.set(xlabel="t [s]", ylabel="rad/s")
     ax.legend(loc="best", ncol=2)
 
 
 def _panel_alpha(ax, res) -> None:
     al = res.tilts()
+    k = _in(res, _window(res))
     for i in range(al.shape[1]):
-        ax.plot(res.t, al[:, i], label=rf"$\alpha_{i + 1}$")
+        ax.plot(res.t[k], al[k, i], label=rf"$\alpha_{i + 1}$")
     ax.set(xlabel="t [s]", ylabel="rad")
     ax.legend(loc="best", ncol=2)
 
@@ -124,14 +146,16 @@ def vehicle3d_figure(data: PageData):
 
     cols = [(f"{o.metrics.allocator} ({o.metrics.verdict})", o.result)
             for o in data.outcomes()]
-    size = LANDSCAPE_FIGURE
+    size = (LANDSCAPE_FIGURE[0], LANDSCAPE_FIGURE[1] + 0.5)  # a taller path row
     with report_style():
         fig = Figure(figsize=size)
         nr, nc = len(ROWS_3D), len(cols)
+        # the 3-D path gets twice a row's height: at one row its axes were unreadable
         gs = fig.add_gridspec(nr, nc, left=0.7 / size[0],
                               right=1.0 - LEGEND_MARGIN / size[0],
-                              top=1.0 - 0.42 / size[1], bottom=0.42 / size[1],
-                              hspace=1.3, wspace=0.12)
+                              top=1.0 - 0.3 / size[1], bottom=0.42 / size[1],
+                              hspace=1.3, wspace=0.12,
+                              height_ratios=[1.8 if r == "path" else 1.0 for r in ROWS_3D])
         grid = np.empty((nr, nc), dtype=object)
         for j, (head, res) in enumerate(cols):
             for i, row in enumerate(ROWS_3D):
@@ -147,12 +171,13 @@ def vehicle3d_figure(data: PageData):
                                                       transform=ax.transAxes)
                     continue
                 _DRAW[row](ax, res)
-                if row == "path":
-                    ax.set_title(_ROW_TITLES[row], loc="left", pad=-2)
-                    ax.text2D(0.5, 1.18, head, transform=ax.transAxes, ha="center",
-                              fontsize=8.5, fontweight="bold")
+                if row == "path":  # the column's head; the caption names the row
+                    ax.text2D(0.5, 1.02, head, transform=ax.transAxes, ha="center",
+                              va="bottom", fontsize=8.5, fontweight="bold")
                 else:
-                    ax.set_title(_ROW_TITLES[row], loc="left")
+                    win = _window(res) if row in ("omega", "alpha") else None
+                    ax.set_title(_ROW_TITLES[row] + (f" ({win[0]:.0f}–{win[1]:.0f} s)"
+                                                     if win else ""), loc="left")
                     if j > 0:
                         ax.tick_params(labelleft=False)
                         ax.set_ylabel("")
@@ -162,10 +187,16 @@ def vehicle3d_figure(data: PageData):
 
 def _caption(scenario: str, duration: float) -> Callable[[PageData], str]:
     def cap(data: PageData) -> str:
+        res = next((o.result for o in data.outcomes() if o.result is not None), None)
+        win = _window(res) if res is not None else None
         return (f"Scenario `{scenario}`, {duration:g} s, adaptive Dormand–Prince 5(4) "
-                "(rtol = atol = 1e-9), a column per allocator with its verdict. Rows: the "
-                "path in 3-D, the position and attitude errors, ω#sub[i], α#sub[i], the "
-                "alternating tilt and the alternating thrust (w = ω²).")
+                "(rtol = atol = 10⁻⁹), a column per allocator with its verdict. Rows: the "
+                "path in 3-D (dashed: the reference), the position and attitude errors, "
+                "the propeller speeds ω#sub[i] and tilts α#sub[i]"
+                + (f" over the last {_WINDOW_PERIODS} periods ({win[0]:.0f}–{win[1]:.0f} s)"
+                   if win else "")
+                + ", the alternating tilt and the alternating thrust (w = ω²) over the "
+                  "whole run.")
     return cap
 
 
