@@ -431,8 +431,8 @@ def invertibility_body(maps: Sequence[dict[str, Any]]) -> str:
     src = ""
     if rows:
         cols = [T.Column("grid", "", "pts", str),
-                T.Column("min", "", "lo", T.fmt_sci(2), "σ_min / σ_max"),
-                T.Column("max", "", "hi", T.fmt_sci(2), "σ_min / σ_max"),
+                T.Column("min", "", "lo", T.fmt_sci(2), "smallest / largest σ"),
+                T.Column("max", "", "hi", T.fmt_sci(2), "smallest / largest σ"),
                 T.Column("points below full rank", "", "sing", str),
                 T.Column("singular curves", "", "curves", str)]
         src, _ = T.table(cols, rows, first="map", caption="The invertibility maps.",

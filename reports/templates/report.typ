@@ -11,8 +11,9 @@
   show heading.where(level: 2): it => { set text(size: 11.5pt); it; v(0.15em) }
   show figure.caption: set text(size: 8.5pt)
   show figure.where(kind: table): set figure.caption(position: top)
-  // a long table (Table 1) goes on over the next sheet, its header repeated
-  show figure.where(kind: table): set block(breakable: true)
+  // a long table (Table 1) may go on over the next sheet, its header repeated; the others
+  // stay whole, their caption (on top) with their rows
+  show <scenarios>: set block(breakable: true)
   show raw: set text(font: "DejaVu Sans Mono", size: 7.5pt)
   body
 }
