@@ -566,7 +566,8 @@ def analysis3d_pages(cfg: ReportConfig) -> list[Page]:
              caption="σ#sub[min] / σ#sub[max] of the scaled decoupling matrix (colour, log "
                      "scale) over two tilts; red: the singular set σ#sub[min] = 0. Left: `J` "
                      "of the tilt-rotor with rotors 1 and 3 stopped. Right: the `gait`'s "
-                     "square pinned system \\[J; C\\] at the scenario's start."),
+                     "square pinned system \\[J; C\\], the rest of the state at the scenario's "
+                     "start, over a quarter turn either side of α₁ = α₂ = π."),
     ]
     out += [] if not fl else [
         Page("analysis-floquet3d", "analysis",
