@@ -9,8 +9,8 @@ Three pages, each a figure, prose written for the page and a small table:
   tilt-rotor's ``J`` over the tilts of two opposite rotors with both stopped (its singular
   lines α₁ = α₃ mod π), and the gait's square pinned system ``[J; C]`` over (α₁, α₂);
 - **the drift against the ellipse's rotation angle**
-  (``tiltalloc.analysis.null_drift.ellipse_angle_sweep``), registered only when that module
-  is installed (:data:`DRIFT_ANGLE_PAGE`).
+  (:func:`tiltalloc.analysis.null_drift_sweep.ellipse_angle_sweep`; :data:`DRIFT_ANGLE_PAGE`
+  turns the page off, for a small test report).
 
 Every job is a module-level function of keyword arguments returning a picklable dict, so it
 runs on the report's engine (:mod:`.tasks`) like every other job.  The figure and text
@@ -20,8 +20,6 @@ test can call them on dicts it builds itself.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -30,6 +28,7 @@ import numpy as np
 
 from tiltalloc.analysis.floquet import floquet_analysis
 from tiltalloc.analysis.invertibility import invertibility_map
+from tiltalloc.analysis.null_drift_sweep import ellipse_angle_sweep
 
 from . import typeset as T
 from .analysis_text import number
@@ -47,7 +46,7 @@ FLOQUET_ALLOCATORS = ("pinv", "nullspace")
 
 #: the drift-against-angle page is in the report when this is true: the module it needs
 #: (another branch's) is found
-DRIFT_ANGLE_PAGE = importlib.util.find_spec("tiltalloc.analysis.null_drift") is not None
+DRIFT_ANGLE_PAGE = True
 
 #: |mu| below this is drawn at it on the log axis (tracking multipliers are ~1e-6)
 _MU_FLOOR = 1e-9
@@ -85,10 +84,9 @@ def invertibility_job(scenario: str, allocator: str, coordinates: tuple[str, str
 
 def drift_angle_job(scenario: str, allocator: str, angles_deg: tuple[float, ...]
                     ) -> dict[str, Any]:
-    """``null_drift.ellipse_angle_sweep(...).to_dict()`` with ``ok`` (or the error)."""
+    """``ellipse_angle_sweep(...).to_dict()`` with ``ok`` (or the error)."""
     try:
-        mod = importlib.import_module("tiltalloc.analysis.null_drift")
-        sw = mod.ellipse_angle_sweep(scenario=scenario, allocator=allocator,
+        sw = ellipse_angle_sweep(scenario=scenario, allocator=allocator,
                                      angles_deg=np.asarray(angles_deg, dtype=float))
         return {"ok": True, **sw.to_dict()}
     except Exception as exc:  # noqa: BLE001 - see floquet_job
@@ -477,6 +475,7 @@ def drift_angle_figure(d: dict[str, Any]):
         ax.axhline(0.0, color="0.6", lw=0.6)
         pr = np.asarray(d["predicted"][key], dtype=float)
         sm = np.asarray(d["simulated"][key], dtype=float)
+        win = _window(d, key)
         # a power of ten in the unit, not matplotlib's offset text over the panel title
         big = float(np.nanmax(np.abs(np.concatenate([pr, sm])))) if len(ang) else 0.0
         p10 = math.floor(math.log10(big)) if big > 0 and math.isfinite(big) else 0
@@ -484,8 +483,12 @@ def drift_angle_figure(d: dict[str, Any]):
             p10 = 0
         else:
             pr, sm = pr / 10.0 ** p10, sm / 10.0 ** p10
+            win = None if win is None else win / 10.0 ** p10
             unit = f"10{str(p10).translate(_SUPERSCRIPT)} {unit}"
-        ax.plot(ang, pr, color="C0", label="predicted (slow flow)")
+        ax.plot(ang, pr, color="C0", label="predicted at the start's orbit")
+        if win is not None:
+            ax.plot(ang, win, color="C2", ls="--", lw=1.0,
+                    label="predicted mid-window (periods 4-30)")
         ax.plot(ang, sm, ls="none", marker="o", ms=3.5, mfc="none", color="C1",
                 label="simulated (slope)")
         ax.set(xlabel="ellipse rotation [deg]", ylabel=f"rate [{unit}]", xlim=(0, 90))
@@ -495,12 +498,20 @@ def drift_angle_figure(d: dict[str, Any]):
     return fig
 
 
+def _window(d: dict[str, Any], key: str) -> np.ndarray | None:
+    """The slow flow at the coordinates reached mid-way through the fitted periods, if the
+    sweep gives it (the tilt's rate moves with the thrust's drift: the start's value is not
+    what the slope over periods 4-30 sees)."""
+    w = d.get("predicted_window")
+    return None if not w or key not in w else np.asarray(w[key], dtype=float)
+
+
 def drift_angle_body(d: dict[str, Any]) -> str:
     """The page's prose and table from an ``AngleSweep.to_dict()``."""
     ang = np.asarray(d["angles_deg"], dtype=float)
     pr = {k: np.asarray(d["predicted"][k], dtype=float) for k, _, _ in _COORDS}
     sm = {k: np.asarray(d["simulated"][k], dtype=float) for k, _, _ in _COORDS}
-    parts = [f"\nThe ellipse of `{T.text(d.get('scenario', 'tiltrotor-ellipse'))}` turned "
+    parts = [f"\nThe ellipse of `{d.get('scenario', 'tiltrotor-ellipse')}` turned "
              f"from {number(ang[0])}° to {number(ang[-1])}° in {len(ang)} steps: the drift "
              "rate of each null-space coordinate predicted by the averaged slow flow, and "
              "simulated (the least-squares slope of the once-per-period samples)."]
@@ -513,15 +524,25 @@ def drift_angle_body(d: dict[str, Any]) -> str:
         parts.append(
             f" The {name} drifts fastest at {number(ang[k])}° "
             f"({number(s[k])} {unit} simulated, {number(p[k])} predicted); the prediction "
-            f"is within {number(100 * worst, 2)} % of the largest simulated rate at every "
-            "angle" + (", and vanishes at " + ", ".join(f"{number(z)}°" for z in zero)
-                       if len(zero) else "") + ".")
+            f"at the start's orbit is within {number(100 * worst, 2)} % of the largest "
+            "simulated rate at every angle" + (
+                ", and vanishes at " + ", ".join(f"{number(z)}°" for z in zero)
+                if len(zero) else "") + ".")
+        win = _window(d, key)
+        if win is not None:
+            ww = float(np.max(np.abs(win - s))) / scale if len(s) else math.nan
+            parts.append(f" Taken where the run is mid-way through the fitted periods, the "
+                         f"slow flow is within {number(100 * ww, 2)} %.")
+    cells = [("p", "predicted", pr), ("s", "simulated", sm)]
+    wins = {k: _window(d, k) for k, _, _ in _COORDS}
+    if all(v is not None for v in wins.values()):
+        cells.insert(1, ("w", "mid-window", wins))
     rows = [{"name": f"{a:g}", **{f"{k}_{w}": float(v[k][i]) for k, _, _ in _COORDS
-                                  for w, v in (("p", pr), ("s", sm))}}
+                                  for w, _h, v in cells}}
             for i, a in enumerate(ang)]
     sci = T.fmt_sci(2)
     cols = [T.Column(h, u, f"{k}_{w}", sci, n) for k, n, u in _COORDS
-            for w, h in (("p", "predicted"), ("s", "simulated"))]
+            for w, h, _v in cells]
     src, _ = T.table(cols, rows, first="angle [deg]", font_size="7pt",
                      caption="The null-space coordinates' drift rate against the ellipse's "
                              "rotation angle.")

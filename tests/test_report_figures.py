@@ -261,23 +261,23 @@ def test_the_drift_angle_page_draws_and_reads_an_angle_sweep():
     assert body.count("], [") >= 19 * 5 - 1  # a row per angle, five cells each
 
 
-def test_the_drift_angle_page_waits_for_its_module_and_runs_on_the_engine(monkeypatch):
+def test_the_drift_angle_page_runs_on_the_engine_and_says_a_failure(monkeypatch):
     cfg = PG.ReportConfig(quick=True)
-    found = importlib.util.find_spec("tiltalloc.analysis.null_drift") is not None
-    assert A3.DRIFT_ANGLE_PAGE == found
-    assert ("analysis-drift-angle" in {p.key for p in A3.analysis3d_pages(cfg)}) == found
-    monkeypatch.setattr(A3, "DRIFT_ANGLE_PAGE", True)
+    assert "analysis-drift-angle" in {p.key for p in A3.analysis3d_pages(cfg)}
     page = {p.key: p for p in A3.analysis3d_pages(cfg)}["analysis-drift-angle"]
     (job,) = page.jobs
     assert job.func is A3.drift_angle_job
     assert dict(job.kwargs)["angles_deg"] == A3.drift_angles(True)
     assert len(A3.drift_angles(True)) == 7 and len(A3.drift_angles(False)) == 19
     assert [t.kind for t in RT.tasks_of([page]).values()] == ["job", "figure"]
-    if not found:  # without the module the job is a failure the page says, not a crash
-        d = A3.drift_angle_job(**dict(job.kwargs))
-        assert not d["ok"] and "null_drift" in d["error"]
-        data = PG.PageData(page, cfg, {}, {job.label: d})
-        assert page.figure(data) is None and "failed" in page.body(data)
+    # a sweep that fails is a page saying so, not a crash
+    kw = {**dict(job.kwargs), "scenario": "fl3"}
+    d = A3.drift_angle_job(**kw)
+    assert not d["ok"] and "planar" in d["error"] and "ellipse_angle_sweep" in d["call"]
+    data = PG.PageData(page, cfg, {}, {job.label: d})
+    assert page.figure(data) is None and "failed" in page.body(data)
+    monkeypatch.setattr(A3, "DRIFT_ANGLE_PAGE", False)
+    assert "analysis-drift-angle" not in {p.key for p in A3.analysis3d_pages(cfg)}
 
 
 @pytest.fixture(scope="module")
