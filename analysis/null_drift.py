@@ -36,8 +36,12 @@ from scipy.integrate import solve_ivp
 from tiltalloc.alloc.errors import ConfigError, SimulationError
 from tiltalloc.alloc.io import json_safe
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
-from tiltalloc.alloc.simulator import simulate
+from tiltalloc.alloc.simulator import ClosedLoop, simulate
 from tiltalloc.alloc.status import Status
+
+from .drift import CONTINUOUS_LOOP, REFERENCE_REFINE, SlowFlow
+from .floquet_systems import PlanarSystem, System3D
+from .frames import Family
 
 __all__ = ["NullSlowFlow", "NullDrift", "null_drift", "simulated_rate", "predicted_rate",
            "slow_flow_trajectory", "generator", "long_run_check", "coordinates_of",
@@ -53,7 +57,6 @@ RTOL = 1e-11
 
 
 def _system(sc: Scenario):
-    from .floquet_systems import PlanarSystem, System3D  # deferred: the 3-D kernels
 
     return System3D(sc) if sc.loop.runner else PlanarSystem(sc)
 
@@ -238,7 +241,6 @@ def simulated_rate(scenario: str | Scenario, allocator: str | None = None,
     if sc.loop.runner:
         dt = T / max(1, round(T / dt0))
     else:  # the planar ode3 at the drift check's converged step (drift.REFERENCE_REFINE)
-        from .drift import REFERENCE_REFINE
 
         dt = T / max(1, round(REFERENCE_REFINE * T / dt0))
     res = simulate(sc.with_overrides({"sim.dt": dt, "sim.every": 0}) if sc.loop.runner
@@ -300,10 +302,7 @@ def _planar_prediction(sc: Scenario) -> tuple[dict[str, float], dict[str, Any]]:
     the transient: FL3 the stroboscopic flow on the family (:class:`_PlanarFlow`); FL4
     (a second-order family, psi' neutral under pinv) the split's rate the transient left
     plus :class:`.drift.SlowFlow`'s acceleration at it times the time to mid-window."""
-    from tiltalloc.alloc.simulator import ClosedLoop
 
-    from .drift import CONTINUOUS_LOOP, REFERENCE_REFINE, SlowFlow
-    from .frames import Family
 
     if not sc.loop.split_order:
         return {}, {"at": {}, "note": "no split: the tilt is prescribed"}

@@ -23,7 +23,9 @@ from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.io import json_safe
 from tiltalloc.alloc.scenario import Scenario, resolve_scenario
 
+from .floquet_systems import System3D
 from .null_drift import FIT_PERIODS, predicted_rate, simulated_rate
+from .sweep import execute
 
 __all__ = ["AngleSweep", "ellipse_angle_sweep", "major_axis_angle", "angle_point"]
 
@@ -164,7 +166,6 @@ def ellipse_angle_sweep(scenario: str = "tiltrotor-ellipse", allocator: str = "p
     ConfigError
         An unknown scenario, allocator or key, or a path without a major axis.
     """
-    from .sweep import execute  # deferred: the engine (Dask) only when a sweep runs
 
     angles = np.asarray(np.linspace(0.0, 90.0, 19) if angles_deg is None else angles_deg,
                         dtype=float).ravel()
@@ -198,7 +199,6 @@ def ellipse_angle_sweep(scenario: str = "tiltrotor-ellipse", allocator: str = "p
 
 
 def _units(sc: Scenario) -> dict[str, str]:
-    from .floquet_systems import System3D
 
     s = System3D(sc)
     return dict(zip(s.null_names, s.null_units, strict=True))
