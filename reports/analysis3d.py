@@ -612,5 +612,7 @@ def analysis3d_pages(cfg: ReportConfig) -> list[Page]:
                         caption="Drift rate of the alternating tilt (left) and the "
                                 "alternating thrust (right) of `tiltrotor-ellipse` + `pinv` "
                                 "against the ellipse's rotation angle: predicted by the "
-                                "averaged slow flow (line) and simulated (circles)."))
+                                "slow flow at the orbit the start reaches (solid) and where "
+                                "the run is mid-way through periods 4-30 (dashed), and "
+                                "simulated, the slope over those periods (circles)."))
     return out
