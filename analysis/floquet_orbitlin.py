@@ -35,6 +35,21 @@ __all__ = ["OrbitLinearisation", "OrbitLinearisation3D", "linearise", "MARGINAL"
 
 MARGINAL = 1e-7      # as analysis.sampled: a rate below this per second is not growth
 MARGIN_STEPS = 40    # Magnus steps of the margins' periodic systems
+LAG_H = 1.0          # a Magnus (sub-)step spans at most this many motor time constants
+LAG_SUBSTEPS = 32    # and a step at most this many sub-steps: the lag scan's floor
+
+
+def _substep_weights(s: int) -> np.ndarray:
+    """Lagrange weights from a step's three Gauss nodes to the Gauss nodes of its ``s``
+    sub-steps (the quadratic through the nodes: the order Magnus's exponent assumes)."""
+    c = np.array(GAUSS)
+    pts = ((np.arange(s)[:, None] + c[None, :]) / s).ravel()
+    W = np.ones((len(pts), 3))
+    for i in range(3):
+        for j in range(3):
+            if i != j:
+                W[:, i] *= (pts - c[j]) / (c[i] - c[j])
+    return W
 
 
 class OrbitLinearisation:
@@ -83,6 +98,7 @@ class OrbitLinearisation:
         self.base_null = self.res.null
         self.n_null = len(self.res.null)
         self._zoh: dict[tuple[float, float], tuple] = {}
+        self._lag: dict[float, tuple[float, np.ndarray]] = {}
 
     def reduce(self, M: np.ndarray) -> np.ndarray:
         """A period's product in the chart whose eigenvalues are the multipliers (planar:
@@ -90,33 +106,65 @@ class OrbitLinearisation:
         return M
 
     # --- periodic systems ------------------------------------------------------------------
-    def monodromy(self, mats: np.ndarray) -> np.ndarray:
-        """Sixth-order Magnus over one period of the node matrices ``mats`` (3 per step)."""
+    def monodromy(self, mats: np.ndarray, stiff: float = 0.0) -> np.ndarray:
+        """Sixth-order Magnus over one period of the node matrices ``mats`` (3 per step).
+
+        ``stiff``: the fastest constant rate in them (a motor lag's ``1/tau``).  Magnus's
+        exponent is accurate while ``h * stiff`` is small, whatever the other entries' size
+        (the scaled 3-D loop has ``h |A|`` ~ 13 at 40 steps and converges: 0.999984, 0.9999987,
+        0.99999995 for its neutral multiplier at 40, 60, 120 steps): so each step is cut into
+        ``ceil(h * stiff / LAG_H)`` sub-steps on the quadratic through its three nodes, and a
+        step whose nodes are equal (the circle's rotating frame) is one exact exponential.
+        The exponential midpoint rule this replaces (taken wherever ``h |A| > 1``) made the
+        3-D loop's neutral multiplier 0.942 and called a 20 ms lag stable in the null space
+        where it is not (issue 23)."""
         h = self.T / self.steps
         Phi = np.eye(mats.shape[1])
+        s = max(1, math.ceil(h * stiff / LAG_H))
+        W = _substep_weights(s) if s > 1 else None
         for k in range(self.steps):
-            A1, A2, A3 = mats[3 * k], mats[3 * k + 1], mats[3 * k + 2]
-            a1 = h * A2
-            if np.max(np.abs(a1)) > 1.0:
-                # stiff (a short motor lag): Magnus's series diverges there; the exponential
-                # midpoint rule (second order) stays exact for the constant stiff part
-                Phi = expm_taylor(a1) @ Phi
+            A = mats[3 * k:3 * k + 3]
+            if np.array_equal(A[0], A[1]) and np.array_equal(A[1], A[2]):
+                Phi = expm_taylor(h * A[1]) @ Phi
                 continue
-            Phi = expm_taylor(magnus_omega(h, A1, A2, A3)) @ Phi
+            if W is None:
+                Phi = expm_taylor(magnus_omega(h, *A)) @ Phi
+                continue
+            sub = np.einsum("pi,ijk->pjk", W, A)
+            for j in range(s):
+                Phi = expm_taylor(magnus_omega(h / s, *sub[3 * j:3 * j + 3])) @ Phi
         return Phi
+
+    def _split_null(self, M: np.ndarray, per: float) -> tuple[np.ndarray, np.ndarray]:
+        """M's multipliers (in :meth:`reduce`'s chart): (those counted, those matched to the
+        orbit's neutral null-space ones and set aside)."""
+        mu = np.linalg.eigvals(self.reduce(M))
+        if self.n_null and np.min(np.abs(self.base_null)) > 1.0 - 1e-3:
+            ref = self.base_null ** (per / self.T)
+            cost = np.abs(mu[:, None] - ref[None, :])
+            r, _ = linear_sum_assignment(cost)
+            return np.delete(mu, r), mu[r]
+        return mu, mu[:0]
 
     def radius(self, M: np.ndarray, per: float) -> float:
         """Largest |mu| of M (in :meth:`reduce`'s chart) leaving out the multipliers matched
         to the orbit's null-space ones; ``per`` the time M spans (the marginal tolerance)."""
         if not np.all(np.isfinite(M)):
             return math.inf
-        mu = np.linalg.eigvals(self.reduce(M))
-        if self.n_null and np.min(np.abs(self.base_null)) > 1.0 - 1e-3:
-            ref = self.base_null ** (per / self.T)
-            cost = np.abs(mu[:, None] - ref[None, :])
-            r, _ = linear_sum_assignment(cost)
-            mu = np.delete(mu, r)
+        mu = self._split_null(M, per)[0]
         return float(np.max(np.abs(mu))) if len(mu) else 0.0
+
+    def null_multipliers(self, M: np.ndarray, per: float | None = None) -> np.ndarray:
+        """The multipliers :meth:`radius` sets aside (a neutral null space's), which a
+        perturbation can move off the unit circle: pinv's, under a motor lag."""
+        if not np.all(np.isfinite(M)):
+            return np.full(self.n_null, np.nan)
+        return self._split_null(M, self.T if per is None else per)[1]
+
+    def lag_null(self, tau: float) -> np.ndarray:
+        """The set-aside null-space multipliers of the loop with motor lag ``tau``."""
+        self.lag_stable(tau)
+        return self._lag[tau][1]
 
     def stable(self, M: np.ndarray, per: float) -> bool:
         return self.radius(M, per) < math.exp(MARGINAL * per)
@@ -127,8 +175,18 @@ class OrbitLinearisation:
 
     def lag_stable(self, tau: float) -> bool:
         """The continuous loop with ``1/(tau s + 1)`` on each lagged input."""
-        Aa, Ba, Ka = self._lagged(tau)
-        return self.stable(self.monodromy(Aa + Ba @ Ka), self.T)
+        if tau not in self._lag:
+            Aa, Ba, Ka = self._lagged(tau)
+            M = self.monodromy(Aa + Ba @ Ka, stiff=1.0 / tau if tau > 0 else 0.0)
+            self._lag[tau] = (self.radius(M, self.T), self.null_multipliers(M))
+        return self._lag[tau][0] < math.exp(MARGINAL * self.T)
+
+    @property
+    def lag_floor(self) -> float:
+        """The shortest motor time constant the lag scan reaches: periodic systems need
+        ``h / (LAG_H tau)`` sub-steps a step, capped at LAG_SUBSTEPS (below, the lagged loop
+        tends to the unlagged one as tau -> 0); the circle's none (exact exponentials)."""
+        return 0.0 if self.autonomous else self.T / self.steps / (LAG_H * LAG_SUBSTEPS)
 
     def _lagged(self, tau: float):
         """The plant with the lags' states appended (``z' = (du - z) / tau``, the plant gets
