@@ -17,7 +17,9 @@ matching them to the unperturbed orbit's (they are what a perturbation does not 
   is autonomous in the rotating frame and every sample's map is the same: there the exact
   ``1/rate``, as :mod:`.sampled` does.
 - **motor lag**: ``1/(tau s + 1)`` on each propeller input (3-D: each rotor's w'), the tilt
-  unlagged.
+  unlagged.  The boundary is the counted multipliers'; the set-aside null-space ones are
+  reported beside it: pinv's leave the unit circle with any lag on the 3-D loop (1.01 at
+  2 ms, 1.11 at 20 ms on tiltrotor), which the line says.
 - **gain margins**, form 1 (today's): the deviation from the orbit's input scaled by g on one
   actuator (``du_i -> g du_i``); the interval of g around 1 with the loop stable.  Form 2
   (``u_i -> g u_i``, a real actuator gain error, which moves the orbit):
@@ -57,6 +59,28 @@ __all__ = ["OrbitLinearisation", "orbit_margins", "largest_stable_delay", "lowes
            "whole_input_from_start", "stability_verdict", "combination", "input_names",
            "MARGINAL"]
 
+MARGIN_KINDS = ("delay_and_rate", "motor_lag", "gain_deviation", "gain_whole_input")
+#: the 3-D margins each checked against simulations from near the orbit (nonlinear field,
+#: solve_ivp; not this module's code) on tiltrotor with pinv and nullspace
+CHECKED_3D = {
+    "delay_and_rate": "tests/test_floquet_margins3d.py::"
+                      "test_3d_delay_boundary_holds_in_a_sampled_simulation_from_near_the_orbit",
+    "motor_lag": "tests/test_floquet_margins3d.py::"
+                 "test_3d_motor_lag_boundary_holds_in_a_simulation_from_near_the_orbit",
+    "gain_deviation": "tests/test_floquet_margins3d.py::"
+                      "test_3d_gain_on_the_deviation_holds_in_simulation_from_near_the_orbit",
+    "gain_whole_input": "tests/test_floquet_margins3d.py::"
+                        "test_3d_whole_input_gain_edge_holds_in_simulation",
+}
+
+#: (allocator, kind) a simulation contradicts or cannot confirm, and why
+UNCONFIRMED_3D = {
+    ("pinv", "motor_lag"): "the tau boundary is the tracking's: pinv's null space is "
+                           "unstable with any lag on the orbit, and the lagged run from near "
+                           "the orbit loses it well inside the boundary",
+}
+
+
 def largest_stable_delay(lin: OrbitLinearisation, rate: float, k_max: int = 64,
                          tau: float = 0.0) -> int | None:
     """Largest delay [samples] at ``rate`` (motor lag ``tau``) with the sampled loop stable
@@ -95,8 +119,10 @@ def lowest_stable_rate(lin: OrbitLinearisation, rel: float = 1e-3, delay: int = 
 
 def motor_lag_boundary(lin: OrbitLinearisation, rel: float = 1e-4) -> float:
     """The smallest motor time constant [s] at which the continuous loop loses stability
-    on the orbit (inf: none below 10 s)."""
-    return first_loss(lin.lag_stable, np.geomspace(1e-4, 10.0, 60), rel)
+    on the orbit (inf: none below 10 s), scanned from 0.1 ms (periodic systems: from
+    :attr:`~.floquet_orbitlin.OrbitLinearisation.lag_floor`, ~5 ms, the integrator's
+    sub-step cap; 0 when unstable there)."""
+    return first_loss(lin.lag_stable, np.geomspace(max(1e-4, lin.lag_floor), 10.0, 60), rel)
 
 
 def sampled_lag_boundary(lin: OrbitLinearisation, rate: float, delay: int = 0,
@@ -367,11 +393,14 @@ def stability_verdict(res, lin: OrbitLinearisation | None = None) -> dict[str, A
 
 
 def _simulate_from_start(sc, sets: dict[str, Any], duration: float) -> dict[str, Any]:
+    """One run from the scenario's start: its status, when and why it stopped (a run
+    that stops says so, e.g. ``singular at t = 3.2 s``), and its final error."""
     try:
         r = simulate(sc.with_overrides({**sets, "sim.duration": duration}))
         s = r.summary()
         return {"set": sets, "status": str(s.get("status")),
-                "final_error": s.get("final_error")}
+                "stop_time": s.get("stop_time"), "message": s.get("message"),
+                "final_error": s.get("final_error"), "duration": duration}
     except Exception as exc:  # noqa: BLE001 - a failed check is reported, not fatal
         return {"set": sets, "error": str(exc)}
 
@@ -448,7 +477,14 @@ def _sim_text(r: dict[str, Any]) -> str:
     if "g" in r:
         return f"g={r['g']:.4g}: {r['why']}"
     what = ", ".join(f"{a}={b:g}" for a, b in r["set"].items() if a != "sim.dt")
-    return f"{what}: {r.get('status', r.get('error'))}"
+    if "error" in r:
+        return f"{what}: failed ({r['error']})"
+    st, t = r["status"], r.get("stop_time")
+    if t is not None:  # the run stopped: what and when
+        return f"{what}: {st} at t = {t:.3g} s (run stopped)"
+    err = r.get("final_error")
+    fe = f", final error {err:.3g} m" if isinstance(err, float) and math.isfinite(err) else ""
+    return f"{what}: {st} over {r.get('duration', 0):.3g} s{fe}"
 
 
 def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
@@ -467,6 +503,14 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
     tau = motor_lag_boundary(lin)
     gains = [dict(zip(("lower", "upper"), gain_interval(lin, i), strict=True),
                   input=lin.input_names[i]) for i in range(lin.m)]
+    # the null-space multipliers radius() sets aside, under the lag: pinv's leave the unit
+    # circle with any lag (its null space is not fed back), which the tracking margin hides
+    null_lag = null_floor = None
+    floor = max(1e-4, lin.lag_floor)
+    if lin.n_null and 0 < tau < math.inf:
+        nm = np.abs(lin.lag_null(0.9 * tau))
+        null_lag = float(np.max(nm)) if len(nm) else None
+        null_floor = float(np.max(np.abs(lin.lag_null(floor))))
     whole = None
     if whole_input:
         whole = [{**whole_input_gains(res, i), "index": i} for i in range(lin.m)]
@@ -478,7 +522,9 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
         "largest_stable_delay_s": None if k is None or k < 0 else k * h,
         "scenario_delay_samples": int(orig.get("controller.delay")),
         "lowest_stable_rate_Hz": f_lo,
-        "motor_lag_boundary_s": tau, "lagged_inputs": [lin.input_names[i] for i in lin.lagged],
+        "motor_lag_boundary_s": tau, "motor_lag_null_multiplier": null_lag,
+        "motor_lag_null_multiplier_at_floor": null_floor, "motor_lag_floor_s": floor,
+        "lagged_inputs": [lin.input_names[i] for i in lin.lagged],
         "scenario_motor_time_constant_s": float(orig.get("motor.time_constant")),
         "gain_margins_deviation": gains,
         "gain_margins_whole_input": whole,
@@ -509,7 +555,12 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
              f"margins (on the orbit)     largest stable delay at {rate:g} Hz ({rate_src}): "
              f"{ktxt}; lowest stable rate, no delay: {f_lo:.4g} Hz",
              f"{pad}motor lag (on the orbit): stable for tau < {tau:.4g} s (lag on "
-             f"{', '.join(out['lagged_inputs'])})"]
+             f"{', '.join(out['lagged_inputs'])})"
+             + (f"; the null space is unstable with any lag: |mu| {null_floor:.4g} at "
+                f"{1000 * floor:.3g} ms, {null_lag:.4g} at 0.9 x that (the boundary is the "
+                "tracking's)" if null_lag and null_floor > 1 + 1e-6
+                else f"; the null space's |mu| at 0.9 x that: {null_lag:.4g} (it grows: the "
+                "boundary is the tracking's)" if null_lag and null_lag > 1 + 1e-6 else "")]
     for g in gains:
         lines.append(f"{pad}gain on the deviation (du -> g du, u* kept; on the orbit) at "
                      f"{g['input']}: {g['lower']:.4g} .. {g['upper']:.4g}")
@@ -529,12 +580,19 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
             orb = onorbit[kind]
         lines.append(f"simulated from the start   {kind} (on the orbit: {orb}): {txt}")
     if sysm.loop_name == "fl3d":
-        # their checks against simulation fail today (tests/test_floquet_margins3d.py, marked
-        # xfail: issue 23): say so wherever they are printed
-        out["confirmed"] = False
-        out["note"] = ("3-D margins unconfirmed: their checks against simulation from near "
-                       "the orbit do not pass yet (issue 23)")
-        lines.append(f"note                       {out['note']}")
+        # each kind's check against simulation from near the orbit (CHECKED_3D); a kind
+        # not there is printed as unconfirmed
+        out["checked_by"] = {k: CHECKED_3D[k] for k in MARGIN_KINDS if k in CHECKED_3D}
+        out["unconfirmed"] = [k for k in MARGIN_KINDS if k not in CHECKED_3D
+                              or (sysm.allocator_name, k) in UNCONFIRMED_3D]
+        out["confirmed"] = not out["unconfirmed"]
+        if out["unconfirmed"]:
+            why = [UNCONFIRMED_3D.get((sysm.allocator_name, k), "no check against "
+                                      "simulation from near the orbit passes yet")
+                   for k in out["unconfirmed"]]
+            out["note"] = "3-D margins unconfirmed: " + "; ".join(
+                f"{k} ({w})" for k, w in zip(out["unconfirmed"], why, strict=True))
+            lines.append(f"note                       {out['note']}")
     out["lines"] = lines
     return out
 

@@ -341,8 +341,11 @@ def test_analyze_writes_the_floquet_keys_for_a_3d_scenario(run_cli, tmp_path):
     assert "null space multipliers" in text and "verdict" in text
     # the margins of the 3-D loop (no longer "planar loops only so far") and the verdict
     m = fl["margins"]
-    # computed, and said to be unconfirmed until tests/test_floquet_margins3d.py's xfails pass
-    assert m["confirmed"] is False and m["largest_stable_delay_samples"] >= 1
+    # checked against simulation (tests/test_floquet_margins3d.py), but for pinv's motor-lag
+    # boundary: its null space is unstable with any lag, which the line says
+    assert m["confirmed"] is False and m["unconfirmed"] == ["motor_lag"]
+    assert m["largest_stable_delay_samples"] >= 1
+    assert "the null space is unstable with any lag" in text
     assert len(m["gain_margins_deviation"]) == 8
     assert fl["scenario_verdict"]["stable"] is True
     assert "largest stable delay at 100 Hz" in text and "simulated from the start" in text

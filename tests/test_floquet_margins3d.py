@@ -5,8 +5,9 @@ References are independent of the code under test: analytic thresholds for the s
 python-control's ZOH (``control.sample_system``) of hand-built augmented plants and
 :mod:`.sampled`'s dense delay chain for the sampled periodic loop's structured product; a
 sampled, delayed loop simulated in Python on the 3-D loop's own nonlinear field (no
-linearisation) for the delay boundary; solve_ivp runs of the loop with ``u_i -> g u_i`` for
-the whole-input gain edge.
+linearisation) for the delay boundary; solve_ivp runs of the nonlinear field from near the
+orbit with the motor lag as lag states, with ``du_i -> g du_i`` and with ``u_i -> g u_i``
+for the motor-lag boundary and the two gain forms.
 """
 
 from __future__ import annotations
@@ -114,8 +115,6 @@ def tiltrotor(request):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 23: the 3-D margins do not pass this check yet (CI on "
-                   "34b6178); analyze prints them as unconfirmed", strict=False)
 def test_3d_linearisation_reproduces_the_orbit_multipliers(tiltrotor):
     """The split loop closed again (A_p + B_p K) has the orbit's multipliers: the null-space
     ones to 1e-4 and the 18 tracking ones near 0."""
@@ -169,25 +168,24 @@ def _sampled_run(system, x0, rate, delay, periods):
 
 
 @pytest.mark.slow  # ~1 min per allocator: a Python-level sampled run of 20 periods
-@pytest.mark.xfail(reason="issue 23: the 3-D margins do not pass this check yet (CI on "
-                   "34b6178); analyze prints them as unconfirmed", strict=False)
 def test_3d_delay_boundary_holds_in_a_sampled_simulation_from_near_the_orbit(tiltrotor):
     """Predicted on the orbit at 10 Hz: stable with k samples of delay, unstable with
-    k + 1.  The sampled, delayed nonlinear loop from 1 cm off the orbit's start: its error
-    shrinks at k and grows at k + 1."""
+    k + 1 (pinv: k = 0, nullspace: k = 1).  The sampled, delayed nonlinear loop from 1 cm
+    off the orbit's start: at k its error stays within the start's (it settles on the
+    sampled loop's own orbit, a few mm off the continuous one), at k + 1 it passes 10 cm."""
     from tiltalloc.analysis import floquet_margins as FM
 
     res, lin = tiltrotor
     rate = 10.0
     k = FM.largest_stable_delay(lin, rate)
-    assert k is not None and k >= 1
+    assert k is not None and k >= 0
     x0 = res.orbit_start.copy()
     pert = x0.copy()
     pert[0] += 0.01
-    inside = _sampled_run(res.system, (pert, x0), rate, k, 10)
-    assert inside[-1] < 0.3 * inside[0]
-    outside = _sampled_run(res.system, (pert, x0), rate, k + 1, 10)
-    assert outside[-1] > outside[2]
+    inside = _sampled_run(res.system, (pert, x0), rate, k, 6)
+    assert max(inside) < 0.02 and abs(inside[-1] - inside[-2]) < 1e-3
+    outside = _sampled_run(res.system, (pert, x0), rate, k + 1, 6)
+    assert outside[-1] > 0.1
 
 
 @pytest.mark.slow
@@ -198,7 +196,13 @@ def test_3d_margins_and_verdict(tiltrotor):
 
     res, lin = tiltrotor
     m = orbit_margins(res, simulate_checks=False, whole_input=False)
-    assert m["confirmed"] is False and "unconfirmed" in m["note"]  # until the xfails pass
+    # each kind checked against simulation from near the orbit by the tests above; pinv's
+    # motor-lag boundary is the tracking's only (its null space grows with any lag)
+    if res.allocator == "pinv":
+        assert m["confirmed"] is False and m["unconfirmed"] == ["motor_lag"]
+        assert "motor_lag (" in m["note"] and m["motor_lag_null_multiplier_at_floor"] > 1
+    else:
+        assert m["confirmed"] is True and "note" not in m
     assert m["largest_stable_delay_samples"] >= 1
     assert 0 < m["lowest_stable_rate_Hz"] < 100 and 0 < m["motor_lag_boundary_s"] < 10
     names = [g["input"] for g in m["gain_margins_deviation"]]
@@ -211,22 +215,160 @@ def test_3d_margins_and_verdict(tiltrotor):
     assert "on the orbit at continuous controller" in v["line"]
 
 
-@pytest.mark.slow  # ~10 moved 3-D orbits and two runs
-@pytest.mark.xfail(reason="issue 23: the 3-D margins do not pass this check yet (CI on "
-                   "34b6178); analyze prints them as unconfirmed", strict=False)
-def test_3d_whole_input_gain_edge_holds_in_simulation(tiltrotor):
-    """tilt-rotor, alpha1' -> g alpha1': the edge from the moved orbits; from the scenario's
-    start the run settles just inside it (g = the last stable) and not at the loss."""
-    from tiltalloc.analysis.floquet_margins import whole_input_from_start, whole_input_gains
+def _period_errors(f, x, system, periods, sol_ref, extra=0):
+    """solve_ivp (DOP853, rtol 1e-7) of ``f`` from ``x`` over whole periods: the largest
+    position error against the reference orbit ``sol_ref`` in each, and the period-to-period
+    change of the state at the period's end (system.norm on the plant's state); stops at
+    inf once a run fails or passes 10 m."""
+    T = system.period
+    n = system.n
+    scale = np.concatenate([system.scale, system.scale[system.M.S_W:][:extra]])
+    errs, steps = [], []
+    prev = x[:n].copy()
+    for k in range(periods):
+        sol = solve_ivp(f, (k * T, (k + 1) * T), x, method="DOP853", rtol=1e-7,
+                        atol=1e-7 * scale, dense_output=True)
+        if sol.status != 0 or not np.all(np.isfinite(sol.y[:, -1])):
+            return errs + [math.inf], steps + [math.inf]
+        ts = np.linspace(k * T, (k + 1) * T, 40)
+        errs.append(max(float(np.linalg.norm(sol.sol(t)[:3] - sol_ref.sol(t - k * T)[:3]))
+                        for t in ts))
+        x = sol.y[:, -1].copy()
+        x[:n] = system.wrap(x[:n])
+        steps.append(system.norm(system.residual(x[:n], prev)))
+        prev = x[:n].copy()
+        if errs[-1] > 10.0:
+            return errs + [math.inf], steps + [math.inf]
+    return errs, steps
+
+
+def _orbit(system, x0):
+    return solve_ivp(system.field, (0.0, system.period), x0, method="DOP853", rtol=1e-10,
+                     atol=1e-10 * system.scale, dense_output=True)
+
+
+def _lagged_field(S, tau):
+    """The nonlinear field with the motor lag 1/(tau s + 1) on each rotor's w' as lag states
+    (z' = (u - z)/tau, the plant gets w' = z)."""
+    iw, nr = S.M.S_W, S.nr
+
+    def f(t, s):
+        ds = S.field(t, s[:-nr])
+        u = ds[iw:iw + nr].copy()
+        ds[iw:iw + nr] = s[-nr:]
+        return np.concatenate([ds, (u - s[-nr:]) / tau])
+    return f
+
+
+@pytest.mark.slow  # runs of 6 periods of the lagged nonlinear loop
+def test_3d_motor_lag_boundary_holds_in_a_simulation_from_near_the_orbit(tiltrotor):
+    """The lagged nonlinear loop (solve_ivp) from 1 cm off the orbit's start.
+
+    nullspace: at 0.9 x the boundary predicted on the orbit it settles (the period-to-period
+    change shrinks tenfold, onto the lagged loop's own orbit), at 1.1 x it does not.
+    pinv: its null-space multiplier leaves the unit circle with any lag (on the orbit
+    |mu| > 1.05 at 20 ms): the run at 20 ms tracks, but the alternating thrust's change per
+    period grows period after period."""
+    from tiltalloc.analysis import floquet_margins as FM
 
     res, lin = tiltrotor
+    S = res.system
+    iw, nr = S.M.S_W, S.nr
+    x = res.orbit_start.copy()
+    x[0] += 0.01
+    s0 = np.concatenate([x, S.field(0.0, x)[iw:iw + nr]])
+    ref = _orbit(S, res.orbit_start)
+    if res.allocator == "pinv":
+        assert np.max(np.abs(lin.lag_null(0.02))) > 1.05
+        T = S.period
+        c = [S.null_coordinates(s0[:-nr])[1]]
+        s = s0
+        for k in range(4):
+            sol = solve_ivp(_lagged_field(S, 0.02), (k * T, (k + 1) * T), s, method="DOP853",
+                            rtol=1e-7, atol=1e-7 * np.concatenate([S.scale, S.scale[iw:][:nr]]))
+            s = sol.y[:, -1]
+            c.append(S.null_coordinates(s[:-nr])[1])
+        assert float(np.linalg.norm(s[:3] - ref.sol(0.0)[:3])) < 1e-3
+        d = np.abs(np.diff(c))[1:]
+        assert np.all(d[1:] > 1.1 * d[:-1]), c
+        return
+    tau = FM.motor_lag_boundary(lin)
+    assert 0.05 < tau < 0.5
+    _, inside = _period_errors(_lagged_field(S, 0.9 * tau), s0, S, 6, ref, nr)
+    assert inside[-1] < 0.1 * inside[1]
+    _, outside = _period_errors(_lagged_field(S, 1.1 * tau), s0, S, 6, ref, nr)
+    assert outside[-1] > 0.5 * outside[1]
+
+
+@pytest.mark.slow  # two runs a side for two actuators
+def test_3d_gain_on_the_deviation_holds_in_simulation_from_near_the_orbit(tiltrotor):
+    """du_i -> g du_i (u = u*(t) + g (u - u*(t)), u* the orbit's) in the nonlinear field,
+    from 1 cm off the orbit: 3 % inside each finite edge of dw1's and dalpha2's interval
+    the error shrinks, 3 % outside it grows past 10 cm."""
+    from tiltalloc.analysis import floquet_margins as FM
+
+    res, lin = tiltrotor
+    S = res.system
+    iw = S.M.S_W
+    ref = _orbit(S, res.orbit_start)
+    T = S.period
+
+    def scaled(i, g):
+        def f(t, x):
+            ds = S.field(t, x)
+            us = S.field(t % T, ref.sol(t % T))[iw + i]
+            ds[iw + i] = us + g * (ds[iw + i] - us)
+            return ds
+        return f
+
+    x = res.orbit_start.copy()
+    x[0] += 0.01
+    for i in (0, 5):
+        lo, up = FM.gain_interval(lin, i)
+        for edge, inward in ((lo, 1.03), (up, 1 / 1.03)):
+            if not 0 < edge < math.inf:
+                continue
+            inside, _ = _period_errors(scaled(i, edge * inward), x, S, 6, ref)
+            assert inside[-1] < 0.5 * inside[0], (i, edge)
+            outside, _ = _period_errors(scaled(i, edge / inward), x, S, 6, ref)
+            assert outside[-1] > 0.1, (i, edge)
+
+
+@pytest.mark.slow  # ~6 moved 3-D orbits and four runs
+def test_3d_whole_input_gain_edge_holds_in_simulation(tiltrotor):
+    """tilt-rotor, alpha1' -> g alpha1': the edge from the moved orbits.  The loop with the
+    input scaled (solve_ivp on the field, the rate multiplied by g here) from 1 cm off the
+    last stable g's moved orbit: it settles there (the period-to-period change shrinks) and
+    does not at the g where the scan lost the orbit."""
+    from tiltalloc.analysis.floquet_margins import whole_input_gains
+
+    res, lin = tiltrotor
+    S = res.system
+    iw = S.M.S_W
     w = whole_input_gains(res, 4)
     assert w["input"] == "dalpha1"
+
+    def scaled(g):
+        def f(t, x):
+            ds = S.field(t, x)
+            ds[iw + 4] *= g
+            return ds
+        return f
+
+    edges = 0
     for side in ("lower", "upper"):
         if w[side] is None:
             continue
-        assert whole_input_from_start(res.system, 4, w[side])["settles"]
-        assert not whole_input_from_start(res.system, 4, w[side + "_unstable_at"])["settles"]
+        edges += 1
+        x = np.array(w[side + "_orbit_start"])
+        ref = solve_ivp(scaled(w[side]), (0.0, S.period), x, method="DOP853", rtol=1e-10,
+                        atol=1e-10 * S.scale, dense_output=True)
+        x[0] += 0.01
+        _, inside = _period_errors(scaled(w[side]), x, S, 6, ref)
+        assert inside[-1] < 0.3 * inside[0], side
+        _, outside = _period_errors(scaled(w[side + "_unstable_at"]), x, S, 6, ref)
+        assert outside[-1] > outside[1], side
+    assert edges >= 1
 
 
 @pytest.mark.slow  # the whole analyze (its drift analysis minutes under load)
