@@ -69,12 +69,13 @@ CHECKED_3D = {
                  "test_3d_motor_lag_boundary_holds_in_a_simulation_from_near_the_orbit",
     "gain_deviation": "tests/test_floquet_margins3d.py::"
                       "test_3d_gain_on_the_deviation_holds_in_simulation_from_near_the_orbit",
-    "gain_whole_input": "tests/test_floquet_margins3d.py::"
-                        "test_3d_whole_input_gain_edge_holds_in_simulation",
 }
 
-#: (allocator, kind) a simulation contradicts or cannot confirm, and why
+#: (allocator or None: any, kind) a simulation contradicts or cannot confirm, and why
 UNCONFIRMED_3D = {
+    (None, "gain_whole_input"): "from near the last stable g's moved orbit, the run at the "
+                                "g where the scan lost the orbit does not grow "
+                                "(tests/test_floquet_margins3d.py, xfail)",
     ("pinv", "motor_lag"): "the tau boundary is the tracking's: pinv's null space is "
                            "unstable with any lag on the orbit, and the lagged run from near "
                            "the orbit loses it well inside the boundary",
@@ -584,12 +585,13 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
         # not there is printed as unconfirmed
         out["checked_by"] = {k: CHECKED_3D[k] for k in MARGIN_KINDS if k in CHECKED_3D}
         out["unconfirmed"] = [k for k in MARGIN_KINDS if k not in CHECKED_3D
-                              or (sysm.allocator_name, k) in UNCONFIRMED_3D]
+                              or (sysm.allocator_name, k) in UNCONFIRMED_3D
+                              or (None, k) in UNCONFIRMED_3D]
         out["confirmed"] = not out["unconfirmed"]
         if out["unconfirmed"]:
-            why = [UNCONFIRMED_3D.get((sysm.allocator_name, k), "no check against "
-                                      "simulation from near the orbit passes yet")
-                   for k in out["unconfirmed"]]
+            why = [UNCONFIRMED_3D.get((sysm.allocator_name, k)) or UNCONFIRMED_3D.get(
+                (None, k), "no check against simulation from near the orbit passes yet")
+                for k in out["unconfirmed"]]
             out["note"] = "3-D margins unconfirmed: " + "; ".join(
                 f"{k} ({w})" for k, w in zip(out["unconfirmed"], why, strict=True))
             lines.append(f"note                       {out['note']}")

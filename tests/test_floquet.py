@@ -341,9 +341,9 @@ def test_analyze_writes_the_floquet_keys_for_a_3d_scenario(run_cli, tmp_path):
     assert "null space multipliers" in text and "verdict" in text
     # the margins of the 3-D loop (no longer "planar loops only so far") and the verdict
     m = fl["margins"]
-    # checked against simulation (tests/test_floquet_margins3d.py), but for pinv's motor-lag
-    # boundary: its null space is unstable with any lag, which the line says
-    assert m["confirmed"] is False and m["unconfirmed"] == ["motor_lag"]
+    # checked against simulation (tests/test_floquet_margins3d.py), but for the whole-input
+    # edge and pinv's motor-lag boundary: its null space is unstable with any lag (said)
+    assert m["confirmed"] is False and m["unconfirmed"] == ["motor_lag", "gain_whole_input"]
     assert m["largest_stable_delay_samples"] >= 1
     assert "the null space is unstable with any lag" in text
     assert len(m["gain_margins_deviation"]) == 8
