@@ -114,7 +114,8 @@ class OrbitLinearisation:
         (the scaled 3-D loop has ``h |A|`` ~ 13 at 40 steps and converges: 0.999984, 0.9999987,
         0.99999995 for its neutral multiplier at 40, 60, 120 steps): so each step is cut into
         ``ceil(h * stiff / LAG_H)`` sub-steps on the quadratic through its three nodes, and a
-        step whose nodes are equal (the circle's rotating frame) is one exact exponential.
+        step of a constant system (the circle's rotating frame: its nodes differ by the
+        differencing's rounding only) is one exact exponential of ``h A``.
         The exponential midpoint rule this replaces (taken wherever ``h |A| > 1``) made the
         3-D loop's neutral multiplier 0.942 and called a 20 ms lag stable in the null space
         where it is not (issue 23)."""
@@ -124,7 +125,7 @@ class OrbitLinearisation:
         W = _substep_weights(s) if s > 1 else None
         for k in range(self.steps):
             A = mats[3 * k:3 * k + 3]
-            if np.array_equal(A[0], A[1]) and np.array_equal(A[1], A[2]):
+            if self.autonomous or (np.array_equal(A[0], A[1]) and np.array_equal(A[1], A[2])):
                 Phi = expm_taylor(h * A[1]) @ Phi
                 continue
             if W is None:
