@@ -481,8 +481,8 @@ def _sim_text(r: dict[str, Any]) -> str:
     if "error" in r:
         return f"{what}: failed ({r['error']})"
     st, t = r["status"], r.get("stop_time")
-    if t is not None:  # the run stopped: what and when
-        return f"{what}: {st} at t = {t:.3g} s (run stopped)"
+    if t is not None:  # the run stopped or diverged: what and when
+        return f"{what}: {st} at t = {t:.3g} s"
     err = r.get("final_error")
     fe = f", final error {err:.3g} m" if isinstance(err, float) and math.isfinite(err) else ""
     return f"{what}: {st} over {r.get('duration', 0):.3g} s{fe}"
