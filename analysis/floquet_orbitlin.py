@@ -37,6 +37,7 @@ MARGINAL = 1e-7      # as analysis.sampled: a rate below this per second is not 
 MARGIN_STEPS = 40    # Magnus steps of the margins' periodic systems
 LAG_H = 1.0          # a Magnus (sub-)step spans at most this many motor time constants
 LAG_SUBSTEPS = 32    # and a step at most this many sub-steps: the lag scan's floor
+MAX_SUBSTEPS = 256   # any step's cap (a gain scan's far end); beyond, Magnus as it comes
 
 
 def _substep_weights(s: int) -> np.ndarray:
@@ -109,8 +110,10 @@ class OrbitLinearisation:
     def monodromy(self, mats: np.ndarray, stiff: float = 0.0) -> np.ndarray:
         """Sixth-order Magnus over one period of the node matrices ``mats`` (3 per step).
 
-        ``stiff``: the fastest constant rate in them (a motor lag's ``1/tau``).  Magnus's
-        exponent is accurate while ``h * stiff`` is small, whatever the other entries' size
+        ``stiff``: the fastest constant rate in them (a motor lag's ``1/tau``), with the
+        step's own fastest mode ``max |eig(A)|`` at its middle node (a high gain's; at
+        most MAX_SUBSTEPS sub-steps).  Magnus's exponent is accurate while ``h * rate``
+        is small, whatever the other entries' size
         (the scaled 3-D loop has ``h |A|`` ~ 13 at 40 steps and converges: 0.999984, 0.9999987,
         0.99999995 for its neutral multiplier at 40, 60, 120 steps): so each step is cut into
         ``ceil(h * stiff / LAG_H)`` sub-steps on the quadratic through its three nodes, and a
@@ -121,13 +124,18 @@ class OrbitLinearisation:
         where it is not (issue 23)."""
         h = self.T / self.steps
         Phi = np.eye(mats.shape[1])
-        s = max(1, math.ceil(h * stiff / LAG_H))
-        W = _substep_weights(s) if s > 1 else None
         for k in range(self.steps):
             A = mats[3 * k:3 * k + 3]
             if self.autonomous or (np.array_equal(A[0], A[1]) and np.array_equal(A[1], A[2])):
                 Phi = expm_taylor(h * A[1]) @ Phi
                 continue
+            # the step's fastest mode too (a high gain on the deviation makes one)
+            with np.errstate(all="ignore"):
+                ev = np.linalg.eigvals(A[1]) if np.all(np.isfinite(A[1])) else [np.inf]
+            rho = max(stiff, float(np.max(np.abs(ev))))
+            s = (min(MAX_SUBSTEPS, max(1, math.ceil(h * rho / LAG_H))) if math.isfinite(rho)
+                 else MAX_SUBSTEPS)
+            W = _substep_weights(s) if s > 1 else None
             if W is None:
                 Phi = expm_taylor(magnus_omega(h, *A)) @ Phi
                 continue
