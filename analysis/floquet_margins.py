@@ -560,7 +560,8 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
              f"{', '.join(out['lagged_inputs'])})"
              + (f"; the null space is unstable with any lag: |mu| {null_floor:.4g} at "
                 f"{1000 * floor:.3g} ms, {null_lag:.4g} at 0.9 x that (the boundary is the "
-                "tracking's)" if null_lag and null_floor and null_floor > 1 + 1e-6
+                "tracking's)" if null_lag and null_floor and null_floor > 1e-3 + float(
+                    np.max(np.abs(lin.base_null)))
                 else f"; the null space's |mu| at 0.9 x that: {null_lag:.4g} (it grows: the "
                 "boundary is the tracking's)" if null_lag and null_lag > 1 + 1e-6 else "")]
     for g in gains:
