@@ -563,7 +563,8 @@ def orbit_margins(res, simulate_checks: bool = True, whole_input: bool = True
                 "tracking's)" if null_lag and null_floor and null_floor > 1e-3 + float(
                     np.max(np.abs(lin.base_null)))
                 else f"; the null space's |mu| at 0.9 x that: {null_lag:.4g} (it grows: the "
-                "boundary is the tracking's)" if null_lag and null_lag > 1 + 1e-6 else "")]
+                "boundary is the tracking's)" if null_lag and null_lag > 1e-3 + float(
+                    np.max(np.abs(lin.base_null))) else "")]
     for g in gains:
         lines.append(f"{pad}gain on the deviation (du -> g du, u* kept; on the orbit) at "
                      f"{g['input']}: {g['lower']:.4g} .. {g['upper']:.4g}")
