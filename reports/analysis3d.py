@@ -485,12 +485,12 @@ def drift_angle_figure(d: dict[str, Any]):
             pr, sm = pr / 10.0 ** p10, sm / 10.0 ** p10
             win = None if win is None else win / 10.0 ** p10
             unit = f"10{str(p10).translate(_SUPERSCRIPT)} {unit}"
-        ax.plot(ang, pr, color="C0", label="predicted at the start's orbit")
+        ax.plot(ang, pr, color="C0", label="start's orbit")
         if win is not None:
             ax.plot(ang, win, color="C2", ls="--", lw=1.0,
-                    label="predicted mid-window (periods 4-30)")
+                    label="mid-window")
         ax.plot(ang, sm, ls="none", marker="o", ms=3.5, mfc="none", color="C1",
-                label="simulated (slope)")
+                label="simulated")
         ax.set(xlabel="ellipse rotation [deg]", ylabel=f"rate [{unit}]", xlim=(0, 90))
         ax.set_xticks(np.arange(0, 91, 15))
         ax.set_title(name, loc="left")
@@ -612,7 +612,8 @@ def analysis3d_pages(cfg: ReportConfig) -> list[Page]:
                         caption="Drift rate of the alternating tilt (left) and the "
                                 "alternating thrust (right) of `tiltrotor-ellipse` + `pinv` "
                                 "against the ellipse's rotation angle: predicted by the "
-                                "slow flow at the orbit the start reaches (solid) and where "
-                                "the run is mid-way through periods 4-30 (dashed), and "
-                                "simulated, the slope over those periods (circles)."))
+                                "slow flow at the orbit the start reaches (solid, \"start's "
+                                "orbit\") and where the run is mid-way through periods 4-30 "
+                                "(dashed, \"mid-window\"), and simulated, the slope over those "
+                                "periods (circles)."))
     return out
