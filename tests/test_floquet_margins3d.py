@@ -130,6 +130,10 @@ def test_3d_linearisation_reproduces_the_orbit_multipliers(tiltrotor):
     assert lin.input_names[:4] == ["dw1", "dw2", "dw3", "dw4"] and lin.lagged == [0, 1, 2, 3]
 
 
+#: a tracking error past this [m] has diverged (the start is 1 cm off the orbit)
+DIVERGED = 1.0
+
+
 def _sampled_run(system, x0, rate, delay, periods):
     """The 3-D loop's own nonlinear field, its rates a' = u taken at each sample instant,
     held and applied ``delay`` samples late (solve_ivp per sample); the largest tracking
@@ -162,6 +166,8 @@ def _sampled_run(system, x0, rate, delay, periods):
             if not np.all(np.isfinite(x)):
                 return out + [math.inf]
             worst = max(worst, float(np.linalg.norm(x[:3] - ref.sol(t + h)[:3])))
+            if worst > DIVERGED:  # gone: the adaptive steps of a diverging run only crawl
+                return out + [worst]
         out.append(worst)
         x = system.wrap(x)
     return out
