@@ -111,11 +111,13 @@ def _floquet(sc, gain_scan: bool = True):
 
 def _null_drift(sc):
     """The null-space drift predicted against simulated (:func:`.null_drift.null_drift`);
-    a numerical failure is the section's one line, bad input raises (exit 2)."""
+    a failure is the section's one line.  The scenario was checked before this runs, so a
+    ConfigError here is the analysis's own limit (its refined step against the scenario's
+    controller rate, a geometry it does not name), not the user's bad input."""
     try:
         return null_drift(sc)
-    except ConfigError:
-        raise
+    except ConfigError as exc:
+        return SimulationError(f"the null-space drift was not computed: {exc}")
     except (SimulationError, ArithmeticError, np.linalg.LinAlgError) as exc:
         return SimulationError(f"the null-space drift failed: {type(exc).__name__}: {exc}")
 

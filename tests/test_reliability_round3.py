@@ -620,21 +620,23 @@ def test_analyze_says_each_stage_on_a_terminal_and_nothing_into_a_file(monkeypat
     from tiltalloc.analysis import cli as A
 
     calls: list[str] = []
-    for name in ("floquet_with_margins", "linear_analysis", "saturation_analysis",
-                 "drift_analysis"):
+    for name in ("floquet_with_margins", "null_drift", "linear_analysis",
+                 "saturation_analysis", "drift_analysis"):
         monkeypatch.setattr(A, name, lambda *a, _n=name, **k: calls.append(_n) or _n)
     stages: list[str] = []
     A.analyze("fl3", stage=stages.append)
     # each stage is announced before its analysis runs, in the order they run
     assert [s.split(" (")[0] for s in stages] == [
         "the Floquet analysis: the orbit, its margins, the whole-input gain scan",
+        "the null-space drift: the slow flow against 30 simulated periods",
         "the linear analysis", "the saturation analysis", "the drift analysis"]
-    assert calls == ["floquet_with_margins", "linear_analysis", "saturation_analysis",
-                     "drift_analysis"]
+    assert calls == ["floquet_with_margins", "null_drift", "linear_analysis",
+                     "saturation_analysis", "drift_analysis"]
     stages.clear()
-    A.analyze("ellipse", gain_scan=False, stage=stages.append)  # no circle: two analyses
+    A.analyze("ellipse", gain_scan=False, stage=stages.append)  # no circle: three analyses
     assert stages[0] == "the Floquet analysis: the orbit, its margins"
-    assert stages[1].startswith("the drift analysis") and len(stages) == 2
+    assert stages[1].startswith("the null-space drift")
+    assert stages[2].startswith("the drift analysis") and len(stages) == 3
 
     class Tty(io.StringIO):
         def isatty(self):
