@@ -570,6 +570,13 @@ def _angle_page_body(data: PageData) -> str:
 
 # --- the pages ---------------------------------------------------------------------------------
 
+def _page(key: str, title: str, jobs: list[Job], figure, body, caption: str) -> Page:
+    """One of this section's pages: its jobs' labels as its parameters, on the sheet of
+    what comes before it."""
+    return Page(key, "analysis", title, jobs=jobs, figure=figure, body=body,
+                params={"jobs": [j.label for j in jobs]}, new_sheet=False, caption=caption)
+
+
 @register_pages
 def analysis3d_pages(cfg: ReportConfig) -> list[Page]:
     """The analysis section's 3-D pages (module docstring); every job on the report's
@@ -579,41 +586,37 @@ def analysis3d_pages(cfg: ReportConfig) -> list[Page]:
     maps = [Job(f"map {m['scenario']} + {m['allocator']}", invertibility_job,
                 tuple(sorted(m.items())), 0.5) for m in map_plan(cfg.quick)]
     # the maps first: their shorter figure fits under the planar drift page
-    out = [] if not maps else [
-        Page("analysis-invertibility3d", "analysis",
-             "Invertibility maps of the tilt-rotor and of its gait", jobs=maps,
-             figure=_map_page_figure, body=_map_page_body,
-             params={"jobs": [j.label for j in maps]}, new_sheet=False,
-             caption="σ#sub[min] / σ#sub[max] of the scaled decoupling matrix (colour, log "
-                     "scale) over two tilts; red: the singular set σ#sub[min] = 0. Left: `J` "
-                     "of the tilt-rotor with rotors 1 and 3 stopped. Right: the `gait`'s "
-                     "square pinned system \\[J; C\\], the rest of the state at the scenario's "
-                     "start, over a quarter turn either side of α₁ = α₂ = π."),
-    ]
-    out += [] if not fl else [
-        Page("analysis-floquet3d", "analysis",
-             "Floquet multipliers of the tilt-rotor loops", jobs=fl,
-             figure=_floquet_page_figure, body=_floquet_page_body,
-             params={"jobs": [j.label for j in fl]}, new_sheet=False,
-             caption="Floquet multipliers μ of the tilt-rotor loops, a column per path; "
-                     "circles `pinv`, crosses `nullspace`; blue tracking, red null space. "
-                     "Top: the complex plane with the unit circle (the tracking multipliers "
-                     "all sit at the origin; where a cross is not seen it lies under a "
-                     "circle). Bottom: |μ| (log scale) against arg μ; the grey "
-                     "line is the unit circle, |μ| = 1.")]
+    out = []
+    if maps:
+        out.append(_page("analysis-invertibility3d",
+                         "Invertibility maps of the tilt-rotor and of its gait", maps,
+                         _map_page_figure, _map_page_body,
+                         "σ#sub[min] / σ#sub[max] of the scaled decoupling matrix (colour, "
+                         "log scale) over two tilts; red: the singular set σ#sub[min] = 0. "
+                         "Left: `J` of the tilt-rotor with rotors 1 and 3 stopped. Right: the "
+                         "`gait`'s square pinned system \\[J; C\\], the rest of the state at "
+                         "the scenario's start, over a quarter turn either side of "
+                         "α₁ = α₂ = π."))
+    if fl:
+        out.append(_page("analysis-floquet3d", "Floquet multipliers of the tilt-rotor loops",
+                         fl, _floquet_page_figure, _floquet_page_body,
+                         "Floquet multipliers μ of the tilt-rotor loops, a column per path; "
+                         "circles `pinv`, crosses `nullspace`; blue tracking, red null space. "
+                         "Top: the complex plane with the unit circle (the tracking "
+                         "multipliers all sit at the origin; where a cross is not seen it "
+                         "lies under a circle). Bottom: |μ| (log scale) against arg μ; the "
+                         "grey line is the unit circle, |μ| = 1."))
     if DRIFT_ANGLE_PAGE:
         job = Job("drift against the ellipse angle", drift_angle_job,
                   (("allocator", "pinv"), ("angles_deg", drift_angles(cfg.quick)),
                    ("scenario", "tiltrotor-ellipse")), 3.0)
-        out.append(Page("analysis-drift-angle", "analysis",
-                        "State drift of the tilt-rotor against the ellipse's rotation",
-                        jobs=[job], figure=_angle_page_figure, body=_angle_page_body,
-                        params={"jobs": [job.label]}, new_sheet=False,
-                        caption="Drift rate of the alternating tilt (left) and the "
-                                "alternating thrust (right) of `tiltrotor-ellipse` + `pinv` "
-                                "against the ellipse's rotation angle: predicted by the "
-                                "slow flow at the orbit the start reaches (solid, \"start's "
-                                "orbit\") and where the run is mid-way through periods 4-30 "
-                                "(dashed, \"mid-window\"), and simulated, the slope over those "
-                                "periods (circles)."))
+        out.append(_page("analysis-drift-angle",
+                         "State drift of the tilt-rotor against the ellipse's rotation", [job],
+                         _angle_page_figure, _angle_page_body,
+                         "Drift rate of the alternating tilt (left) and the alternating thrust "
+                         "(right) of `tiltrotor-ellipse` + `pinv` against the ellipse's "
+                         "rotation angle: predicted by the slow flow at the orbit the start "
+                         "reaches (solid, \"start's orbit\") and where the run is mid-way "
+                         "through periods 4-30 (dashed, \"mid-window\"), and simulated, the "
+                         "slope over those periods (circles)."))
     return out
