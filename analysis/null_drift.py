@@ -57,7 +57,6 @@ RTOL = 1e-11
 
 
 def _system(sc: Scenario):
-
     return System3D(sc) if sc.loop.runner else PlanarSystem(sc)
 
 
@@ -241,7 +240,6 @@ def simulated_rate(scenario: str | Scenario, allocator: str | None = None,
     if sc.loop.runner:
         dt = T / max(1, round(T / dt0))
     else:  # the planar ode3 at the drift check's converged step (drift.REFERENCE_REFINE)
-
         dt = T / max(1, round(REFERENCE_REFINE * T / dt0))
     res = simulate(sc.with_overrides({"sim.dt": dt, "sim.every": 0}) if sc.loop.runner
                    else sc, duration=k1 * T + 0.5 * dt, **({} if sc.loop.runner else

@@ -166,7 +166,6 @@ def ellipse_angle_sweep(scenario: str = "tiltrotor-ellipse", allocator: str = "p
     ConfigError
         An unknown scenario, allocator or key, or a path without a major axis.
     """
-
     angles = np.asarray(np.linspace(0.0, 90.0, 19) if angles_deg is None else angles_deg,
                         dtype=float).ravel()
     if not len(angles) or not np.all(np.isfinite(angles)):
@@ -199,6 +198,5 @@ def ellipse_angle_sweep(scenario: str = "tiltrotor-ellipse", allocator: str = "p
 
 
 def _units(sc: Scenario) -> dict[str, str]:
-
     s = System3D(sc)
     return dict(zip(s.null_names, s.null_units, strict=True))
