@@ -9,10 +9,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.linalg import expm
 
-__all__ = ["field_jacobian", "magnus", "magnus_omega", "expm_taylor", "FD_REL", "FD_REL4",
-           "MAGNUS_STEPS",
-           "GAUSS"]
+__all__ = ["field_jacobian", "magnus", "magnus_omega", "expm_taylor", "expm_stack",
+           "ordered_product", "FD_REL", "FD_REL4", "MAGNUS_STEPS", "GAUSS"]
 
 FD_REL = 1e-6         # central-difference step of the field's Jacobian, relative to |x_j|
 FD_REL4 = 1e-3        # the same for the fourth-order stencil
@@ -60,6 +60,27 @@ def expm_taylor(A: np.ndarray) -> np.ndarray:
     return E
 
 
+def expm_stack(X: np.ndarray) -> np.ndarray:
+    """``exp`` of each matrix of a stack ``(N, n, n)``: SciPy's batched Al-Mohy & Higham
+    (each slice its own Pade degree and scaling, in compiled code), which for the thousands
+    of sub-step exponents of a stiff monodromy is several times quicker than a loop of
+    :func:`expm_taylor` (agreement ~1e-14).  A slice with a non-finite entry gives NaN."""
+    out = np.full(X.shape, np.nan)
+    ok = np.all(np.isfinite(X), axis=(1, 2))
+    if np.any(ok):
+        out[ok] = expm(X[ok])
+    return out
+
+
+def ordered_product(E: np.ndarray, P: np.ndarray | None = None) -> np.ndarray:
+    """``E[N-1] @ ... @ E[0] @ P``: the transition over a stack of consecutive steps."""
+    P = np.eye(E.shape[1]) if P is None else P
+    with np.errstate(all="ignore"):  # an unstable product overflows to inf: radius() says so
+        for e in E:
+            P = e @ P
+    return P
+
+
 def magnus(jac, t0: float, t1: float, steps: int, n: int,
            scale: np.ndarray | None = None) -> np.ndarray:
     """The transition matrix of ``Phi' = jac(t) Phi`` from t0 to t1: sixth-order Magnus
@@ -80,7 +101,8 @@ def magnus(jac, t0: float, t1: float, steps: int, n: int,
 
 def magnus_omega(h: float, A1: np.ndarray, A2: np.ndarray, A3: np.ndarray) -> np.ndarray:
     """The sixth-order Magnus exponent of one step h from the Jacobians at its three Gauss
-    points (the step's propagator is expm of it)."""
+    points (the step's propagator is expm of it).  Stacks ``(N, n, n)`` work the same, with
+    ``h`` a scalar or an ``(N, 1, 1)`` array of their step lengths."""
     s15 = math.sqrt(15.0)
     a1 = h * A2
     a2 = (s15 * h / 3.0) * (A3 - A1)

@@ -27,7 +27,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import linear_sum_assignment
 
-from .floquet_numerics import GAUSS, expm_taylor, field_jacobian, magnus_omega
+from .floquet_numerics import GAUSS, expm_stack, field_jacobian, magnus_omega, ordered_product
 from .frames import from_world, is_relative_equilibrium, rotating_field, to_world
 
 __all__ = ["OrbitLinearisation", "OrbitLinearisation3D", "linearise", "MARGINAL",
@@ -38,6 +38,7 @@ MARGIN_STEPS = 40    # Magnus steps of the margins' periodic systems
 LAG_H = 1.0          # a Magnus (sub-)step spans at most this many motor time constants
 LAG_SUBSTEPS = 32    # and a step at most this many sub-steps: the lag scan's floor
 MAX_SUBSTEPS = 256   # any step's cap (a gain scan's far end); beyond, Magnus as it comes
+CHUNK = 2048         # sub-steps whose exponentials are taken as one stack (memory ~ n^2 x it)
 
 
 def _substep_weights(s: int) -> np.ndarray:
@@ -123,26 +124,47 @@ class OrbitLinearisation:
         3-D loop's neutral multiplier 0.942 and called a 20 ms lag stable in the null space
         where it is not (issue 23)."""
         h = self.T / self.steps
-        Phi = np.eye(mats.shape[1])
-        for k in range(self.steps):
-            A = mats[3 * k:3 * k + 3]
-            if self.autonomous or (np.array_equal(A[0], A[1]) and np.array_equal(A[1], A[2])):
-                Phi = expm_taylor(h * A[1]) @ Phi
-                continue
-            # the step's fastest mode too (a high gain on the deviation makes one)
+        n = mats.shape[1]
+        A = mats.reshape(self.steps, 3, n, n)
+        finite = np.all(np.isfinite(A), axis=(1, 2, 3))
+        const = np.full(self.steps, True) if self.autonomous else (
+            np.all(A[:, 0] == A[:, 1], axis=(1, 2)) & np.all(A[:, 1] == A[:, 2], axis=(1, 2)))
+        # each step's fastest mode (a high gain on the deviation makes one), all at once
+        with np.errstate(all="ignore"):
+            ev = np.linalg.eigvals(np.where(finite[:, None, None], A[:, 1], 0.0))
+        rho = np.where(finite, np.maximum(stiff, np.max(np.abs(ev), axis=1)), np.inf)
+        subs = np.where(const, 1, np.where(
+            np.isfinite(rho), np.clip(np.ceil(h * rho / LAG_H), 1, MAX_SUBSTEPS),
+            MAX_SUBSTEPS)).astype(int)
+        # the sub-steps' node triples in time order, a chunk of them at a time: their
+        # exponents and exponentials as stacks (a constant step's triple is three equal
+        # matrices, whose exponent is exactly h A)
+        Phi = np.eye(n)
+        chunk: list[np.ndarray] = []
+        lengths: list[np.ndarray] = []
+
+        def flush(Phi):
+            if not chunk:
+                return Phi
+            T3 = np.concatenate(chunk)
+            hh = np.concatenate(lengths)[:, None, None]
+            chunk.clear()
+            lengths.clear()
             with np.errstate(all="ignore"):
-                ev = np.linalg.eigvals(A[1]) if np.all(np.isfinite(A[1])) else [np.inf]
-            rho = max(stiff, float(np.max(np.abs(ev))))
-            s = (min(MAX_SUBSTEPS, max(1, math.ceil(h * rho / LAG_H))) if math.isfinite(rho)
-                 else MAX_SUBSTEPS)
-            W = _substep_weights(s) if s > 1 else None
-            if W is None:
-                Phi = expm_taylor(magnus_omega(h, *A)) @ Phi
-                continue
-            sub = np.einsum("pi,ijk->pjk", W, A)
-            for j in range(s):
-                Phi = expm_taylor(magnus_omega(h / s, *sub[3 * j:3 * j + 3])) @ Phi
-        return Phi
+                Om = magnus_omega(hh, T3[:, 0], T3[:, 1], T3[:, 2])
+            return ordered_product(expm_stack(Om), Phi)
+
+        for k in range(self.steps):
+            s = int(subs[k])
+            if s == 1:
+                chunk.append(A[k][None])
+            else:
+                sub = np.einsum("pi,ijk->pjk", _substep_weights(s), A[k])
+                chunk.append(sub.reshape(s, 3, n, n))
+            lengths.append(np.full(s, h / s))
+            if sum(len(c) for c in chunk) >= CHUNK:
+                Phi = flush(Phi)
+        return flush(Phi)
 
     def _split_null(self, M: np.ndarray, per: float) -> tuple[np.ndarray, np.ndarray]:
         """M's multipliers (in :meth:`reduce`'s chart): (those counted, those matched to the
@@ -251,14 +273,11 @@ class OrbitLinearisation:
             ts = np.arange(n_s) * h
             Ap, Bp, Ks = (self._interp(A, ts + 0.5 * h), self._interp(B, ts + 0.5 * h),
                           self._interp(K, ts))
-            Phi, Gam = np.empty((n_s, n, n)), np.empty((n_s, n, m))
-            with np.errstate(all="ignore"):
-                for j in range(n_s):
-                    E = np.zeros((n + m, n + m))
-                    E[:n, :n] = Ap[j] * h
-                    E[:n, n:] = Bp[j] * h
-                    Z = expm_taylor(E)
-                    Phi[j], Gam[j] = Z[:n, :n], Z[:n, n:]
+            E = np.zeros((n_s, n + m, n + m))
+            E[:, :n, :n] = Ap * h
+            E[:, :n, n:] = Bp * h
+            Z = expm_stack(E)
+            Phi, Gam = Z[:, :n, :n], Z[:, :n, n:]
             self._zoh[key] = (Phi, Gam, Ks, n_s * h)
         return self._zoh[key]
 
