@@ -3,8 +3,10 @@
 ``python docs/gen_floquet_table.py`` writes it (minutes: an orbit, its linearisation and the
 margin scans per scenario and allocator); ``--whole-input NAME[,NAME]`` also runs the
 whole-input gain scan (``u_i -> g u_i``, the orbit shot again at each g) for those scenarios:
-several minutes per 3-D scenario, so the table says which ones were skipped.  Nothing reruns it
-in the test suite: the page says when and from which commit it was made.
+several minutes per 3-D scenario, so the table says which ones were skipped.  ``--resume
+FILE[,FILE]`` keeps the rows those pages already have (a run cut short, or a part run
+elsewhere with ``--page``) and makes only the others.  Nothing reruns it in the test suite: the
+page says when and from which commit it was made.
 
 For each built-in scenario (``tiltalloc scenarios``) and each of ``pinv`` and ``nullspace``
 where its loop has them: the period, the tracking multipliers (|mu| range and geometric mean),
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import subprocess
 import sys
 import time
@@ -108,18 +111,39 @@ COLS = ["scenario", "allocator", "period [s]", "tracking |mu|", "null-space |mu|
 
 
 def rows(whole_for: set[str], names: list[str] | None = None,
-         done=None) -> list[list[str]]:
+         done=None, skip: set[tuple[str, str]] = frozenset()) -> list[list[str]]:
     """Every scenario's rows; ``done(table)`` after each (the page is rewritten as it goes,
     so a run cut short leaves the rows it made and the rest marked not run)."""
     out = []
     for name in names or builtin_scenarios():
         for al in ALLOCATORS:  # a loop without one: its row says so
+            if (name, al) in skip:
+                continue
             r = row(name, al, name in whole_for)
             print(" | ".join(r), file=sys.stderr, flush=True)
             out.append(r)
             if done is not None:
                 done(out)
     return out
+
+
+def made_rows(page: Path) -> list[list[str]]:
+    """The rows a page already has (those not marked "not run"), cells unescaped."""
+    out = []
+    for line in page.read_text().splitlines():
+        if not line.startswith("| ") or line.startswith("| scenario |"):
+            continue
+        cells = [c.strip().replace("\\|", "|")
+                 for c in re.split(r"(?<!\\)\|", line.strip()[1:-1])]
+        if len(cells) > 2 and not cells[2].startswith("not run"):
+            out.append(cells)
+    return out
+
+
+def whole_run_for(table: list[list[str]]) -> set[str]:
+    """The scenarios whose rows have the whole-input scan (column 11)."""
+    col = COLS.index("gain on the whole input (u -> g u) per input")
+    return {r[0] for r in table if len(r) > col and r[col] and not r[col].startswith("skipped")}
 
 
 def render(table: list[list[str]], whole_for: set[str]) -> str:
@@ -163,20 +187,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--whole-input", default="", help="scenarios to run the whole-input "
                     "gain scan for (comma-separated)")
     ap.add_argument("--only", default="", help="these scenarios only (comma-separated)")
+    ap.add_argument("--page", type=Path, default=PAGE, help="the page to write")
+    ap.add_argument("--resume", default="", help="pages whose rows are kept (comma-separated)")
     a = ap.parse_args(argv)
     whole = {s for s in a.whole_input.split(",") if s}
+    kept: list[list[str]] = []
+    for f in (s for s in a.resume.split(",") if s):
+        kept += [r for r in made_rows(Path(f)) if (r[0], r[1]) not in {(k[0], k[1]) for k in kept}]
     # the 3-D loop's scenarios first: their margins are the newer ones
-    names = [s for s in a.only.split(",") if s] or sorted(
-        builtin_scenarios(), key=lambda n: (load_scenario(n).loop.name != "fl3d", n))
+    every = sorted(builtin_scenarios(), key=lambda n: (load_scenario(n).loop.name != "fl3d", n))
+    names = [s for s in a.only.split(",") if s] or every
+    have = {(r[0], r[1]) for r in kept}
 
     def done(table):
-        made = {(r[0], r[1]) for r in table}
+        made = {(r[0], r[1]) for r in table} | have
+        listed = names if a.only else every
         rest = [[n, al, "not run: the generator was stopped before this row"]
-                for n in names for al in ALLOCATORS if (n, al) not in made]
-        PAGE.write_text(render(table + rest, whole))
+                for n in listed for al in ALLOCATORS if (n, al) not in made]
+        order = {(n, al): k for k, (n, al) in enumerate(
+            (n, al) for n in every for al in ALLOCATORS)}
+        full = sorted(kept + table + rest, key=lambda r: order.get((r[0], r[1]), 1 << 30))
+        a.page.write_text(render(full, whole_run_for(full)))
 
-    rows(whole, names, done)
-    print(f"wrote {PAGE}")
+    rows(whole, names, done, skip=have)
+    print(f"wrote {a.page}")
     return 0
 
 
