@@ -21,6 +21,13 @@ orbits warm-started, coarse), the rest of ``orbit_margins`` without them (no sim
 and one cold ``floquet_analysis`` (the shooting from the scenario's start that the first
 version of the whole-input margin repeated at every g); per warm moved orbit against one
 cold shooting.
+
+``--monodromy SCENARIO`` times one periodic loop's monodromy as the margins' gain scan takes
+it (``OrbitLinearisation.monodromy``, its sub-step exponents and exponentials as stacks),
+interleaved with the per-sub-step loop it replaced (kept here: Magnus exponent, 18-term
+Taylor exponential and product one sub-step at a time), at the gains ``--gains`` on input 0
+and on the last input; printed: both times, their ratio, and the largest difference of the
+counted multipliers' radius.
 """
 
 from __future__ import annotations
@@ -43,7 +50,12 @@ def main() -> None:
     ap.add_argument("--allocator", default="pinv")
     ap.add_argument("--adaptive", action="store_true")
     ap.add_argument("--whole-gain", metavar="SCENARIO")
+    ap.add_argument("--monodromy", metavar="SCENARIO")
+    ap.add_argument("--gains", default="1,10,100,1000")
     args = ap.parse_args()
+    if args.monodromy:
+        return _monodromy(args.monodromy, args.allocator, args.runs,
+                          [float(g) for g in args.gains.split(",")])
     if args.whole_gain:
         return _whole_gain(args.whole_gain, args.allocator, args.runs)
 
@@ -111,6 +123,59 @@ def _whole_gain(name: str, allocator: str, runs: int) -> None:
           f"{max(rest):.3f})   whole-input / other = {w_med / r_med:.2f}")
     print(f"  one cold floquet_analysis            {c_med:7.3f} s ({min(cold):.3f}-"
           f"{max(cold):.3f})   cold shooting / warm moved orbit = {c_med / per:.1f}")
+
+
+def _monodromy_loop(lin, mats, stiff: float = 0.0):
+    """The monodromy one sub-step at a time (the code the stacked one replaced, issue 23)."""
+    import numpy as np
+
+    from tiltalloc.analysis import floquet_orbitlin as FO
+    from tiltalloc.analysis.floquet_numerics import expm_taylor, magnus_omega
+
+    h = lin.T / lin.steps
+    Phi = np.eye(mats.shape[1])
+    for k in range(lin.steps):
+        A = mats[3 * k:3 * k + 3]
+        if lin.autonomous or (np.array_equal(A[0], A[1]) and np.array_equal(A[1], A[2])):
+            Phi = expm_taylor(h * A[1]) @ Phi
+            continue
+        with np.errstate(all="ignore"):
+            ev = np.linalg.eigvals(A[1]) if np.all(np.isfinite(A[1])) else [np.inf]
+        rho = max(stiff, float(np.max(np.abs(ev))))
+        s = (min(FO.MAX_SUBSTEPS, max(1, math.ceil(h * rho / FO.LAG_H)))
+             if math.isfinite(rho) else FO.MAX_SUBSTEPS)
+        if s == 1:
+            Phi = expm_taylor(magnus_omega(h, *A)) @ Phi
+            continue
+        sub = np.einsum("pi,ijk->pjk", FO._substep_weights(s), A)
+        for j in range(s):
+            Phi = expm_taylor(magnus_omega(h / s, *sub[3 * j:3 * j + 3])) @ Phi
+    return Phi
+
+
+def _monodromy(name: str, allocator: str, runs: int, gains: list[float]) -> None:
+    import numpy as np
+
+    from tiltalloc.analysis.floquet import floquet_analysis
+    from tiltalloc.analysis.floquet_orbitlin import linearise
+
+    lin = linearise(floquet_analysis(name, allocator))
+    print(f"{name} + {allocator}: one monodromy of the gain-scaled loop, {runs} runs, median")
+    print("  input      g   stacked [s]   loop [s]   loop / stacked   |radius diff|")
+    for i in (0, lin.m - 1):
+        for g in gains:
+            G = np.ones(lin.m)
+            G[i] = g
+            C = lin.closed(G)
+            st, lo, diff = [], [], 0.0
+            for _ in range(runs):
+                st.append(_time(lambda C=C: lin.monodromy(C)))
+                lo.append(_time(lambda C=C: _monodromy_loop(lin, C)))
+            diff = abs(lin.radius(lin.monodromy(C), lin.T)
+                       - lin.radius(_monodromy_loop(lin, C), lin.T))
+            s_med, l_med = statistics.median(st), statistics.median(lo)
+            print(f"  {lin.input_names[i]:8s} {g:6g}   {s_med:10.3f}   {l_med:8.3f}   "
+                  f"{l_med / s_med:14.2f}   {diff:.2e}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,84 @@
+"""The margins' periodic-system numerics against independent references (issue 23).
+
+The stacked monodromy (sub-step exponents and SciPy's batched exponential) against SciPy's
+adaptive stiff integrator on a time-varying linear system, including a stiff one that takes
+the sub-stepped path; the batched exponential against the Taylor one, slice by slice.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from tiltalloc.analysis.floquet_numerics import expm_stack, expm_taylor, ordered_product
+from tiltalloc.analysis.floquet_orbitlin import OrbitLinearisation
+
+
+def _periodic(n: int, stiff: float, seed: int):
+    rng = np.random.default_rng(seed)
+    A0 = rng.standard_normal((n, n)) * 0.5 - np.diag(np.linspace(0.5, stiff, n))
+    A1 = rng.standard_normal((n, n)) * 0.5
+    A2 = rng.standard_normal((n, n)) * 0.3
+    T = 2.0 * math.pi
+    return (lambda t: A0 + math.sin(t) * A1 + math.cos(2.0 * t) * A2), T
+
+
+def _bare(T: float, steps: int = 40) -> OrbitLinearisation:
+    """The monodromy's own state only: period, steps, a periodic (not autonomous) system."""
+    lin = object.__new__(OrbitLinearisation)
+    lin.T, lin.steps, lin.autonomous = T, steps, False
+    return lin
+
+
+@pytest.mark.parametrize("stiff", [2.0, 400.0])
+def test_stacked_monodromy_matches_an_adaptive_stiff_integrator(stiff):
+    """Phi(T) of x' = A(t) x: Magnus on the nodes (sub-stepped where h |A| > 1: the 400/s
+    mode makes ~63 sub-steps a step) against Radau at rtol 1e-12, converging at the
+    method's sixth order (40 -> 80 steps: the error / 64)."""
+    n = 6
+    A, T = _periodic(n, stiff, seed=3)
+    sol = solve_ivp(lambda t, z: (A(t) @ z.reshape(n, n)).ravel(), (0.0, T),
+                    np.eye(n).ravel(), method="Radau", rtol=1e-12, atol=1e-14)
+    ref = sol.y[:, -1].reshape(n, n)
+    scale = max(1.0, np.max(np.abs(ref)))
+    err = {}
+    for steps in (40, 80):
+        lin = _bare(T, steps)
+        M = lin.monodromy(np.array([A(t) for t in lin._nodes()]))
+        err[steps] = np.max(np.abs(M - ref)) / scale
+    assert err[40] < 1e-6
+    assert err[80] < err[40] / 16.0
+    lin = _bare(T)
+    mu = np.abs(np.linalg.eigvals(lin.monodromy(np.array([A(t) for t in lin._nodes()]))))
+    assert np.max(mu) == pytest.approx(np.max(np.abs(np.linalg.eigvals(ref))), rel=1e-6)
+
+
+def test_a_non_finite_node_makes_the_monodromy_non_finite():
+    """A NaN in the loop (an overflowed gain scan) is not a stable product."""
+    A, T = _periodic(4, 2.0, seed=1)
+    lin = _bare(T)
+    mats = np.array([A(t) for t in lin._nodes()])
+    mats[17, 0, 0] = np.nan
+    assert not np.all(np.isfinite(lin.monodromy(mats)))
+
+
+def test_batched_exponential_matches_taylor_slice_by_slice():
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((50, 9, 9)) * np.geomspace(1e-3, 30.0, 50)[:, None, None]
+    X[7, 2, 3] = np.inf
+    E = expm_stack(X)
+    for k in range(len(X)):
+        if k == 7:
+            assert np.all(np.isnan(E[k]))
+            continue
+        ref = expm_taylor(X[k])
+        assert np.max(np.abs(E[k] - ref)) < 1e-11 * max(1.0, np.max(np.abs(ref)))
+
+
+def test_ordered_product_takes_the_latest_step_leftmost():
+    rng = np.random.default_rng(2)
+    E = rng.standard_normal((3, 4, 4))
+    assert np.allclose(ordered_product(E), E[2] @ E[1] @ E[0])
