@@ -10,9 +10,10 @@ import math
 
 import numpy as np
 from scipy.linalg import expm
+from threadpoolctl import ThreadpoolController
 
 __all__ = ["field_jacobian", "magnus", "magnus_omega", "expm_taylor", "expm_stack",
-           "ordered_product", "FD_REL", "FD_REL4", "MAGNUS_STEPS", "GAUSS"]
+           "ordered_product", "one_blas_thread", "FD_REL", "FD_REL4", "MAGNUS_STEPS", "GAUSS"]
 
 FD_REL = 1e-6         # central-difference step of the field's Jacobian, relative to |x_j|
 FD_REL4 = 1e-3        # the same for the fourth-order stencil
@@ -60,6 +61,20 @@ def expm_taylor(A: np.ndarray) -> np.ndarray:
     return E
 
 
+_BLAS: ThreadpoolController | None = None
+
+
+def one_blas_thread():
+    """A context in which BLAS runs on one thread.  The margins' matrices are 20-30 wide:
+    a second BLAS thread only costs, and on a loaded 2-core machine the stacked products ran
+    3-4x slower with it (measured beside the single-threaded run).  The controller is made
+    once: a fresh ``threadpool_limits`` scans the loaded libraries each time (~2 ms)."""
+    global _BLAS
+    if _BLAS is None:
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")
+
+
 def expm_stack(X: np.ndarray) -> np.ndarray:
     """``exp`` of each matrix of a stack ``(N, n, n)``: SciPy's batched Al-Mohy & Higham
     (each slice its own Pade degree and scaling, in compiled code), which for the thousands
@@ -68,7 +83,8 @@ def expm_stack(X: np.ndarray) -> np.ndarray:
     out = np.full(X.shape, np.nan)
     ok = np.all(np.isfinite(X), axis=(1, 2))
     if np.any(ok):
-        out[ok] = expm(X[ok])
+        with np.errstate(all="ignore"):  # an unstable loop's exponential overflows: inf
+            out[ok] = expm(X[ok])
     return out
 
 

@@ -27,7 +27,14 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import linear_sum_assignment
 
-from .floquet_numerics import GAUSS, expm_stack, field_jacobian, magnus_omega, ordered_product
+from .floquet_numerics import (
+    GAUSS,
+    expm_stack,
+    field_jacobian,
+    magnus_omega,
+    one_blas_thread,
+    ordered_product,
+)
 from .frames import from_world, is_relative_equilibrium, rotating_field, to_world
 
 __all__ = ["OrbitLinearisation", "OrbitLinearisation3D", "linearise", "MARGINAL",
@@ -38,7 +45,7 @@ MARGIN_STEPS = 40    # Magnus steps of the margins' periodic systems
 LAG_H = 1.0          # a Magnus (sub-)step spans at most this many motor time constants
 LAG_SUBSTEPS = 32    # and a step at most this many sub-steps: the lag scan's floor
 MAX_SUBSTEPS = 256   # any step's cap (a gain scan's far end); beyond, Magnus as it comes
-CHUNK = 2048         # sub-steps whose exponentials are taken as one stack (memory ~ n^2 x it)
+CHUNK = 256          # sub-steps taken as one stack (in cache; 2048 was 1.4x slower)
 
 
 def _substep_weights(s: int) -> np.ndarray:
@@ -139,6 +146,11 @@ class OrbitLinearisation:
         # the sub-steps' node triples in time order, a chunk of them at a time: their
         # exponents and exponentials as stacks (a constant step's triple is three equal
         # matrices, whose exponent is exactly h A)
+        with one_blas_thread():
+            return self._stacked(A, subs, h, n)
+
+    def _stacked(self, A: np.ndarray, subs: np.ndarray, h: float, n: int) -> np.ndarray:
+        """The product of the steps' (sub-step) exponentials, a chunk of stacks at a time."""
         Phi = np.eye(n)
         chunk: list[np.ndarray] = []
         lengths: list[np.ndarray] = []
@@ -276,7 +288,8 @@ class OrbitLinearisation:
             E = np.zeros((n_s, n + m, n + m))
             E[:, :n, :n] = Ap * h
             E[:, :n, n:] = Bp * h
-            Z = expm_stack(E)
+            with one_blas_thread():
+                Z = expm_stack(E)
             Phi, Gam = Z[:, :n, :n], Z[:, :n, n:]
             self._zoh[key] = (Phi, Gam, Ks, n_s * h)
         return self._zoh[key]

@@ -231,8 +231,9 @@ def simulated_rate(scenario: str | Scenario, allocator: str | None = None,
 
     Returns ``{coordinate: rate}``; with ``samples`` also ``(k T, c(k T))`` arrays."""
     sc = resolve_scenario(scenario, allocator, overrides)
-    names = coordinates_of(sc)
-    T = _period(sc)
+    system = _system(sc) if sc.loop.runner else None  # built once: it finds the orbit's period
+    names = list(system.null_names) if system else coordinates_of(sc)
+    T = system.period if system else float(sc.reference.period)
     k0, k1 = periods
     if not 0 <= k0 < k1:
         raise ConfigError(f"periods {periods!r}: accepted 0 <= first < last")
@@ -300,8 +301,6 @@ def _planar_prediction(sc: Scenario) -> tuple[dict[str, float], dict[str, Any]]:
     the transient: FL3 the stroboscopic flow on the family (:class:`_PlanarFlow`); FL4
     (a second-order family, psi' neutral under pinv) the split's rate the transient left
     plus :class:`.drift.SlowFlow`'s acceleration at it times the time to mid-window."""
-
-
     if not sc.loop.split_order:
         return {}, {"at": {}, "note": "no split: the tilt is prescribed"}
     fam = Family.of(sc)
@@ -505,7 +504,7 @@ def null_drift(scenario: str | Scenario, allocator: str | None = None,
         c0 = np.array([info["at"][n] for n in names])
         avg = {f"order_{k}": dict(zip(names, fl.averaged(c0, k).tolist(), strict=True))
                for k in (1, 2)}
-    T = info.get("period", _period(sc))
+    T = info["period"] if "period" in info else _period(sc)  # not built again when known
     if coordinates is not None:
         keep = [i for i, n in enumerate(names) if n in coordinates]
         names = [names[i] for i in keep]

@@ -26,7 +26,8 @@ cold shooting.
 it (``OrbitLinearisation.monodromy``, its sub-step exponents and exponentials as stacks),
 interleaved with the per-sub-step loop it replaced (kept here: Magnus exponent, 18-term
 Taylor exponential and product one sub-step at a time), at the gains ``--gains`` on input 0
-and on the last input; printed: both times, their ratio, and the largest difference of the
+and on the last input; printed: the stacked time, the loop's with BLAS free to use its
+threads and on one thread (as the stacked one runs), the ratios, and the difference of the
 counted multipliers' radius.
 """
 
@@ -157,26 +158,30 @@ def _monodromy(name: str, allocator: str, runs: int, gains: list[float]) -> None
     import numpy as np
 
     from tiltalloc.analysis.floquet import floquet_analysis
+    from tiltalloc.analysis.floquet_numerics import one_blas_thread
     from tiltalloc.analysis.floquet_orbitlin import linearise
 
     lin = linearise(floquet_analysis(name, allocator))
     print(f"{name} + {allocator}: one monodromy of the gain-scaled loop, {runs} runs, median")
-    print("  input      g   stacked [s]   loop [s]   loop / stacked   |radius diff|")
+    print("  input      g   stacked [s]   loop [s]   loop 1 thread [s]   loop/stacked   "
+          "loop 1 thread/stacked   |radius diff|")
     for i in (0, lin.m - 1):
         for g in gains:
             G = np.ones(lin.m)
             G[i] = g
             C = lin.closed(G)
-            st, lo, diff = [], [], 0.0
+            st, lo, l1 = [], [], []
             for _ in range(runs):
                 st.append(_time(lambda C=C: lin.monodromy(C)))
                 lo.append(_time(lambda C=C: _monodromy_loop(lin, C)))
+                with one_blas_thread():
+                    l1.append(_time(lambda C=C: _monodromy_loop(lin, C)))
             diff = abs(lin.radius(lin.monodromy(C), lin.T)
                        - lin.radius(_monodromy_loop(lin, C), lin.T))
-            s_med, l_med = statistics.median(st), statistics.median(lo)
+            s_med, l_med, o_med = (statistics.median(v) for v in (st, lo, l1))
             print(f"  {lin.input_names[i]:8s} {g:6g}   {s_med:10.3f}   {l_med:8.3f}   "
-                  f"{l_med / s_med:14.2f}   {diff:.2e}")
-
+                  f"{o_med:17.3f}   {l_med / s_med:12.2f}   {o_med / s_med:21.2f}   "
+                  f"{diff:.2e}")
 
 if __name__ == "__main__":
     main()
