@@ -29,7 +29,7 @@ import numpy as np
 
 from tiltalloc.alloc.scenario import builtin_scenarios, load_scenario
 from tiltalloc.analysis.floquet import floquet_analysis
-from tiltalloc.analysis.floquet_margins import orbit_margins
+from tiltalloc.analysis.floquet_margins import input_names, orbit_margins, whole_input_gains
 
 __all__ = ["rows", "render", "main", "PAGE"]
 
@@ -102,6 +102,18 @@ def row(name: str, allocator: str, whole: bool) -> list[str]:
                    _intervals(m["gain_margins_deviation"]),
                    _whole(m["gain_margins_whole_input"]), conf_txt,
                    f"{time.time() - t0:.0f}"]
+
+
+def whole_cell(name: str, allocator: str) -> str:
+    """The whole-input column alone (``--whole-only``: a row made without it keeps the rest)."""
+    t0 = time.time()
+    try:
+        res = floquet_analysis(name, allocator)
+        ws = [{**whole_input_gains(res, i), "index": i}
+              for i in range(len(input_names(res.system)))]
+    except Exception as exc:  # noqa: BLE001 - the table says why, in one cell
+        return f"failed: {type(exc).__name__}: {exc}"
+    return _whole(ws) + f" ({time.time() - t0:.0f} s)"
 
 
 COLS = ["scenario", "allocator", "period [s]", "tracking |mu|", "null-space |mu|",
@@ -189,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", default="", help="these scenarios only (comma-separated)")
     ap.add_argument("--page", type=Path, default=PAGE, help="the page to write")
     ap.add_argument("--resume", default="", help="pages whose rows are kept (comma-separated)")
+    ap.add_argument("--whole-only", action="store_true", help="fill only the whole-input "
+                    "column of the kept rows of the --whole-input scenarios that skipped it")
     a = ap.parse_args(argv)
     whole = {s for s in a.whole_input.split(",") if s}
     kept: list[list[str]] = []
@@ -209,6 +223,15 @@ def main(argv: list[str] | None = None) -> int:
         full = sorted(kept + table + rest, key=lambda r: order.get((r[0], r[1]), 1 << 30))
         a.page.write_text(render(full, whole_run_for(full)))
 
+    if a.whole_only:
+        col = COLS.index("gain on the whole input (u -> g u) per input")
+        for r in kept:
+            if r[0] in whole and len(r) > col and r[col].startswith("skipped"):
+                r[col] = whole_cell(r[0], r[1])
+                print(" | ".join(r), file=sys.stderr, flush=True)
+                done([])
+        print(f"wrote {a.page}")
+        return 0
     rows(whole, names, done, skip=have)
     print(f"wrote {a.page}")
     return 0
