@@ -147,9 +147,10 @@ class OrbitLinearisation:
         # exponents and exponentials as stacks (a constant step's triple is three equal
         # matrices, whose exponent is exactly h A)
         with one_blas_thread():
-            return self._stacked(A, subs, h, n)
+            return self._stacked(A, subs, const, h, n)
 
-    def _stacked(self, A: np.ndarray, subs: np.ndarray, h: float, n: int) -> np.ndarray:
+    def _stacked(self, A: np.ndarray, subs: np.ndarray, const: np.ndarray, h: float, n: int
+                 ) -> np.ndarray:
         """The product of the steps' (sub-step) exponentials, a chunk of stacks at a time."""
         Phi = np.eye(n)
         chunk: list[np.ndarray] = []
@@ -168,7 +169,12 @@ class OrbitLinearisation:
 
         for k in range(self.steps):
             s = int(subs[k])
-            if s == 1:
+            if const[k]:
+                # the middle node thrice: the exponent is exactly h A (the rotating frame's
+                # nodes differ by rounding only, which Magnus's commutators would amplify
+                # by (h |A|)^2 where a short motor lag makes h |A| ~ 1e3)
+                chunk.append(np.repeat(A[k][1][None, None], 3, axis=1))
+            elif s == 1:
                 chunk.append(A[k][None])
             else:
                 sub = np.einsum("pi,ijk->pjk", _substep_weights(s), A[k])

@@ -82,3 +82,25 @@ def test_ordered_product_takes_the_latest_step_leftmost():
     rng = np.random.default_rng(2)
     E = rng.standard_normal((3, 4, 4))
     assert np.allclose(ordered_product(E), E[2] @ E[1] @ E[0])
+
+
+def test_a_constant_system_with_rounded_nodes_is_one_exact_exponential_a_step():
+    """The circle's rotating frame: the nodes of a step differ by the differencing's rounding
+    only.  With a 0.1 ms lag (h |A| ~ 1e3) Magnus's commutators would blow that rounding up
+    to an overflow; the step is exp(h A) of its middle node, so the period's product is
+    the product of SciPy's exp(h A) at the middle nodes."""
+    from scipy.linalg import expm
+
+    rng = np.random.default_rng(5)
+    n, k, tau = 4, 2, 1e-4
+    Ap = rng.standard_normal((n, n)) - 2.0 * np.eye(n)
+    Bp, Kp = rng.standard_normal((n, k)), rng.standard_normal((k, n))
+    A = np.block([[Ap, Bp], [Kp / tau, -np.eye(k) / tau]])  # a plant, its lagged inputs
+    T = 2.0 * math.pi
+    lin = _bare(T)
+    lin.autonomous = True
+    mats = np.array([A * (1.0 + 1e-9 * rng.standard_normal(A.shape)) for _ in lin._nodes()])
+    M = lin.monodromy(mats)
+    ref = ordered_product(np.array([expm(T / 40 * m) for m in mats[1::3]]))
+    assert np.all(np.isfinite(M))
+    assert np.max(np.abs(M - ref)) < 1e-8 * max(1.0, np.max(np.abs(ref)))
