@@ -230,6 +230,7 @@ def main(argv: list[str] | None = None) -> int:
                 r[col] = whole_cell(r[0], r[1])
                 print(" | ".join(r), file=sys.stderr, flush=True)
                 done([])
+        done([])  # also with nothing to fill: the pages merged into one
         print(f"wrote {a.page}")
         return 0
     rows(whole, names, done, skip=have)
