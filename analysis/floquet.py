@@ -47,9 +47,10 @@ from tiltalloc.alloc.io import json_safe
 from .floquet_numerics import MAGNUS_STEPS, expm_taylor, field_jacobian, magnus
 
 __all__ = ["FloquetResult", "floquet_analysis", "propagate", "field_jacobian", "shoot",
-           "label_multipliers", "magnus", "expm_taylor", "RTOL"]
+           "label_multipliers", "magnus", "expm_taylor", "RTOL", "FIELD_EVALS", "StiffLoop"]
 
 RTOL = 1e-11          # solve_ivp's relative tolerance on the orbit and its variations
+FIELD_EVALS = 200_000  # field evaluations a period before the loop counts as too stiff
 NEUTRAL = 1e-6        # |mu| within this of 1: a neutral multiplier (pinv's null space)
 
 
@@ -74,9 +75,30 @@ def propagate(system, x0: np.ndarray, t0: float, t1: float, *, frozen: bool = Fa
     return xT, monodromy_along(system, sol, t0, t1, steps)
 
 
+class StiffLoop(ArithmeticError):
+    """The loop is too stiff for the orbit's explicit integration: a numerical limit of
+    the analysis (analyze prints it as the section's line), not a verdict on the loop."""
+
+
 def _integrate(system, x0, t0, t1, frozen, rtol, dense):
     f = system.frozen_field if frozen else system.field
-    sol = solve_ivp(lambda t, x: f(t, x), (t0, t1), x0, method="DOP853", rtol=rtol,
+    # the orbits here take 1300-3300 field evaluations a period (tilt-rotor, wobble, hexa);
+    # a stiff loop would hold DOP853 on ever smaller steps for an hour (omni-hex + pinv):
+    # stopped at FIELD_EVALS a period instead, saying so
+    budget = FIELD_EVALS * max(1.0, abs(t1 - t0) / system.period)
+    calls = [0]
+
+    def counted(t, x):
+        calls[0] += 1
+        if calls[0] > budget:
+            raise StiffLoop(
+                f"the Floquet analysis of {system.name}: the loop is too stiff for the orbit's "
+                f"integration (DOP853 over {FIELD_EVALS} field evaluations a period, at t = "
+                f"{t:.4g} s of {t0:.4g}..{t1:.4g} s; the tilt-rotor's orbit takes about 1500); "
+                "not analysed")
+        return f(t, x)
+
+    sol = solve_ivp(counted, (t0, t1), x0, method="DOP853", rtol=rtol,
                     atol=rtol * system.scale, dense_output=dense)
     _check(sol, system)
     return sol

@@ -104,3 +104,15 @@ def test_a_constant_system_with_rounded_nodes_is_one_exact_exponential_a_step():
     ref = ordered_product(np.array([expm(T / 40 * m) for m in mats[1::3]]))
     assert np.all(np.isfinite(M))
     assert np.max(np.abs(M - ref)) < 1e-8 * max(1.0, np.max(np.abs(ref)))
+
+
+def test_a_loop_too_stiff_to_integrate_stops_with_one_line(monkeypatch):
+    """A stiff loop held DOP853 for an hour (omni-hex + pinv): past FIELD_EVALS field
+    evaluations a period the analysis stops with a StiffLoop naming the scenario (here the
+    budget is cut below what the tilt-rotor's orbit needs, ~1500)."""
+    from tiltalloc.analysis import floquet as F
+
+    monkeypatch.setattr(F, "FIELD_EVALS", 300)
+    too_stiff = r"tiltrotor \+ pinv: the loop is too stiff .* not analysed"
+    with pytest.raises(F.StiffLoop, match=too_stiff):
+        F.floquet_analysis("tiltrotor", "pinv")
