@@ -123,6 +123,9 @@ def test_an_interrupt_during_the_normal_close_kills_the_workers_and_goes_on(tmp_
     pids = tmp_path / "pids"
     busy: list[int] = []
     timer = None
+    # the Ctrl-C this test sends must raise here even where the suite inherited SIGINT
+    # ignored (``cmd &``, nohup): Python's own handler for the test's length
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with pytest.raises(KeyboardInterrupt):
             with E.Engine(E.PROCESSES, workers=1) as eng:
@@ -137,6 +140,7 @@ def test_an_interrupt_during_the_normal_close_kills_the_workers_and_goes_on(tmp_
         assert time.monotonic() - t0 < 2.0
         assert all(_gone(pid) for pid in busy)
     finally:
+        signal.signal(signal.SIGINT, old_int)
         if timer is not None:
             timer.cancel()
         for pid in busy:

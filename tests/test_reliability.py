@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _procs import default_signals
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -249,18 +250,10 @@ def _descendants(pid: int) -> list[int]:
     return kids + [g for k in kids for g in _descendants(k)]
 
 
-def _default_signals() -> None:
-    """In the child: SIGINT and SIGTERM at their default action, whatever this process
-    inherited (a suite run under ``nohup`` or ``cmd &`` ignores SIGINT, and a command
-    rightly keeps an inherited ignore)."""
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, signal.SIG_DFL)
-
-
 def _signal_during(args, sig, wait_for, timeout=240):
     p = subprocess.Popen([sys.executable, "-m", "tiltalloc", *args], env=ENV, cwd=REPO,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         preexec_fn=_default_signals)
+                         preexec_fn=default_signals)
     t0 = time.monotonic()
     kids: list[int] = []
     while time.monotonic() - t0 < timeout and p.poll() is None:

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from _procs import default_signals
 
 from tiltalloc.alloc import load_scenario, simulate
 from tiltalloc.alloc.errors import ConfigError
@@ -602,7 +603,7 @@ def test_a_signal_just_after_the_output_still_says_interrupted(sig, code):
     import sys
 
     p = subprocess.run([sys.executable, "-c", _LATE.format(sig=sig)], capture_output=True,
-                       text=True, timeout=120)
+                       text=True, timeout=120, preexec_fn=default_signals)
     assert p.returncode == code, (p.returncode, p.stderr)
     assert p.stdout == "the output, written\n"
     assert _one_line(p.stderr) == "tiltalloc: interrupted"

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _procs import default_signals
 
 pytestmark = [pytest.mark.skipif(not Path("/proc/self/stat").exists(),
                                  reason="reads a process's CPU time and children in /proc"),
@@ -51,11 +52,6 @@ COMMANDS = {
     "advise": (["advise", "ellipse", "--allocators", "pinv,nullspace", "--starts", "1",
                 "--duration", "5", "--stability-budget", "600", "--no-progress"], "workers"),
 }
-
-
-def _default_signals() -> None:
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, signal.SIG_DFL)
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -127,7 +123,7 @@ def test_a_signal_ends_the_command_within_2_s_leaving_nothing(tmp_path, busy_loo
     env = {k: v for k, v in os.environ.items() if k != "SOURCE_DATE_EPOCH"}
     p = subprocess.Popen([sys.executable, "-m", "tiltalloc", *args], cwd=tmp_path, env=env,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                         preexec_fn=_default_signals, start_new_session=True)
+                         preexec_fn=default_signals, start_new_session=True)
     try:
         deadline = time.monotonic() + 240
         while p.poll() is None and time.monotonic() < deadline:
@@ -273,7 +269,7 @@ def _signal_at_phase(tmp_path: Path, args: list[str], phase: str, sig: int, grou
     env = {k: v for k, v in os.environ.items() if k != "SOURCE_DATE_EPOCH"}
     p = subprocess.Popen([sys.executable, str(hook), phase, str(marker), *args], cwd=tmp_path,
                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                         preexec_fn=_default_signals, start_new_session=True)
+                         preexec_fn=default_signals, start_new_session=True)
     try:
         deadline = time.monotonic() + 300
         while p.poll() is None and not marker.exists() and time.monotonic() < deadline:
