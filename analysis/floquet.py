@@ -84,8 +84,10 @@ def _integrate(system, x0, t0, t1, frozen, rtol, dense):
     f = system.frozen_field if frozen else system.field
     # the orbits here take 1300-3300 field evaluations a period (tilt-rotor, wobble, hexa);
     # a stiff loop would hold DOP853 on ever smaller steps for an hour (omni-hex + pinv):
-    # stopped at FIELD_EVALS a period instead, saying so
-    budget = FIELD_EVALS * max(1.0, abs(t1 - t0) / system.period)
+    # stopped at FIELD_EVALS a period instead, saying so (a system's own ``field_evals``
+    # first: the whole-input scan's moved orbits take a tighter one)
+    per = getattr(system, "field_evals", FIELD_EVALS)
+    budget = per * max(1.0, abs(t1 - t0) / system.period)
     calls = [0]
 
     def counted(t, x):
@@ -93,7 +95,7 @@ def _integrate(system, x0, t0, t1, frozen, rtol, dense):
         if calls[0] > budget:
             raise StiffLoop(
                 f"the Floquet analysis of {system.name}: the loop is too stiff for the orbit's "
-                f"integration (DOP853 over {FIELD_EVALS} field evaluations a period, at t = "
+                f"integration (DOP853 over {per} field evaluations a period, at t = "
                 f"{t:.4g} s of {t0:.4g}..{t1:.4g} s; the tilt-rotor's orbit takes about 1500); "
                 "not analysed")
         return f(t, x)

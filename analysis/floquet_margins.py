@@ -49,7 +49,7 @@ from tiltalloc.alloc.errors import ConfigError
 from tiltalloc.alloc.simulator import simulate
 
 from .boundary import first_loss, lowest_stable
-from .floquet import _integrate, _labelled, floquet_analysis, monodromy_along
+from .floquet import StiffLoop, _integrate, _labelled, floquet_analysis, monodromy_along
 from .floquet import propagate as _propagate
 from .floquet_orbitlin import MARGINAL, OrbitLinearisation, linearise
 
@@ -165,30 +165,15 @@ def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated
     T = system.period
     system.gain, system.var_order = G, 2
     # a loop driven into a singularity stalls solve_ivp on ever smaller steps (minutes):
-    # an evaluation budget per period ends that run as a loss instead
-    calls = [0]
+    # the integration's evaluation budget (floquet.FIELD_EVALS), tighter here, ends that run
+    # as a loss instead
     budget_evals = getattr(system, "whole_evals", WHOLE_EVALS)
-
-    def budget(f):
-        def counted(t, x):
-            calls[0] += 1
-            if calls[0] > budget_evals:
-                raise _Lost(f"no periodic orbit (the integration stalled: over {budget_evals} "
-                            "field evaluations in one period)")
-            return f(t, x)
-        return counted
-
-    system.field, system.frozen_field = budget(system.field), budget(system.frozen_field)
-
-    def propagate(*a, **k):
-        calls[0] = 0
-        return _propagate(*a, **k)
-
+    system.field_evals = budget_evals
     try:
         with np.errstate(all="ignore"):
             x, res, prev, rising = x0.copy(), math.inf, math.inf, 0
             for _ in range(40):  # contracts at the tracking multipliers' rate
-                xT, _ = propagate(system, x, 0.0, T, frozen=True, rtol=WHOLE_RTOL)
+                xT, _ = _propagate(system, x, 0.0, T, frozen=True, rtol=WHOLE_RTOL)
                 r = system.residual(xT, x)
                 prev, res = res, system.norm(r)
                 # a non-normal map may grow the residual for a few periods before it shrinks
@@ -201,7 +186,7 @@ def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated
             if isolated:
                 A = Mt - np.eye(len(Mt))
                 for _ in range(12):
-                    xT, _ = propagate(system, x, 0.0, T, rtol=WHOLE_RTOL)
+                    xT, _ = _propagate(system, x, 0.0, T, rtol=WHOLE_RTOL)
                     r = system.residual(xT, x)
                     res = system.norm(r)
                     if not math.isfinite(res) or res > 1e3:
@@ -211,18 +196,20 @@ def _moved_orbit(system, G: np.ndarray, x0: np.ndarray, Mt: np.ndarray, isolated
                     x = system.wrap(system.retract(x, -np.linalg.lstsq(A, r, rcond=None)[0]))
             if res > 1e-4:
                 raise _Lost(f"no periodic orbit (shooting residual {res:.3g})")
-            calls[0] = 0
             sol = _integrate(system, x, 0.0, T, not isolated, WHOLE_RTOL, True)
             M = monodromy_along(system, sol, 0.0, T,
                                 getattr(system, "whole_steps", WHOLE_STEPS))
             if not np.all(np.isfinite(M)):
                 raise _Lost("the linearisation along the orbit overflowed")
             mu, lab, _, Mt2, _ = _labelled(system, M, x)
+    except StiffLoop:
+        raise _Lost(f"no periodic orbit (the integration stalled: over {budget_evals} "
+                    "field evaluations in one period)") from None
     except (ConfigError, np.linalg.LinAlgError) as exc:
         raise _Lost(f"no periodic orbit ({exc})") from None
     finally:
         system.gain, system.var_order = None, 4
-        del system.field, system.frozen_field  # the class's own again
+        del system.field_evals  # the integration's own budget again
     tr = [abs(z) for z, lb in zip(mu, lab, strict=True) if lb == "tracking"]
     nul = [abs(z) for z, lb in zip(mu, lab, strict=True) if lb != "tracking"]
     # an isolated orbit's null space counts too: it must keep contracting
